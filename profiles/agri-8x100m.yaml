@@ -1,0 +1,74 @@
+# The paper's large agricultural wire robot (Surdilovic, Radojicic, Bremer, section 5):
+# eight winches on mobile pillars, 100 m span. The anchors are the paper's matrix a0.
+#
+# Not given in the paper, chosen here as plausible values:
+# - Each pillar carries one winch at mid-height. Its upper wire runs up the pillar to a
+#   pulley at the top (axis +z); its lower wire runs down to a pulley at the foot (axis -z).
+# - Pulley radius 0.25 m (a large sheave for a 100 m robot).
+# - Platform: a 2 m x 1 m x 1 m implement carrier of 120 kg; upper wires attach to its top
+#   corners, lower wires to its bottom corners. (A square carrier would put every cable in a
+#   vertical plane through the centre axis, leaving rotation about z unconstrained there.)
+# - Tension range 100 N ... 5 kN per wire.
+format: wirecal-profile/1
+robot: agri-8x100m
+label: nominal
+platform:
+  mass: 120.0
+  center_of_mass: [0.0, 0.0, 0.0]
+wires:
+  - name: w1
+    anchor: [50.0, 50.0, 25.0]
+    axis: [0.0, 0.0, 1.0]
+    radius: 0.25
+    attachment: [1.0, 0.5, 0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]
+  - name: w2
+    anchor: [-50.0, 50.0, 25.0]
+    axis: [0.0, 0.0, 1.0]
+    radius: 0.25
+    attachment: [-1.0, 0.5, 0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]
+  - name: w3
+    anchor: [-50.0, -50.0, 25.0]
+    axis: [0.0, 0.0, 1.0]
+    radius: 0.25
+    attachment: [-1.0, -0.5, 0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]
+  - name: w4
+    anchor: [50.0, -50.0, 25.0]
+    axis: [0.0, 0.0, 1.0]
+    radius: 0.25
+    attachment: [1.0, -0.5, 0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]
+  - name: w5
+    anchor: [50.0, 50.0, 0.0]
+    axis: [0.0, 0.0, -1.0]
+    radius: 0.25
+    attachment: [1.0, 0.5, -0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]
+  - name: w6
+    anchor: [-50.0, 50.0, 0.0]
+    axis: [0.0, 0.0, -1.0]
+    radius: 0.25
+    attachment: [-1.0, 0.5, -0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]
+  - name: w7
+    anchor: [-50.0, -50.0, 0.0]
+    axis: [0.0, 0.0, -1.0]
+    radius: 0.25
+    attachment: [-1.0, -0.5, -0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]
+  - name: w8
+    anchor: [50.0, -50.0, 0.0]
+    axis: [0.0, 0.0, -1.0]
+    radius: 0.25
+    attachment: [1.0, -0.5, -0.5]
+    offset: 0.0
+    tension: [100.0, 5000.0]

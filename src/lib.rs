@@ -1,0 +1,11 @@
+//! wirecal: commissioning and calibration of cable-driven parallel robots (wire robots).
+//!
+//! The library holds the engine; the `wirecal` binary is a thin command line over it.
+//! - [`model`]: robot geometry, pulley-aware kinematics, Jacobians, sensitivities.
+//! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
+//! - [`cli`]: the command-line interface.
+
+pub mod cli;
+pub mod fsutil;
+pub mod model;
+pub mod profile;

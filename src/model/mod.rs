@@ -1,0 +1,19 @@
+//! Robot geometry and its kinematics: pulley-aware inverse kinematics, the wire Jacobian and
+//! its rate, parameter sensitivities, and forward kinematics.
+
+pub mod forward;
+pub mod kinematics;
+pub mod pose;
+pub mod pulley;
+pub mod robot;
+pub mod sensitivity;
+
+pub use forward::{ForwardError, ForwardOptions, ForwardSolution, forward_kinematics};
+pub use kinematics::{
+    KinematicsError, WireJacobian, WireKinematics, cable_lengths, inverse_kinematics, jacobian,
+    jacobian_rate, wire_kinematics,
+};
+pub use pose::Pose;
+pub use pulley::{Singularity, WireState, wire_state};
+pub use robot::{Platform, Robot, TensionRange, Wire, axis_frame};
+pub use sensitivity::{WireSensitivity, sensitivities, wire_sensitivity};

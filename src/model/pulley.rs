@@ -1,0 +1,114 @@
+//! Inverse kinematics of one wire with a swivelling pulley (DESIGN.md §2).
+//!
+//! The pulley turns about its swivel axis `e` to face the platform point `B`; the cable runs
+//! along `e` into the anchor `a`, wraps the pulley to the tangent point `T` and runs straight
+//! from `T` to `B`. With radius 0 everything reduces exactly to the point-anchor model.
+
+use nalgebra::Vector3;
+
+use super::robot::Wire;
+
+/// Why a wire's geometry has no inverse kinematics at a pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Singularity {
+    #[error("platform point lies on the pulley's swivel axis (swivel angle undefined)")]
+    OnSwivelAxis,
+    #[error("platform point lies inside the pulley circle")]
+    InsidePulley,
+}
+
+/// Everything the inverse kinematics of one wire yields at one platform point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WireState {
+    /// Cable length from the anchor to the platform point, `s = r δ + l`, m.
+    pub length: f64,
+    /// Straight (free) segment from tangent point to platform point, m.
+    pub free_length: f64,
+    /// Wrap angle on the pulley, `δ ∈ [0, 2π)`, rad.
+    pub wrap: f64,
+    /// Swivel angle of the pulley about its axis, from the axis frame's `k1` towards `k2`, rad.
+    pub swivel: f64,
+    /// Tangent point where the cable leaves the pulley, world frame.
+    pub tangent: Vector3<f64>,
+    /// Unit direction of the free segment, from `T` towards `B`: `∂s/∂B`.
+    pub direction: Vector3<f64>,
+    /// `L = B − a`.
+    pub(crate) span: Vector3<f64>,
+    /// Unit normal of the cable plane, `n = e × û`.
+    pub(crate) plane_normal: Vector3<f64>,
+    /// `h = e·L`, `ρ = |L − h e|`, `d = ρ − r`, `c² = d² + h²`, `cos φ`.
+    pub(crate) h: f64,
+    pub(crate) rho: f64,
+    pub(crate) d: f64,
+    pub(crate) c2: f64,
+    pub(crate) cos_phi: f64,
+}
+
+/// Relative size below which the platform point counts as on the swivel axis or on the pulley.
+const SINGULAR_TOLERANCE: f64 = 1e-9;
+
+/// Inverse kinematics of `wire` for the world platform point `b_world`.
+pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Singularity> {
+    let e = wire.axis.as_ref();
+    let r = wire.radius;
+    let span = b_world - wire.anchor;
+    let h = e.dot(&span);
+    let u = span - e * h;
+    let rho = u.norm();
+    let scale = span.norm().max(r).max(f64::MIN_POSITIVE);
+    let (k1, k2) = wire.axis_frame();
+    let on_axis = rho <= SINGULAR_TOLERANCE * scale;
+    if on_axis && r > 0.0 {
+        return Err(Singularity::OnSwivelAxis);
+    }
+    // With a point anchor the swivel is irrelevant; pick k1 so the state stays finite.
+    let u_hat = if on_axis { k1 } else { u / rho };
+    let d = rho - r;
+    let c2 = d * d + h * h;
+    let l2 = c2 - r * r;
+    // For a point anchor this only trips when B coincides with the anchor.
+    if l2 <= (SINGULAR_TOLERANCE * scale).powi(2) {
+        return Err(Singularity::InsidePulley);
+    }
+    let l = l2.sqrt();
+    // φ = atan2(h, d) + acos(r / c); its cosine and sine follow without trigonometry.
+    let cos_phi = (d * r - h * l) / c2;
+    let sin_phi = (h * r + d * l) / c2;
+    let phi = sin_phi.atan2(cos_phi);
+    let wrap = std::f64::consts::PI - phi;
+    let centre = wire.anchor + u_hat * r;
+    let tangent = centre + (u_hat * cos_phi + e * sin_phi) * r;
+    Ok(WireState {
+        length: r * wrap + l,
+        free_length: l,
+        wrap,
+        swivel: u_hat.dot(&k2).atan2(u_hat.dot(&k1)),
+        tangent,
+        direction: (b_world - tangent) / l,
+        span,
+        plane_normal: e.cross(&u_hat),
+        h,
+        rho,
+        d,
+        c2,
+        cos_phi,
+    })
+}
+
+impl WireState {
+    /// `∂w/∂B`: the Hessian of the cable length with respect to the platform point,
+    /// `(I − w wᵀ − κ n nᵀ) / l` with `κ = r (1 + cos φ) / ρ`. The `κ` term is the tangent
+    /// point swivelling with the pulley; the wrap along the pulley moves `T` along `w` itself
+    /// and drops out.
+    pub fn direction_gradient(&self, radius: f64) -> nalgebra::Matrix3<f64> {
+        let w = self.direction;
+        let n = self.plane_normal;
+        let kappa = if radius > 0.0 {
+            radius * (1.0 + self.cos_phi) / self.rho
+        } else {
+            0.0
+        };
+        (nalgebra::Matrix3::identity() - w * w.transpose() - n * n.transpose() * kappa)
+            / self.free_length
+    }
+}

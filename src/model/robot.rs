@@ -1,0 +1,95 @@
+//! The robot's geometry: wires (pulley, attachment, encoder zero, tension range) and platform.
+//! Values here are already validated (see `profile`), so the kinematics never re-checks them.
+
+use nalgebra::{Unit, Vector3};
+
+/// Allowed cable tension, N. Invariant: `0 ≤ min ≤ max`, both finite.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TensionRange {
+    pub min: f64,
+    pub max: f64,
+}
+
+/// One wire: the pulley it leaves the frame through, where it attaches to the platform, and
+/// how its winch reads its length.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Wire {
+    pub name: String,
+    /// World point where the cable meets the pulley; it lies on the swivel axis, m.
+    pub anchor: Vector3<f64>,
+    /// Unit swivel axis: the direction the cable travels as it reaches the anchor.
+    pub axis: Unit<Vector3<f64>>,
+    /// Pulley radius to the cable centreline, m; 0 is the point-anchor model.
+    pub radius: f64,
+    /// Attachment point in the platform frame, m.
+    pub attachment: Vector3<f64>,
+    /// Encoder zero, m: reading = cable length + offset.
+    pub offset: f64,
+    pub tension: TensionRange,
+}
+
+impl Wire {
+    /// Two unit directions `k1`, `k2` perpendicular to the swivel axis, `k2 = e × k1`.
+    /// They are the reference of the swivel angle (measured from `k1` towards `k2`) and the
+    /// two tilt directions of the axis in the sensitivity model. `k1` is the world axis least
+    /// aligned with `e`, made perpendicular, so a vertical axis gets `k1 = x`, `k2 = y`.
+    pub fn axis_frame(&self) -> (Vector3<f64>, Vector3<f64>) {
+        axis_frame(&self.axis)
+    }
+}
+
+pub fn axis_frame(e: &Unit<Vector3<f64>>) -> (Vector3<f64>, Vector3<f64>) {
+    let reference = if e.x.abs() <= e.y.abs() && e.x.abs() <= e.z.abs() {
+        Vector3::x()
+    } else if e.y.abs() <= e.z.abs() {
+        Vector3::y()
+    } else {
+        Vector3::z()
+    };
+    let k1 = (reference - e.as_ref() * e.dot(&reference)).normalize();
+    let k2 = e.cross(&k1);
+    (k1, k2)
+}
+
+/// The platform's mass properties.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Platform {
+    /// kg
+    pub mass: f64,
+    /// m, platform frame
+    pub center_of_mass: Vector3<f64>,
+}
+
+/// Geometry of a whole robot: the platform and its wires, in profile order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Robot {
+    pub platform: Platform,
+    pub wires: Vec<Wire>,
+}
+
+impl Robot {
+    pub fn wire_count(&self) -> usize {
+        self.wires.len()
+    }
+
+    /// Axis-aligned bounding box of the anchors, `(min, max)`.
+    pub fn anchor_bounds(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let mut lo = Vector3::repeat(f64::INFINITY);
+        let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+        for w in &self.wires {
+            lo = lo.inf(&w.anchor);
+            hi = hi.sup(&w.anchor);
+        }
+        (lo, hi)
+    }
+
+    /// A neutral starting pose for forward kinematics: the platform frame placed so that the
+    /// centroid of its attachments sits at the centroid of the anchors, unrotated.
+    pub fn workspace_centre(&self) -> crate::model::Pose {
+        let n = self.wires.len().max(1) as f64;
+        let anchors: Vector3<f64> = self.wires.iter().map(|w| w.anchor).sum::<Vector3<f64>>() / n;
+        let attachments: Vector3<f64> =
+            self.wires.iter().map(|w| w.attachment).sum::<Vector3<f64>>() / n;
+        crate::model::Pose::new(anchors - attachments, Vector3::zeros())
+    }
+}

@@ -1,0 +1,268 @@
+//! The on-disk schema of a robot profile, `format: wirecal-profile/1`.
+//!
+//! Every value is checked while it is being read, inside serde's visitors, so that the YAML
+//! parser attaches the line, column and field path of the offending node to the error.
+
+use std::collections::HashMap;
+use std::fmt;
+
+use serde::Deserialize;
+use serde::de::{self, Deserializer, SeqAccess, Visitor};
+
+pub const FORMAT: &str = "wirecal-profile/1";
+
+/// An axis within this distance of unit length is normalised silently.
+pub const AXIS_NORMALISE_TOLERANCE: f64 = 1e-6;
+/// Beyond this distance from unit length an axis is rejected as a typo.
+pub const AXIS_REJECT_TOLERANCE: f64 = 1e-3;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileFile {
+    pub format: Format,
+    pub robot: String,
+    pub label: String,
+    pub platform: PlatformFile,
+    pub wires: WireList,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlatformFile {
+    pub mass: Positive,
+    #[serde(default)]
+    pub center_of_mass: Vec3,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WireFile {
+    pub name: String,
+    pub anchor: Vec3,
+    pub axis: Axis,
+    pub radius: NonNegative,
+    pub attachment: Vec3,
+    #[serde(default)]
+    pub offset: Finite,
+    pub tension: Tension,
+}
+
+/// The `format` key: only the version this build reads.
+#[derive(Debug)]
+pub struct Format;
+
+impl<'de> Deserialize<'de> for Format {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = Format;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                write!(f, "the string `{FORMAT}`")
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<Format, E> {
+                if v == FORMAT {
+                    Ok(Format)
+                } else {
+                    Err(E::custom(format!(
+                        "unknown format `{v}`: this wirecal reads `{FORMAT}`"
+                    )))
+                }
+            }
+        }
+        d.deserialize_str(V)
+    }
+}
+
+fn finite<E: de::Error>(v: f64) -> Result<f64, E> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(E::custom(format!("not a finite number ({v})")))
+    }
+}
+
+/// A number visitor shared by the scalar newtypes: integers are accepted as numbers, and the
+/// check runs inside the visitor so that the error carries the node's position.
+struct NumberVisitor<F>(&'static str, F);
+
+impl<F: Fn(f64) -> Result<f64, String>> Visitor<'_> for NumberVisitor<F> {
+    type Value = f64;
+    fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        f.write_str(self.0)
+    }
+    fn visit_f64<E: de::Error>(self, v: f64) -> Result<f64, E> {
+        (self.1)(finite(v)?).map_err(E::custom)
+    }
+    fn visit_i64<E: de::Error>(self, v: i64) -> Result<f64, E> {
+        self.visit_f64(v as f64)
+    }
+    fn visit_u64<E: de::Error>(self, v: u64) -> Result<f64, E> {
+        self.visit_f64(v as f64)
+    }
+}
+
+macro_rules! number_type {
+    ($name:ident, $expecting:literal, $check:expr) => {
+        #[derive(Debug, Clone, Copy, Default, PartialEq)]
+        pub struct $name(pub f64);
+        impl<'de> Deserialize<'de> for $name {
+            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                d.deserialize_f64(NumberVisitor($expecting, $check)).map($name)
+            }
+        }
+    };
+}
+
+number_type!(Finite, "a finite number", Ok);
+number_type!(NonNegative, "a number ≥ 0", |v: f64| if v >= 0.0 {
+    Ok(v)
+} else {
+    Err(format!("must not be negative (got {v})"))
+});
+number_type!(Positive, "a number > 0", |v: f64| if v > 0.0 {
+    Ok(v)
+} else {
+    Err(format!("must be positive (got {v})"))
+});
+
+/// Read a fixed number of finite numbers from a YAML sequence.
+fn read_numbers<'de, A: SeqAccess<'de>, const N: usize>(
+    mut seq: A,
+    what: &str,
+) -> Result<[f64; N], A::Error> {
+    let mut out = [0.0; N];
+    let mut count = 0;
+    while let Some(v) = seq.next_element::<Finite>()? {
+        if count < N {
+            out[count] = v.0;
+        }
+        count += 1;
+    }
+    if count != N {
+        return Err(de::Error::custom(format!(
+            "expected {N} numbers {what}, found {count}"
+        )));
+    }
+    Ok(out)
+}
+
+/// A sequence visitor shared by the vector newtypes, with the check inside the visitor.
+struct ArrayVisitor<const N: usize, F>(&'static str, F);
+
+impl<'de, const N: usize, F: Fn([f64; N]) -> Result<[f64; N], String>> Visitor<'de>
+    for ArrayVisitor<N, F>
+{
+    type Value = [f64; N];
+    fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        write!(f, "a list of {N} numbers {}", self.0)
+    }
+    fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<[f64; N], A::Error> {
+        let v = read_numbers::<A, N>(seq, self.0)?;
+        (self.1)(v).map_err(de::Error::custom)
+    }
+}
+
+/// A point or vector `[x, y, z]`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Vec3(pub [f64; 3]);
+
+impl<'de> Deserialize<'de> for Vec3 {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_seq(ArrayVisitor("[x, y, z]", Ok)).map(Vec3)
+    }
+}
+
+/// A swivel axis, normalised on reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Axis(pub [f64; 3]);
+
+pub fn normalise_axis(v: [f64; 3]) -> Result<[f64; 3], String> {
+    let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let deviation = (norm - 1.0).abs();
+    if deviation > AXIS_REJECT_TOLERANCE {
+        return Err(format!(
+            "not a unit vector (norm {norm:.2}); give the direction with length 1"
+        ));
+    }
+    if deviation > AXIS_NORMALISE_TOLERANCE {
+        return Err(format!(
+            "not a unit vector (norm {norm:.7}, off by more than {AXIS_NORMALISE_TOLERANCE:e}); \
+             give more digits or normalise it"
+        ));
+    }
+    // Leave a vector that is already unit to rounding alone, so load → save → load is exact.
+    if deviation <= 2.0 * f64::EPSILON {
+        return Ok(v);
+    }
+    Ok([v[0] / norm, v[1] / norm, v[2] / norm])
+}
+
+impl<'de> Deserialize<'de> for Axis {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_seq(ArrayVisitor("[ex, ey, ez]", normalise_axis))
+            .map(Axis)
+    }
+}
+
+/// Allowed tension `[min, max]`, N.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tension(pub [f64; 2]);
+
+impl<'de> Deserialize<'de> for Tension {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_seq(ArrayVisitor("[min, max]", |[lo, hi]: [f64; 2]| {
+            if lo < 0.0 {
+                Err(format!("minimum tension must not be negative (got {lo})"))
+            } else if lo > hi {
+                Err(format!("minimum tension {lo} exceeds maximum {hi}"))
+            } else {
+                Ok([lo, hi])
+            }
+        }))
+        .map(Tension)
+    }
+}
+
+/// The `wires` list: at least two wires with distinct names.
+#[derive(Debug)]
+pub struct WireList(pub Vec<WireFile>);
+
+impl<'de> Deserialize<'de> for WireList {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = WireList;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a list of wires")
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<WireList, A::Error> {
+                let mut wires: Vec<WireFile> = Vec::new();
+                let mut seen: HashMap<String, usize> = HashMap::new();
+                while let Some(w) = seq.next_element::<WireFile>()? {
+                    if w.name.trim().is_empty() {
+                        return Err(de::Error::custom(format!(
+                            "wires[{}].name: must not be empty",
+                            wires.len()
+                        )));
+                    }
+                    if let Some(first) = seen.insert(w.name.clone(), wires.len()) {
+                        return Err(de::Error::custom(format!(
+                            "wires[{}].name: duplicate wire name `{}` (also wires[{first}])",
+                            wires.len(),
+                            w.name
+                        )));
+                    }
+                    wires.push(w);
+                }
+                if wires.len() < 2 {
+                    return Err(de::Error::custom(format!(
+                        "a robot needs at least 2 wires, found {}",
+                        wires.len()
+                    )));
+                }
+                Ok(WireList(wires))
+            }
+        }
+        d.deserialize_seq(V)
+    }
+}
