@@ -70,6 +70,9 @@ pub enum Command {
         /// Start pose "x y z rx ry rz" (default: the workspace centre)
         #[arg(long, allow_hyphen_values = true)]
         start: Option<String>,
+        /// Give up after this many Levenberg–Marquardt iterations (exit code 1)
+        #[arg(long, default_value_t = ForwardOptions::default().max_iterations)]
+        max_iterations: usize,
         /// Print JSON instead of a table
         #[arg(long)]
         json: bool,
@@ -129,6 +132,7 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
             lengths,
             readings,
             start,
+            max_iterations,
             json,
         } => {
             let profile = load(profile)?;
@@ -149,13 +153,23 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
                 .as_deref()
                 .map(|s| parse_pose(s, "--start"))
                 .transpose()?;
-            fk(&profile, &values, start.as_ref(), *json)
+            let options = ForwardOptions {
+                max_iterations: *max_iterations,
+                ..ForwardOptions::default()
+            };
+            fk(&profile, &values, start.as_ref(), &options, *json)
         }
     }
 }
 
+/// Load a profile; warnings about adjusted values go to stderr at once.
 fn load(path: &std::path::Path) -> Result<Profile, CliError> {
-    Profile::load(path).map_err(|e| CliError::input(e.to_string()))
+    let (profile, warnings) =
+        Profile::load_with_warnings(path).map_err(|e| CliError::input(e.to_string()))?;
+    for w in warnings {
+        eprintln!("wirecal: warning: {w}");
+    }
+    Ok(profile)
 }
 
 /// Numbers separated by spaces and/or commas.
@@ -200,13 +214,17 @@ fn check(profile: &Profile) -> Result<String, CliError> {
     let _ = writeln!(
         out,
         "mass      {} kg, centre of mass [{}, {}, {}] m",
-        r.platform.mass, r.platform.center_of_mass.x, r.platform.center_of_mass.y,
+        r.platform.mass,
+        r.platform.center_of_mass.x,
+        r.platform.center_of_mass.y,
         r.platform.center_of_mass.z
     );
     let radii: Vec<f64> = r.wires.iter().map(|w| w.radius).collect();
     let (rmin, rmax) = radii
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
     let _ = writeln!(out, "pulleys   radius {rmin} … {rmax} m");
     if r.wire_count() < 6 {
         let _ = writeln!(
@@ -286,10 +304,11 @@ fn fk(
     profile: &Profile,
     lengths: &[f64],
     start: Option<&Pose>,
+    options: &ForwardOptions,
     json: bool,
 ) -> Result<Output, CliError> {
     let r = &profile.robot;
-    let sol = model::forward_kinematics(r, lengths, start, &ForwardOptions::default())
+    let sol = model::forward_kinematics(r, lengths, start, options)
         .map_err(|e| CliError::input(e.to_string()))?;
     let out = if json {
         to_json(&FkJson {
@@ -315,7 +334,11 @@ fn fk(
         let _ = writeln!(
             out,
             "{} after {} iterations, RMS residual {:.3e} m",
-            if sol.converged { "converged" } else { "NOT converged" },
+            if sol.converged {
+                "converged"
+            } else {
+                "NOT converged"
+            },
             sol.iterations,
             sol.rms_residual()
         );

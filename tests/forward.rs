@@ -5,9 +5,7 @@ mod common;
 
 use common::{Rng, SHIPPED, shipped_profile, workspace_region};
 use nalgebra::Vector6;
-use wirecal::model::{
-    ForwardError, ForwardOptions, Pose, cable_lengths, forward_kinematics,
-};
+use wirecal::model::{ForwardError, ForwardOptions, Pose, cable_lengths, forward_kinematics};
 
 fn pose_error(a: &Pose, b: &Pose) -> (f64, f64) {
     let d = a.difference(b);
@@ -39,7 +37,10 @@ fn ik_then_fk_recovers_the_pose_over_each_workspace() {
             worst = (worst.0.max(dp), worst.1.max(dr));
             assert!(sol.residuals.iter().all(|r| r.abs() < 1e-9));
         }
-        eprintln!("{name}: worst IK→FK error {:e} m, {:e} rad", worst.0, worst.1);
+        eprintln!(
+            "{name}: worst IK→FK error {:e} m, {:e} rad",
+            worst.0, worst.1
+        );
     }
 }
 
@@ -54,8 +55,8 @@ fn warm_start_converges_in_few_iterations() {
         // 1 cm and 10 mrad off on every axis: where the last known pose would be.
         let near = truth.perturbed(&Vector6::repeat(0.01));
         let lengths = cable_lengths(robot, &truth).unwrap();
-        let sol = forward_kinematics(robot, &lengths, Some(&near), &ForwardOptions::default())
-            .unwrap();
+        let sol =
+            forward_kinematics(robot, &lengths, Some(&near), &ForwardOptions::default()).unwrap();
         assert!(sol.converged);
         assert!(sol.iterations <= 8, "{} iterations", sol.iterations);
         let (dp, dr) = pose_error(&truth, &sol.pose);
@@ -115,7 +116,7 @@ fn bad_inputs_are_clear_errors() {
 fn inconsistent_lengths_do_not_pretend_to_converge_exactly() {
     // Lengths no pose can produce: every cable 10 m in a 4 m frame.
     let profile = shipped_profile("lab-8x4m");
-    let sol = forward_kinematics(&profile.robot, &[10.0; 8], None, &ForwardOptions::default())
-        .unwrap();
+    let sol =
+        forward_kinematics(&profile.robot, &[10.0; 8], None, &ForwardOptions::default()).unwrap();
     assert!(sol.rms_residual() > 1.0, "residual {}", sol.rms_residual());
 }

@@ -148,8 +148,11 @@ fn singular_geometry_is_a_typed_error() {
             ..w.clone()
         }],
     };
-    let err = model::inverse_kinematics(&robot, &Pose::new(Vector3::new(0.0, 0.0, -2.0), Vector3::zeros()))
-        .unwrap_err();
+    let err = model::inverse_kinematics(
+        &robot,
+        &Pose::new(Vector3::new(0.0, 0.0, -2.0), Vector3::zeros()),
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("w7"), "{err}");
     assert!(err.to_string().contains("swivel axis"), "{err}");
 }
@@ -192,7 +195,11 @@ fn sensitivities_match_central_differences() {
                 },
                 h,
             );
-            assert_close(sens.attachment[i], num, &format!("{tag}: ∂s/∂attachment[{i}]"));
+            assert_close(
+                sens.attachment[i],
+                num,
+                &format!("{tag}: ∂s/∂attachment[{i}]"),
+            );
         }
         let (k1, k2) = w.axis_frame();
         for (i, k) in [k1, k2].iter().enumerate() {
@@ -230,7 +237,11 @@ fn jacobian_predicts_length_rates() {
         let k = wire_kinematics(&w, &pose).unwrap();
         let twist = Vector6::from_iterator((0..6).map(|_| rng.range(-1.0, 1.0)));
         let num = central(|t| length(&w, &pose.perturbed(&(twist * t))), dt);
-        assert_close(k.jacobian_row().dot(&twist), num, &format!("trial {trial}: J t"));
+        assert_close(
+            k.jacobian_row().dot(&twist),
+            num,
+            &format!("trial {trial}: J t"),
+        );
     }
 }
 
@@ -251,7 +262,9 @@ fn jacobian_rate_matches_finite_difference_of_the_jacobian() {
         let ks = model::inverse_kinematics(&robot, &pose).unwrap();
         let jd = model::jacobian_rate(&robot, &ks, &twist);
         let row_at = |t: f64| {
-            model::jacobian(&model::inverse_kinematics(&robot, &pose.perturbed(&(twist * t))).unwrap())
+            model::jacobian(
+                &model::inverse_kinematics(&robot, &pose.perturbed(&(twist * t))).unwrap(),
+            )
         };
         let num = (row_at(dt) - row_at(-dt)) / (2.0 * dt);
         for c in 0..6 {
@@ -265,7 +278,8 @@ fn jacobian_of_a_shipped_robot_has_full_rank_in_its_workspace() {
     for name in common::SHIPPED {
         let profile = common::shipped_profile(name);
         let (c, _, _) = common::workspace_region(name);
-        let ks = model::inverse_kinematics(&profile.robot, &Pose::new(c, Vector3::zeros())).unwrap();
+        let ks =
+            model::inverse_kinematics(&profile.robot, &Pose::new(c, Vector3::zeros())).unwrap();
         let j = model::jacobian(&ks);
         let sv = j.singular_values();
         assert!(sv.min() > 1e-3 * sv.max(), "{name}: singular values {sv}");

@@ -85,7 +85,8 @@ pub fn forward_kinematics(
     }
     let centre = robot.workspace_centre();
     let mut best = levenberg_marquardt(robot, lengths, centre, options)?;
-    let exact = |sol: &ForwardSolution| sol.rms_residual() <= 1e-9 * (1.0 + sol.pose.position.norm());
+    let exact =
+        |sol: &ForwardSolution| sol.rms_residual() <= 1e-9 * (1.0 + sol.pose.position.norm());
     if exact(&best) {
         return Ok(best);
     }
@@ -117,26 +118,8 @@ fn levenberg_marquardt(
     start: Pose,
     options: &ForwardOptions,
 ) -> Result<ForwardSolution, ForwardError> {
-    let n = lengths.len();
     let mut pose = start;
-    let evaluate = |pose: &Pose| -> Result<(Matrix6<f64>, Vector6<f64>, f64, Vec<f64>), KinematicsError> {
-        let ks = inverse_kinematics(robot, pose)?;
-        let mut jtj = Matrix6::zeros();
-        let mut jtr = Vector6::zeros();
-        let mut cost = 0.0;
-        let mut residuals = Vec::with_capacity(n);
-        for (k, s) in ks.iter().zip(lengths) {
-            let row = k.jacobian_row();
-            let res = k.state.length - s;
-            jtj += row * row.transpose();
-            jtr += row * res;
-            cost += res * res;
-            residuals.push(res);
-        }
-        Ok((jtj, jtr, cost, residuals))
-    };
-    let (mut jtj, mut jtr, mut cost, mut residuals) =
-        evaluate(&pose).map_err(ForwardError::Start)?;
+    let mut lin = Linearisation::at(robot, lengths, &pose).map_err(ForwardError::Start)?;
 
     let mut lambda = 1e-6;
     let mut converged = false;
@@ -144,23 +127,23 @@ fn levenberg_marquardt(
     while iterations < options.max_iterations {
         iterations += 1;
         // Marquardt's scaling keeps the damping independent of the units of the rotations.
-        let mut damped = jtj;
+        let mut damped = lin.jtj;
         for i in 0..6 {
-            damped[(i, i)] += lambda * jtj[(i, i)].max(1e-12);
+            damped[(i, i)] += lambda * lin.jtj[(i, i)].max(1e-12);
         }
         let Some(chol) = damped.cholesky() else {
             lambda *= 10.0;
             continue;
         };
-        let step = -chol.solve(&jtr);
+        let step = -chol.solve(&lin.jtr);
         let candidate = pose.perturbed(&step);
-        match evaluate(&candidate) {
-            Ok((cj, cr, ccost, cres)) if ccost <= cost => {
+        match Linearisation::at(robot, lengths, &candidate) {
+            Ok(next) if next.cost <= lin.cost => {
                 pose = candidate;
-                (jtj, jtr, cost, residuals) = (cj, cr, ccost, cres);
+                lin = next;
                 lambda = (lambda * 0.1).max(1e-12);
                 let scale = 1.0 + pose.position.norm();
-                if step.norm() <= options.step_tolerance * scale || cost == 0.0 {
+                if step.norm() <= options.step_tolerance * scale || lin.cost == 0.0 {
                     converged = true;
                     break;
                 }
@@ -169,16 +152,16 @@ fn levenberg_marquardt(
                 // A step that raises the cost or crosses a singular geometry. We are at a
                 // minimum when the undamped Gauss–Newton step is below tolerance or predicts
                 // no gain beyond rounding; otherwise damp harder and try again.
-                let (gauss_newton, predicted) = match jtj.cholesky() {
+                let (gauss_newton, predicted) = match lin.jtj.cholesky() {
                     Some(c) => {
-                        let g = c.solve(&jtr);
-                        (g.norm(), jtr.dot(&g))
+                        let g = c.solve(&lin.jtr);
+                        (g.norm(), lin.jtr.dot(&g))
                     }
                     None => (f64::INFINITY, f64::INFINITY),
                 };
                 let scale = 1.0 + pose.position.norm();
                 if gauss_newton <= options.step_tolerance * scale
-                    || predicted <= 1e-14 * cost + f64::MIN_POSITIVE
+                    || predicted <= 1e-14 * lin.cost + f64::MIN_POSITIVE
                 {
                     converged = true;
                     break;
@@ -192,8 +175,37 @@ fn levenberg_marquardt(
     }
     Ok(ForwardSolution {
         pose,
-        residuals,
+        residuals: lin.residuals,
         converged,
         iterations,
     })
+}
+
+/// The normal equations of the length residuals at one pose.
+struct Linearisation {
+    jtj: Matrix6<f64>,
+    jtr: Vector6<f64>,
+    cost: f64,
+    residuals: Vec<f64>,
+}
+
+impl Linearisation {
+    fn at(robot: &Robot, lengths: &[f64], pose: &Pose) -> Result<Self, KinematicsError> {
+        let ks = inverse_kinematics(robot, pose)?;
+        let mut lin = Linearisation {
+            jtj: Matrix6::zeros(),
+            jtr: Vector6::zeros(),
+            cost: 0.0,
+            residuals: Vec::with_capacity(lengths.len()),
+        };
+        for (k, s) in ks.iter().zip(lengths) {
+            let row = k.jacobian_row();
+            let res = k.state.length - s;
+            lin.jtj += row * row.transpose();
+            lin.jtr += row * res;
+            lin.cost += res * res;
+            lin.residuals.push(res);
+        }
+        Ok(lin)
+    }
 }

@@ -90,10 +90,7 @@ pub fn jacobian_rate(
         let m_rate = b_rate.cross(&k.state.direction) + k.lever.cross(&w_rate);
         jd.set_row(
             i,
-            &Vector6::new(
-                w_rate.x, w_rate.y, w_rate.z, m_rate.x, m_rate.y, m_rate.z,
-            )
-            .transpose(),
+            &Vector6::new(w_rate.x, w_rate.y, w_rate.z, m_rate.x, m_rate.y, m_rate.z).transpose(),
         );
     }
     jd

@@ -87,7 +87,11 @@ impl Default for Pose {
 pub fn rotation_vector(r: &Rotation3<f64>) -> Vector3<f64> {
     let m = r.matrix();
     // (R − Rᵀ)/2 = sin θ [axis]×, and (tr R − 1)/2 = cos θ.
-    let v = Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]) * 0.5;
+    let v = Vector3::new(
+        m[(2, 1)] - m[(1, 2)],
+        m[(0, 2)] - m[(2, 0)],
+        m[(1, 0)] - m[(0, 1)],
+    ) * 0.5;
     let sin = v.norm();
     let cos = (m.trace() - 1.0) * 0.5;
     if cos < 0.0 && sin < 1e-6 {

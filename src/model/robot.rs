@@ -88,8 +88,12 @@ impl Robot {
     pub fn workspace_centre(&self) -> crate::model::Pose {
         let n = self.wires.len().max(1) as f64;
         let anchors: Vector3<f64> = self.wires.iter().map(|w| w.anchor).sum::<Vector3<f64>>() / n;
-        let attachments: Vector3<f64> =
-            self.wires.iter().map(|w| w.attachment).sum::<Vector3<f64>>() / n;
+        let attachments: Vector3<f64> = self
+            .wires
+            .iter()
+            .map(|w| w.attachment)
+            .sum::<Vector3<f64>>()
+            / n;
         crate::model::Pose::new(anchors - attachments, Vector3::zeros())
     }
 }

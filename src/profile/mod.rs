@@ -36,18 +36,45 @@ pub enum ProfileError {
 impl Profile {
     /// Read and validate a profile file.
     pub fn load(path: &Path) -> Result<Profile, ProfileError> {
+        Profile::load_with_warnings(path).map(|(p, _)| p)
+    }
+
+    /// Read and validate a profile file, with warnings about values that were accepted but
+    /// adjusted (an axis normalised from a norm of 0.9998, say).
+    pub fn load_with_warnings(path: &Path) -> Result<(Profile, Vec<String>), ProfileError> {
         let text = std::fs::read_to_string(path).map_err(|source| ProfileError::Io {
             path: path.to_owned(),
             source,
         })?;
-        Profile::parse(&text, &path.display().to_string())
+        Profile::parse_with_warnings(&text, &path.display().to_string())
     }
 
     /// Validate profile text; `source` names it in error messages (usually the file path).
     pub fn parse(text: &str, source: &str) -> Result<Profile, ProfileError> {
-        let file: schema::ProfileFile = serde_yaml::from_str(text)
-            .map_err(|e| ProfileError::Invalid(locate(source, &e)))?;
-        Ok(Profile::from_file(file))
+        Profile::parse_with_warnings(text, source).map(|(p, _)| p)
+    }
+
+    pub fn parse_with_warnings(
+        text: &str,
+        source: &str,
+    ) -> Result<(Profile, Vec<String>), ProfileError> {
+        let file: schema::ProfileFile =
+            serde_yaml::from_str(text).map_err(|e| ProfileError::Invalid(locate(source, &e)))?;
+        let warnings = file
+            .wires
+            .0
+            .iter()
+            .enumerate()
+            .filter(|(_, w)| w.axis.was_off())
+            .map(|(i, w)| {
+                format!(
+                    "{source}: wires[{i}].axis: norm {:.6} is not 1; normalised to {}",
+                    w.axis.written_norm,
+                    emit::vector(&Vector3::from(w.axis.unit))
+                )
+            })
+            .collect();
+        Ok((Profile::from_file(file), warnings))
     }
 
     fn from_file(file: schema::ProfileFile) -> Profile {
@@ -68,7 +95,7 @@ impl Profile {
                         name: w.name,
                         anchor: v(w.anchor),
                         // Already unit length (normalised while reading).
-                        axis: Unit::new_unchecked(Vector3::from(w.axis.0)),
+                        axis: Unit::new_unchecked(Vector3::from(w.axis.unit)),
                         radius: w.radius.0,
                         attachment: v(w.attachment),
                         offset: w.offset.0,
@@ -89,11 +116,9 @@ impl Profile {
 
     /// Write the profile atomically: a temporary file beside `path`, then a rename.
     pub fn save(&self, path: &Path) -> Result<(), ProfileError> {
-        fsutil::write_atomic(path, self.to_yaml().as_bytes()).map_err(|source| {
-            ProfileError::Io {
-                path: path.to_owned(),
-                source,
-            }
+        fsutil::write_atomic(path, self.to_yaml().as_bytes()).map_err(|source| ProfileError::Io {
+            path: path.to_owned(),
+            source,
         })
     }
 }

@@ -11,9 +11,10 @@ use serde::de::{self, Deserializer, SeqAccess, Visitor};
 
 pub const FORMAT: &str = "wirecal-profile/1";
 
-/// An axis within this distance of unit length is normalised silently.
+/// An axis within this distance of unit length is normalised silently; further off (a
+/// hand-typed `0.707`) it is normalised with a warning.
 pub const AXIS_NORMALISE_TOLERANCE: f64 = 1e-6;
-/// Beyond this distance from unit length an axis is rejected as a typo.
+/// Beyond this distance from unit length an axis is rejected as a mistake.
 pub const AXIS_REJECT_TOLERANCE: f64 = 1e-3;
 
 #[derive(Debug, Deserialize)]
@@ -107,7 +108,8 @@ macro_rules! number_type {
         pub struct $name(pub f64);
         impl<'de> Deserialize<'de> for $name {
             fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-                d.deserialize_f64(NumberVisitor($expecting, $check)).map($name)
+                d.deserialize_f64(NumberVisitor($expecting, $check))
+                    .map($name)
             }
         }
     };
@@ -172,35 +174,51 @@ impl<'de> Deserialize<'de> for Vec3 {
     }
 }
 
-/// A swivel axis, normalised on reading.
+/// A swivel axis, normalised on reading, with the norm it was written with.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Axis(pub [f64; 3]);
+pub struct Axis {
+    pub unit: [f64; 3],
+    pub written_norm: f64,
+}
 
-pub fn normalise_axis(v: [f64; 3]) -> Result<[f64; 3], String> {
-    let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    let deviation = (norm - 1.0).abs();
-    if deviation > AXIS_REJECT_TOLERANCE {
+impl Axis {
+    /// Whether the written axis was far enough from unit length to tell the user.
+    pub fn was_off(&self) -> bool {
+        (self.written_norm - 1.0).abs() > AXIS_NORMALISE_TOLERANCE
+    }
+}
+
+fn norm3(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+fn check_axis(v: [f64; 3]) -> Result<[f64; 3], String> {
+    let norm = norm3(v);
+    if (norm - 1.0).abs() > AXIS_REJECT_TOLERANCE {
         return Err(format!(
             "not a unit vector (norm {norm:.2}); give the direction with length 1"
         ));
     }
-    if deviation > AXIS_NORMALISE_TOLERANCE {
-        return Err(format!(
-            "not a unit vector (norm {norm:.7}, off by more than {AXIS_NORMALISE_TOLERANCE:e}); \
-             give more digits or normalise it"
-        ));
+    Ok(v)
+}
+
+/// Scale to unit length; a vector already unit to rounding is left alone, so that
+/// load → save → load is exact.
+pub fn normalise(v: [f64; 3]) -> [f64; 3] {
+    let norm = norm3(v);
+    if (norm - 1.0).abs() <= 2.0 * f64::EPSILON {
+        return v;
     }
-    // Leave a vector that is already unit to rounding alone, so load → save → load is exact.
-    if deviation <= 2.0 * f64::EPSILON {
-        return Ok(v);
-    }
-    Ok([v[0] / norm, v[1] / norm, v[2] / norm])
+    [v[0] / norm, v[1] / norm, v[2] / norm]
 }
 
 impl<'de> Deserialize<'de> for Axis {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        d.deserialize_seq(ArrayVisitor("[ex, ey, ez]", normalise_axis))
-            .map(Axis)
+        let v = d.deserialize_seq(ArrayVisitor("[ex, ey, ez]", check_axis))?;
+        Ok(Axis {
+            unit: normalise(v),
+            written_norm: norm3(v),
+        })
     }
 }
 
@@ -241,15 +259,15 @@ impl<'de> Deserialize<'de> for WireList {
                 while let Some(w) = seq.next_element::<WireFile>()? {
                     if w.name.trim().is_empty() {
                         return Err(de::Error::custom(format!(
-                            "wires[{}].name: must not be empty",
+                            "wire name must not be empty (wires[{}])",
                             wires.len()
                         )));
                     }
                     if let Some(first) = seen.insert(w.name.clone(), wires.len()) {
                         return Err(de::Error::custom(format!(
-                            "wires[{}].name: duplicate wire name `{}` (also wires[{first}])",
-                            wires.len(),
-                            w.name
+                            "duplicate wire name `{}` (wires[{first}] and wires[{}])",
+                            w.name,
+                            wires.len()
                         )));
                     }
                     wires.push(w);

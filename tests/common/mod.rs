@@ -85,12 +85,7 @@ pub fn random_geometry(rng: &mut Rng, point_anchor: bool) -> (Wire, Pose) {
         } else {
             rng.range(0.01, 0.5)
         };
-        let w = wire(
-            rng.vector(20.0),
-            rng.direction(),
-            radius,
-            rng.vector(1.0),
-        );
+        let w = wire(rng.vector(20.0), rng.direction(), radius, rng.vector(1.0));
         let pose = rng.pose(Vector3::zeros(), Vector3::repeat(20.0), 3.0);
         let b = pose.transform_point(&w.attachment);
         let span = b - w.anchor;
