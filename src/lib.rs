@@ -3,9 +3,12 @@
 //! The library holds the engine; the `wirecal` binary is a thin command line over it.
 //! - [`model`]: robot geometry, pulley-aware kinematics, Jacobians, sensitivities.
 //! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
+//! - [`calib`]: calibration from held poses: the paper's stages and the joint estimator.
 //! - [`cli`]: the command-line interface.
 
+pub mod calib;
 pub mod cli;
 pub mod fsutil;
 pub mod model;
 pub mod profile;
+pub mod rng;

@@ -6,7 +6,7 @@ use std::fmt::Write;
 
 use nalgebra::Vector3;
 
-use super::Profile;
+use super::{CalibrationRecord, EstimatedSigma, Profile, WireUncertainty};
 use super::schema::FORMAT;
 
 pub fn profile(p: &Profile) -> String {
@@ -24,7 +24,7 @@ pub fn profile(p: &Profile) -> String {
         vector(&r.platform.center_of_mass)
     );
     let _ = writeln!(out, "wires:");
-    for w in &r.wires {
+    for (i, w) in r.wires.iter().enumerate() {
         let _ = writeln!(out, "  - name: {}", string(&w.name));
         let _ = writeln!(out, "    anchor: {}", vector(&w.anchor));
         let _ = writeln!(out, "    axis: {}", vector(&w.axis));
@@ -37,8 +37,85 @@ pub fn profile(p: &Profile) -> String {
             number(w.tension.min),
             number(w.tension.max)
         );
+        if let Some(u) = p.uncertainty.get(i) {
+            uncertainty(&mut out, u);
+        }
+        if let Some(e) = p.estimated.get(i).filter(|e| !e.is_empty()) {
+            estimated(&mut out, e);
+        }
+    }
+    if let Some(c) = &p.calibration {
+        calibration(&mut out, c);
     }
     out
+}
+
+fn uncertainty(out: &mut String, u: &WireUncertainty) {
+    if let Some(s) = &u.anchor {
+        let _ = writeln!(out, "    anchor_sigma: {}", vector(s));
+    }
+    if let Some(s) = &u.attachment {
+        let _ = writeln!(out, "    attachment_sigma: {}", vector(s));
+    }
+    for (key, value) in [
+        ("axis_sigma", u.axis),
+        ("radius_sigma", u.radius),
+        ("offset_sigma", u.offset),
+        ("length_sigma", u.length),
+    ] {
+        if let Some(v) = value {
+            let _ = writeln!(out, "    {key}: {}", number(v));
+        }
+    }
+}
+
+fn estimated(out: &mut String, e: &EstimatedSigma) {
+    let mut parts = Vec::new();
+    if let Some(s) = &e.anchor {
+        parts.push(format!("anchor: {}", vector(s)));
+    }
+    if let Some(s) = &e.attachment {
+        parts.push(format!("attachment: {}", vector(s)));
+    }
+    if let Some([a, b]) = e.axis {
+        parts.push(format!("axis: [{}, {}]", number(a), number(b)));
+    }
+    if let Some(s) = e.radius {
+        parts.push(format!("radius: {}", number(s)));
+    }
+    if let Some(s) = e.offset {
+        parts.push(format!("offset: {}", number(s)));
+    }
+    let _ = writeln!(out, "    sigma: {{{}}}", parts.join(", "));
+}
+
+fn calibration(out: &mut String, c: &CalibrationRecord) {
+    let list = |items: &[String]| {
+        let quoted: Vec<String> = items.iter().map(|s| string(s)).collect();
+        format!("[{}]", quoted.join(", "))
+    };
+    let numbers = |items: &[f64]| {
+        let n: Vec<String> = items.iter().map(|v| number(*v)).collect();
+        format!("[{}]", n.join(", "))
+    };
+    let _ = writeln!(out, "calibration:");
+    let _ = writeln!(out, "  stages: {}", list(&c.stages));
+    let _ = writeln!(out, "  free: {}", string(&c.free));
+    let _ = writeln!(out, "  gauge: {}", string(&c.gauge));
+    let _ = writeln!(out, "  loss: {}", string(&c.loss));
+    let _ = writeln!(out, "  samples: {}", string(&c.samples));
+    let _ = writeln!(out, "  samples_sha256: {}", string(&c.samples_sha256));
+    let _ = writeln!(out, "  samples_used: {}", c.samples_used);
+    let _ = writeln!(out, "  excluded: {}", list(&c.excluded));
+    let _ = writeln!(out, "  wirecal_version: {}", string(&c.wirecal_version));
+    let _ = writeln!(out, "  residuals:");
+    for r in &c.residuals {
+        let _ = writeln!(out, "    - stage: {}", string(&r.stage));
+        let _ = writeln!(out, "      iterations: {}", r.iterations);
+        let _ = writeln!(out, "      cost: {}", number(r.cost));
+        let _ = writeln!(out, "      rms: {}", numbers(&r.rms));
+        let _ = writeln!(out, "      max: {}", numbers(&r.max));
+    }
 }
 
 /// Shortest text that reads back as the same f64 (`{:?}` keeps a `.0` on integers).

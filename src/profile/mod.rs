@@ -19,6 +19,84 @@ pub struct Profile {
     /// Name of this reconfiguration, e.g. `nominal`.
     pub label: String,
     pub robot: Robot,
+    /// Prior uncertainty and reading noise per wire, in wire order.
+    pub uncertainty: Vec<WireUncertainty>,
+    /// 1σ of calibrated values per wire (the `sigma:` maps), in wire order.
+    pub estimated: Vec<EstimatedSigma>,
+    /// How a calibrated profile came about.
+    pub calibration: Option<CalibrationRecord>,
+}
+
+/// What is known about a wire before calibration, as 1σ: the placement survey's accuracy
+/// per parameter (`anchor_sigma`, ...) and the noise of its length readings.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct WireUncertainty {
+    /// m, per world axis.
+    pub anchor: Option<Vector3<f64>>,
+    /// m, per platform axis.
+    pub attachment: Option<Vector3<f64>>,
+    /// rad, each of the two tilts of the swivel axis.
+    pub axis: Option<f64>,
+    /// m
+    pub radius: Option<f64>,
+    /// m
+    pub offset: Option<f64>,
+    /// m, 1σ of one reading; `None` means [`WireUncertainty::DEFAULT_LENGTH_SIGMA`].
+    pub length: Option<f64>,
+}
+
+impl WireUncertainty {
+    pub const DEFAULT_LENGTH_SIGMA: f64 = 0.001;
+
+    pub fn length_sigma(&self) -> f64 {
+        self.length.unwrap_or(Self::DEFAULT_LENGTH_SIGMA)
+    }
+}
+
+/// 1σ of a calibrated wire's estimates, keyed like the values (`sigma:` in the file).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EstimatedSigma {
+    pub anchor: Option<Vector3<f64>>,
+    pub attachment: Option<Vector3<f64>>,
+    /// rad, the two tilts of the swivel axis about its frame's `k1` and `k2`.
+    pub axis: Option<[f64; 2]>,
+    pub radius: Option<f64>,
+    pub offset: Option<f64>,
+}
+
+impl EstimatedSigma {
+    pub fn is_empty(&self) -> bool {
+        *self == EstimatedSigma::default()
+    }
+}
+
+/// Provenance of a calibrated profile (the `calibration:` section).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationRecord {
+    pub stages: Vec<String>,
+    /// The free-parameter selection, as given to `--free`.
+    pub free: String,
+    /// How the world frame was fixed.
+    pub gauge: String,
+    pub loss: String,
+    /// The samples file as named on the command line.
+    pub samples: String,
+    pub samples_sha256: String,
+    pub samples_used: usize,
+    /// Samples left out, with the reason.
+    pub excluded: Vec<String>,
+    pub wirecal_version: String,
+    pub residuals: Vec<StageResiduals>,
+}
+
+/// Residual statistics at the end of one stage, m, per wire in profile order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageResiduals {
+    pub stage: String,
+    pub iterations: usize,
+    pub cost: f64,
+    pub rms: Vec<f64>,
+    pub max: Vec<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -79,6 +157,43 @@ impl Profile {
 
     fn from_file(file: schema::ProfileFile) -> Profile {
         let v = |a: schema::Vec3| Vector3::from(a.0);
+        let mut wires = Vec::new();
+        let mut uncertainty = Vec::new();
+        let mut estimated = Vec::new();
+        for w in file.wires.0 {
+            uncertainty.push(WireUncertainty {
+                anchor: w.anchor_sigma.map(|s| Vector3::from(s.0)),
+                attachment: w.attachment_sigma.map(|s| Vector3::from(s.0)),
+                axis: w.axis_sigma.map(|s| s.0),
+                radius: w.radius_sigma.map(|s| s.0),
+                offset: w.offset_sigma.map(|s| s.0),
+                length: w.length_sigma.map(|s| s.0),
+            });
+            estimated.push(
+                w.sigma
+                    .map(|s| EstimatedSigma {
+                        anchor: s.anchor.map(v),
+                        attachment: s.attachment.map(v),
+                        axis: s.axis.map(|p| p.0),
+                        radius: s.radius.map(|x| x.0),
+                        offset: s.offset.map(|x| x.0),
+                    })
+                    .unwrap_or_default(),
+            );
+            wires.push(Wire {
+                name: w.name,
+                anchor: v(w.anchor),
+                // Already unit length (normalised while reading).
+                axis: Unit::new_unchecked(Vector3::from(w.axis.unit)),
+                radius: w.radius.0,
+                attachment: v(w.attachment),
+                offset: w.offset.0,
+                tension: TensionRange {
+                    min: w.tension.0[0],
+                    max: w.tension.0[1],
+                },
+            });
+        }
         Profile {
             robot_name: file.robot,
             label: file.label,
@@ -87,26 +202,51 @@ impl Profile {
                     mass: file.platform.mass.0,
                     center_of_mass: v(file.platform.center_of_mass),
                 },
-                wires: file
-                    .wires
-                    .0
+                wires,
+            },
+            uncertainty,
+            estimated,
+            calibration: file.calibration.map(|c| CalibrationRecord {
+                stages: c.stages,
+                free: c.free,
+                gauge: c.gauge,
+                loss: c.loss,
+                samples: c.samples,
+                samples_sha256: c.samples_sha256,
+                samples_used: c.samples_used,
+                excluded: c.excluded,
+                wirecal_version: c.wirecal_version,
+                residuals: c
+                    .residuals
                     .into_iter()
-                    .map(|w| Wire {
-                        name: w.name,
-                        anchor: v(w.anchor),
-                        // Already unit length (normalised while reading).
-                        axis: Unit::new_unchecked(Vector3::from(w.axis.unit)),
-                        radius: w.radius.0,
-                        attachment: v(w.attachment),
-                        offset: w.offset.0,
-                        tension: TensionRange {
-                            min: w.tension.0[0],
-                            max: w.tension.0[1],
-                        },
+                    .map(|r| StageResiduals {
+                        stage: r.stage,
+                        iterations: r.iterations,
+                        cost: r.cost.0,
+                        rms: r.rms.into_iter().map(|x| x.0).collect(),
+                        max: r.max.into_iter().map(|x| x.0).collect(),
                     })
                     .collect(),
-            },
+            }),
         }
+    }
+
+    /// A profile with no priors, estimates or provenance (e.g. built in code).
+    pub fn new(robot_name: &str, label: &str, robot: Robot) -> Profile {
+        let n = robot.wires.len();
+        Profile {
+            robot_name: robot_name.to_owned(),
+            label: label.to_owned(),
+            robot,
+            uncertainty: vec![WireUncertainty::default(); n],
+            estimated: vec![EstimatedSigma::default(); n],
+            calibration: None,
+        }
+    }
+
+    /// The uncertainty of wire `i` (defaults where the profile gives none).
+    pub fn wire_uncertainty(&self, i: usize) -> WireUncertainty {
+        self.uncertainty.get(i).cloned().unwrap_or_default()
     }
 
     /// The profile as YAML text, in the same layout users write by hand.

@@ -25,6 +25,8 @@ pub struct ProfileFile {
     pub label: String,
     pub platform: PlatformFile,
     pub wires: WireList,
+    #[serde(default)]
+    pub calibration: Option<CalibrationFile>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -46,6 +48,66 @@ pub struct WireFile {
     #[serde(default)]
     pub offset: Finite,
     pub tension: Tension,
+    #[serde(default)]
+    pub anchor_sigma: Option<Sigma3>,
+    #[serde(default)]
+    pub attachment_sigma: Option<Sigma3>,
+    #[serde(default)]
+    pub axis_sigma: Option<Positive>,
+    #[serde(default)]
+    pub radius_sigma: Option<Positive>,
+    #[serde(default)]
+    pub offset_sigma: Option<Positive>,
+    #[serde(default)]
+    pub length_sigma: Option<Positive>,
+    /// 1σ of calibrated values, written by `wirecal calibrate`.
+    #[serde(default)]
+    pub sigma: Option<SigmaFile>,
+}
+
+/// The `sigma:` map of a calibrated wire: the same key names as the values they qualify.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SigmaFile {
+    #[serde(default)]
+    pub anchor: Option<Vec3>,
+    #[serde(default)]
+    pub attachment: Option<Vec3>,
+    /// The two tilts of the swivel axis, rad.
+    #[serde(default)]
+    pub axis: Option<Pair>,
+    #[serde(default)]
+    pub radius: Option<NonNegative>,
+    #[serde(default)]
+    pub offset: Option<NonNegative>,
+}
+
+/// The `calibration:` section: how a calibrated profile came about.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationFile {
+    pub stages: Vec<String>,
+    pub free: String,
+    pub gauge: String,
+    pub loss: String,
+    pub samples: String,
+    pub samples_sha256: String,
+    pub samples_used: usize,
+    #[serde(default)]
+    pub excluded: Vec<String>,
+    pub wirecal_version: String,
+    pub residuals: Vec<StageResidualFile>,
+}
+
+/// Residual statistics of one stage, per wire in profile order, m.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageResidualFile {
+    pub stage: String,
+    pub iterations: usize,
+    pub cost: Finite,
+    pub rms: Vec<Finite>,
+    pub max: Vec<Finite>,
 }
 
 /// The `format` key: only the version this build reads.
@@ -171,6 +233,57 @@ pub struct Vec3(pub [f64; 3]);
 impl<'de> Deserialize<'de> for Vec3 {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         d.deserialize_seq(ArrayVisitor("[x, y, z]", Ok)).map(Vec3)
+    }
+}
+
+/// Two numbers `[a, b]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pair(pub [f64; 2]);
+
+impl<'de> Deserialize<'de> for Pair {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_seq(ArrayVisitor("[a, b]", Ok)).map(Pair)
+    }
+}
+
+/// A 1σ for a vector: one number for all three axes, or `[sx, sy, sz]`; each positive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sigma3(pub [f64; 3]);
+
+impl<'de> Deserialize<'de> for Sigma3 {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        fn positive(v: f64) -> Result<f64, String> {
+            if v > 0.0 {
+                Ok(v)
+            } else {
+                Err(format!("a standard deviation must be positive (got {v})"))
+            }
+        }
+        impl<'de> Visitor<'de> for V {
+            type Value = [f64; 3];
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a standard deviation, or a list [sx, sy, sz]")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<[f64; 3], E> {
+                let v = positive(finite(v)?).map_err(E::custom)?;
+                Ok([v; 3])
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<[f64; 3], E> {
+                self.visit_f64(v as f64)
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<[f64; 3], E> {
+                self.visit_f64(v as f64)
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<[f64; 3], A::Error> {
+                let v = read_numbers::<A, 3>(seq, "[sx, sy, sz]")?;
+                for x in v {
+                    positive(x).map_err(de::Error::custom)?;
+                }
+                Ok(v)
+            }
+        }
+        d.deserialize_any(V).map(Sigma3)
     }
 }
 

@@ -1,0 +1,222 @@
+//! Normal equations of the calibration problem and the elimination of the pose blocks.
+//!
+//! Every reading touches one pose and one wire's parameters, so the Gauss–Newton matrix has
+//! 6 × 6 pose blocks on its diagonal, a block-diagonal parameter part, and couplings of rank
+//! one per reading. The pose blocks are eliminated by Schur complement: for a pose with
+//! inverse block `M`, wires `i` and `k` couple their parameters through the scalar
+//! `ω_i ω_k g_iᵀ M g_k` times the outer product of their parameter rows. That costs
+//! `n² p²/2` per pose instead of the `6 P²` of a dense update.
+
+use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
+
+use super::problem::{Linearisation, Problem};
+
+/// The reduced (pose-eliminated) system `S δθ = −b` and what back-substitution needs.
+pub struct Reduced {
+    pub s: DMatrix<f64>,
+    pub b: DVector<f64>,
+    /// Inverse of each (damped) pose block.
+    pub pose_inverse: Vec<Matrix6<f64>>,
+    /// Gradient of each pose block.
+    pub pose_gradient: Vec<Vector6<f64>>,
+}
+
+/// Marquardt damping: scale the diagonal by `1 + λ`, keeping a floor so that a direction with
+/// no information still gets damped.
+fn damp(d: f64, lambda: f64) -> f64 {
+    d + lambda * d.max(1e-9)
+}
+
+/// One pose block `Σ ω g gᵀ (+ prior)` and its gradient `Σ ω g z (+ prior)`.
+pub fn pose_block(
+    problem: &Problem,
+    lin: &Linearisation,
+    j: usize,
+    with_pose_prior: bool,
+) -> (Matrix6<f64>, Vector6<f64>) {
+    let n = problem.wires();
+    let mut h = Matrix6::zeros();
+    let mut g = Vector6::zeros();
+    for row in &lin.rows[j * n..(j + 1) * n] {
+        h += row.pose * row.pose.transpose() * row.weight;
+        g += row.pose * (row.weight * row.z);
+    }
+    if with_pose_prior {
+        if let Some(pp) = &lin.pose_priors[j] {
+            for d in 0..6 {
+                h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
+                g[d] += pp.inv_sigma[d] * pp.z[d];
+            }
+        }
+    }
+    (h, g)
+}
+
+/// The parameter block `H_θθ` (with priors) and gradient `b_θ`, poses held fixed.
+/// `include(j)` selects the samples that take part.
+pub fn parameter_system(
+    problem: &Problem,
+    lin: &Linearisation,
+    include: impl Fn(usize) -> bool,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let p = problem.layout.count;
+    let n = problem.wires();
+    let mut h = DMatrix::zeros(p, p);
+    let mut b = DVector::zeros(p);
+    for j in (0..problem.samples.len()).filter(|&j| include(j)) {
+        for (i, row) in lin.rows[j * n..(j + 1) * n].iter().enumerate() {
+            let start = problem.layout.start[i];
+            let pi = problem.layout.free[i].len();
+            for v in 0..pi {
+                let f = row.weight * row.params[v];
+                b[start + v] += f * row.z;
+                for u in 0..pi {
+                    h[(start + u, start + v)] += f * row.params[u];
+                }
+            }
+        }
+    }
+    add_parameter_priors(lin, &mut h, &mut b);
+    (h, b)
+}
+
+fn add_parameter_priors(lin: &Linearisation, h: &mut DMatrix<f64>, b: &mut DVector<f64>) {
+    for (k, prior) in lin.param_priors.iter().enumerate() {
+        if let Some((z, inv)) = prior {
+            h[(k, k)] += inv * inv;
+            b[k] += inv * z;
+        }
+    }
+}
+
+/// Build the reduced system with the pose blocks eliminated. `lambda` damps both the pose
+/// blocks and the parameter block (Levenberg–Marquardt); 0 gives the undamped system whose
+/// inverse is the parameters' covariance.
+pub fn reduce(problem: &Problem, lin: &Linearisation, lambda: f64, with_pose_priors: bool) -> Reduced {
+    let p = problem.layout.count;
+    let n = problem.wires();
+    let samples = problem.samples.len();
+    let (mut h, mut b) = parameter_system(problem, lin, |_| true);
+    for k in 0..p {
+        h[(k, k)] = damp(h[(k, k)], lambda);
+    }
+    let mut pose_inverse = Vec::with_capacity(samples);
+    let mut pose_gradient = Vec::with_capacity(samples);
+    let s = h.as_mut_slice();
+    let mut h_k = vec![Vector6::zeros(); n];
+    for j in 0..samples {
+        let (mut hxx, gx) = pose_block(problem, lin, j, with_pose_priors);
+        for d in 0..6 {
+            hxx[(d, d)] = damp(hxx[(d, d)], lambda);
+        }
+        let m = invert6(&hxx);
+        let rows = &lin.rows[j * n..(j + 1) * n];
+        for (k, row) in rows.iter().enumerate() {
+            h_k[k] = m * row.pose * row.weight;
+        }
+        let t = m * gx;
+        for (i, ri) in rows.iter().enumerate() {
+            let si = problem.layout.start[i];
+            let pi = problem.layout.free[i].len();
+            if pi == 0 {
+                continue;
+            }
+            let gi = ri.pose * ri.weight;
+            let bi = gi.dot(&t);
+            for u in 0..pi {
+                b[si + u] -= bi * ri.params[u];
+            }
+            for (k, rk) in rows.iter().enumerate().skip(i) {
+                let pk = problem.layout.free[k].len();
+                if pk == 0 {
+                    continue;
+                }
+                let c = gi.dot(&h_k[k]);
+                let sk = problem.layout.start[k];
+                for v in 0..pk {
+                    let f = c * rk.params[v];
+                    let col = (sk + v) * p + si;
+                    let column = &mut s[col..col + pi];
+                    for (slot, a) in column.iter_mut().zip(&ri.params[..pi]) {
+                        *slot -= f * a;
+                    }
+                }
+            }
+        }
+        pose_inverse.push(m);
+        pose_gradient.push(gx);
+    }
+    // Only blocks with row wire ≤ column wire were updated: mirror them.
+    for c in 0..p {
+        for r in (c + 1)..p {
+            h[(r, c)] = h[(c, r)];
+        }
+    }
+    Reduced {
+        s: h,
+        b,
+        pose_inverse,
+        pose_gradient,
+    }
+}
+
+/// Pose steps for a parameter step: `δx_j = −M_j (g_j + H_xθ,j δθ)`.
+pub fn back_substitute(
+    problem: &Problem,
+    lin: &Linearisation,
+    red: &Reduced,
+    dtheta: &DVector<f64>,
+) -> Vec<Vector6<f64>> {
+    let n = problem.wires();
+    (0..problem.samples.len())
+        .map(|j| {
+            let mut g = red.pose_gradient[j];
+            for (i, row) in lin.rows[j * n..(j + 1) * n].iter().enumerate() {
+                let si = problem.layout.start[i];
+                let pi = problem.layout.free[i].len();
+                let a_dot: f64 = (0..pi).map(|u| row.params[u] * dtheta[si + u]).sum();
+                g += row.pose * (row.weight * a_dot);
+            }
+            -(red.pose_inverse[j] * g)
+        })
+        .collect()
+}
+
+fn invert6(h: &Matrix6<f64>) -> Matrix6<f64> {
+    match h.cholesky() {
+        Some(c) => c.inverse(),
+        None => pseudo_inverse(&DMatrix::from_column_slice(6, 6, h.as_slice()))
+            .fixed_view::<6, 6>(0, 0)
+            .into_owned(),
+    }
+}
+
+/// Relative eigenvalue below which a direction counts as carrying no information.
+pub const RANK_TOLERANCE: f64 = 1e-12;
+
+/// Minimum-norm solution of `H x = r` for a symmetric positive semi-definite `H`, and
+/// whether `H` was singular (a direction the data does not determine is left unchanged).
+pub fn solve_psd(h: &DMatrix<f64>, r: &DVector<f64>) -> (DVector<f64>, bool) {
+    if let Some(c) = h.clone().cholesky() {
+        let x = c.solve(r);
+        if x.iter().all(|v| v.is_finite()) {
+            return (x, false);
+        }
+    }
+    (pseudo_inverse(h) * r, true)
+}
+
+/// Pseudo-inverse of a symmetric positive semi-definite matrix.
+pub fn pseudo_inverse(h: &DMatrix<f64>) -> DMatrix<f64> {
+    let eig = h.clone().symmetric_eigen();
+    let max = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let mut inv = DMatrix::zeros(h.nrows(), h.ncols());
+    for (k, &l) in eig.eigenvalues.iter().enumerate() {
+        if l > RANK_TOLERANCE * max && l > 0.0 {
+            let v = eig.eigenvectors.column(k);
+            inv += v * v.transpose() / l;
+        }
+    }
+    inv
+}
+

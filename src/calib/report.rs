@@ -1,0 +1,185 @@
+//! What a calibration reports: plain data that the CLI prints as tables (or JSON) and the
+//! wizard renders live. The solver fills these; it never prints.
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+
+use super::identify::Identifiability;
+use super::samples::Excluded;
+use super::stage::Stage;
+
+/// Residual statistics after one iteration of a stage.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IterationReport {
+    pub iteration: usize,
+    /// The stage's objective (whitened, so about the number of residuals at a good fit).
+    pub cost: f64,
+    /// Per wire: RMS and largest absolute reading residual, m.
+    pub wire_rms: Vec<f64>,
+    pub wire_max: Vec<f64>,
+    /// Per sample: largest absolute reading residual, m.
+    pub pose_max: Vec<f64>,
+    /// Norm of the parameter step (m and rad mixed, as the parameters are).
+    pub step_norm: f64,
+}
+
+/// One free parameter at the end of a stage.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ParameterEstimate {
+    /// e.g. `w3.anchor.z`
+    pub name: String,
+    pub nominal: f64,
+    pub estimate: f64,
+    /// 1σ under the full measurement model at this estimate; `None` where the data and the
+    /// priors do not determine it.
+    pub sigma: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StageReport {
+    pub stage: Stage,
+    pub iterations: Vec<IterationReport>,
+    pub converged: bool,
+    pub parameters: Vec<ParameterEstimate>,
+    /// Samples the stage used.
+    pub samples_used: usize,
+    pub notes: Vec<String>,
+}
+
+impl StageReport {
+    pub fn last(&self) -> Option<&IterationReport> {
+        self.iterations.last()
+    }
+}
+
+/// How the world frame (the gauge) of the estimate is fixed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "by")]
+pub enum Gauge {
+    ExternalPoses { samples: usize },
+    AnchorPriors,
+    FixedAnchors { wires: usize },
+}
+
+impl std::fmt::Display for Gauge {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        match self {
+            Gauge::ExternalPoses { samples } => {
+                write!(f, "external pose measurements ({samples} samples)")
+            }
+            Gauge::AnchorPriors => write!(f, "anchor survey priors (anchor_sigma)"),
+            Gauge::FixedAnchors { wires } => write!(f, "anchors held at nominal ({wires} wires)"),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CalibrationReport {
+    pub wires: Vec<String>,
+    pub free: String,
+    pub loss: String,
+    pub gauge: Gauge,
+    pub stages: Vec<StageReport>,
+    pub identifiability: Identifiability,
+    pub excluded: Vec<Excluded>,
+}
+
+/// The live events a calibration emits while it runs.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event<'a> {
+    StageStarted(Stage),
+    Iteration(Stage, &'a IterationReport),
+    StageFinished(&'a StageReport),
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+impl CalibrationReport {
+    /// The stage-by-stage residual table and the final parameter table, for a terminal.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        let _ = writeln!(out, "free parameters: {}   loss: {}   gauge: {}", self.free, self.loss, self.gauge);
+        for e in &self.excluded {
+            let _ = writeln!(out, "excluded sample {}: {}", e.id, e.reason);
+        }
+        let _ = writeln!(
+            out,
+            "\n{:<9} {:>4} {:>13} {:>12} {:>12} {:>12} {:>11}",
+            "stage", "iter", "cost", "rms m", "max m", "worst pose", "step"
+        );
+        for s in &self.stages {
+            for it in &s.iterations {
+                let all_rms = rms(&it.wire_rms);
+                let max = it.wire_max.iter().cloned().fold(0.0, f64::max);
+                let worst = it.pose_max.iter().cloned().fold(0.0, f64::max);
+                let _ = writeln!(
+                    out,
+                    "{:<9} {:>4} {:>13.6e} {:>12.3e} {:>12.3e} {:>12.3e} {:>11.3e}",
+                    s.stage.name(),
+                    it.iteration,
+                    it.cost,
+                    all_rms,
+                    max,
+                    worst,
+                    it.step_norm
+                );
+            }
+            let _ = writeln!(
+                out,
+                "{:<9} {} after {} iterations, {} samples{}",
+                s.stage.name(),
+                if s.converged { "converged" } else { "stopped (not converged)" },
+                s.iterations.len(),
+                s.samples_used,
+                if s.notes.is_empty() { String::new() } else { format!(": {}", s.notes.join("; ")) }
+            );
+        }
+        if let Some(last) = self.stages.last() {
+            if let Some(it) = last.last() {
+                let width = self.wires.iter().map(|w| w.len()).max().unwrap_or(4).max(4);
+                let _ = writeln!(out, "\nresiduals after {} (m)", last.stage.name());
+                let _ = writeln!(out, "{:<width$} {:>12} {:>12}", "wire", "rms", "max");
+                for (i, w) in self.wires.iter().enumerate() {
+                    let _ = writeln!(
+                        out,
+                        "{:<width$} {:>12.3e} {:>12.3e}",
+                        w, it.wire_rms[i], it.wire_max[i]
+                    );
+                }
+            }
+            let width = last.parameters.iter().map(|p| p.name.len()).max().unwrap_or(9).max(9);
+            let _ = writeln!(out, "\nparameters after {}", last.stage.name());
+            let _ = writeln!(
+                out,
+                "{:<width$} {:>14} {:>14} {:>12} {:>12}",
+                "parameter", "nominal", "estimate", "change", "±1σ"
+            );
+            for p in &last.parameters {
+                let sigma = p.sigma.map(|s| format!("{s:.3e}")).unwrap_or_else(|| "—".into());
+                let _ = writeln!(
+                    out,
+                    "{:<width$} {:>14.6} {:>14.6} {:>12.3e} {:>12}",
+                    p.name,
+                    p.nominal,
+                    p.estimate,
+                    p.estimate - p.nominal,
+                    sigma
+                );
+            }
+        }
+        let id = &self.identifiability;
+        let _ = writeln!(
+            out,
+            "\nidentifiability: condition number {:.3e} (smallest / largest scaled singular value {:.3e})",
+            id.condition_number,
+            1.0 / id.condition_number
+        );
+        for w in &id.weak {
+            let _ = writeln!(out, "warning: {}", w.message);
+        }
+        out
+    }
+}

@@ -1,0 +1,739 @@
+//! The calibration stages (DESIGN.md §4): the paper's Algorithms 1–3 and the joint
+//! estimator, and the driver that runs them in order.
+
+use nalgebra::{DMatrix, Vector6};
+use serde::Serialize;
+
+use super::bounded::{StepBounds, bounded_step};
+use super::identify::{self, Identifiability};
+use super::normal::{back_substitute, parameter_system, pseudo_inverse, reduce, solve_psd};
+use super::params::{self, Class};
+use super::problem::{self, Estimate, Problem};
+use super::report::{CalibrationReport, Event, Gauge, IterationReport, ParameterEstimate, StageReport};
+use super::samples::Excluded;
+use crate::model::{ForwardOptions, KinematicsError, Pose, forward_kinematics};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Stage {
+    /// Algorithm 1: poses held at their external measurements; regression of the parameters.
+    Explicit,
+    /// Algorithm 2: per-pose corrections through the Jacobian, alternating with parameter
+    /// re-fits.
+    Pose,
+    /// Algorithm 3: self-calibration through the kinematic loop closures, poses from FK.
+    Loop,
+    /// One weighted, robust least-squares problem over parameters and poses.
+    Joint,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 4] = [Stage::Explicit, Stage::Pose, Stage::Loop, Stage::Joint];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Explicit => "explicit",
+            Stage::Pose => "pose",
+            Stage::Loop => "loop",
+            Stage::Joint => "joint",
+        }
+    }
+
+    pub fn parse_list(text: &str) -> Result<Vec<Stage>, String> {
+        let stages: Vec<Stage> = text
+            .split(',')
+            .map(str::trim)
+            .filter(|t| !t.is_empty())
+            .map(|t| {
+                Stage::ALL
+                    .into_iter()
+                    .find(|s| s.name() == t)
+                    .ok_or_else(|| format!("unknown stage `{t}` (expected explicit, pose, loop, joint)"))
+            })
+            .collect::<Result<_, _>>()?;
+        if stages.is_empty() {
+            return Err("no stages given".into());
+        }
+        Ok(stages)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    pub stages: Vec<Stage>,
+    pub max_iterations: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            stages: Stage::ALL.to_vec(),
+            max_iterations: 50,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CalibError {
+    #[error("no usable samples")]
+    NoSamples,
+    #[error(
+        "{poses} poses give {equations} equations for {unknowns} unknowns ({params} free parameters and 6 per pose): {hint}"
+    )]
+    TooFewPoses {
+        poses: usize,
+        equations: usize,
+        unknowns: usize,
+        params: usize,
+        hint: String,
+    },
+    #[error(
+        "the world frame is not fixed: cable lengths alone cannot tell where the robot stands. Give external pose measurements, anchor_sigma survey priors, or keep the anchors of at least three wires fixed"
+    )]
+    NoGauge,
+    #[error("the explicit stage needs external pose measurements, and no sample has one")]
+    NoExternalPoses,
+    #[error("the samples do not determine the free parameters: {0}")]
+    Unobservable(String),
+    #[error("sample {sample}: {error}")]
+    Kinematics { sample: String, error: KinematicsError },
+}
+
+pub struct Calibration {
+    pub estimate: Estimate,
+    pub report: CalibrationReport,
+    /// The samples used, in estimate order (the poses in `estimate` belong to these).
+    pub used: Vec<String>,
+    /// Final 1σ of every free parameter.
+    pub sigma: Vec<Option<f64>>,
+}
+
+/// Calibrate `problem` (whose samples have been screened) in the given stages, reporting
+/// every iteration to `observe`.
+pub fn calibrate(
+    mut problem: Problem,
+    mut excluded: Vec<Excluded>,
+    options: &Options,
+    observe: &mut dyn FnMut(Event),
+) -> Result<Calibration, CalibError> {
+    // Starting poses: the external measurement, or forward kinematics on the nominal robot.
+    let mut poses = Vec::new();
+    let mut keep = Vec::new();
+    for (j, s) in problem.samples.iter().enumerate() {
+        if let Some(e) = &s.external {
+            poses.push(e.pose);
+            keep.push(j);
+            continue;
+        }
+        match fk_pose(&problem, &problem.nominal, j, None) {
+            Ok(p) => {
+                poses.push(p);
+                keep.push(j);
+            }
+            Err(reason) => excluded.push(Excluded {
+                id: s.id.clone(),
+                reason,
+            }),
+        }
+    }
+    problem.samples = keep.iter().map(|&j| problem.samples[j].clone()).collect();
+    if problem.samples.is_empty() {
+        return Err(CalibError::NoSamples);
+    }
+    let gauge = gauge(&problem)?;
+    check_counts(&problem)?;
+    let mut est = Estimate {
+        robot: problem.nominal.clone(),
+        poses,
+    };
+    // Refuse to produce a garbage estimate: name what cannot be determined before we start.
+    let initial = identifiability(&problem, &est).map_err(|e| kin_error(&problem, e))?;
+    let unobservable: Vec<&str> = initial.unobservable().map(|w| w.message.as_str()).collect();
+    if !unobservable.is_empty() {
+        return Err(CalibError::Unobservable(unobservable.join("; ")));
+    }
+
+    let mut reports = Vec::new();
+    for &stage in &options.stages {
+        observe(Event::StageStarted(stage));
+        let mut report = StageReport {
+            stage,
+            iterations: Vec::new(),
+            converged: false,
+            parameters: Vec::new(),
+            samples_used: problem.samples.len(),
+            notes: Vec::new(),
+        };
+        let mut emit = |it: IterationReport, report: &mut StageReport| {
+            observe(Event::Iteration(stage, &it));
+            report.iterations.push(it);
+        };
+        match stage {
+            Stage::Explicit => explicit(&problem, &mut est, options, &mut report, &mut emit)?,
+            Stage::Pose => pose_stage(&problem, &mut est, options, &mut report, &mut emit)?,
+            Stage::Loop => loop_stage(&problem, &mut est, options, &mut report, &mut emit)?,
+            Stage::Joint => joint(&problem, &mut est, options, &mut report, &mut emit)?,
+        }
+        let sigma = covariance_sigma(&problem, &est).map_err(|e| kin_error(&problem, e))?;
+        report.parameters = parameter_table(&problem, &est, &sigma);
+        observe(Event::StageFinished(&report));
+        reports.push(report);
+    }
+    let identifiability = identifiability(&problem, &est).map_err(|e| kin_error(&problem, e))?;
+    let sigma = covariance_sigma(&problem, &est).map_err(|e| kin_error(&problem, e))?;
+    Ok(Calibration {
+        report: CalibrationReport {
+            wires: problem.nominal.wires.iter().map(|w| w.name.clone()).collect(),
+            free: problem.layout.spec.clone(),
+            loss: problem.loss.name().into(),
+            gauge,
+            stages: reports,
+            identifiability,
+            excluded,
+        },
+        used: problem.samples.iter().map(|s| s.id.clone()).collect(),
+        estimate: est,
+        sigma,
+    })
+}
+
+fn kin_error(problem: &Problem, (j, error): (usize, KinematicsError)) -> CalibError {
+    CalibError::Kinematics {
+        sample: problem.samples[j].id.clone(),
+        error,
+    }
+}
+
+/// Forward kinematics of sample `j` on `robot`: the pose its readings put the platform in.
+fn fk_pose(problem: &Problem, robot: &crate::model::Robot, j: usize, start: Option<&Pose>) -> Result<Pose, String> {
+    let lengths: Vec<f64> = problem.samples[j]
+        .readings
+        .iter()
+        .zip(&robot.wires)
+        .map(|(m, w)| m - w.offset)
+        .collect();
+    match forward_kinematics(robot, &lengths, start, &ForwardOptions::default()) {
+        Ok(sol) if sol.converged => Ok(sol.pose),
+        Ok(sol) => Err(format!(
+            "forward kinematics cannot place this pose (no convergence, RMS residual {:.3e} m)",
+            sol.rms_residual()
+        )),
+        Err(e) => Err(format!("forward kinematics cannot place this pose: {e}")),
+    }
+}
+
+fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
+    let external = problem.samples.iter().filter(|s| s.external.is_some()).count();
+    if external > 0 {
+        return Ok(Gauge::ExternalPoses { samples: external });
+    }
+    let layout = &problem.layout;
+    if !layout.has(Class::Anchors) {
+        return Ok(Gauge::FixedAnchors {
+            wires: problem.wires(),
+        });
+    }
+    let anchor_free = |w: usize| layout.free[w].iter().any(|&l| l < 3);
+    let fixed = (0..problem.wires()).filter(|&w| !anchor_free(w)).count();
+    if fixed >= 3 {
+        return Ok(Gauge::FixedAnchors { wires: fixed });
+    }
+    let entries = layout.entries();
+    let all_priors = entries
+        .iter()
+        .zip(&problem.priors)
+        .filter(|((_, l), _)| *l < 3)
+        .all(|(_, p)| p.is_some());
+    if all_priors {
+        return Ok(Gauge::AnchorPriors);
+    }
+    Err(CalibError::NoGauge)
+}
+
+fn check_counts(problem: &Problem) -> Result<(), CalibError> {
+    let n = problem.wires();
+    let poses = problem.samples.len();
+    let external = problem.samples.iter().filter(|s| s.external.is_some()).count();
+    let priors = problem.priors.iter().filter(|p| p.is_some()).count();
+    let params = problem.layout.count;
+    let equations = n * poses + 6 * external + priors;
+    let unknowns = params + 6 * poses;
+    if equations < unknowns {
+        let per_pose = if external > 0 { n } else { n.saturating_sub(6) };
+        let hint = if per_pose == 0 {
+            "with no external pose measurements each pose needs more than 6 wires".into()
+        } else {
+            let needed = (params.saturating_sub(priors)).div_ceil(per_pose.max(1));
+            format!("capture at least {needed} poses, or free fewer parameters")
+        };
+        return Err(CalibError::TooFewPoses {
+            poses,
+            equations,
+            unknowns,
+            params,
+            hint,
+        });
+    }
+    Ok(())
+}
+
+/// Residual statistics for one iteration row.
+fn iteration_report(
+    problem: &Problem,
+    est: &Estimate,
+    iteration: usize,
+    cost: f64,
+    step_norm: f64,
+) -> IterationReport {
+    let n = problem.wires();
+    let res = problem::residuals(problem, est).unwrap_or_default();
+    let mut wire_rms = vec![0.0; n];
+    let mut wire_max = vec![0.0f64; n];
+    let mut pose_max = Vec::with_capacity(res.len());
+    for r in &res {
+        let mut worst = 0.0f64;
+        for (i, v) in r.iter().enumerate() {
+            wire_rms[i] += v * v;
+            wire_max[i] = wire_max[i].max(v.abs());
+            worst = worst.max(v.abs());
+        }
+        pose_max.push(worst);
+    }
+    for v in &mut wire_rms {
+        *v = (*v / res.len().max(1) as f64).sqrt();
+    }
+    IterationReport {
+        iteration,
+        cost,
+        wire_rms,
+        wire_max,
+        pose_max,
+        step_norm,
+    }
+}
+
+type Emit<'a> = dyn FnMut(IterationReport, &mut StageReport) + 'a;
+
+/// Relative cost change below which a stage has converged.
+const COST_TOLERANCE: f64 = 1e-10;
+/// Parameter step (m, rad) below which a stage has converged.
+const STEP_TOLERANCE: f64 = 1e-11;
+
+fn converged(before: f64, after: f64, step: f64) -> bool {
+    step < STEP_TOLERANCE || (before - after).abs() <= COST_TOLERANCE * before.max(1e-300)
+}
+
+/// Algorithm 1: the poses are held at their external measurements and the parameters are
+/// fitted by iterated linear regression on the reading residuals through the sensitivity
+/// model. Samples without an external pose take no part.
+fn explicit(
+    problem: &Problem,
+    est: &mut Estimate,
+    options: &Options,
+    report: &mut StageReport,
+    emit: &mut Emit,
+) -> Result<(), CalibError> {
+    let with_external: Vec<bool> = problem.samples.iter().map(|s| s.external.is_some()).collect();
+    if !with_external.iter().any(|&e| e) {
+        return Err(CalibError::NoExternalPoses);
+    }
+    for (j, s) in problem.samples.iter().enumerate() {
+        if let Some(e) = &s.external {
+            est.poses[j] = e.pose;
+        }
+    }
+    report.samples_used = with_external.iter().filter(|&&e| e).count();
+    if report.samples_used < problem.samples.len() {
+        report.notes.push(format!(
+            "{} samples without an external pose left out",
+            problem.samples.len() - report.samples_used
+        ));
+    }
+    let mut cost = params_cost(problem, est, &with_external)?;
+    for iteration in 1..=options.max_iterations {
+        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let (h, b) = parameter_system(problem, &lin, |j| with_external[j]);
+        let (step, singular) = solve_psd(&h, &(-b));
+        if singular && iteration == 1 {
+            report
+                .notes
+                .push("regression matrix singular: minimum-norm steps".into());
+        }
+        let mut trial = est.clone();
+        params::apply(&mut trial.robot, &problem.layout, step.as_slice());
+        let new_cost = params_cost(problem, &trial, &with_external)?;
+        let step_norm = step.norm();
+        *est = trial;
+        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        let done = converged(cost, new_cost, step_norm);
+        cost = new_cost;
+        if done {
+            report.converged = true;
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Cost of the readings of the selected samples plus parameter priors, poses as they are.
+fn params_cost(problem: &Problem, est: &Estimate, include: &[bool]) -> Result<f64, CalibError> {
+    let res = problem::residuals(problem, est).map_err(|e| kin_error(problem, e))?;
+    let mut total = 0.0;
+    for (j, r) in res.iter().enumerate() {
+        if include[j] {
+            for (i, v) in r.iter().enumerate() {
+                total += problem.loss.cost(v / problem.length_sigma[i]);
+            }
+        }
+    }
+    let dev = problem.deviation(&est.robot);
+    for (s, d) in problem.priors.iter().zip(&dev) {
+        if let Some(s) = s {
+            total += (d / s).powi(2);
+        }
+    }
+    Ok(total)
+}
+
+/// Refine one pose by Gauss–Newton on its readings and its external measurement (the prior),
+/// parameters held: the paper's per-pose correction through the wire Jacobian.
+fn refine_pose(problem: &Problem, est: &mut Estimate, j: usize) -> Result<(), CalibError> {
+    let sample = &problem.samples[j];
+    for _ in 0..POSE_STEPS {
+        let pose = est.poses[j];
+        let mut h = nalgebra::Matrix6::<f64>::zeros();
+        let mut g = Vector6::zeros();
+        for (i, w) in est.robot.wires.iter().enumerate() {
+            let k = crate::model::wire_kinematics(w, &pose).map_err(|e| kin_error(problem, (j, e)))?;
+            let inv = 1.0 / problem.length_sigma[i];
+            let z = (k.state.length + w.offset - sample.readings[i]) * inv;
+            let row = k.jacobian_row() * inv;
+            let weight = problem.loss.weight(z);
+            h += row * row.transpose() * weight;
+            g += row * (weight * z);
+        }
+        if let Some(pp) = problem::pose_prior(problem, j, &pose) {
+            for d in 0..6 {
+                h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
+                g[d] += pp.inv_sigma[d] * pp.z[d];
+            }
+        }
+        let Some(chol) = h.cholesky() else {
+            return Ok(());
+        };
+        let step: Vector6<f64> = -chol.solve(&g);
+        est.poses[j] = pose.perturbed(&step);
+        if step.norm() < 1e-12 {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Gauss–Newton steps per pose and alternation of Algorithm 2.
+const POSE_STEPS: usize = 3;
+/// Algorithm 2 alternates until one round improves the objective by less than this share:
+/// block-wise alternation converges only linearly, and the stages after it do the rest.
+const POSE_STALL: f64 = 1e-2;
+
+/// Algorithm 2: each pose is corrected through the wire Jacobian with its measurement as a
+/// prior (six unknowns per pose), alternating with parameter re-fits, to convergence.
+fn pose_stage(
+    problem: &Problem,
+    est: &mut Estimate,
+    options: &Options,
+    report: &mut StageReport,
+    emit: &mut Emit,
+) -> Result<(), CalibError> {
+    let all = vec![true; problem.samples.len()];
+    let mut cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
+    for iteration in 1..=options.max_iterations {
+        for j in 0..problem.samples.len() {
+            refine_pose(problem, est, j)?;
+        }
+        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let (h, b) = parameter_system(problem, &lin, |_| true);
+        let (step, _) = solve_psd(&h, &(-b));
+        let mut trial = est.clone();
+        params::apply(&mut trial.robot, &problem.layout, step.as_slice());
+        // Keep the re-fit only if it helps with the poses as they are (it always should for
+        // a Gauss–Newton step on a convex sub-problem; this guards the nonlinearity).
+        if params_cost(problem, &trial, &all)? <= params_cost(problem, est, &all)? {
+            *est = trial;
+        }
+        let new_cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
+        let step_norm = step.norm();
+        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        let stalled = cost - new_cost <= POSE_STALL * cost;
+        let done = converged(cost, new_cost, step_norm) || stalled;
+        cost = new_cost;
+        if done {
+            report.converged = true;
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Algorithm 3: self-calibration through the kinematic loop closures. The poses come from
+/// forward kinematics with the current parameters, so the only information left in the
+/// readings is what no pose can explain — the closure of the loops anchor → cable → platform
+/// → cable → anchor between the wires (the paper's n(n−1)/2 pairwise closures per pose are
+/// combinations of it). Parameters are fitted to it with the poses eliminated; external
+/// measurements only fix the world frame afterwards.
+fn loop_stage(
+    problem: &Problem,
+    est: &mut Estimate,
+    options: &Options,
+    report: &mut StageReport,
+    emit: &mut Emit,
+) -> Result<(), CalibError> {
+    let mut failed: Vec<String> = Vec::new();
+    let place = |est: &mut Estimate, failed: &mut Vec<String>| {
+        for j in 0..problem.samples.len() {
+            match fk_pose(problem, &est.robot, j, Some(&est.poses[j])) {
+                Ok(p) => est.poses[j] = p,
+                Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
+            }
+        }
+    };
+    place(est, &mut failed);
+    let mut cost = problem::cost(problem, est, false).map_err(|e| kin_error(problem, e))?;
+    for iteration in 1..=options.max_iterations {
+        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let red = reduce(problem, &lin, 0.0, false);
+        let (step, _) = solve_psd(&red.s, &(-&red.b));
+        // Halve the step until the loop closures improve (the linearisation can overshoot
+        // far from the truth).
+        let mut scale = 1.0;
+        let mut accepted = None;
+        for _ in 0..20 {
+            let mut trial = est.clone();
+            params::apply(&mut trial.robot, &problem.layout, (&step * scale).as_slice());
+            let mut trial_failed = Vec::new();
+            place(&mut trial, &mut trial_failed);
+            if let Ok(c) = problem::cost(problem, &trial, false) {
+                if c <= cost {
+                    accepted = Some((trial, c));
+                    break;
+                }
+            }
+            scale *= 0.5;
+        }
+        let Some((next, new_cost)) = accepted else {
+            report.converged = true;
+            report.notes.push("no further improvement of the loop closures".into());
+            break;
+        };
+        *est = next;
+        let step_norm = step.norm() * scale;
+        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        let done = converged(cost, new_cost, step_norm);
+        cost = new_cost;
+        if done {
+            report.converged = true;
+            break;
+        }
+    }
+    if !failed.is_empty() {
+        failed.sort();
+        failed.dedup();
+        report.notes.push(format!("forward kinematics failed for {}", failed.join(", ")));
+    }
+    if let Some(t) = align_to_external(problem, est) {
+        problem::transform_world(est, &t);
+        report
+            .notes
+            .push("world frame aligned to the external pose measurements".into());
+    }
+    Ok(())
+}
+
+/// The rigid transform of the world frame that best maps the estimated poses onto their
+/// external measurements (weighted by their σ), by Gauss–Newton from the identity.
+fn align_to_external(problem: &Problem, est: &Estimate) -> Option<Pose> {
+    let pairs: Vec<(Pose, Pose, f64, f64)> = (0..problem.samples.len())
+        .filter_map(|j| problem.external_sigma(j).map(|(y, sp, so)| (est.poses[j], y, sp, so)))
+        .collect();
+    if pairs.is_empty() {
+        return None;
+    }
+    let mut t = Pose::identity();
+    for _ in 0..30 {
+        let mut h = nalgebra::Matrix6::<f64>::zeros();
+        let mut g = Vector6::zeros();
+        for (x, y, sp, so) in &pairs {
+            let q = t.transform_point(&x.position);
+            let rp = (q - y.position) / *sp;
+            let ro = crate::model::pose::rotation_vector(&(t.rotation * x.rotation * y.rotation.inverse())) / *so;
+            // d(R x + t)/d[δt; δo] = [I, −[R x]×]; the orientation residual moves one to one.
+            let rx = t.rotation * x.position;
+            let skew = rx.cross_matrix();
+            let mut jp = nalgebra::Matrix3x6::<f64>::zeros();
+            jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&nalgebra::Matrix3::identity());
+            jp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew));
+            let jp = jp / *sp;
+            let mut jo = nalgebra::Matrix3x6::<f64>::zeros();
+            jo.fixed_view_mut::<3, 3>(0, 3).copy_from(&(nalgebra::Matrix3::identity() / *so));
+            h += jp.transpose() * jp + jo.transpose() * jo;
+            g += jp.transpose() * rp + jo.transpose() * ro;
+        }
+        let step = -h.cholesky()?.solve(&g);
+        let dp = nalgebra::Vector3::new(step[0], step[1], step[2]);
+        let dor = nalgebra::Vector3::new(step[3], step[4], step[5]);
+        // Left-perturb the transform: rotation about the world origin, then translation.
+        let turn = nalgebra::Rotation3::new(dor);
+        t = Pose {
+            position: turn * t.position + dp,
+            rotation: turn * t.rotation,
+        };
+        if step.norm() < 1e-14 {
+            break;
+        }
+    }
+    Some(t)
+}
+
+/// The joint estimator: Levenberg–Marquardt over all free parameters and all poses at once,
+/// pose blocks eliminated by Schur complement, robust loss by reweighting, bounds by a QP.
+fn joint(
+    problem: &Problem,
+    est: &mut Estimate,
+    options: &Options,
+    report: &mut StageReport,
+    emit: &mut Emit,
+) -> Result<(), CalibError> {
+    let mut cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
+    let mut lambda = 1e-4;
+    let mut qp_steps = 0;
+    for iteration in 1..=options.max_iterations {
+        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let dev = problem.deviation(&est.robot);
+        let bounds = StepBounds::from_deviation(&problem.bounds, &dev);
+        let mut accepted = None;
+        for _ in 0..30 {
+            let red = reduce(problem, &lin, lambda, true);
+            let (mut step, _) = solve_psd(&red.s, &(-&red.b));
+            if !bounds.is_empty() && !bounds.satisfied_by(&step) {
+                match bounded_step(&red.s, &red.b, &bounds) {
+                    Some(s) => step = s,
+                    None => bounds.clip(&mut step),
+                }
+                qp_steps += 1;
+            }
+            let pose_steps = back_substitute(problem, &lin, &red, &step);
+            let mut trial = est.clone();
+            params::apply(&mut trial.robot, &problem.layout, step.as_slice());
+            for (p, d) in trial.poses.iter_mut().zip(&pose_steps) {
+                *p = p.perturbed(d);
+            }
+            match problem::cost(problem, &trial, true) {
+                Ok(c) if c <= cost => {
+                    accepted = Some((trial, c, step.norm()));
+                    lambda = (lambda * 0.3).max(1e-12);
+                    break;
+                }
+                _ => lambda *= 10.0,
+            }
+        }
+        let Some((next, new_cost, step_norm)) = accepted else {
+            report.converged = true;
+            break;
+        };
+        *est = next;
+        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        let done = converged(cost, new_cost, step_norm);
+        cost = new_cost;
+        if done {
+            report.converged = true;
+            break;
+        }
+    }
+    if qp_steps > 0 {
+        report
+            .notes
+            .push(format!("{qp_steps} steps held inside the bounds (QP)"));
+    }
+    Ok(())
+}
+
+/// The reduced information matrix at an estimate: poses eliminated, priors included, no
+/// damping, robust weights as at the estimate.
+fn information(problem: &Problem, est: &Estimate) -> Result<DMatrix<f64>, (usize, KinematicsError)> {
+    let lin = problem::linearise(problem, est)?;
+    Ok(reduce(problem, &lin, 0.0, true).s)
+}
+
+fn identifiability(problem: &Problem, est: &Estimate) -> Result<Identifiability, (usize, KinematicsError)> {
+    let s = information(problem, est)?;
+    Ok(identify::analyse(problem, est, &s))
+}
+
+/// 1σ of every free parameter from the inverse of the reduced information matrix; `None`
+/// for a parameter that lies in a direction the data and priors do not determine.
+pub fn covariance_sigma(problem: &Problem, est: &Estimate) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+    let s = information(problem, est)?;
+    Ok(sigma_from_information(&s))
+}
+
+pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
+    let p = s.nrows();
+    if let Some(c) = s.clone().cholesky() {
+        let inv = c.inverse();
+        return (0..p).map(|k| Some(inv[(k, k)].max(0.0).sqrt())).collect();
+    }
+    // Singular: report σ only for parameters outside the null space.
+    let eig = s.clone().symmetric_eigen();
+    let max = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let inv = pseudo_inverse(s);
+    (0..p)
+        .map(|k| {
+            let in_null = eig
+                .eigenvalues
+                .iter()
+                .enumerate()
+                .any(|(e, &l)| l <= super::normal::RANK_TOLERANCE * max && eig.eigenvectors[(k, e)].abs() > 1e-6);
+            (!in_null).then(|| inv[(k, k)].max(0.0).sqrt())
+        })
+        .collect()
+}
+
+/// The Cramér–Rao bound: the smallest 1σ any unbiased estimator can reach for each free
+/// parameter with these poses and noise levels (poses are nuisance parameters, external
+/// measurements and priors included).
+pub fn cramer_rao(problem: &Problem, truth: &Estimate) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+    let mut p = problem.clone();
+    p.loss = super::problem::Loss::None;
+    covariance_sigma(&p, truth)
+}
+
+fn parameter_table(problem: &Problem, est: &Estimate, sigma: &[Option<f64>]) -> Vec<ParameterEstimate> {
+    let dev = problem.deviation(&est.robot);
+    problem
+        .layout
+        .entries()
+        .iter()
+        .enumerate()
+        .map(|(k, &(w, l))| {
+            let nominal = nominal_value(&problem.nominal.wires[w], l);
+            ParameterEstimate {
+                name: problem.layout.name(&est.robot, k),
+                nominal,
+                estimate: nominal + dev[k],
+                sigma: sigma[k],
+            }
+        })
+        .collect()
+}
+
+/// The nominal value of a local parameter (tilts are 0 at nominal).
+fn nominal_value(w: &crate::model::Wire, local: usize) -> f64 {
+    match local {
+        0..3 => w.anchor[local],
+        3..6 => w.attachment[local - 3],
+        6 | 7 => 0.0,
+        8 => w.radius,
+        _ => w.offset,
+    }
+}
+

@@ -1,0 +1,85 @@
+//! Synthetic calibration data from a known robot: for tests, benchmarks, fixtures and the
+//! simulated rig. Seeded, so that every run reproduces the same samples.
+
+use nalgebra::Vector3;
+
+use super::samples::{ExternalPose, Sample};
+use crate::model::{KinematicsError, Pose, Robot, cable_lengths};
+use crate::rng::Rng;
+
+/// Encoder readings `s + offset` of `robot` at `pose`, without noise.
+pub fn readings(robot: &Robot, pose: &Pose) -> Result<Vec<f64>, KinematicsError> {
+    Ok(cable_lengths(robot, pose)?
+        .into_iter()
+        .zip(&robot.wires)
+        .map(|(s, w)| s + w.offset)
+        .collect())
+}
+
+/// Noise applied to synthetic samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Noise {
+    /// 1σ of each reading, m (Gaussian).
+    pub reading: f64,
+    /// 1σ of the external pose's position, m, and orientation, rad (Gaussian); `None` for no
+    /// external measurement.
+    pub external: Option<(f64, f64)>,
+}
+
+/// A sample of `truth` at `pose`, with Gaussian noise.
+pub fn sample(truth: &Robot, id: &str, pose: &Pose, noise: &Noise, rng: &mut Rng) -> Result<Sample, KinematicsError> {
+    let readings = readings(truth, pose)?
+        .into_iter()
+        .map(|m| m + noise.reading * rng.normal())
+        .collect();
+    let external = noise.external.map(|(sp, so)| {
+        let dp = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * sp;
+        let dor = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * so;
+        ExternalPose {
+            pose: Pose {
+                position: pose.position + dp,
+                rotation: nalgebra::Rotation3::new(dor) * pose.rotation,
+            },
+            sigma_position: None,
+            sigma_orientation: None,
+        }
+    });
+    Ok(Sample {
+        id: id.to_owned(),
+        readings,
+        tensions: None,
+        external,
+    })
+}
+
+/// Random poses in a box around `centre` (half extents `half`), rotated up to `max_angle`
+/// about random axes, that the robot can take (no singular geometry).
+pub fn poses_in_box(
+    robot: &Robot,
+    centre: Vector3<f64>,
+    half: Vector3<f64>,
+    max_angle: f64,
+    count: usize,
+    rng: &mut Rng,
+) -> Vec<Pose> {
+    let mut out = Vec::with_capacity(count);
+    let mut tries = 0;
+    while out.len() < count && tries < 1000 * count.max(1) {
+        tries += 1;
+        let p = centre
+            + Vector3::new(
+                rng.uniform(-half.x, half.x),
+                rng.uniform(-half.y, half.y),
+                rng.uniform(-half.z, half.z),
+            );
+        let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+        let Some(axis) = axis.try_normalize(1e-9) else {
+            continue;
+        };
+        let pose = Pose::new(p, axis * rng.uniform(0.0, max_angle));
+        if cable_lengths(robot, &pose).is_ok() {
+            out.push(pose);
+        }
+    }
+    out
+}
