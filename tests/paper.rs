@@ -100,21 +100,60 @@ fn explicit_converges_exactly_without_pose_errors() {
     assert!(iterations <= 8, "{iterations} iterations");
 }
 
+fn aligned_anchor_error(truth: &Robot, est: &Robot) -> f64 {
+    // Best rigid alignment of the estimated anchors onto the true ones (Kabsch).
+    let n = truth.wires.len() as f64;
+    let ct: Vector3<f64> = truth.wires.iter().map(|w| w.anchor).sum::<Vector3<f64>>() / n;
+    let ce: Vector3<f64> = est.wires.iter().map(|w| w.anchor).sum::<Vector3<f64>>() / n;
+    let mut h = nalgebra::Matrix3::zeros();
+    for (t, e) in truth.wires.iter().zip(&est.wires) {
+        h += (e.anchor - ce) * (t.anchor - ct).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
+    let mut d = nalgebra::Matrix3::identity();
+    if (vt.transpose() * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = vt.transpose() * d * u.transpose();
+    truth
+        .wires
+        .iter()
+        .zip(&est.wires)
+        .map(|(t, e)| (r * (e.anchor - ce) + ct - t.anchor).norm_squared())
+        .sum::<f64>()
+        .sqrt()
+}
+
 #[test]
 fn staged_calibration_with_pose_errors() {
-    let s = scenario(0.04, 2);
-    let all = [Stage::Explicit, Stage::Pose, Stage::Loop, Stage::Joint];
-    for k in 1..=4 {
-        let mut o = Options::default();
-        let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-        let problem = Problem::new(&s.nominal, layout, s.samples.clone(), (0.04, 0.001), Loss::None);
-        o.stages = all[..k].to_vec();
-        let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
-        let st = cal.report.stages.last().unwrap();
-        let last = st.last().unwrap();
-        let rms = (last.wire_rms.iter().map(|r| r * r).sum::<f64>() / 8.0).sqrt();
-        let err = anchor_error(&s.truth, &cal.estimate.robot);
-        eprintln!("{:?}: {} iterations, residual rms {rms:e}, anchor error {err}", st.stage, st.iterations.len());
-        for it in st.iterations.iter().step_by(20) { eprintln!("   {} cost {:e}", it.iteration, it.cost); }
+    for (reading, a) in [("per pose", 0.04), ("whole vector", 0.04 / 20f64.sqrt())] {
+      for seed in [2, 3, 4] {
+        let s = scenario(a, seed);
+        let all = [Stage::Explicit, Stage::Pose, Stage::Loop, Stage::Joint];
+        for k in 1..=4 {
+            let mut o = Options::default();
+            let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
+            let problem = Problem::new(&s.nominal, layout, s.samples.clone(), (a / 3f64.sqrt(), 1e-6), Loss::None);
+            o.stages = all[..k].to_vec();
+            let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
+            let st = cal.report.stages.last().unwrap();
+            let last = st.last().unwrap();
+            let rms = (last.wire_rms.iter().map(|r| r * r).sum::<f64>() / 8.0).sqrt();
+            let err = anchor_error(&s.truth, &cal.estimate.robot);
+            let al = aligned_anchor_error(&s.truth, &cal.estimate.robot);
+            eprintln!("{reading} seed {seed} {:?}: {} it, residual rms {rms:.2e}, anchors {err:.4} aligned {al:.2e} {:?} conv {}", st.stage, st.iterations.len(), st.notes, st.converged);
+        }
+      }
     }
+}
+
+#[test]
+fn debug_loop() {
+    let s = scenario(0.04 / 20f64.sqrt(), 3);
+    let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
+    let problem = Problem::new(&s.nominal, layout, s.samples.clone(), (0.005, 1e-6), Loss::None);
+    let o = Options { stages: vec![Stage::Explicit, Stage::Pose, Stage::Loop], ..Options::default() };
+    let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
+    for it in &cal.report.stages[2].iterations { eprintln!("{} cost {:e} step {:e}", it.iteration, it.cost, it.step_norm); }
 }

@@ -8,6 +8,7 @@
 pub mod bounded;
 pub mod identify;
 pub mod normal;
+pub mod output;
 pub mod params;
 pub mod problem;
 pub mod report;

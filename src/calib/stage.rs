@@ -1,7 +1,7 @@
 //! The calibration stages (DESIGN.md §4): the paper's Algorithms 1–3 and the joint
 //! estimator, and the driver that runs them in order.
 
-use nalgebra::{DMatrix, Vector6};
+use nalgebra::{DMatrix, DVector, Vector6};
 use serde::Serialize;
 
 use super::bounded::{StepBounds, bounded_step};
@@ -91,8 +91,6 @@ pub enum CalibError {
         "the world frame is not fixed: cable lengths alone cannot tell where the robot stands. Give external pose measurements, anchor_sigma survey priors, or keep the anchors of at least three wires fixed"
     )]
     NoGauge,
-    #[error("the explicit stage needs external pose measurements, and no sample has one")]
-    NoExternalPoses,
     #[error("the samples do not determine the free parameters: {0}")]
     Unobservable(String),
     #[error("sample {sample}: {error}")]
@@ -335,7 +333,11 @@ fn explicit(
 ) -> Result<(), CalibError> {
     let with_external: Vec<bool> = problem.samples.iter().map(|s| s.external.is_some()).collect();
     if !with_external.iter().any(|&e| e) {
-        return Err(CalibError::NoExternalPoses);
+        report.samples_used = 0;
+        report
+            .notes
+            .push("skipped: no sample has an external pose measurement to hold".into());
+        return Ok(());
     }
     for (j, s) in problem.samples.iter().enumerate() {
         if let Some(e) = &s.external {
@@ -499,10 +501,16 @@ fn loop_stage(
     };
     place(est, &mut failed);
     let mut cost = problem::cost(problem, est, false).map_err(|e| kin_error(problem, e))?;
+    let free_gauge = matches!(gauge(problem), Ok(Gauge::ExternalPoses { .. }));
     for iteration in 1..=options.max_iterations {
         let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
         let red = reduce(problem, &lin, 0.0, false);
-        let (step, _) = solve_psd(&red.s, &(-&red.b));
+        // Along the gauge directions the loop closures carry no information at all: keep the
+        // steps out of them, and let the external poses fix the frame at the end.
+        // The basis follows the current anchors: a stale one would cut off real directions.
+        let basis = if free_gauge { gauge_basis(problem, &est.robot) } else { None };
+        let (h, r) = project_out(&red.s, &(-&red.b), basis.as_ref());
+        let (step, _) = solve_psd(&h, &r);
         // Halve the step until the loop closures improve (the linearisation can overshoot
         // far from the truth).
         let mut scale = 1.0;
@@ -520,13 +528,13 @@ fn loop_stage(
             }
             scale *= 0.5;
         }
+        let step_norm = step.norm() * scale;
         let Some((next, new_cost)) = accepted else {
             report.converged = true;
             report.notes.push("no further improvement of the loop closures".into());
             break;
         };
         *est = next;
-        let step_norm = step.norm() * scale;
         emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
         let done = converged(cost, new_cost, step_norm);
         cost = new_cost;
@@ -540,18 +548,115 @@ fn loop_stage(
         failed.dedup();
         report.notes.push(format!("forward kinematics failed for {}", failed.join(", ")));
     }
-    if let Some(t) = align_to_external(problem, est) {
+    let rotations = gauge_rotations(problem, &est.robot);
+    if let Some(t) = align_to_external(problem, est, &rotations) {
         problem::transform_world(est, &t);
-        report
-            .notes
-            .push("world frame aligned to the external pose measurements".into());
+        report.notes.push(match rotations.len() {
+            3 => "world frame aligned to the external pose measurements".into(),
+            1 => "world frame shifted and turned about the common pulley axis onto the external pose measurements (its tilt is fixed by the pulley axes)".into(),
+            _ => "world frame shifted onto the external pose measurements (its orientation is fixed by the pulley axes)".into(),
+        });
     }
     Ok(())
 }
 
+/// Directions in parameter space that no cable length can see: a rigid motion of the world
+/// frame (when every anchor is free: anchors move with it, axes turn with it) and of the
+/// platform frame (when every attachment is free; the poses absorb it).
+fn gauge_basis(problem: &Problem, robot: &crate::model::Robot) -> Option<DMatrix<f64>> {
+    let layout = &problem.layout;
+    let all = |locals: std::ops::Range<usize>| {
+        layout
+            .free
+            .iter()
+            .all(|f| locals.clone().all(|l| f.contains(&l)))
+    };
+    let mut columns: Vec<nalgebra::DVector<f64>> = Vec::new();
+    let motion = |point: &dyn Fn(usize) -> nalgebra::Vector3<f64>,
+                  first: usize,
+                  axes: bool,
+                  rotations: &[nalgebra::Vector3<f64>],
+                  columns: &mut Vec<nalgebra::DVector<f64>>| {
+        for d in 0..3 + rotations.len() {
+            let mut col = nalgebra::DVector::zeros(layout.count);
+            let mut t = nalgebra::Vector3::zeros();
+            let mut w = nalgebra::Vector3::zeros();
+            if d < 3 {
+                t[d] = 1.0;
+            } else {
+                w = rotations[d - 3];
+            }
+            for (wi, free) in layout.free.iter().enumerate() {
+                let dp = t + w.cross(&point(wi));
+                for (j, &l) in free.iter().enumerate() {
+                    let k = layout.start[wi] + j;
+                    if (first..first + 3).contains(&l) {
+                        col[k] = dp[l - first];
+                    } else if axes && (l == 6 || l == 7) {
+                        let (k1, k2) = robot.wires[wi].axis_frame();
+                        col[k] = w.dot(if l == 6 { &k1 } else { &k2 });
+                    }
+                }
+            }
+            columns.push(col);
+        }
+    };
+    if all(0..3) {
+        let rotations = gauge_rotations(problem, robot);
+        motion(&|wi| robot.wires[wi].anchor, 0, true, &rotations, &mut columns);
+    }
+    if all(3..6) {
+        let all_turns = [nalgebra::Vector3::x(), nalgebra::Vector3::y(), nalgebra::Vector3::z()];
+        motion(&|wi| robot.wires[wi].attachment, 3, false, &all_turns, &mut columns);
+    }
+    (!columns.is_empty()).then(|| DMatrix::from_columns(&columns))
+}
+
+/// The rotations of the world frame that the cable lengths cannot see: all of them if the
+/// pulley axes turn along (all free) or there are no pulleys; otherwise only turns about a
+/// direction every axis is parallel to (e.g. vertical axes: turning about z). A turn that
+/// tilts a fixed axis changes the wrap angles, so the data see it, weakly but truly.
+fn gauge_rotations(problem: &Problem, robot: &crate::model::Robot) -> Vec<nalgebra::Vector3<f64>> {
+    let axes_free = problem
+        .layout
+        .free
+        .iter()
+        .all(|f| f.contains(&6) && f.contains(&7));
+    if axes_free || robot.wires.iter().all(|w| w.radius == 0.0) {
+        return vec![nalgebra::Vector3::x(), nalgebra::Vector3::y(), nalgebra::Vector3::z()];
+    }
+    let e0 = robot.wires[0].axis.into_inner();
+    let parallel = robot
+        .wires
+        .iter()
+        .filter(|w| w.radius > 0.0)
+        .all(|w| w.axis.cross(&e0).norm() < 1e-9);
+    if parallel { vec![e0] } else { Vec::new() }
+}
+
+/// Restrict `H x = r` to the complement of the columns of `g`: the solution has no component
+/// along them. (`P H P + c G Gᵀ` is regular where `H` was singular only along `G`.)
+fn project_out(h: &DMatrix<f64>, r: &DVector<f64>, g: Option<&DMatrix<f64>>) -> (DMatrix<f64>, DVector<f64>) {
+    let Some(g) = g else {
+        return (h.clone(), r.clone());
+    };
+    let n = h.nrows();
+    let gtg = g.transpose() * g;
+    let Some(inv) = gtg.clone().try_inverse() else {
+        return (h.clone(), r.clone());
+    };
+    let p = DMatrix::identity(n, n) - g * inv * g.transpose();
+    let c = h.trace() / n as f64;
+    (&p * h * &p + g * g.transpose() * c, &p * r)
+}
+
 /// The rigid transform of the world frame that best maps the estimated poses onto their
 /// external measurements (weighted by their σ), by Gauss–Newton from the identity.
-fn align_to_external(problem: &Problem, est: &Estimate) -> Option<Pose> {
+fn align_to_external(
+    problem: &Problem,
+    est: &Estimate,
+    rotations: &[nalgebra::Vector3<f64>],
+) -> Option<Pose> {
     let pairs: Vec<(Pose, Pose, f64, f64)> = (0..problem.samples.len())
         .filter_map(|j| problem.external_sigma(j).map(|(y, sp, so)| (est.poses[j], y, sp, so)))
         .collect();
@@ -578,7 +683,20 @@ fn align_to_external(problem: &Problem, est: &Estimate) -> Option<Pose> {
             h += jp.transpose() * jp + jo.transpose() * jo;
             g += jp.transpose() * rp + jo.transpose() * ro;
         }
-        let step = -h.cholesky()?.solve(&g);
+        // Only translations and the invisible turns are the frame's to choose.
+        let mut basis = DMatrix::<f64>::zeros(6, 3 + rotations.len());
+        for d in 0..3 {
+            basis[(d, d)] = 1.0;
+        }
+        for (k, u) in rotations.iter().enumerate() {
+            for d in 0..3 {
+                basis[(3 + d, 3 + k)] = u[d];
+            }
+        }
+        let hd = DMatrix::from_column_slice(6, 6, h.as_slice());
+        let gd = DVector::from_column_slice(g.as_slice());
+        let y = -(basis.transpose() * &hd * &basis).cholesky()?.solve(&(basis.transpose() * gd));
+        let step = &basis * y;
         let dp = nalgebra::Vector3::new(step[0], step[1], step[2]);
         let dor = nalgebra::Vector3::new(step[3], step[4], step[5]);
         // Left-perturb the transform: rotation about the world origin, then translation.

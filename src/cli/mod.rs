@@ -1,13 +1,16 @@
 //! The command-line interface: argument definitions (clap) and the commands they run.
 //! Commands print to stdout; errors are returned so that `main` can map them to exit codes.
 
-use std::fmt::Write as _;
 use std::path::PathBuf;
+
+mod calibrate;
+mod kinematics;
 
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 
-use crate::model::{self, ForwardOptions, Pose};
+use crate::model::{ForwardOptions, Pose};
+use kinematics::{check, fk, ik};
 use crate::profile::Profile;
 
 /// Exit codes, stable for scripts.
@@ -77,6 +80,55 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Calibrate the robot's geometry from held poses and write the calibrated profile
+    #[command(
+        long_about = "Calibrate the robot's geometry from held poses (cable readings, optional \
+                      tensions and external pose measurements) and write the calibrated profile: \
+                      estimates in the nominal's keys, their 1σ under `sigma:`, and a \
+                      `calibration:` section with the stages run, residuals, gauge and the \
+                      samples file's SHA-256.\n\n\
+                      Stages: explicit (the paper's Algorithm 1: poses held at their external \
+                      measurements), pose (Algorithm 2: per-pose corrections alternating with \
+                      parameter re-fits), loop (Algorithm 3: self-calibration through the loop \
+                      closures, poses from forward kinematics), joint (all parameters and poses \
+                      at once, robust, bounded, with honest uncertainties).\n\n\
+                      The samples file is CSV: a header row `pose,x,y,z,rx,ry,rz,s1,…,sN` \
+                      (optionally `t1,…,tN` and `sigma_p,sigma_o`), then one row per held pose; \
+                      leave x…rz empty where there is no external pose. See wirecal-samples(5)."
+    )]
+    Calibrate {
+        /// Nominal robot profile: the starting guess, with optional *_sigma priors
+        #[arg(long)]
+        profile: PathBuf,
+        /// Samples file (CSV, see wirecal-samples(5))
+        #[arg(long)]
+        samples: PathBuf,
+        /// Stages to run, in order
+        #[arg(long, default_value = "explicit,pose,loop,joint")]
+        stages: String,
+        /// Free parameters by class (anchors, attachments, axes, radii, offsets), optionally
+        /// per wire: "anchors:w1,w2,offsets"
+        #[arg(long, default_value = "anchors")]
+        free: String,
+        /// Robust loss on the readings: none, huber or cauchy
+        #[arg(long, default_value = "none")]
+        loss: String,
+        /// Default 1σ of external poses, "position_m,orientation_rad", where a row gives none
+        #[arg(long, default_value = "0.01,0.001", allow_hyphen_values = true)]
+        pose_sigma: String,
+        /// Most iterations per stage
+        #[arg(long, default_value_t = 50)]
+        max_iterations: usize,
+        /// Label of the calibrated profile (default: calibrated)
+        #[arg(long)]
+        label: Option<String>,
+        /// Print the reports as JSON instead of tables
+        #[arg(long)]
+        json: bool,
+        /// Where to write the calibrated profile
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 /// A failed command: what to print on stderr and which exit code to return.
@@ -87,7 +139,7 @@ pub struct CliError {
 }
 
 impl CliError {
-    fn input(message: impl Into<String>) -> Self {
+    pub(crate) fn input(message: impl Into<String>) -> Self {
         CliError {
             code: exit::BAD_INPUT,
             message: message.into(),
@@ -159,11 +211,34 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
             };
             fk(&profile, &values, start.as_ref(), &options, *json)
         }
+        Command::Calibrate {
+            profile,
+            samples,
+            stages,
+            free,
+            loss,
+            pose_sigma,
+            max_iterations,
+            label,
+            json,
+            out,
+        } => calibrate::run(&calibrate::Args {
+            profile,
+            samples,
+            stages,
+            free,
+            loss,
+            pose_sigma,
+            max_iterations: *max_iterations,
+            label: label.as_deref(),
+            json: *json,
+            out,
+        }),
     }
 }
 
 /// Load a profile; warnings about adjusted values go to stderr at once.
-fn load(path: &std::path::Path) -> Result<Profile, CliError> {
+pub(crate) fn load(path: &std::path::Path) -> Result<Profile, CliError> {
     let (profile, warnings) =
         Profile::load_with_warnings(path).map_err(|e| CliError::input(e.to_string()))?;
     for w in warnings {
@@ -198,171 +273,7 @@ pub fn parse_pose(text: &str, what: &str) -> Result<Pose, CliError> {
     Ok(Pose::from_array(arr))
 }
 
-fn check(profile: &Profile) -> Result<String, CliError> {
-    let r = &profile.robot;
-    let (lo, hi) = r.anchor_bounds();
-    let size = hi - lo;
-    let mut out = String::new();
-    let _ = writeln!(out, "robot     {}", profile.robot_name);
-    let _ = writeln!(out, "label     {}", profile.label);
-    let _ = writeln!(out, "wires     {}", r.wire_count());
-    let _ = writeln!(
-        out,
-        "span      {:.3} × {:.3} × {:.3} m (anchor bounding box)",
-        size.x, size.y, size.z
-    );
-    let _ = writeln!(
-        out,
-        "mass      {} kg, centre of mass [{}, {}, {}] m",
-        r.platform.mass,
-        r.platform.center_of_mass.x,
-        r.platform.center_of_mass.y,
-        r.platform.center_of_mass.z
-    );
-    let radii: Vec<f64> = r.wires.iter().map(|w| w.radius).collect();
-    let (rmin, rmax) = radii
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-            (a.min(x), b.max(x))
-        });
-    let _ = writeln!(out, "pulleys   radius {rmin} … {rmax} m");
-    if r.wire_count() < 6 {
-        let _ = writeln!(
-            out,
-            "note      fewer than 6 wires: the platform pose cannot be found from cable lengths alone"
-        );
-    }
-    let _ = writeln!(out, "ok");
-    Ok(out)
-}
-
-#[derive(Serialize)]
-struct IkJson<'a> {
-    wires: Vec<IkWireJson<'a>>,
-}
-
-#[derive(Serialize)]
-struct IkWireJson<'a> {
-    name: &'a str,
-    length: f64,
-    free_length: f64,
-    wrap: f64,
-    swivel: f64,
-}
-
-fn ik(profile: &Profile, pose: &Pose, json: bool) -> Result<String, CliError> {
-    let r = &profile.robot;
-    let ks = model::inverse_kinematics(r, pose)
-        .map_err(|e| CliError::input(format!("pose cannot be reached: {e}")))?;
-    if json {
-        let doc = IkJson {
-            wires: r
-                .wires
-                .iter()
-                .zip(&ks)
-                .map(|(w, k)| IkWireJson {
-                    name: &w.name,
-                    length: k.state.length,
-                    free_length: k.state.free_length,
-                    wrap: k.state.wrap,
-                    swivel: k.state.swivel,
-                })
-                .collect(),
-        };
-        return Ok(to_json(&doc));
-    }
-    let width = name_width(profile);
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "{:<width$}  {:>12}  {:>12}  {:>9}  {:>9}",
-        "wire", "length m", "free m", "wrap °", "swivel °"
-    );
-    for (w, k) in r.wires.iter().zip(&ks) {
-        let _ = writeln!(
-            out,
-            "{:<width$}  {:>12.6}  {:>12.6}  {:>9.3}  {:>9.3}",
-            w.name,
-            k.state.length,
-            k.state.free_length,
-            k.state.wrap.to_degrees(),
-            k.state.swivel.to_degrees()
-        );
-    }
-    Ok(out)
-}
-
-#[derive(Serialize)]
-struct FkJson {
-    pose: [f64; 6],
-    residuals: Vec<f64>,
-    converged: bool,
-    iterations: usize,
-}
-
-fn fk(
-    profile: &Profile,
-    lengths: &[f64],
-    start: Option<&Pose>,
-    options: &ForwardOptions,
-    json: bool,
-) -> Result<Output, CliError> {
-    let r = &profile.robot;
-    let sol = model::forward_kinematics(r, lengths, start, options)
-        .map_err(|e| CliError::input(e.to_string()))?;
-    let out = if json {
-        to_json(&FkJson {
-            pose: sol.pose.to_array(),
-            residuals: sol.residuals.clone(),
-            converged: sol.converged,
-            iterations: sol.iterations,
-        })
-    } else {
-        let p = sol.pose.to_array();
-        let width = name_width(profile);
-        let mut out = String::new();
-        let _ = writeln!(
-            out,
-            "pose      x {:.9}  y {:.9}  z {:.9} m",
-            p[0], p[1], p[2]
-        );
-        let _ = writeln!(
-            out,
-            "rotation  rx {:.9}  ry {:.9}  rz {:.9} rad",
-            p[3], p[4], p[5]
-        );
-        let _ = writeln!(
-            out,
-            "{} after {} iterations, RMS residual {:.3e} m",
-            if sol.converged {
-                "converged"
-            } else {
-                "NOT converged"
-            },
-            sol.iterations,
-            sol.rms_residual()
-        );
-        let _ = writeln!(out, "{:<width$}  {:>14}", "wire", "residual m");
-        for (w, res) in r.wires.iter().zip(&sol.residuals) {
-            let _ = writeln!(out, "{:<width$}  {:>14.3e}", w.name, res);
-        }
-        out
-    };
-    Ok(if sol.converged {
-        Output::from(out)
-    } else {
-        Output {
-            stdout: out,
-            code: exit::FAILED,
-            note: Some(format!(
-                "forward kinematics did not converge in {} iterations",
-                sol.iterations
-            )),
-        }
-    })
-}
-
-fn name_width(profile: &Profile) -> usize {
+pub(crate) fn name_width(profile: &Profile) -> usize {
     profile
         .robot
         .wires
@@ -373,7 +284,7 @@ fn name_width(profile: &Profile) -> usize {
         .max(4)
 }
 
-fn to_json<T: Serialize>(v: &T) -> String {
+pub(crate) fn to_json<T: Serialize>(v: &T) -> String {
     // Serialising plain structs of numbers and strings cannot fail.
     let mut s = serde_json::to_string(v).unwrap_or_default();
     s.push('\n');
