@@ -3,9 +3,11 @@
 //! The library holds the engine; the `wirecal` binary is a thin command line over it.
 //! - [`model`]: robot geometry, pulley-aware kinematics, Jacobians, sensitivities.
 //! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
+//! - [`link`]: the line protocol spoken with winch controllers and pose-sensor nodes.
 //! - [`cli`]: the command-line interface.
 
 pub mod cli;
 pub mod fsutil;
+pub mod link;
 pub mod model;
 pub mod profile;
