@@ -38,7 +38,9 @@ pub const MAX_TOKEN_LEN: usize = 32;
 /// The default watchdog timeout of a controller, s (parameter `watchdog.timeout`).
 pub const DEFAULT_WATCHDOG_TIMEOUT: f64 = 0.25;
 
-const CRC16: crc::Crc<u16> = crc::Crc::<u16>::new(&crc::CRC_16_XMODEM);
+// Slice-by-16 tables (8 KiB): the checksum is most of the decoding cost of a frame.
+const CRC16: crc::Crc<u16, crc::Table<16>> =
+    crc::Crc::<u16, crc::Table<16>>::new(&crc::CRC_16_XMODEM);
 
 /// CRC-16/XMODEM (poly 0x1021, init 0, no reflection, no final xor) of `bytes`.
 pub fn checksum(bytes: &[u8]) -> u16 {
