@@ -64,7 +64,7 @@ fn every_message() -> Vec<Message> {
         Message::Tension { setpoint: 123.456 },
         Message::Velocity { speed: -0.1 },
         Message::Position {
-            length: 3.141592653589793,
+            length: std::f64::consts::PI,
         },
         Message::Rate { hz: 250 },
         Message::Rate { hz: 0 },
@@ -473,7 +473,7 @@ fn frames_inside_noise_are_recovered_and_nothing_panics() {
             // Half the time the noise shares the frame's line: the `$` resync must cope.
             let len = (rng.next_u64() % 64) as usize;
             stream.extend(noise(&mut rng, len));
-            if rng.next_u64() % 2 == 0 {
+            if rng.next_u64().is_multiple_of(2) {
                 stream.push(b'\n');
             }
             let f = random_frame(&mut rng, i);
@@ -507,9 +507,9 @@ fn frames_inside_noise_are_recovered_and_nothing_panics() {
 #[test]
 fn pure_noise_never_panics_and_is_accounted_for() {
     let mut rng = Rng::new(42);
-    for case in 0..300 {
+    for case in 0..300usize {
         let len = (rng.next_u64() % 4096) as usize;
-        let bytes: Vec<u8> = if case % 2 == 0 {
+        let bytes: Vec<u8> = if case.is_multiple_of(2) {
             noise(&mut rng, len)
         } else {
             (0..len).map(|_| rng.next_u64() as u8).collect()
@@ -564,4 +564,68 @@ fn mutated_frames_never_panic() {
         let _ = decode_all(&mut decoder);
     }
     assert!(decoder.counters().malformed > 0);
+}
+
+fn manual() -> String {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("man/wirecal-protocol.7");
+    // roff writes a minus as `\-` and a backslash as `\e`.
+    std::fs::read_to_string(path)
+        .unwrap()
+        .replace("\\-", "-")
+        .replace("\\e", "\\")
+}
+
+#[test]
+fn every_example_frame_in_the_manual_decodes() {
+    let manual = manual();
+    let examples: Vec<&str> = manual
+        .lines()
+        .filter(|l| l.starts_with('$') && l.contains('*'))
+        .collect();
+    assert!(examples.len() >= 25, "{} examples", examples.len());
+    let mut seen = Vec::new();
+    for example in examples {
+        let frame = Frame::decode(example.as_bytes())
+            .unwrap_or_else(|e| panic!("manual example `{example}`: {e}"));
+        // The manual's examples are written the way the host writes them.
+        assert_eq!(frame.to_line().unwrap(), format!("{example}\n"));
+        seen.push(frame.body.mnemonic());
+    }
+    for body in every_message() {
+        assert!(
+            seen.contains(&body.mnemonic()),
+            "the manual has no example of {}",
+            body.mnemonic()
+        );
+    }
+}
+
+#[test]
+fn the_manual_lists_every_key_code_and_fault() {
+    let manual = manual();
+    for key in keys::ALL {
+        assert!(
+            manual.lines().any(|l| l.starts_with(&format!("{key}\t"))),
+            "parameter {key} missing from the manual's table"
+        );
+    }
+    for code in NakCode::KNOWN {
+        assert!(
+            manual
+                .lines()
+                .any(|l| l.starts_with(&format!("{}\t", code.code()))),
+            "NAK code {} missing",
+            code.code()
+        );
+    }
+    for bit in 0..11 {
+        let mask = format!("{:X}", 1u16 << bit);
+        assert!(
+            manual
+                .lines()
+                .any(|l| l.starts_with(&format!("{bit}\t{mask}\t"))),
+            "fault bit {bit} missing"
+        );
+    }
+    assert_eq!(Faults::ALL, Faults(0x7FF));
 }

@@ -139,7 +139,7 @@ impl fmt::Display for Token {
 /// The parameter keys every winch controller knows (`GET`, `SET`, `SAVE`). Units are SI; a
 /// controller may add keys of its own.
 pub mod keys {
-    /// Cable length at encoder count zero, m: reading = offset + counts × metres per count.
+    /// Added to the encoder's cable length to give the reading, m (the profile's `offset`).
     pub const ENCODER_OFFSET: &str = "encoder.offset";
     /// Drum radius, m (the same figure as in the handshake).
     pub const DRUM_RADIUS: &str = "drum.radius";
