@@ -31,6 +31,10 @@ fn protocol(c: &mut Criterion) {
     for f in &frames {
         f.encode(&mut stream).unwrap();
     }
+    eprintln!(
+        "telemetry frames of {} bytes on average",
+        stream.len() as u64 / FRAMES
+    );
     let mut group = c.benchmark_group("protocol");
     group.throughput(Throughput::Elements(FRAMES));
 
