@@ -629,3 +629,40 @@ fn the_manual_lists_every_key_code_and_fault() {
     }
     assert_eq!(Faults::ALL, Faults(0x7FF));
 }
+
+#[test]
+fn answers_echo_the_request_and_broadcasts_get_none() {
+    let get = Frame::request(
+        Address(3),
+        41,
+        Message::Get {
+            key: token(keys::DRUM_RADIUS),
+        },
+    );
+    let value = Message::Value {
+        key: token(keys::DRUM_RADIUS),
+        value: 0.0625,
+    };
+    assert_eq!(
+        get.reply(value),
+        Some(Frame {
+            dst: Address::HOST,
+            src: Address(3),
+            seq: 41,
+            body: value,
+        })
+    );
+    let estop = Frame::request(Address::BROADCAST, 42, Message::Estop);
+    assert_eq!(estop.reply(Message::Ack), None);
+}
+
+#[test]
+fn lower_case_checksum_digits_are_accepted() {
+    let body = "$0,3,41,ACK";
+    let text = format!("{body}*{:04x}", checksum(body.as_bytes()));
+    assert!(text.bytes().any(|b| b.is_ascii_lowercase()));
+    assert_eq!(
+        Frame::decode(text.as_bytes()).map(|f| f.body),
+        Ok(Message::Ack)
+    );
+}

@@ -518,6 +518,28 @@ pub enum EncodeError {
 }
 
 impl Frame {
+    /// A request from the host to `dst` (a node or [`Address::BROADCAST`]).
+    pub fn request(dst: Address, seq: u16, body: Message) -> Frame {
+        Frame {
+            dst,
+            src: Address::HOST,
+            seq,
+            body,
+        }
+    }
+
+    /// The answer to this frame, from the node it was sent to, with its sequence number; or
+    /// `None` for a broadcast, which no node answers (the answers would collide on a shared
+    /// line).
+    pub fn reply(&self, body: Message) -> Option<Frame> {
+        (!self.dst.is_broadcast()).then_some(Frame {
+            dst: self.src,
+            src: self.dst,
+            seq: self.seq,
+            body,
+        })
+    }
+
     /// Append the frame as one line, checksum and `\n` included. On error nothing is
     /// appended.
     pub fn encode(&self, out: &mut Vec<u8>) -> Result<(), EncodeError> {
@@ -1000,6 +1022,24 @@ pub struct LinkCounters {
 /// malformed frames are dropped up to their newline, and counted. Memory stays bounded: a
 /// line that grows past [`MAX_FRAME_LEN`] without a newline is dropped as it arrives. The
 /// buffer holds at most that plus the bytes of one `feed` not yet pulled.
+///
+/// ```
+/// use wirecal::link::protocol::{Address, Decoder, Frame, Message};
+///
+/// let hello = Frame::request(Address(3), 1, Message::Hello { protocol: 1 });
+/// let mut wire = b"noise\n".to_vec();
+/// hello.encode(&mut wire).unwrap();
+///
+/// let mut decoder = Decoder::new();
+/// for piece in wire.chunks(5) {
+///     decoder.feed(piece);
+///     while let Some(event) = decoder.next_frame() {
+///         assert_eq!(event, Ok(hello));
+///     }
+/// }
+/// assert_eq!(decoder.counters().frames_ok, 1);
+/// assert_eq!(decoder.counters().bytes_dropped, 6);
+/// ```
 #[derive(Debug, Default)]
 pub struct Decoder {
     buf: Vec<u8>,
