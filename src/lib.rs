@@ -4,11 +4,13 @@
 //! - [`model`]: robot geometry, pulley-aware kinematics, Jacobians, sensitivities.
 //! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
 //! - [`calib`]: calibration from held poses: the paper's stages and the joint estimator.
+//! - [`link`]: the line protocol spoken with winch controllers and pose-sensor nodes.
 //! - [`cli`]: the command-line interface.
 
 pub mod calib;
 pub mod cli;
 pub mod fsutil;
+pub mod link;
 pub mod model;
 pub mod profile;
 pub mod rng;
