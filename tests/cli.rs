@@ -82,7 +82,7 @@ fn ik_json_matches_the_library() {
         assert_eq!(w["length"].as_f64().unwrap(), k.state.length);
         assert_eq!(w["free_length"].as_f64().unwrap(), k.state.free_length);
         assert_eq!(w["wrap"].as_f64().unwrap(), k.state.wrap);
-        assert_eq!(w["swivel"].as_f64().unwrap(), k.state.swivel);
+        assert_eq!(w["swivel"].as_f64().unwrap(), k.state.swivel(spec));
     }
 }
 
@@ -105,7 +105,7 @@ fn ik_table_shows_degrees() {
         .collect();
     assert!((cols[0] - ks[0].state.length).abs() < 1e-6);
     assert!((cols[2] - ks[0].state.wrap.to_degrees()).abs() < 1e-3);
-    assert!((cols[3] - ks[0].state.swivel.to_degrees()).abs() < 1e-3);
+    assert!((cols[3] - ks[0].state.swivel(&profile.robot.wires[0]).to_degrees()).abs() < 1e-3);
 }
 
 #[test]

@@ -62,14 +62,14 @@ fn pulley_geometry_by_hand() {
     assert!((s.wrap - (PI - phi)).abs() < 1e-14);
     assert!(s.wrap > PI / 2.0);
     assert!((s.length - (s.wrap + 12f64.sqrt())).abs() < 1e-14);
-    assert!(s.swivel.abs() < 1e-15);
+    assert!(s.swivel(&w).abs() < 1e-15);
     // The tangent point lies on the pulley circle and the free segment is tangent there.
     let c = Vector3::new(1.0, 0.0, 0.0);
     assert!(((s.tangent - c).norm() - 1.0).abs() < 1e-14);
     assert!((s.tangent - c).dot(&s.direction).abs() < 1e-14);
     // Swivel: the same point turned 90° about the axis.
     let s90 = wire_state(&w, &Vector3::new(0.0, 3.0, -3.0)).unwrap();
-    assert!((s90.swivel - PI / 2.0).abs() < 1e-14);
+    assert!((s90.swivel(&w) - PI / 2.0).abs() < 1e-14);
     assert!((s90.length - s.length).abs() < 1e-14);
 }
 

@@ -80,7 +80,13 @@ fn anchor_error(truth: &Robot, est: &Robot) -> f64 {
 
 fn run(s: &Scenario, stages: &[Stage], pose_sigma: (f64, f64)) -> wirecal::calib::Calibration {
     let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-    let problem = Problem::new(&s.nominal, layout, s.samples.clone(), pose_sigma, Loss::None);
+    let problem = Problem::new(
+        &s.nominal,
+        layout,
+        s.samples.clone(),
+        pose_sigma,
+        Loss::None,
+    );
     let options = Options {
         stages: stages.to_vec(),
         ..Options::default()
@@ -125,35 +131,123 @@ fn aligned_anchor_error(truth: &Robot, est: &Robot) -> f64 {
         .sqrt()
 }
 
-#[test]
-fn staged_calibration_with_pose_errors() {
-    for (reading, a) in [("per pose", 0.04), ("whole vector", 0.04 / 20f64.sqrt())] {
-      for seed in [2, 3, 4] {
-        let s = scenario(a, seed);
-        let all = [Stage::Explicit, Stage::Pose, Stage::Loop, Stage::Joint];
-        for k in 1..=4 {
-            let mut o = Options::default();
-            let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-            let problem = Problem::new(&s.nominal, layout, s.samples.clone(), (a / 3f64.sqrt(), 1e-6), Loss::None);
-            o.stages = all[..k].to_vec();
-            let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
+/// Uniform position errors, half-width per coordinate, for the two readings of the paper's
+/// "2-norm Δx ≈ 0.04 m": each pose's error vector (RMS norm 0.04), or the error vector of
+/// all 20 poses together (norm about 0.04).
+const PER_POSE: f64 = 0.04;
+fn whole_vector() -> f64 {
+    0.04 / 20f64.sqrt()
+}
+const SEED: u64 = 3;
+
+struct StageResult {
+    stage: Stage,
+    iterations: usize,
+    residual_rms: f64,
+    anchors: f64,
+    aligned: f64,
+}
+
+fn staged(s: &Scenario, a: f64) -> Vec<StageResult> {
+    let all = [Stage::Explicit, Stage::Pose, Stage::Loop];
+    (1..=all.len())
+        .map(|k| {
+            // σ of a uniform error of half-width a; orientations are measured exactly.
+            let cal = run(s, &all[..k], (a / 3f64.sqrt(), 1e-6));
             let st = cal.report.stages.last().unwrap();
             let last = st.last().unwrap();
-            let rms = (last.wire_rms.iter().map(|r| r * r).sum::<f64>() / 8.0).sqrt();
-            let err = anchor_error(&s.truth, &cal.estimate.robot);
-            let al = aligned_anchor_error(&s.truth, &cal.estimate.robot);
-            eprintln!("{reading} seed {seed} {:?}: {} it, residual rms {rms:.2e}, anchors {err:.4} aligned {al:.2e} {:?} conv {}", st.stage, st.iterations.len(), st.notes, st.converged);
-        }
-      }
+            StageResult {
+                stage: st.stage,
+                iterations: st.iterations.len(),
+                residual_rms: (last.wire_rms.iter().map(|r| r * r).sum::<f64>() / 8.0).sqrt(),
+                anchors: anchor_error(&s.truth, &cal.estimate.robot),
+                aligned: aligned_anchor_error(&s.truth, &cal.estimate.robot),
+            }
+        })
+        .collect()
+}
+
+fn print(reading: &str, results: &[StageResult]) {
+    for r in results {
+        eprintln!(
+            "{reading}: {:?} {} iterations, reading residual RMS {:.2e} m (2-norm over all {:.2e}), anchors 2-norm {:.4} m (per anchor RMS {:.4}), after rigid alignment {:.1e}",
+            r.stage,
+            r.iterations,
+            r.residual_rms,
+            r.residual_rms * 160f64.sqrt(),
+            r.anchors,
+            r.anchors / 8f64.sqrt(),
+            r.aligned
+        );
     }
 }
 
 #[test]
-fn debug_loop() {
-    let s = scenario(0.04 / 20f64.sqrt(), 3);
-    let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-    let problem = Problem::new(&s.nominal, layout, s.samples.clone(), (0.005, 1e-6), Loss::None);
-    let o = Options { stages: vec![Stage::Explicit, Stage::Pose, Stage::Loop], ..Options::default() };
-    let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
-    for it in &cal.report.stages[2].iterations { eprintln!("{} cost {:e} step {:e}", it.iteration, it.cost, it.step_norm); }
+fn pose_errors_read_per_pose() {
+    let s = scenario(PER_POSE, SEED);
+    let r = staged(&s, PER_POSE);
+    print("per pose", &r);
+    // explicit stalls at a biased optimum within a few iterations
+    assert!(r[0].iterations <= 6);
+    assert!(r[0].anchors > 0.1 && r[0].residual_rms > 5e-3);
+    // pose brings the cable residuals down, the anchors stay off
+    assert!(r[1].residual_rms < 5e-4, "{}", r[1].residual_rms);
+    assert!(r[1].anchors > 0.05);
+    // loop recovers the geometry exactly up to the frame, which the noisy poses fix
+    assert!(r[2].aligned < 1e-8, "{}", r[2].aligned);
+    assert!(r[2].anchors < 0.05, "{}", r[2].anchors);
+    assert!(r[2].residual_rms < 1e-9);
+}
+
+#[test]
+fn pose_errors_read_as_whole_vector() {
+    let a = whole_vector();
+    let s = scenario(a, SEED);
+    let r = staged(&s, a);
+    print("whole vector", &r);
+    assert!(r[0].anchors > 0.02 && r[0].residual_rms > 1e-3);
+    assert!(r[1].residual_rms < 2e-4, "{}", r[1].residual_rms);
+    assert!(r[2].aligned < 1e-8);
+    assert!(r[2].anchors < 0.01, "{}", r[2].anchors);
+}
+
+/// The shipped fixtures are exactly what this file generates (seeded). Regenerate with
+/// `WIRECAL_UPDATE_FIXTURES=1 cargo test --test paper`.
+#[test]
+fn shipped_fixtures_are_current() {
+    let dir = common::repo_path("fixtures/paper");
+    let update = std::env::var_os("WIRECAL_UPDATE_FIXTURES").is_some();
+    if update {
+        std::fs::create_dir_all(&dir).unwrap();
+    }
+    let exact = scenario(0.0, SEED);
+    let mut nominal = exact.nominal.clone();
+    nominal.label = "survey-4m-off".into();
+    let mut files = vec![("nominal.yaml".to_owned(), nominal.to_yaml())];
+    for (name, a) in [
+        ("samples-exact.csv", 0.0),
+        ("samples-pose-errors.csv", PER_POSE),
+        ("samples-pose-errors-total.csv", whole_vector()),
+    ] {
+        let s = scenario(a, SEED);
+        files.push((
+            name.to_owned(),
+            wirecal::calib::samples::write_csv(&s.samples, 8),
+        ));
+    }
+    let mut stale = Vec::new();
+    for (name, text) in files {
+        let path = dir.join(&name);
+        if std::fs::read_to_string(&path).ok().as_deref() != Some(text.as_str()) {
+            if update {
+                std::fs::write(&path, text).unwrap();
+            } else {
+                stale.push(name);
+            }
+        }
+    }
+    assert!(
+        stale.is_empty(),
+        "stale fixtures {stale:?}: run WIRECAL_UPDATE_FIXTURES=1 cargo test --test paper"
+    );
 }

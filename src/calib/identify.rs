@@ -49,6 +49,24 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         })
         .collect();
     let scaled = DMatrix::from_fn(p, p, |r, c| s[(r, c)] * scale[r] * scale[c]);
+    // Eigenvalues alone are cheaper; the vectors are needed only to name weak combinations.
+    let mut values: Vec<f64> = scaled
+        .clone()
+        .symmetric_eigenvalues()
+        .iter()
+        .map(|l| l.max(0.0).sqrt())
+        .collect();
+    values.sort_by(|a, b| b.total_cmp(a));
+    let max = values.first().copied().unwrap_or(0.0);
+    let min = values.last().copied().unwrap_or(0.0);
+    let condition_number = if min > 0.0 { max / min } else { f64::INFINITY };
+    if max > 0.0 && min / max >= WEAK {
+        return Identifiability {
+            singular_values: values,
+            condition_number,
+            weak: Vec::new(),
+        };
+    }
     let eig = scaled.symmetric_eigen();
     let mut order: Vec<usize> = (0..p).collect();
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
@@ -56,9 +74,6 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         .iter()
         .map(|&k| eig.eigenvalues[k].max(0.0).sqrt())
         .collect();
-    let max = sv.first().copied().unwrap_or(0.0);
-    let min = sv.last().copied().unwrap_or(0.0);
-    let condition_number = if min > 0.0 { max / min } else { f64::INFINITY };
     let names: Vec<String> = (0..p).map(|k| problem.layout.name(&est.robot, k)).collect();
     let entries = problem.layout.entries();
     let mut weak = Vec::new();
@@ -75,14 +90,22 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
             .map(|i| (i, v[i]))
             .collect();
         parts.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
-        let groups = describe(problem, est, &entries, &parts, &v.iter().copied().collect::<Vec<_>>());
+        let groups = describe(
+            problem,
+            est,
+            &entries,
+            &parts,
+            &v.iter().copied().collect::<Vec<_>>(),
+        );
         let unobservable = relative < UNOBSERVABLE;
         let list = join_groups(&groups);
         let message = if groups.len() == 1 {
             if unobservable {
                 format!("{list} cannot be determined with these poses and priors")
             } else {
-                format!("{list} is barely determined by these poses (relative singular value {relative:.1e})")
+                format!(
+                    "{list} is barely determined by these poses (relative singular value {relative:.1e})"
+                )
             }
         } else if unobservable {
             format!("{list} cannot be separated with these poses and priors")

@@ -9,7 +9,9 @@
 
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 
-use super::problem::{Linearisation, Problem};
+use super::params::LOCAL;
+
+use super::problem::{Linearisation, Problem, ReadingRow};
 
 /// The reduced (pose-eliminated) system `S δθ = −b` and what back-substitution needs.
 pub struct Reduced {
@@ -92,7 +94,17 @@ fn add_parameter_priors(lin: &Linearisation, h: &mut DMatrix<f64>, b: &mut DVect
 /// Build the reduced system with the pose blocks eliminated. `lambda` damps both the pose
 /// blocks and the parameter block (Levenberg–Marquardt); 0 gives the undamped system whose
 /// inverse is the parameters' covariance.
-pub fn reduce(problem: &Problem, lin: &Linearisation, lambda: f64, with_pose_priors: bool) -> Reduced {
+///
+/// The elimination subtracts, for each pair of wires `i ≤ k`, `Σ_j c_ik,j a_ij a_kjᵀ` from
+/// their parameter block, with `c_ik,j = ω_i ω_k g_ijᵀ M_j g_kj`. Gathered over the poses that
+/// is `A_iᵀ diag(c_ik) A_k`, where `A_i` holds wire `i`'s parameter rows of every pose: one
+/// dense matrix product per wire, which runs at the speed of a tuned GEMM.
+pub fn reduce(
+    problem: &Problem,
+    lin: &Linearisation,
+    lambda: f64,
+    with_pose_priors: bool,
+) -> Reduced {
     let p = problem.layout.count;
     let n = problem.wires();
     let samples = problem.samples.len();
@@ -100,10 +112,13 @@ pub fn reduce(problem: &Problem, lin: &Linearisation, lambda: f64, with_pose_pri
     for k in 0..p {
         h[(k, k)] = damp(h[(k, k)], lambda);
     }
+    let width = |i: usize| problem.layout.free[i].len();
+    let pair = |i: usize, k: usize| i * n + k;
+    // c_ik,j for every pair i ≤ k and pose j, pose-contiguous.
+    let mut coupling = vec![0.0; n * n * samples];
     let mut pose_inverse = Vec::with_capacity(samples);
     let mut pose_gradient = Vec::with_capacity(samples);
-    let s = h.as_mut_slice();
-    let mut h_k = vec![Vector6::zeros(); n];
+    let mut mg = vec![Vector6::zeros(); n];
     for j in 0..samples {
         let (mut hxx, gx) = pose_block(problem, lin, j, with_pose_priors);
         for d in 0..6 {
@@ -112,39 +127,51 @@ pub fn reduce(problem: &Problem, lin: &Linearisation, lambda: f64, with_pose_pri
         let m = invert6(&hxx);
         let rows = &lin.rows[j * n..(j + 1) * n];
         for (k, row) in rows.iter().enumerate() {
-            h_k[k] = m * row.pose * row.weight;
+            mg[k] = m * row.pose * row.weight;
         }
         let t = m * gx;
         for (i, ri) in rows.iter().enumerate() {
-            let si = problem.layout.start[i];
-            let pi = problem.layout.free[i].len();
+            let pi = width(i);
             if pi == 0 {
                 continue;
             }
             let gi = ri.pose * ri.weight;
+            let si = problem.layout.start[i];
             let bi = gi.dot(&t);
             for u in 0..pi {
                 b[si + u] -= bi * ri.params[u];
             }
-            for (k, rk) in rows.iter().enumerate().skip(i) {
-                let pk = problem.layout.free[k].len();
-                if pk == 0 {
-                    continue;
-                }
-                let c = gi.dot(&h_k[k]);
-                let sk = problem.layout.start[k];
-                for v in 0..pk {
-                    let f = c * rk.params[v];
-                    let col = (sk + v) * p + si;
-                    let column = &mut s[col..col + pi];
-                    for (slot, a) in column.iter_mut().zip(&ri.params[..pi]) {
-                        *slot -= f * a;
-                    }
+            for k in i..n {
+                if width(k) > 0 {
+                    coupling[pair(i, k) * samples + j] = gi.dot(&mg[k]);
                 }
             }
         }
         pose_inverse.push(m);
         pose_gradient.push(gx);
+    }
+    // One pair of wires at a time: a LOCAL × LOCAL accumulator stays in registers while
+    // the poses stream past (the whole S would not stay in cache).
+    for i in 0..n {
+        let pi = width(i);
+        if pi == 0 {
+            continue;
+        }
+        let si = problem.layout.start[i];
+        for k in i..n {
+            let pk = width(k);
+            if pk == 0 {
+                continue;
+            }
+            let c = &coupling[pair(i, k) * samples..(pair(i, k) + 1) * samples];
+            let acc = pair_block(&lin.rows, n, i, k, c);
+            let sk = problem.layout.start[k];
+            for v in 0..pk {
+                for u in 0..pi {
+                    h[(si + u, sk + v)] -= acc[v][u];
+                }
+            }
+        }
     }
     // Only blocks with row wire ≤ column wire were updated: mirror them.
     for c in 0..p {
@@ -158,6 +185,60 @@ pub fn reduce(problem: &Problem, lin: &Linearisation, lambda: f64, with_pose_pri
         pose_inverse,
         pose_gradient,
     }
+}
+
+/// `Σ_j c_j a_ij a_kjᵀ` for wires `i` and `k` over all poses, column-major in the result.
+/// This is the innermost loop of the whole calibration; on x86-64 it runs with fused
+/// multiply-adds where the processor has them (checked at run time).
+fn pair_block(
+    rows: &[ReadingRow],
+    n: usize,
+    i: usize,
+    k: usize,
+    c: &[f64],
+) -> [[f64; LOCAL]; LOCAL] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the processor supports the features `pair_block_fma` is compiled for.
+            return unsafe { pair_block_fma(rows, n, i, k, c) };
+        }
+    }
+    let mut acc = [[0.0; LOCAL]; LOCAL];
+    for (j, &cj) in c.iter().enumerate() {
+        let ai = &rows[j * n + i].params;
+        let ak = &rows[j * n + k].params;
+        for (col, &akv) in acc.iter_mut().zip(ak) {
+            let f = cj * akv;
+            for (slot, &aiu) in col.iter_mut().zip(ai) {
+                *slot += f * aiu;
+            }
+        }
+    }
+    acc
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn pair_block_fma(
+    rows: &[ReadingRow],
+    n: usize,
+    i: usize,
+    k: usize,
+    c: &[f64],
+) -> [[f64; LOCAL]; LOCAL] {
+    let mut acc = [[0.0; LOCAL]; LOCAL];
+    for (j, &cj) in c.iter().enumerate() {
+        let ai = &rows[j * n + i].params;
+        let ak = &rows[j * n + k].params;
+        for (col, &akv) in acc.iter_mut().zip(ak) {
+            let f = cj * akv;
+            for (slot, &aiu) in col.iter_mut().zip(ai) {
+                *slot = f.mul_add(aiu, *slot);
+            }
+        }
+    }
+    acc
 }
 
 /// Pose steps for a parameter step: `δx_j = −M_j (g_j + H_xθ,j δθ)`.
@@ -219,4 +300,3 @@ pub fn pseudo_inverse(h: &DMatrix<f64>) -> DMatrix<f64> {
     }
     inv
 }
-

@@ -5,11 +5,13 @@ use nalgebra::{DMatrix, DVector, Vector6};
 use serde::Serialize;
 
 use super::bounded::{StepBounds, bounded_step};
-use super::identify::{self, Identifiability};
+use super::identify;
 use super::normal::{back_substitute, parameter_system, pseudo_inverse, reduce, solve_psd};
 use super::params::{self, Class};
 use super::problem::{self, Estimate, Problem};
-use super::report::{CalibrationReport, Event, Gauge, IterationReport, ParameterEstimate, StageReport};
+use super::report::{
+    CalibrationReport, Event, Gauge, IterationReport, ParameterEstimate, StageReport,
+};
 use super::samples::Excluded;
 use crate::model::{ForwardOptions, KinematicsError, Pose, forward_kinematics};
 
@@ -48,7 +50,9 @@ impl Stage {
                 Stage::ALL
                     .into_iter()
                     .find(|s| s.name() == t)
-                    .ok_or_else(|| format!("unknown stage `{t}` (expected explicit, pose, loop, joint)"))
+                    .ok_or_else(|| {
+                        format!("unknown stage `{t}` (expected explicit, pose, loop, joint)")
+                    })
             })
             .collect::<Result<_, _>>()?;
         if stages.is_empty() {
@@ -94,7 +98,10 @@ pub enum CalibError {
     #[error("the samples do not determine the free parameters: {0}")]
     Unobservable(String),
     #[error("sample {sample}: {error}")]
-    Kinematics { sample: String, error: KinematicsError },
+    Kinematics {
+        sample: String,
+        error: KinematicsError,
+    },
 }
 
 pub struct Calibration {
@@ -144,8 +151,12 @@ pub fn calibrate(
         robot: problem.nominal.clone(),
         poses,
     };
+    let mut cache = None;
     // Refuse to produce a garbage estimate: name what cannot be determined before we start.
-    let initial = identifiability(&problem, &est).map_err(|e| kin_error(&problem, e))?;
+    let initial = {
+        let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
+        identify::analyse(&problem, &est, &info.red.s)
+    };
     let unobservable: Vec<&str> = initial.unobservable().map(|w| w.message.as_str()).collect();
     if !unobservable.is_empty() {
         return Err(CalibError::Unobservable(unobservable.join("; ")));
@@ -170,18 +181,34 @@ pub fn calibrate(
             Stage::Explicit => explicit(&problem, &mut est, options, &mut report, &mut emit)?,
             Stage::Pose => pose_stage(&problem, &mut est, options, &mut report, &mut emit)?,
             Stage::Loop => loop_stage(&problem, &mut est, options, &mut report, &mut emit)?,
-            Stage::Joint => joint(&problem, &mut est, options, &mut report, &mut emit)?,
+            Stage::Joint => joint(
+                &problem,
+                &mut est,
+                options,
+                &mut report,
+                &mut emit,
+                &mut cache,
+            )?,
         }
-        let sigma = covariance_sigma(&problem, &est).map_err(|e| kin_error(&problem, e))?;
+        let sigma = information(&problem, &est, &mut cache)
+            .map_err(|e| kin_error(&problem, e))?
+            .sigma();
         report.parameters = parameter_table(&problem, &est, &sigma);
         observe(Event::StageFinished(&report));
         reports.push(report);
     }
-    let identifiability = identifiability(&problem, &est).map_err(|e| kin_error(&problem, e))?;
-    let sigma = covariance_sigma(&problem, &est).map_err(|e| kin_error(&problem, e))?;
+    let (identifiability, sigma) = {
+        let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
+        (identify::analyse(&problem, &est, &info.red.s), info.sigma())
+    };
     Ok(Calibration {
         report: CalibrationReport {
-            wires: problem.nominal.wires.iter().map(|w| w.name.clone()).collect(),
+            wires: problem
+                .nominal
+                .wires
+                .iter()
+                .map(|w| w.name.clone())
+                .collect(),
             free: problem.layout.spec.clone(),
             loss: problem.loss.name().into(),
             gauge,
@@ -203,7 +230,12 @@ fn kin_error(problem: &Problem, (j, error): (usize, KinematicsError)) -> CalibEr
 }
 
 /// Forward kinematics of sample `j` on `robot`: the pose its readings put the platform in.
-fn fk_pose(problem: &Problem, robot: &crate::model::Robot, j: usize, start: Option<&Pose>) -> Result<Pose, String> {
+fn fk_pose(
+    problem: &Problem,
+    robot: &crate::model::Robot,
+    j: usize,
+    start: Option<&Pose>,
+) -> Result<Pose, String> {
     let lengths: Vec<f64> = problem.samples[j]
         .readings
         .iter()
@@ -221,7 +253,11 @@ fn fk_pose(problem: &Problem, robot: &crate::model::Robot, j: usize, start: Opti
 }
 
 fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
-    let external = problem.samples.iter().filter(|s| s.external.is_some()).count();
+    let external = problem
+        .samples
+        .iter()
+        .filter(|s| s.external.is_some())
+        .count();
     if external > 0 {
         return Ok(Gauge::ExternalPoses { samples: external });
     }
@@ -251,7 +287,11 @@ fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
 fn check_counts(problem: &Problem) -> Result<(), CalibError> {
     let n = problem.wires();
     let poses = problem.samples.len();
-    let external = problem.samples.iter().filter(|s| s.external.is_some()).count();
+    let external = problem
+        .samples
+        .iter()
+        .filter(|s| s.external.is_some())
+        .count();
     let priors = problem.priors.iter().filter(|p| p.is_some()).count();
     let params = problem.layout.count;
     let equations = n * poses + 6 * external + priors;
@@ -283,12 +323,22 @@ fn iteration_report(
     cost: f64,
     step_norm: f64,
 ) -> IterationReport {
-    let n = problem.wires();
     let res = problem::residuals(problem, est).unwrap_or_default();
+    report_from_residuals(problem, &res, iteration, cost, step_norm)
+}
+
+fn report_from_residuals(
+    problem: &Problem,
+    res: &[Vec<f64>],
+    iteration: usize,
+    cost: f64,
+    step_norm: f64,
+) -> IterationReport {
+    let n = problem.wires();
     let mut wire_rms = vec![0.0; n];
     let mut wire_max = vec![0.0f64; n];
     let mut pose_max = Vec::with_capacity(res.len());
-    for r in &res {
+    for r in res {
         let mut worst = 0.0f64;
         for (i, v) in r.iter().enumerate() {
             wire_rms[i] += v * v;
@@ -331,7 +381,11 @@ fn explicit(
     report: &mut StageReport,
     emit: &mut Emit,
 ) -> Result<(), CalibError> {
-    let with_external: Vec<bool> = problem.samples.iter().map(|s| s.external.is_some()).collect();
+    let with_external: Vec<bool> = problem
+        .samples
+        .iter()
+        .map(|s| s.external.is_some())
+        .collect();
     if !with_external.iter().any(|&e| e) {
         report.samples_used = 0;
         report
@@ -366,7 +420,10 @@ fn explicit(
         let new_cost = params_cost(problem, &trial, &with_external)?;
         let step_norm = step.norm();
         *est = trial;
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        emit(
+            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report,
+        );
         let done = converged(cost, new_cost, step_norm);
         cost = new_cost;
         if done {
@@ -406,7 +463,8 @@ fn refine_pose(problem: &Problem, est: &mut Estimate, j: usize) -> Result<(), Ca
         let mut h = nalgebra::Matrix6::<f64>::zeros();
         let mut g = Vector6::zeros();
         for (i, w) in est.robot.wires.iter().enumerate() {
-            let k = crate::model::wire_kinematics(w, &pose).map_err(|e| kin_error(problem, (j, e)))?;
+            let k =
+                crate::model::wire_kinematics(w, &pose).map_err(|e| kin_error(problem, (j, e)))?;
             let inv = 1.0 / problem.length_sigma[i];
             let z = (k.state.length + w.offset - sample.readings[i]) * inv;
             let row = k.jacobian_row() * inv;
@@ -465,7 +523,10 @@ fn pose_stage(
         }
         let new_cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
         let step_norm = step.norm();
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        emit(
+            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report,
+        );
         let stalled = cost - new_cost <= POSE_STALL * cost;
         let done = converged(cost, new_cost, step_norm) || stalled;
         cost = new_cost;
@@ -508,7 +569,11 @@ fn loop_stage(
         // Along the gauge directions the loop closures carry no information at all: keep the
         // steps out of them, and let the external poses fix the frame at the end.
         // The basis follows the current anchors: a stale one would cut off real directions.
-        let basis = if free_gauge { gauge_basis(problem, &est.robot) } else { None };
+        let basis = if free_gauge {
+            gauge_basis(problem, &est.robot)
+        } else {
+            None
+        };
         let (h, r) = project_out(&red.s, &(-&red.b), basis.as_ref());
         let (step, _) = solve_psd(&h, &r);
         // Halve the step until the loop closures improve (the linearisation can overshoot
@@ -517,7 +582,11 @@ fn loop_stage(
         let mut accepted = None;
         for _ in 0..20 {
             let mut trial = est.clone();
-            params::apply(&mut trial.robot, &problem.layout, (&step * scale).as_slice());
+            params::apply(
+                &mut trial.robot,
+                &problem.layout,
+                (&step * scale).as_slice(),
+            );
             let mut trial_failed = Vec::new();
             place(&mut trial, &mut trial_failed);
             if let Ok(c) = problem::cost(problem, &trial, false) {
@@ -531,11 +600,16 @@ fn loop_stage(
         let step_norm = step.norm() * scale;
         let Some((next, new_cost)) = accepted else {
             report.converged = true;
-            report.notes.push("no further improvement of the loop closures".into());
+            report
+                .notes
+                .push("no further improvement of the loop closures".into());
             break;
         };
         *est = next;
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        emit(
+            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report,
+        );
         let done = converged(cost, new_cost, step_norm);
         cost = new_cost;
         if done {
@@ -546,7 +620,10 @@ fn loop_stage(
     if !failed.is_empty() {
         failed.sort();
         failed.dedup();
-        report.notes.push(format!("forward kinematics failed for {}", failed.join(", ")));
+        report.notes.push(format!(
+            "forward kinematics failed for {}",
+            failed.join(", ")
+        ));
     }
     let rotations = gauge_rotations(problem, &est.robot);
     if let Some(t) = align_to_external(problem, est, &rotations) {
@@ -603,11 +680,27 @@ fn gauge_basis(problem: &Problem, robot: &crate::model::Robot) -> Option<DMatrix
     };
     if all(0..3) {
         let rotations = gauge_rotations(problem, robot);
-        motion(&|wi| robot.wires[wi].anchor, 0, true, &rotations, &mut columns);
+        motion(
+            &|wi| robot.wires[wi].anchor,
+            0,
+            true,
+            &rotations,
+            &mut columns,
+        );
     }
     if all(3..6) {
-        let all_turns = [nalgebra::Vector3::x(), nalgebra::Vector3::y(), nalgebra::Vector3::z()];
-        motion(&|wi| robot.wires[wi].attachment, 3, false, &all_turns, &mut columns);
+        let all_turns = [
+            nalgebra::Vector3::x(),
+            nalgebra::Vector3::y(),
+            nalgebra::Vector3::z(),
+        ];
+        motion(
+            &|wi| robot.wires[wi].attachment,
+            3,
+            false,
+            &all_turns,
+            &mut columns,
+        );
     }
     (!columns.is_empty()).then(|| DMatrix::from_columns(&columns))
 }
@@ -623,7 +716,11 @@ fn gauge_rotations(problem: &Problem, robot: &crate::model::Robot) -> Vec<nalgeb
         .iter()
         .all(|f| f.contains(&6) && f.contains(&7));
     if axes_free || robot.wires.iter().all(|w| w.radius == 0.0) {
-        return vec![nalgebra::Vector3::x(), nalgebra::Vector3::y(), nalgebra::Vector3::z()];
+        return vec![
+            nalgebra::Vector3::x(),
+            nalgebra::Vector3::y(),
+            nalgebra::Vector3::z(),
+        ];
     }
     let e0 = robot.wires[0].axis.into_inner();
     let parallel = robot
@@ -636,7 +733,11 @@ fn gauge_rotations(problem: &Problem, robot: &crate::model::Robot) -> Vec<nalgeb
 
 /// Restrict `H x = r` to the complement of the columns of `g`: the solution has no component
 /// along them. (`P H P + c G Gᵀ` is regular where `H` was singular only along `G`.)
-fn project_out(h: &DMatrix<f64>, r: &DVector<f64>, g: Option<&DMatrix<f64>>) -> (DMatrix<f64>, DVector<f64>) {
+fn project_out(
+    h: &DMatrix<f64>,
+    r: &DVector<f64>,
+    g: Option<&DMatrix<f64>>,
+) -> (DMatrix<f64>, DVector<f64>) {
     let Some(g) = g else {
         return (h.clone(), r.clone());
     };
@@ -658,7 +759,11 @@ fn align_to_external(
     rotations: &[nalgebra::Vector3<f64>],
 ) -> Option<Pose> {
     let pairs: Vec<(Pose, Pose, f64, f64)> = (0..problem.samples.len())
-        .filter_map(|j| problem.external_sigma(j).map(|(y, sp, so)| (est.poses[j], y, sp, so)))
+        .filter_map(|j| {
+            problem
+                .external_sigma(j)
+                .map(|(y, sp, so)| (est.poses[j], y, sp, so))
+        })
         .collect();
     if pairs.is_empty() {
         return None;
@@ -670,16 +775,20 @@ fn align_to_external(
         for (x, y, sp, so) in &pairs {
             let q = t.transform_point(&x.position);
             let rp = (q - y.position) / *sp;
-            let ro = crate::model::pose::rotation_vector(&(t.rotation * x.rotation * y.rotation.inverse())) / *so;
+            let ro = crate::model::pose::rotation_vector(
+                &(t.rotation * x.rotation * y.rotation.inverse()),
+            ) / *so;
             // d(R x + t)/d[δt; δo] = [I, −[R x]×]; the orientation residual moves one to one.
             let rx = t.rotation * x.position;
             let skew = rx.cross_matrix();
             let mut jp = nalgebra::Matrix3x6::<f64>::zeros();
-            jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&nalgebra::Matrix3::identity());
+            jp.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&nalgebra::Matrix3::identity());
             jp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew));
             let jp = jp / *sp;
             let mut jo = nalgebra::Matrix3x6::<f64>::zeros();
-            jo.fixed_view_mut::<3, 3>(0, 3).copy_from(&(nalgebra::Matrix3::identity() / *so));
+            jo.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&(nalgebra::Matrix3::identity() / *so));
             h += jp.transpose() * jp + jo.transpose() * jo;
             g += jp.transpose() * rp + jo.transpose() * ro;
         }
@@ -695,7 +804,9 @@ fn align_to_external(
         }
         let hd = DMatrix::from_column_slice(6, 6, h.as_slice());
         let gd = DVector::from_column_slice(g.as_slice());
-        let y = -(basis.transpose() * &hd * &basis).cholesky()?.solve(&(basis.transpose() * gd));
+        let y = -(basis.transpose() * &hd * &basis)
+            .cholesky()?
+            .solve(&(basis.transpose() * gd));
         let step = &basis * y;
         let dp = nalgebra::Vector3::new(step[0], step[1], step[2]);
         let dor = nalgebra::Vector3::new(step[3], step[4], step[5]);
@@ -714,53 +825,79 @@ fn align_to_external(
 
 /// The joint estimator: Levenberg–Marquardt over all free parameters and all poses at once,
 /// pose blocks eliminated by Schur complement, robust loss by reweighting, bounds by a QP.
+///
+/// The damping acts on the reduced system only: the pose blocks are always well
+/// conditioned (six or more wires per pose), so each pose step is the exact minimiser for
+/// its parameter step, and a rejected step costs a Cholesky factorisation rather than a new
+/// elimination. The damping follows the gain ratio (Nielsen's rule).
 fn joint(
     problem: &Problem,
     est: &mut Estimate,
     options: &Options,
     report: &mut StageReport,
     emit: &mut Emit,
+    cache: &mut Option<Information>,
 ) -> Result<(), CalibError> {
     let mut cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
-    let mut lambda = 1e-4;
+    let mut lambda = 1e-9;
+    let mut nu = 2.0;
     let mut qp_steps = 0;
     for iteration in 1..=options.max_iterations {
-        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
+        let (lin, red) = (&info.lin, &info.red);
         let dev = problem.deviation(&est.robot);
         let bounds = StepBounds::from_deviation(&problem.bounds, &dev);
         let mut accepted = None;
-        for _ in 0..30 {
-            let red = reduce(problem, &lin, lambda, true);
-            let (mut step, _) = solve_psd(&red.s, &(-&red.b));
+        for _ in 0..40 {
+            let mut damped = red.s.clone();
+            for k in 0..damped.nrows() {
+                damped[(k, k)] += lambda * red.s[(k, k)].max(1e-9);
+            }
+            let (mut step, _) = solve_psd(&damped, &(-&red.b));
             if !bounds.is_empty() && !bounds.satisfied_by(&step) {
-                match bounded_step(&red.s, &red.b, &bounds) {
+                match bounded_step(&damped, &red.b, &bounds) {
                     Some(s) => step = s,
                     None => bounds.clip(&mut step),
                 }
                 qp_steps += 1;
             }
-            let pose_steps = back_substitute(problem, &lin, &red, &step);
+            let pose_steps = back_substitute(problem, lin, red, &step);
             let mut trial = est.clone();
             params::apply(&mut trial.robot, &problem.layout, step.as_slice());
             for (p, d) in trial.poses.iter_mut().zip(&pose_steps) {
                 *p = p.perturbed(d);
             }
-            match problem::cost(problem, &trial, true) {
-                Ok(c) if c <= cost => {
-                    accepted = Some((trial, c, step.norm()));
-                    lambda = (lambda * 0.3).max(1e-12);
+            // The Gauss–Newton model's decrease of the cost Σz² for this step.
+            let predicted = -2.0 * red.b.dot(&step) - (&red.s * &step).dot(&step);
+            match problem::evaluate(problem, &trial, true) {
+                Ok((c, res)) if c < cost || (c == cost && predicted <= 0.0) => {
+                    let rho = if predicted > 0.0 {
+                        (cost - c) / predicted
+                    } else {
+                        1.0
+                    };
+                    lambda *= (1.0 / 3.0f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                    lambda = lambda.max(1e-15);
+                    nu = 2.0;
+                    accepted = Some((trial, c, step.norm(), res));
                     break;
                 }
-                _ => lambda *= 10.0,
+                _ => {
+                    lambda *= nu;
+                    nu *= 2.0;
+                }
             }
         }
-        let Some((next, new_cost, step_norm)) = accepted else {
+        let Some((next, new_cost, step_norm, res)) = accepted else {
             report.converged = true;
             break;
         };
         *est = next;
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
-        let done = converged(cost, new_cost, step_norm);
+        emit(
+            report_from_residuals(problem, &res, iteration, new_cost, step_norm),
+            report,
+        );
+        let done = step_norm < STEP_TOLERANCE || cost - new_cost <= JOINT_COST_TOLERANCE * cost;
         cost = new_cost;
         if done {
             report.converged = true;
@@ -775,23 +912,57 @@ fn joint(
     Ok(())
 }
 
-/// The reduced information matrix at an estimate: poses eliminated, priors included, no
-/// damping, robust weights as at the estimate.
-fn information(problem: &Problem, est: &Estimate) -> Result<DMatrix<f64>, (usize, KinematicsError)> {
-    let lin = problem::linearise(problem, est)?;
-    Ok(reduce(problem, &lin, 0.0, true).s)
+/// The joint stage stops when an iteration lowers the cost by less than this share: for a
+/// cost of N whitened residuals that moves the estimate by far less than its 1σ.
+const JOINT_COST_TOLERANCE: f64 = 1e-9;
+
+/// The linearisation and reduced system at one estimate, kept so that the identifiability
+/// check, the joint iterations and the end-of-stage covariance do not rebuild it.
+pub struct Information {
+    at: Estimate,
+    lin: problem::Linearisation,
+    red: super::normal::Reduced,
+    sigma: Option<Vec<Option<f64>>>,
 }
 
-fn identifiability(problem: &Problem, est: &Estimate) -> Result<Identifiability, (usize, KinematicsError)> {
-    let s = information(problem, est)?;
-    Ok(identify::analyse(problem, est, &s))
+impl Information {
+    /// 1σ of the free parameters at this estimate (computed once).
+    fn sigma(&mut self) -> Vec<Option<f64>> {
+        self.sigma
+            .get_or_insert_with(|| sigma_from_information(&self.red.s))
+            .clone()
+    }
+}
+
+fn information<'a>(
+    problem: &Problem,
+    est: &Estimate,
+    cache: &'a mut Option<Information>,
+) -> Result<&'a mut Information, (usize, KinematicsError)> {
+    let fresh = cache.as_ref().is_some_and(|c| c.at == *est);
+    if !fresh {
+        let lin = problem::linearise(problem, est)?;
+        let red = reduce(problem, &lin, 0.0, true);
+        *cache = Some(Information {
+            at: est.clone(),
+            lin,
+            red,
+            sigma: None,
+        });
+    }
+    // Just filled if it was not fresh.
+    Ok(cache.as_mut().expect("information cache filled above"))
 }
 
 /// 1σ of every free parameter from the inverse of the reduced information matrix; `None`
 /// for a parameter that lies in a direction the data and priors do not determine.
-pub fn covariance_sigma(problem: &Problem, est: &Estimate) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
-    let s = information(problem, est)?;
-    Ok(sigma_from_information(&s))
+pub fn covariance_sigma(
+    problem: &Problem,
+    est: &Estimate,
+) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+    let mut cache = None;
+    let info = information(problem, est, &mut cache)?;
+    Ok(sigma_from_information(&info.red.s))
 }
 
 pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
@@ -806,11 +977,9 @@ pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
     let inv = pseudo_inverse(s);
     (0..p)
         .map(|k| {
-            let in_null = eig
-                .eigenvalues
-                .iter()
-                .enumerate()
-                .any(|(e, &l)| l <= super::normal::RANK_TOLERANCE * max && eig.eigenvectors[(k, e)].abs() > 1e-6);
+            let in_null = eig.eigenvalues.iter().enumerate().any(|(e, &l)| {
+                l <= super::normal::RANK_TOLERANCE * max && eig.eigenvectors[(k, e)].abs() > 1e-6
+            });
             (!in_null).then(|| inv[(k, k)].max(0.0).sqrt())
         })
         .collect()
@@ -819,13 +988,20 @@ pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
 /// The Cramér–Rao bound: the smallest 1σ any unbiased estimator can reach for each free
 /// parameter with these poses and noise levels (poses are nuisance parameters, external
 /// measurements and priors included).
-pub fn cramer_rao(problem: &Problem, truth: &Estimate) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+pub fn cramer_rao(
+    problem: &Problem,
+    truth: &Estimate,
+) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
     let mut p = problem.clone();
     p.loss = super::problem::Loss::None;
     covariance_sigma(&p, truth)
 }
 
-fn parameter_table(problem: &Problem, est: &Estimate, sigma: &[Option<f64>]) -> Vec<ParameterEstimate> {
+fn parameter_table(
+    problem: &Problem,
+    est: &Estimate,
+    sigma: &[Option<f64>],
+) -> Vec<ParameterEstimate> {
     let dev = problem.deviation(&est.robot);
     problem
         .layout
@@ -854,4 +1030,3 @@ fn nominal_value(w: &crate::model::Wire, local: usize) -> f64 {
         _ => w.offset,
     }
 }
-

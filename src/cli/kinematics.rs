@@ -75,7 +75,7 @@ pub(super) fn ik(profile: &Profile, pose: &Pose, json: bool) -> Result<String, C
                     length: k.state.length,
                     free_length: k.state.free_length,
                     wrap: k.state.wrap,
-                    swivel: k.state.swivel,
+                    swivel: k.state.swivel(w),
                 })
                 .collect(),
         };
@@ -96,7 +96,7 @@ pub(super) fn ik(profile: &Profile, pose: &Pose, json: bool) -> Result<String, C
             k.state.length,
             k.state.free_length,
             k.state.wrap.to_degrees(),
-            k.state.swivel.to_degrees()
+            k.state.swivel(w).to_degrees()
         );
     }
     Ok(out)
@@ -171,4 +171,3 @@ pub(super) fn fk(
         }
     })
 }
-

@@ -26,8 +26,6 @@ pub struct WireState {
     pub free_length: f64,
     /// Wrap angle on the pulley, `δ ∈ [0, 2π)`, rad.
     pub wrap: f64,
-    /// Swivel angle of the pulley about its axis, from the axis frame's `k1` towards `k2`, rad.
-    pub swivel: f64,
     /// Tangent point where the cable leaves the pulley, world frame.
     pub tangent: Vector3<f64>,
     /// Unit direction of the free segment, from `T` towards `B`: `∂s/∂B`.
@@ -56,13 +54,16 @@ pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Sing
     let u = span - e * h;
     let rho = u.norm();
     let scale = span.norm().max(r).max(f64::MIN_POSITIVE);
-    let (k1, k2) = wire.axis_frame();
     let on_axis = rho <= SINGULAR_TOLERANCE * scale;
     if on_axis && r > 0.0 {
         return Err(Singularity::OnSwivelAxis);
     }
     // With a point anchor the swivel is irrelevant; pick k1 so the state stays finite.
-    let u_hat = if on_axis { k1 } else { u / rho };
+    let u_hat = if on_axis {
+        wire.axis_frame().0
+    } else {
+        u / rho
+    };
     let d = rho - r;
     let c2 = d * d + h * h;
     let l2 = c2 - r * r;
@@ -82,7 +83,6 @@ pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Sing
         length: r * wrap + l,
         free_length: l,
         wrap,
-        swivel: u_hat.dot(&k2).atan2(u_hat.dot(&k1)),
         tangent,
         direction: (b_world - tangent) / l,
         span,
@@ -96,6 +96,15 @@ pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Sing
 }
 
 impl WireState {
+    /// Swivel angle of the pulley about its axis, from the axis frame's `k1` towards `k2`,
+    /// rad. (Computed on demand: calibration never needs it, and it costs an `atan2`.)
+    pub fn swivel(&self, wire: &Wire) -> f64 {
+        let (k1, k2) = wire.axis_frame();
+        // û = n × e: the direction from the axis towards the platform point.
+        let u_hat = self.plane_normal.cross(wire.axis.as_ref());
+        u_hat.dot(&k2).atan2(u_hat.dot(&k1))
+    }
+
     /// `∂w/∂B`: the Hessian of the cable length with respect to the platform point,
     /// `(I − w wᵀ − κ n nᵀ) / l` with `κ = r (1 + cos φ) / ρ`. The `κ` term is the tangent
     /// point swivelling with the pulley; the wrap along the pulley moves `T` along `w` itself
