@@ -43,12 +43,10 @@ pub fn pose_block(
         h += row.pose * row.pose.transpose() * row.weight;
         g += row.pose * (row.weight * row.z);
     }
-    if with_pose_prior {
-        if let Some(pp) = &lin.pose_priors[j] {
-            for d in 0..6 {
-                h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
-                g[d] += pp.inv_sigma[d] * pp.z[d];
-            }
+    if with_pose_prior && let Some(pp) = &lin.pose_priors[j] {
+        for d in 0..6 {
+            h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
+            g[d] += pp.inv_sigma[d] * pp.z[d];
         }
     }
     (h, g)

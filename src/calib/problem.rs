@@ -181,11 +181,14 @@ pub struct Linearisation {
     pub param_priors: Vec<Option<(f64, f64)>>,
 }
 
+/// A kinematics error at sample `j` (the pose it puts the platform in is singular).
+pub type AtSample = (usize, KinematicsError);
+
+/// Reading residuals `model − reading`, m, per sample and wire.
+pub type Residuals = Vec<Vec<f64>>;
+
 /// Reading residuals `model − reading` in metres at an estimate, per sample and wire.
-pub fn residuals(
-    problem: &Problem,
-    est: &Estimate,
-) -> Result<Vec<Vec<f64>>, (usize, KinematicsError)> {
+pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Vec<Vec<f64>>, AtSample> {
     problem
         .samples
         .iter()
@@ -219,10 +222,7 @@ pub fn pose_prior(problem: &Problem, j: usize, pose: &Pose) -> Option<PosePrior>
 }
 
 /// Linearise the whole problem at `est`.
-pub fn linearise(
-    problem: &Problem,
-    est: &Estimate,
-) -> Result<Linearisation, (usize, KinematicsError)> {
+pub fn linearise(problem: &Problem, est: &Estimate) -> Result<Linearisation, AtSample> {
     let n = problem.wires();
     let mut rows = Vec::with_capacity(problem.samples.len() * n);
     for (j, (sample, pose)) in problem.samples.iter().zip(&est.poses).enumerate() {
@@ -277,11 +277,7 @@ pub fn linearise(
 
 /// The objective: robust cost of the readings plus the squared whitened pose and parameter
 /// priors (`χ²`-like: about the number of residuals at a good optimum).
-pub fn cost(
-    problem: &Problem,
-    est: &Estimate,
-    with_pose_priors: bool,
-) -> Result<f64, (usize, KinematicsError)> {
+pub fn cost(problem: &Problem, est: &Estimate, with_pose_priors: bool) -> Result<f64, AtSample> {
     evaluate(problem, est, with_pose_priors).map(|(c, _)| c)
 }
 
@@ -290,7 +286,7 @@ pub fn evaluate(
     problem: &Problem,
     est: &Estimate,
     with_pose_priors: bool,
-) -> Result<(f64, Vec<Vec<f64>>), (usize, KinematicsError)> {
+) -> Result<(f64, Residuals), AtSample> {
     let res = residuals(problem, est)?;
     let mut total = 0.0;
     for r in &res {

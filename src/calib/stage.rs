@@ -222,7 +222,7 @@ pub fn calibrate(
     })
 }
 
-fn kin_error(problem: &Problem, (j, error): (usize, KinematicsError)) -> CalibError {
+fn kin_error(problem: &Problem, (j, error): problem::AtSample) -> CalibError {
     CalibError::Kinematics {
         sample: problem.samples[j].id.clone(),
         error,
@@ -250,6 +250,38 @@ fn fk_pose(
         )),
         Err(e) => Err(format!("forward kinematics cannot place this pose: {e}")),
     }
+}
+
+/// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
+/// parameter step the last pose is within the quadratic basin, so this needs two or three
+/// steps and no safeguards. `None` when it does not settle (the caller falls back to the
+/// damped solver).
+fn place_pose(
+    problem: &Problem,
+    robot: &crate::model::Robot,
+    j: usize,
+    start: &Pose,
+) -> Option<Pose> {
+    let readings = &problem.samples[j].readings;
+    let mut pose = *start;
+    for _ in 0..8 {
+        let mut h = nalgebra::Matrix6::<f64>::zeros();
+        let mut g = Vector6::zeros();
+        for (i, w) in robot.wires.iter().enumerate() {
+            let k = crate::model::wire_kinematics(w, &pose).ok()?;
+            let inv = 1.0 / problem.length_sigma[i];
+            let row = k.jacobian_row() * inv;
+            h += row * row.transpose();
+            g += row * ((k.state.length + w.offset - readings[i]) * inv);
+        }
+        let step: Vector6<f64> = -h.cholesky()?.solve(&g);
+        pose = pose.perturbed(&step);
+        // Quadratic convergence: the error after a step this small is far below rounding.
+        if step.norm() < 1e-9 * (1.0 + pose.position.norm()) {
+            return Some(pose);
+        }
+    }
+    None
 }
 
 fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
@@ -315,18 +347,7 @@ fn check_counts(problem: &Problem) -> Result<(), CalibError> {
     Ok(())
 }
 
-/// Residual statistics for one iteration row.
-fn iteration_report(
-    problem: &Problem,
-    est: &Estimate,
-    iteration: usize,
-    cost: f64,
-    step_norm: f64,
-) -> IterationReport {
-    let res = problem::residuals(problem, est).unwrap_or_default();
-    report_from_residuals(problem, &res, iteration, cost, step_norm)
-}
-
+/// Residual statistics for one iteration row, from the reading residuals (m).
 fn report_from_residuals(
     problem: &Problem,
     res: &[Vec<f64>],
@@ -405,7 +426,7 @@ fn explicit(
             problem.samples.len() - report.samples_used
         ));
     }
-    let mut cost = params_cost(problem, est, &with_external)?;
+    let mut cost = params_cost(problem, est, &with_external)?.0;
     for iteration in 1..=options.max_iterations {
         let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
         let (h, b) = parameter_system(problem, &lin, |j| with_external[j]);
@@ -417,11 +438,11 @@ fn explicit(
         }
         let mut trial = est.clone();
         params::apply(&mut trial.robot, &problem.layout, step.as_slice());
-        let new_cost = params_cost(problem, &trial, &with_external)?;
+        let (new_cost, res) = params_cost(problem, &trial, &with_external)?;
         let step_norm = step.norm();
         *est = trial;
         emit(
-            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report_from_residuals(problem, &res, iteration, new_cost, step_norm),
             report,
         );
         let done = converged(cost, new_cost, step_norm);
@@ -434,8 +455,13 @@ fn explicit(
     Ok(())
 }
 
-/// Cost of the readings of the selected samples plus parameter priors, poses as they are.
-fn params_cost(problem: &Problem, est: &Estimate, include: &[bool]) -> Result<f64, CalibError> {
+/// Cost of the readings of the selected samples plus parameter priors, poses as they are,
+/// and the reading residuals (m) of all samples.
+fn params_cost(
+    problem: &Problem,
+    est: &Estimate,
+    include: &[bool],
+) -> Result<(f64, Vec<Vec<f64>>), CalibError> {
     let res = problem::residuals(problem, est).map_err(|e| kin_error(problem, e))?;
     let mut total = 0.0;
     for (j, r) in res.iter().enumerate() {
@@ -451,7 +477,17 @@ fn params_cost(problem: &Problem, est: &Estimate, include: &[bool]) -> Result<f6
             total += (d / s).powi(2);
         }
     }
-    Ok(total)
+    Ok((total, res))
+}
+
+/// The external-pose part of the cost.
+fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
+    est.poses
+        .iter()
+        .enumerate()
+        .filter_map(|(j, p)| problem::pose_prior(problem, j, p))
+        .map(|pp| pp.z.norm_squared())
+        .sum()
 }
 
 /// Refine one pose by Gauss–Newton on its readings and its external measurement (the prior),
@@ -518,13 +554,18 @@ fn pose_stage(
         params::apply(&mut trial.robot, &problem.layout, step.as_slice());
         // Keep the re-fit only if it helps with the poses as they are (it always should for
         // a Gauss–Newton step on a convex sub-problem; this guards the nonlinearity).
-        if params_cost(problem, &trial, &all)? <= params_cost(problem, est, &all)? {
+        let current = params_cost(problem, est, &all)?;
+        let refit = params_cost(problem, &trial, &all)?;
+        let (readings_cost, res) = if refit.0 <= current.0 {
             *est = trial;
-        }
-        let new_cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
+            refit
+        } else {
+            current
+        };
+        let new_cost = readings_cost + pose_prior_cost(problem, est);
         let step_norm = step.norm();
         emit(
-            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report_from_residuals(problem, &res, iteration, new_cost, step_norm),
             report,
         );
         let stalled = cost - new_cost <= POSE_STALL * cost;
@@ -554,7 +595,9 @@ fn loop_stage(
     let mut failed: Vec<String> = Vec::new();
     let place = |est: &mut Estimate, failed: &mut Vec<String>| {
         for j in 0..problem.samples.len() {
-            match fk_pose(problem, &est.robot, j, Some(&est.poses[j])) {
+            let placed = place_pose(problem, &est.robot, j, &est.poses[j])
+                .or_else(|| fk_pose(problem, &est.robot, j, Some(&est.poses[j])).ok());
+            match placed.ok_or_else(|| "forward kinematics cannot place this pose".to_owned()) {
                 Ok(p) => est.poses[j] = p,
                 Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
             }
@@ -589,16 +632,16 @@ fn loop_stage(
             );
             let mut trial_failed = Vec::new();
             place(&mut trial, &mut trial_failed);
-            if let Ok(c) = problem::cost(problem, &trial, false) {
-                if c <= cost {
-                    accepted = Some((trial, c));
-                    break;
-                }
+            if let Ok((c, res)) = problem::evaluate(problem, &trial, false)
+                && c <= cost
+            {
+                accepted = Some((trial, c, res));
+                break;
             }
             scale *= 0.5;
         }
         let step_norm = step.norm() * scale;
-        let Some((next, new_cost)) = accepted else {
+        let Some((next, new_cost, res)) = accepted else {
             report.converged = true;
             report
                 .notes
@@ -607,7 +650,7 @@ fn loop_stage(
         };
         *est = next;
         emit(
-            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report_from_residuals(problem, &res, iteration, new_cost, step_norm),
             report,
         );
         let done = converged(cost, new_cost, step_norm);
@@ -938,7 +981,7 @@ fn information<'a>(
     problem: &Problem,
     est: &Estimate,
     cache: &'a mut Option<Information>,
-) -> Result<&'a mut Information, (usize, KinematicsError)> {
+) -> Result<&'a mut Information, problem::AtSample> {
     let fresh = cache.as_ref().is_some_and(|c| c.at == *est);
     if !fresh {
         let lin = problem::linearise(problem, est)?;
@@ -959,7 +1002,7 @@ fn information<'a>(
 pub fn covariance_sigma(
     problem: &Problem,
     est: &Estimate,
-) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+) -> Result<Vec<Option<f64>>, problem::AtSample> {
     let mut cache = None;
     let info = information(problem, est, &mut cache)?;
     Ok(sigma_from_information(&info.red.s))
@@ -991,7 +1034,7 @@ pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
 pub fn cramer_rao(
     problem: &Problem,
     truth: &Estimate,
-) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+) -> Result<Vec<Option<f64>>, problem::AtSample> {
     let mut p = problem.clone();
     p.loss = super::problem::Loss::None;
     covariance_sigma(&p, truth)

@@ -1,0 +1,456 @@
+//! Calibration engine: inputs (CSV samples, free parameters), the checks that refuse garbage
+//! (gauge, pose count, identifiability), bounds, and the calibrated profile.
+
+mod common;
+
+use common::{repo_path, shipped_profile};
+use nalgebra::Vector3;
+use wirecal::calib::bounded::{StepBounds, bounded_step};
+use wirecal::calib::output::{Provenance, calibrated_profile, sha256_hex};
+use wirecal::calib::samples::{read_csv, write_csv};
+use wirecal::calib::stage::Options;
+use wirecal::calib::synth::{self, Noise};
+use wirecal::calib::{CalibError, Gauge, Layout, Loss, Problem, Sample, Stage, calibrate};
+use wirecal::model::Pose;
+use wirecal::profile::Profile;
+use wirecal::rng::Rng;
+
+fn lab_samples(truth: &Profile, count: usize, noise: Noise, seed: u64) -> Vec<Sample> {
+    let mut rng = Rng::new(seed);
+    let poses = synth::poses_in_box(
+        &truth.robot,
+        Vector3::new(0.0, 0.0, 1.3),
+        Vector3::new(1.2, 0.9, 0.6),
+        0.3,
+        count,
+        &mut rng,
+    );
+    poses
+        .iter()
+        .enumerate()
+        .map(|(j, p)| synth::sample(&truth.robot, &format!("p{j}"), p, &noise, &mut rng).unwrap())
+        .collect()
+}
+
+fn moved(truth: &Profile, by: f64, seed: u64) -> Profile {
+    let mut rng = Rng::new(seed);
+    let mut n = truth.clone();
+    for w in &mut n.robot.wires {
+        w.anchor += Vector3::new(rng.normal(), rng.normal(), rng.normal()) * by;
+    }
+    n
+}
+
+fn run(
+    profile: &Profile,
+    free: &str,
+    samples: Vec<Sample>,
+    stages: &[Stage],
+) -> Result<wirecal::calib::Calibration, CalibError> {
+    let layout = Layout::parse(free, &profile.robot).unwrap();
+    let problem = Problem::new(profile, layout, samples, (1e-4, 2e-4), Loss::None);
+    let options = Options {
+        stages: stages.to_vec(),
+        ..Options::default()
+    };
+    calibrate(problem, Vec::new(), &options, &mut |_| {})
+}
+
+const TRACKER: Noise = Noise {
+    reading: 1e-3,
+    external: Some((1e-4, 2e-4)),
+};
+
+#[test]
+fn csv_round_trips_and_reports_bad_rows_with_their_line() {
+    let truth = shipped_profile("lab-8x4m");
+    let samples = lab_samples(&truth, 5, TRACKER, 1);
+    let text = write_csv(&samples, 8);
+    let set = read_csv(&text, "s.csv", 8).unwrap();
+    assert!(set.excluded.is_empty());
+    for (a, b) in set.samples.iter().zip(&samples) {
+        assert_eq!(a.id, b.id);
+        assert_eq!(a.readings, b.readings);
+        let (pa, pb) = (
+            a.external.as_ref().unwrap().pose,
+            b.external.as_ref().unwrap().pose,
+        );
+        // The rotation goes through its rotation vector: equal to rounding.
+        for (x, y) in pa.to_array().iter().zip(pb.to_array()) {
+            assert!((x - y).abs() < 1e-15, "{x} vs {y}");
+        }
+    }
+
+    let header = text.lines().next().unwrap();
+    let row = text.lines().nth(1).unwrap();
+    let cases: Vec<(String, &str)> = vec![
+        (
+            format!("{header}\n{row},1.0\n"),
+            "s.csv:2: 16 fields, but the header has 15",
+        ),
+        (
+            text.replacen("pose,", "id,", 1),
+            "s.csv:1: missing column `pose`",
+        ),
+        (
+            text.replacen(",s8", "", 1),
+            "s.csv:1: 7 reading columns (s1…) but the profile has 8 wires",
+        ),
+        (
+            text.replacen("s8", "s8,colour", 1),
+            "unknown column `colour`",
+        ),
+        (
+            format!("{header}\n{}\n", row.replacen("p0,", "p0,abc", 1)),
+            "s.csv:2: column `x`: `abc",
+        ),
+        (
+            format!("{header}\n{row}\n{row}\n"),
+            "s.csv:3: duplicate pose id `p0`",
+        ),
+        ("".to_owned(), "no header row"),
+    ];
+    for (input, expected) in cases {
+        let err = read_csv(&input, "s.csv", 8).unwrap_err().to_string();
+        assert!(err.contains(expected), "got `{err}`, expected `{expected}`");
+    }
+    // A partial external pose is an error; a missing reading excludes the sample.
+    let fields: Vec<&str> = row.split(',').collect();
+    let mut partial = fields.clone();
+    partial[2] = "";
+    let err = read_csv(&format!("{header}\n{}\n", partial.join(",")), "s.csv", 8)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("5 of x,y,z,rx,ry,rz given"), "{err}");
+    let mut missing = fields.clone();
+    missing[9] = "nan";
+    let set = read_csv(
+        &format!(
+            "{header}\n{}\n{}\n",
+            missing.join(","),
+            text.lines().nth(2).unwrap()
+        ),
+        "s.csv",
+        8,
+    )
+    .unwrap();
+    assert_eq!(set.samples.len(), 1);
+    assert_eq!(set.excluded.len(), 1);
+    assert!(
+        set.excluded[0]
+            .reason
+            .contains("reading s3 is missing or not a number"),
+        "{:?}",
+        set.excluded
+    );
+    // Without external poses the pose columns stay empty.
+    let mut no_ext = samples.clone();
+    no_ext.iter_mut().for_each(|s| s.external = None);
+    let back = read_csv(&write_csv(&no_ext, 8), "s.csv", 8).unwrap();
+    assert!(back.samples.iter().all(|s| s.external.is_none()));
+}
+
+#[test]
+fn free_parameter_selection() {
+    let robot = shipped_profile("lab-8x4m").robot;
+    let l = Layout::parse("anchors,offsets", &robot).unwrap();
+    assert_eq!(l.count, 8 * 4);
+    let l = Layout::parse("anchors:w1,w2,offsets", &robot).unwrap();
+    assert_eq!(l.count, 2 * 3 + 8);
+    assert_eq!(l.name(&robot, 0), "w1.anchor.x");
+    assert_eq!(l.name(&robot, 3), "w1.offset");
+    let l = Layout::parse("axes:w3,radii:w3", &robot).unwrap();
+    assert_eq!(l.count, 3);
+    assert_eq!(l.name(&robot, 0), "w3.axis.tilt1");
+    assert!(
+        Layout::parse("anchors,colours", &robot)
+            .unwrap_err()
+            .contains("unknown parameter class `colours`")
+    );
+    assert!(
+        Layout::parse("anchors:w9", &robot)
+            .unwrap_err()
+            .contains("unknown wire `w9`")
+    );
+    assert!(
+        Layout::parse("", &robot)
+            .unwrap_err()
+            .contains("no free parameters")
+    );
+}
+
+#[test]
+fn self_calibration_without_external_poses_needs_a_gauge() {
+    let truth = shipped_profile("lab-8x4m");
+    let mut samples = lab_samples(&truth, 40, TRACKER, 2);
+    samples.iter_mut().for_each(|s| s.external = None);
+    let nominal = moved(&truth, 0.05, 3);
+    let err = run(&nominal, "anchors", samples.clone(), &[Stage::Loop])
+        .err()
+        .unwrap();
+    assert_eq!(err, CalibError::NoGauge);
+    assert!(err.to_string().contains("world frame is not fixed"));
+    // Survey priors on the anchors fix the frame.
+    let mut surveyed = nominal.clone();
+    for u in &mut surveyed.uncertainty {
+        u.anchor = Some(Vector3::repeat(0.05));
+    }
+    let cal = run(
+        &surveyed,
+        "anchors",
+        samples.clone(),
+        &[Stage::Loop, Stage::Joint],
+    )
+    .unwrap();
+    assert_eq!(cal.report.gauge, Gauge::AnchorPriors);
+    assert!(cal.report.stages.iter().all(|s| s.converged));
+    // Anchors held at nominal fix it too; then only the re-homed encoders are calibrated.
+    let mut homed = truth.clone();
+    homed.robot.wires.iter_mut().for_each(|w| w.offset += 0.005);
+    let cal = run(&homed, "offsets", samples, &[Stage::Loop, Stage::Joint]).unwrap();
+    assert_eq!(cal.report.gauge, Gauge::FixedAnchors { wires: 8 });
+    for ((w, t), s) in cal
+        .estimate
+        .robot
+        .wires
+        .iter()
+        .zip(&truth.robot.wires)
+        .zip(&cal.sigma)
+    {
+        let sigma = s.unwrap();
+        assert!(
+            (w.offset - t.offset).abs() < 4.0 * sigma,
+            "{}: {} vs {} (σ {sigma})",
+            w.name,
+            w.offset,
+            t.offset
+        );
+    }
+}
+
+#[test]
+fn too_few_poses_is_a_clear_error() {
+    let truth = shipped_profile("lab-8x4m");
+    let mut samples = lab_samples(&truth, 3, TRACKER, 4);
+    samples.iter_mut().for_each(|s| s.external = None);
+    let err = run(
+        &truth,
+        "anchors,attachments,offsets",
+        samples.clone(),
+        &[Stage::Joint],
+    )
+    .err()
+    .unwrap();
+    assert_eq!(err, CalibError::NoGauge);
+    // With the tracker, 3 poses still fall short of 56 parameters.
+    let tracked = lab_samples(&truth, 3, TRACKER, 4);
+    let err = run(
+        &truth,
+        "anchors,attachments,offsets",
+        tracked,
+        &[Stage::Joint],
+    )
+    .err()
+    .unwrap();
+    let msg = err.to_string();
+    assert!(matches!(err, CalibError::TooFewPoses { .. }), "{msg}");
+    assert!(
+        msg.contains("3 poses give 42 equations for 74 unknowns"),
+        "{msg}"
+    );
+    assert!(msg.contains("capture at least 7 poses"), "{msg}");
+}
+
+#[test]
+fn inseparable_parameters_are_named_instead_of_estimated() {
+    // Every pose on a line through w3's anchor: its cable keeps one direction, so its offset
+    // and its anchor along the cable cannot be told apart.
+    let mut truth = shipped_profile("lab-8x4m");
+    truth.robot.wires[2].radius = 0.0;
+    let w3 = truth.robot.wires[2].clone();
+    let towards = (Vector3::new(0.0, 0.0, 1.2) - w3.anchor).normalize();
+    let mut rng = Rng::new(5);
+    let samples: Vec<Sample> = (0..12)
+        .map(|j| {
+            let b = w3.anchor + towards * (2.0 + 0.1 * j as f64);
+            let pose = Pose::new(b - w3.attachment, Vector3::zeros());
+            synth::sample(&truth.robot, &format!("p{j}"), &pose, &TRACKER, &mut rng).unwrap()
+        })
+        .collect();
+    let err = run(&truth, "anchors:w3,offsets:w3", samples, &[Stage::Joint])
+        .err()
+        .unwrap();
+    let msg = err.to_string();
+    assert!(matches!(err, CalibError::Unobservable(_)), "{msg}");
+    assert!(
+        msg.contains("w3 offset") && msg.contains("w3 anchor along its cable"),
+        "{msg}"
+    );
+    assert!(msg.contains("cannot be separated"), "{msg}");
+}
+
+#[test]
+fn bounded_step_stays_in_the_box() {
+    // Minimise ½ δᵀHδ + bᵀδ with the unconstrained minimum at (2, −3), box |δ| ≤ 1.
+    let h = nalgebra::DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 1.0]);
+    let b = nalgebra::DVector::from_vec(vec![-4.0, 3.0]);
+    let bounds = StepBounds {
+        lower: vec![Some(-1.0), Some(-1.0)],
+        upper: vec![Some(1.0), Some(1.0)],
+    };
+    let x = bounded_step(&h, &b, &bounds).unwrap();
+    assert!(
+        (x[0] - 1.0).abs() < 1e-7 && (x[1] + 1.0).abs() < 1e-7,
+        "{x}"
+    );
+    // A coupled case against the KKT solution: bound on x only.
+    let h = nalgebra::DMatrix::from_row_slice(2, 2, &[2.0, 1.0, 1.0, 2.0]);
+    let b = nalgebra::DVector::from_vec(vec![-6.0, 0.0]);
+    let bounds = StepBounds {
+        lower: vec![None, None],
+        upper: vec![Some(1.0), None],
+    };
+    let x = bounded_step(&h, &b, &bounds).unwrap();
+    // x = 1 active; then y minimises y² + y → y = −0.5.
+    assert!(
+        (x[0] - 1.0).abs() < 1e-7 && (x[1] + 0.5).abs() < 1e-7,
+        "{x}"
+    );
+}
+
+#[test]
+fn anchors_stay_inside_their_survey_box() {
+    let truth = shipped_profile("lab-8x4m");
+    let samples = lab_samples(&truth, 60, TRACKER, 6);
+    let mut nominal = truth.clone();
+    // The survey claims 1 cm, but w1's anchor is really 10 cm off in x: the estimate must
+    // stop at the edge of its 4σ survey box.
+    nominal.robot.wires[0].anchor.x += 0.10;
+    for u in &mut nominal.uncertainty {
+        u.anchor = Some(Vector3::repeat(0.01));
+    }
+    let cal = run(&nominal, "anchors", samples, &[Stage::Joint]).unwrap();
+    let est = cal.estimate.robot.wires[0].anchor.x;
+    let lo = nominal.robot.wires[0].anchor.x - 0.04;
+    assert!((est - lo).abs() < 1e-6, "estimate {est}, box edge {lo}");
+    assert!(
+        cal.report.stages[0]
+            .notes
+            .iter()
+            .any(|n| n.contains("inside the bounds"))
+    );
+}
+
+#[test]
+fn calibrated_profile_carries_estimates_sigmas_and_provenance() {
+    let truth = shipped_profile("lab-8x4m");
+    let samples = lab_samples(&truth, 50, TRACKER, 7);
+    let nominal = moved(&truth, 0.03, 8);
+    let layout = Layout::parse("anchors,offsets", &nominal.robot).unwrap();
+    let cal = run(
+        &nominal,
+        "anchors,offsets",
+        samples.clone(),
+        &[Stage::Explicit, Stage::Joint],
+    )
+    .unwrap();
+    let csv = write_csv(&samples, 8);
+    let provenance = Provenance {
+        samples: "samples.csv".into(),
+        samples_sha256: sha256_hex(csv.as_bytes()),
+    };
+    let out = calibrated_profile(&nominal, &layout, &cal, &provenance, "moved-calibrated");
+    for ((w, t), e) in out
+        .robot
+        .wires
+        .iter()
+        .zip(&truth.robot.wires)
+        .zip(&out.estimated)
+    {
+        let sigma = e.anchor.unwrap();
+        for d in 0..3 {
+            let err = (w.anchor[d] - t.anchor[d]).abs();
+            assert!(
+                err < 4.0 * sigma[d],
+                "{}: anchor[{d}] off by {err}, σ {}",
+                w.name,
+                sigma[d]
+            );
+        }
+    }
+    let e = &out.estimated[0];
+    assert!(e.anchor.is_some() && e.offset.is_some() && e.attachment.is_none());
+    let rec = out.calibration.as_ref().unwrap();
+    assert_eq!(rec.stages, vec!["explicit", "joint"]);
+    assert_eq!(rec.samples_used, 50);
+    assert_eq!(rec.samples_sha256.len(), 64);
+    assert_eq!(rec.residuals.len(), 2);
+    assert!(rec.gauge.contains("external pose"));
+    // It saves and loads back exactly, and `check` accepts it.
+    let dir = std::env::temp_dir().join(format!("wirecal-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("cal.yaml");
+    out.save(&path).unwrap();
+    assert_eq!(Profile::load(&path).unwrap(), out);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn cli_calibrates_the_paper_fixture() {
+    let dir = std::env::temp_dir().join(format!("wirecal-cli-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("agri-calibrated.yaml");
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "calibrate".to_owned(),
+            "--profile".into(),
+            repo_path("fixtures/paper/nominal.yaml")
+                .display()
+                .to_string(),
+            "--samples".into(),
+            repo_path("fixtures/paper/samples-pose-errors.csv")
+                .display()
+                .to_string(),
+            "--stages".into(),
+            "explicit,pose,loop".into(),
+            "--pose-sigma".into(),
+            "0.023,1e-6".into(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
+            .args(&args)
+            .output()
+            .unwrap()
+    };
+    let o = run(&["--json"]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let doc: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let stages = doc["report"]["stages"].as_array().unwrap();
+    assert_eq!(stages.len(), 3);
+    assert_eq!(stages[2]["stage"], "loop");
+    let truth = shipped_profile("agri-8x100m");
+    let cal = Profile::load(&out).unwrap();
+    let err = truth
+        .robot
+        .wires
+        .iter()
+        .zip(&cal.robot.wires)
+        .map(|(a, b)| (a.anchor - b.anchor).norm_squared())
+        .sum::<f64>()
+        .sqrt();
+    assert!(err < 0.05, "anchor error {err}");
+    // Bad input exits 2 with a message naming the problem.
+    let o = run(&["--free", "anchors,colours"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--free: unknown parameter class"));
+    let o = run(&["--pose-sigma", "0.1"]);
+    assert_eq!(o.status.code(), Some(2));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
