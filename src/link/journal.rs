@@ -1,0 +1,277 @@
+//! The session journal: every frame in both directions, the operator's actions and each
+//! captured sample, appended as JSON Lines (`wirecal-session(5)`).
+//!
+//! One record per line: `{"t": <s since the session started>, "kind": ..., ...}`. Frames are
+//! buffered; a captured sample is flushed and `fsync`ed at once, so a crash or a power cut
+//! loses no captured sample (at worst the frames since the last sample, and a truncated last
+//! line, which [`read_journal`] tolerates).
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+use crate::calib::samples::{ExternalPose, Sample};
+use crate::model::Pose;
+
+/// Which way a frame went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    /// Host → nodes.
+    Tx,
+    /// Nodes → host.
+    Rx,
+}
+
+/// An external pose as journaled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExternalRecord {
+    /// x, y, z (m), rotation vector (rad).
+    pub pose: [f64; 6],
+    #[serde(default)]
+    pub sigma_position: Option<f64>,
+    #[serde(default)]
+    pub sigma_orientation: Option<f64>,
+}
+
+/// What one journal line holds, besides its time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Entry {
+    /// A session starts (every `Journal::open` writes one): wall-clock start, version.
+    Session { unix_time: f64, wirecal: String },
+    /// A frame sent to the nodes, as its line text without the newline.
+    Tx { port: usize, line: String },
+    /// A frame received, as its line text without the newline.
+    Rx { port: usize, line: String },
+    /// Something the operator did or the wizard decided, in words.
+    Action { text: String },
+    /// A captured sample.
+    Sample {
+        id: String,
+        readings: Vec<f64>,
+        #[serde(default)]
+        tensions: Option<Vec<f64>>,
+        #[serde(default)]
+        external: Option<ExternalRecord>,
+    },
+}
+
+/// One journal line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Record {
+    /// Seconds since the session started (monotonic clock).
+    pub t: f64,
+    #[serde(flatten)]
+    pub entry: Entry,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum JournalError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}:{line}: {message}")]
+    Corrupt {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
+}
+
+/// An open journal, appending.
+pub struct Journal {
+    path: PathBuf,
+    file: BufWriter<File>,
+    start: Instant,
+}
+
+impl Journal {
+    /// Open (or create) the journal at `path` for appending, and write a `session` record.
+    pub fn open(path: &Path) -> Result<Journal, JournalError> {
+        let io = |source| JournalError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io)?;
+        let mut journal = Journal {
+            path: path.to_owned(),
+            file: BufWriter::new(file),
+            start: Instant::now(),
+        };
+        let unix_time = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_secs_f64())
+            .unwrap_or(0.0);
+        journal.append(Entry::Session {
+            unix_time,
+            wirecal: env!("CARGO_PKG_VERSION").into(),
+        })?;
+        journal.sync()?;
+        Ok(journal)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Seconds since the session started.
+    pub fn elapsed(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Journal a frame line (its trailing newline, if any, is dropped). Buffered.
+    pub fn record_frame(
+        &mut self,
+        direction: Direction,
+        port: usize,
+        line: &str,
+    ) -> Result<(), JournalError> {
+        let line = line.trim_end_matches(['\n', '\r']).to_owned();
+        self.append(match direction {
+            Direction::Tx => Entry::Tx { port, line },
+            Direction::Rx => Entry::Rx { port, line },
+        })
+    }
+
+    /// Journal an operator action. Buffered.
+    pub fn record_action(&mut self, text: &str) -> Result<(), JournalError> {
+        self.append(Entry::Action { text: text.into() })
+    }
+
+    /// Journal a captured sample, then flush and `fsync`: when this returns `Ok`, the sample
+    /// (and everything before it) is on disk.
+    pub fn record_sample(&mut self, sample: &Sample) -> Result<(), JournalError> {
+        self.append(Entry::Sample {
+            id: sample.id.clone(),
+            readings: sample.readings.clone(),
+            tensions: sample.tensions.clone(),
+            external: sample.external.as_ref().map(|e| ExternalRecord {
+                pose: e.pose.to_array(),
+                sigma_position: e.sigma_position,
+                sigma_orientation: e.sigma_orientation,
+            }),
+        })?;
+        self.sync()
+    }
+
+    /// Flush the buffer and `fsync` the file.
+    pub fn sync(&mut self) -> Result<(), JournalError> {
+        let path = &self.path;
+        let io = |source| JournalError::Io {
+            path: path.clone(),
+            source,
+        };
+        self.file.flush().map_err(io)?;
+        self.file.get_ref().sync_data().map_err(io)
+    }
+
+    fn append(&mut self, entry: Entry) -> Result<(), JournalError> {
+        let record = Record {
+            t: self.elapsed(),
+            entry,
+        };
+        // A record of strings and finite numbers always serialises; NaN readings become null
+        // and are reported as corrupt on reading, which is the honest outcome.
+        let mut line = serde_json::to_string(&record).unwrap_or_default();
+        line.push('\n');
+        self.file
+            .write_all(line.as_bytes())
+            .map_err(|source| JournalError::Io {
+                path: self.path.clone(),
+                source,
+            })
+    }
+}
+
+impl Drop for Journal {
+    fn drop(&mut self) {
+        let _ = self.sync();
+    }
+}
+
+/// A journal as read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JournalContents {
+    /// Each record with its 1-based line number.
+    pub records: Vec<(usize, Record)>,
+    /// The last line was cut short (a crash mid-write) and was left out.
+    pub truncated_last_line: bool,
+}
+
+/// Read a journal. A last line without its newline that does not parse is taken as cut
+/// short by a crash and skipped; any other line that does not parse is an error naming it.
+pub fn read_journal(path: &Path) -> Result<JournalContents, JournalError> {
+    let text = std::fs::read(path).map_err(|source| JournalError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let text = String::from_utf8_lossy(&text);
+    let ends_with_newline = text.ends_with('\n');
+    let lines: Vec<&str> = text.lines().collect();
+    let mut records = Vec::with_capacity(lines.len());
+    let mut truncated_last_line = false;
+    for (k, line) in lines.iter().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str::<Record>(line) {
+            Ok(r) if r.t.is_finite() => records.push((k + 1, r)),
+            Ok(_) => {
+                return Err(JournalError::Corrupt {
+                    path: path.to_owned(),
+                    line: k + 1,
+                    message: "time `t` is not a finite number".into(),
+                });
+            }
+            Err(_) if k + 1 == lines.len() && !ends_with_newline => truncated_last_line = true,
+            Err(e) => {
+                return Err(JournalError::Corrupt {
+                    path: path.to_owned(),
+                    line: k + 1,
+                    message: e.to_string(),
+                });
+            }
+        }
+    }
+    Ok(JournalContents {
+        records,
+        truncated_last_line,
+    })
+}
+
+/// The captured samples of a journal, in order, for the calibration.
+pub fn samples_from_journal(path: &Path) -> Result<Vec<Sample>, JournalError> {
+    let contents = read_journal(path)?;
+    Ok(contents
+        .records
+        .into_iter()
+        .filter_map(|(_, r)| match r.entry {
+            Entry::Sample {
+                id,
+                readings,
+                tensions,
+                external,
+            } => Some(Sample {
+                id,
+                readings,
+                tensions,
+                external: external.map(|e| ExternalPose {
+                    pose: Pose::from_array(e.pose),
+                    sigma_position: e.sigma_position,
+                    sigma_orientation: e.sigma_orientation,
+                }),
+            }),
+            _ => None,
+        })
+        .collect())
+}
