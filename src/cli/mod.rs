@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 mod calibrate;
 mod kinematics;
+mod sim;
 
 use clap::{Parser, Subcommand};
 use serde::Serialize;
@@ -129,6 +130,26 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
+    #[command(
+        long_about = "Run a simulated rig: one winch controller per wire (addresses 1..n) and an \
+                      optional pose sensor, with a robot whose true geometry differs from the \
+                      nominal profile as the scenario file says (see wirecal-session(5)).\n\n\
+                      Without --pty, print what the scenario changes. With --pty, open a \
+                      pseudo-terminal, print its path (e.g. /dev/pts/7) on stdout and serve the \
+                      protocol there (wirecal-protocol(7)) until SIGINT or SIGTERM."
+    )]
+    Sim {
+        /// Scenario file (YAML, format wirecal-sim/1)
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Serve the protocol on a pseudo-terminal until stopped
+        #[arg(long)]
+        pty: bool,
+        /// Seed for the noise, instead of the scenario's
+        #[arg(long)]
+        seed: Option<u64>,
+    },
 }
 
 /// A failed command: what to print on stderr and which exit code to return.
@@ -234,6 +255,11 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
             json: *json,
             out,
         }),
+        Command::Sim {
+            scenario,
+            pty,
+            seed,
+        } => sim::run(scenario, *pty, *seed),
     }
 }
 

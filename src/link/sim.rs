@@ -980,8 +980,16 @@ pub struct SimServer {
 pub const SERVER_PERIOD: Duration = Duration::from_millis(2);
 
 impl SimServer {
-    pub fn spawn<T: Transport + 'static>(rig: SimRig, mut transport: T) -> SimServer {
-        let rig = Arc::new(Mutex::new(rig));
+    pub fn spawn<T: Transport + 'static>(rig: SimRig, transport: T) -> SimServer {
+        SimServer::spawn_shared(Arc::new(Mutex::new(rig)), transport)
+    }
+
+    /// Serve a rig that may outlive this server: a port that vanishes and comes back on a
+    /// new transport, with the controllers still powered.
+    pub fn spawn_shared<T: Transport + 'static>(
+        rig: Arc<Mutex<SimRig>>,
+        mut transport: T,
+    ) -> SimServer {
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let rig = Arc::clone(&rig);
@@ -1022,6 +1030,11 @@ impl SimServer {
     /// The rig, locked: for the simulated operator and fault injection.
     pub fn rig(&self) -> MutexGuard<'_, SimRig> {
         lock(&self.rig)
+    }
+
+    /// The rig, shared: see [`SimServer::spawn_shared`].
+    pub fn shared_rig(&self) -> Arc<Mutex<SimRig>> {
+        Arc::clone(&self.rig)
     }
 
     /// Stop serving and wait for the thread; drops the transport.
