@@ -36,7 +36,8 @@ impl StepBounds {
 
     pub fn satisfied_by(&self, step: &DVector<f64>) -> bool {
         step.iter().enumerate().all(|(k, &v)| {
-            self.lower[k].is_none_or(|l| v >= l - 1e-12) && self.upper[k].is_none_or(|u| v <= u + 1e-12)
+            self.lower[k].is_none_or(|l| v >= l - 1e-12)
+                && self.upper[k].is_none_or(|u| v <= u + 1e-12)
         })
     }
 
@@ -55,7 +56,11 @@ impl StepBounds {
 
 /// Minimise `½ δᵀ H δ + bᵀ δ` over the box. Returns `None` when the QP solver does not reach
 /// a solution (the caller then clips the unconstrained step).
-pub fn bounded_step(h: &DMatrix<f64>, b: &DVector<f64>, bounds: &StepBounds) -> Option<DVector<f64>> {
+pub fn bounded_step(
+    h: &DMatrix<f64>,
+    b: &DVector<f64>,
+    bounds: &StepBounds,
+) -> Option<DVector<f64>> {
     let n = h.nrows();
     // P: the upper triangle in compressed-column form.
     let mut colptr = Vec::with_capacity(n + 1);

@@ -75,14 +75,22 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
             .map(|i| (i, v[i]))
             .collect();
         parts.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
-        let groups = describe(problem, est, &entries, &parts, &v.iter().copied().collect::<Vec<_>>());
+        let groups = describe(
+            problem,
+            est,
+            &entries,
+            &parts,
+            &v.iter().copied().collect::<Vec<_>>(),
+        );
         let unobservable = relative < UNOBSERVABLE;
         let list = join_groups(&groups);
         let message = if groups.len() == 1 {
             if unobservable {
                 format!("{list} cannot be determined with these poses and priors")
             } else {
-                format!("{list} is barely determined by these poses (relative singular value {relative:.1e})")
+                format!(
+                    "{list} is barely determined by these poses (relative singular value {relative:.1e})"
+                )
             }
         } else if unobservable {
             format!("{list} cannot be separated with these poses and priors")

@@ -41,12 +41,10 @@ pub fn pose_block(
         h += row.pose * row.pose.transpose() * row.weight;
         g += row.pose * (row.weight * row.z);
     }
-    if with_pose_prior {
-        if let Some(pp) = &lin.pose_priors[j] {
-            for d in 0..6 {
-                h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
-                g[d] += pp.inv_sigma[d] * pp.z[d];
-            }
+    if with_pose_prior && let Some(pp) = &lin.pose_priors[j] {
+        for d in 0..6 {
+            h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
+            g[d] += pp.inv_sigma[d] * pp.z[d];
         }
     }
     (h, g)
@@ -92,7 +90,12 @@ fn add_parameter_priors(lin: &Linearisation, h: &mut DMatrix<f64>, b: &mut DVect
 /// Build the reduced system with the pose blocks eliminated. `lambda` damps both the pose
 /// blocks and the parameter block (Levenberg–Marquardt); 0 gives the undamped system whose
 /// inverse is the parameters' covariance.
-pub fn reduce(problem: &Problem, lin: &Linearisation, lambda: f64, with_pose_priors: bool) -> Reduced {
+pub fn reduce(
+    problem: &Problem,
+    lin: &Linearisation,
+    lambda: f64,
+    with_pose_priors: bool,
+) -> Reduced {
     let p = problem.layout.count;
     let n = problem.wires();
     let samples = problem.samples.len();
@@ -219,4 +222,3 @@ pub fn pseudo_inverse(h: &DMatrix<f64>) -> DMatrix<f64> {
     }
     inv
 }
-

@@ -135,7 +135,11 @@ impl Layout {
         }
         let free: Vec<Vec<usize>> = chosen
             .iter()
-            .map(|c| (0..LOCAL).filter(|&l| c[Class::of_local(l).index()]).collect())
+            .map(|c| {
+                (0..LOCAL)
+                    .filter(|&l| c[Class::of_local(l).index()])
+                    .collect()
+            })
             .collect();
         let mut start = Vec::with_capacity(free.len());
         let mut count = 0;
@@ -177,11 +181,18 @@ impl Layout {
     }
 }
 
-fn select(names: &[&str], chosen: &mut [[bool; 5]], class: usize, wire: &str) -> Result<(), String> {
-    let i = names
-        .iter()
-        .position(|n| *n == wire)
-        .ok_or_else(|| format!("unknown wire `{wire}` (the profile has {})", names.join(", ")))?;
+fn select(
+    names: &[&str],
+    chosen: &mut [[bool; 5]],
+    class: usize,
+    wire: &str,
+) -> Result<(), String> {
+    let i = names.iter().position(|n| *n == wire).ok_or_else(|| {
+        format!(
+            "unknown wire `{wire}` (the profile has {})",
+            names.join(", ")
+        )
+    })?;
     chosen[i][class] = true;
     Ok(())
 }

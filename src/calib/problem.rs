@@ -5,8 +5,8 @@ use nalgebra::{Vector3, Vector6};
 
 use super::params::{self, LOCAL, Layout};
 use super::samples::Sample;
-use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
 use crate::model::pose::rotation_vector;
+use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
 use crate::profile::Profile;
 
 /// A robust loss on whitened reading residuals `z`, so that a badly captured reading cannot
@@ -30,7 +30,9 @@ impl Loss {
             "none" => Ok(Loss::None),
             "huber" => Ok(Loss::Huber(Self::HUBER_SCALE)),
             "cauchy" => Ok(Loss::Cauchy(Self::CAUCHY_SCALE)),
-            _ => Err(format!("unknown loss `{text}` (expected none, huber or cauchy)")),
+            _ => Err(format!(
+                "unknown loss `{text}` (expected none, huber or cauchy)"
+            )),
         }
     }
 
@@ -180,7 +182,10 @@ pub struct Linearisation {
 }
 
 /// Reading residuals `model − reading` in metres at an estimate, per sample and wire.
-pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Vec<Vec<f64>>, (usize, KinematicsError)> {
+pub fn residuals(
+    problem: &Problem,
+    est: &Estimate,
+) -> Result<Vec<Vec<f64>>, (usize, KinematicsError)> {
     problem
         .samples
         .iter()
@@ -214,7 +219,10 @@ pub fn pose_prior(problem: &Problem, j: usize, pose: &Pose) -> Option<PosePrior>
 }
 
 /// Linearise the whole problem at `est`.
-pub fn linearise(problem: &Problem, est: &Estimate) -> Result<Linearisation, (usize, KinematicsError)> {
+pub fn linearise(
+    problem: &Problem,
+    est: &Estimate,
+) -> Result<Linearisation, (usize, KinematicsError)> {
     let n = problem.wires();
     let mut rows = Vec::with_capacity(problem.samples.len() * n);
     for (j, (sample, pose)) in problem.samples.iter().zip(&est.poses).enumerate() {
@@ -269,7 +277,11 @@ pub fn linearise(problem: &Problem, est: &Estimate) -> Result<Linearisation, (us
 
 /// The objective: robust cost of the readings plus the squared whitened pose and parameter
 /// priors (`χ²`-like: about the number of residuals at a good optimum).
-pub fn cost(problem: &Problem, est: &Estimate, with_pose_priors: bool) -> Result<f64, (usize, KinematicsError)> {
+pub fn cost(
+    problem: &Problem,
+    est: &Estimate,
+    with_pose_priors: bool,
+) -> Result<f64, (usize, KinematicsError)> {
     let res = residuals(problem, est)?;
     let mut total = 0.0;
     for r in &res {

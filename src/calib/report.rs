@@ -101,7 +101,11 @@ impl CalibrationReport {
     /// The stage-by-stage residual table and the final parameter table, for a terminal.
     pub fn table(&self) -> String {
         let mut out = String::new();
-        let _ = writeln!(out, "free parameters: {}   loss: {}   gauge: {}", self.free, self.loss, self.gauge);
+        let _ = writeln!(
+            out,
+            "free parameters: {}   loss: {}   gauge: {}",
+            self.free, self.loss, self.gauge
+        );
         for e in &self.excluded {
             let _ = writeln!(out, "excluded sample {}: {}", e.id, e.reason);
         }
@@ -131,10 +135,18 @@ impl CalibrationReport {
                 out,
                 "{:<9} {} after {} iterations, {} samples{}",
                 s.stage.name(),
-                if s.converged { "converged" } else { "stopped (not converged)" },
+                if s.converged {
+                    "converged"
+                } else {
+                    "stopped (not converged)"
+                },
                 s.iterations.len(),
                 s.samples_used,
-                if s.notes.is_empty() { String::new() } else { format!(": {}", s.notes.join("; ")) }
+                if s.notes.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", s.notes.join("; "))
+                }
             );
         }
         if let Some(last) = self.stages.last() {
@@ -150,7 +162,13 @@ impl CalibrationReport {
                     );
                 }
             }
-            let width = last.parameters.iter().map(|p| p.name.len()).max().unwrap_or(9).max(9);
+            let width = last
+                .parameters
+                .iter()
+                .map(|p| p.name.len())
+                .max()
+                .unwrap_or(9)
+                .max(9);
             let _ = writeln!(out, "\nparameters after {}", last.stage.name());
             let _ = writeln!(
                 out,
@@ -158,7 +176,10 @@ impl CalibrationReport {
                 "parameter", "nominal", "estimate", "change", "±1σ"
             );
             for p in &last.parameters {
-                let sigma = p.sigma.map(|s| format!("{s:.3e}")).unwrap_or_else(|| "—".into());
+                let sigma = p
+                    .sigma
+                    .map(|s| format!("{s:.3e}"))
+                    .unwrap_or_else(|| "—".into());
                 let _ = writeln!(
                     out,
                     "{:<width$} {:>14.6} {:>14.6} {:>12.3e} {:>12}",

@@ -251,7 +251,10 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
                         _ => {
                             return Err(err(
                                 line,
-                                format!("column `{}`: tension missing or not a number", header[col]),
+                                format!(
+                                    "column `{}`: tension missing or not a number",
+                                    header[col]
+                                ),
                             ));
                         }
                     }
@@ -272,9 +275,11 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
 /// Write samples as CSV (the format [`read_csv`] reads), with full round-trip precision.
 pub fn write_csv(samples: &[Sample], wires: usize) -> String {
     let with_tensions = samples.iter().any(|s| s.tensions.is_some());
-    let with_sigma = samples
-        .iter()
-        .any(|s| s.external.as_ref().is_some_and(|e| e.sigma_position.is_some() || e.sigma_orientation.is_some()));
+    let with_sigma = samples.iter().any(|s| {
+        s.external
+            .as_ref()
+            .is_some_and(|e| e.sigma_position.is_some() || e.sigma_orientation.is_some())
+    });
     let mut header: Vec<String> = vec!["pose".into()];
     header.extend(POSE_COLUMNS.iter().map(|s| s.to_string()));
     header.extend((1..=wires).map(|i| format!("s{i}")));

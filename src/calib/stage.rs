@@ -9,7 +9,9 @@ use super::identify::{self, Identifiability};
 use super::normal::{back_substitute, parameter_system, pseudo_inverse, reduce, solve_psd};
 use super::params::{self, Class};
 use super::problem::{self, Estimate, Problem};
-use super::report::{CalibrationReport, Event, Gauge, IterationReport, ParameterEstimate, StageReport};
+use super::report::{
+    CalibrationReport, Event, Gauge, IterationReport, ParameterEstimate, StageReport,
+};
 use super::samples::Excluded;
 use crate::model::{ForwardOptions, KinematicsError, Pose, forward_kinematics};
 
@@ -48,7 +50,9 @@ impl Stage {
                 Stage::ALL
                     .into_iter()
                     .find(|s| s.name() == t)
-                    .ok_or_else(|| format!("unknown stage `{t}` (expected explicit, pose, loop, joint)"))
+                    .ok_or_else(|| {
+                        format!("unknown stage `{t}` (expected explicit, pose, loop, joint)")
+                    })
             })
             .collect::<Result<_, _>>()?;
         if stages.is_empty() {
@@ -94,7 +98,10 @@ pub enum CalibError {
     #[error("the samples do not determine the free parameters: {0}")]
     Unobservable(String),
     #[error("sample {sample}: {error}")]
-    Kinematics { sample: String, error: KinematicsError },
+    Kinematics {
+        sample: String,
+        error: KinematicsError,
+    },
 }
 
 pub struct Calibration {
@@ -181,7 +188,12 @@ pub fn calibrate(
     let sigma = covariance_sigma(&problem, &est).map_err(|e| kin_error(&problem, e))?;
     Ok(Calibration {
         report: CalibrationReport {
-            wires: problem.nominal.wires.iter().map(|w| w.name.clone()).collect(),
+            wires: problem
+                .nominal
+                .wires
+                .iter()
+                .map(|w| w.name.clone())
+                .collect(),
             free: problem.layout.spec.clone(),
             loss: problem.loss.name().into(),
             gauge,
@@ -203,7 +215,12 @@ fn kin_error(problem: &Problem, (j, error): (usize, KinematicsError)) -> CalibEr
 }
 
 /// Forward kinematics of sample `j` on `robot`: the pose its readings put the platform in.
-fn fk_pose(problem: &Problem, robot: &crate::model::Robot, j: usize, start: Option<&Pose>) -> Result<Pose, String> {
+fn fk_pose(
+    problem: &Problem,
+    robot: &crate::model::Robot,
+    j: usize,
+    start: Option<&Pose>,
+) -> Result<Pose, String> {
     let lengths: Vec<f64> = problem.samples[j]
         .readings
         .iter()
@@ -221,7 +238,11 @@ fn fk_pose(problem: &Problem, robot: &crate::model::Robot, j: usize, start: Opti
 }
 
 fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
-    let external = problem.samples.iter().filter(|s| s.external.is_some()).count();
+    let external = problem
+        .samples
+        .iter()
+        .filter(|s| s.external.is_some())
+        .count();
     if external > 0 {
         return Ok(Gauge::ExternalPoses { samples: external });
     }
@@ -251,7 +272,11 @@ fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
 fn check_counts(problem: &Problem) -> Result<(), CalibError> {
     let n = problem.wires();
     let poses = problem.samples.len();
-    let external = problem.samples.iter().filter(|s| s.external.is_some()).count();
+    let external = problem
+        .samples
+        .iter()
+        .filter(|s| s.external.is_some())
+        .count();
     let priors = problem.priors.iter().filter(|p| p.is_some()).count();
     let params = problem.layout.count;
     let equations = n * poses + 6 * external + priors;
@@ -331,7 +356,11 @@ fn explicit(
     report: &mut StageReport,
     emit: &mut Emit,
 ) -> Result<(), CalibError> {
-    let with_external: Vec<bool> = problem.samples.iter().map(|s| s.external.is_some()).collect();
+    let with_external: Vec<bool> = problem
+        .samples
+        .iter()
+        .map(|s| s.external.is_some())
+        .collect();
     if !with_external.iter().any(|&e| e) {
         report.samples_used = 0;
         report
@@ -366,7 +395,10 @@ fn explicit(
         let new_cost = params_cost(problem, &trial, &with_external)?;
         let step_norm = step.norm();
         *est = trial;
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        emit(
+            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report,
+        );
         let done = converged(cost, new_cost, step_norm);
         cost = new_cost;
         if done {
@@ -406,7 +438,8 @@ fn refine_pose(problem: &Problem, est: &mut Estimate, j: usize) -> Result<(), Ca
         let mut h = nalgebra::Matrix6::<f64>::zeros();
         let mut g = Vector6::zeros();
         for (i, w) in est.robot.wires.iter().enumerate() {
-            let k = crate::model::wire_kinematics(w, &pose).map_err(|e| kin_error(problem, (j, e)))?;
+            let k =
+                crate::model::wire_kinematics(w, &pose).map_err(|e| kin_error(problem, (j, e)))?;
             let inv = 1.0 / problem.length_sigma[i];
             let z = (k.state.length + w.offset - sample.readings[i]) * inv;
             let row = k.jacobian_row() * inv;
@@ -465,7 +498,10 @@ fn pose_stage(
         }
         let new_cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
         let step_norm = step.norm();
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        emit(
+            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report,
+        );
         let stalled = cost - new_cost <= POSE_STALL * cost;
         let done = converged(cost, new_cost, step_norm) || stalled;
         cost = new_cost;
@@ -508,7 +544,11 @@ fn loop_stage(
         // Along the gauge directions the loop closures carry no information at all: keep the
         // steps out of them, and let the external poses fix the frame at the end.
         // The basis follows the current anchors: a stale one would cut off real directions.
-        let basis = if free_gauge { gauge_basis(problem, &est.robot) } else { None };
+        let basis = if free_gauge {
+            gauge_basis(problem, &est.robot)
+        } else {
+            None
+        };
         let (h, r) = project_out(&red.s, &(-&red.b), basis.as_ref());
         let (step, _) = solve_psd(&h, &r);
         // Halve the step until the loop closures improve (the linearisation can overshoot
@@ -517,25 +557,34 @@ fn loop_stage(
         let mut accepted = None;
         for _ in 0..20 {
             let mut trial = est.clone();
-            params::apply(&mut trial.robot, &problem.layout, (&step * scale).as_slice());
+            params::apply(
+                &mut trial.robot,
+                &problem.layout,
+                (&step * scale).as_slice(),
+            );
             let mut trial_failed = Vec::new();
             place(&mut trial, &mut trial_failed);
-            if let Ok(c) = problem::cost(problem, &trial, false) {
-                if c <= cost {
-                    accepted = Some((trial, c));
-                    break;
-                }
+            if let Ok(c) = problem::cost(problem, &trial, false)
+                && c <= cost
+            {
+                accepted = Some((trial, c));
+                break;
             }
             scale *= 0.5;
         }
         let step_norm = step.norm() * scale;
         let Some((next, new_cost)) = accepted else {
             report.converged = true;
-            report.notes.push("no further improvement of the loop closures".into());
+            report
+                .notes
+                .push("no further improvement of the loop closures".into());
             break;
         };
         *est = next;
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        emit(
+            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report,
+        );
         let done = converged(cost, new_cost, step_norm);
         cost = new_cost;
         if done {
@@ -546,7 +595,10 @@ fn loop_stage(
     if !failed.is_empty() {
         failed.sort();
         failed.dedup();
-        report.notes.push(format!("forward kinematics failed for {}", failed.join(", ")));
+        report.notes.push(format!(
+            "forward kinematics failed for {}",
+            failed.join(", ")
+        ));
     }
     let rotations = gauge_rotations(problem, &est.robot);
     if let Some(t) = align_to_external(problem, est, &rotations) {
@@ -603,11 +655,27 @@ fn gauge_basis(problem: &Problem, robot: &crate::model::Robot) -> Option<DMatrix
     };
     if all(0..3) {
         let rotations = gauge_rotations(problem, robot);
-        motion(&|wi| robot.wires[wi].anchor, 0, true, &rotations, &mut columns);
+        motion(
+            &|wi| robot.wires[wi].anchor,
+            0,
+            true,
+            &rotations,
+            &mut columns,
+        );
     }
     if all(3..6) {
-        let all_turns = [nalgebra::Vector3::x(), nalgebra::Vector3::y(), nalgebra::Vector3::z()];
-        motion(&|wi| robot.wires[wi].attachment, 3, false, &all_turns, &mut columns);
+        let all_turns = [
+            nalgebra::Vector3::x(),
+            nalgebra::Vector3::y(),
+            nalgebra::Vector3::z(),
+        ];
+        motion(
+            &|wi| robot.wires[wi].attachment,
+            3,
+            false,
+            &all_turns,
+            &mut columns,
+        );
     }
     (!columns.is_empty()).then(|| DMatrix::from_columns(&columns))
 }
@@ -623,7 +691,11 @@ fn gauge_rotations(problem: &Problem, robot: &crate::model::Robot) -> Vec<nalgeb
         .iter()
         .all(|f| f.contains(&6) && f.contains(&7));
     if axes_free || robot.wires.iter().all(|w| w.radius == 0.0) {
-        return vec![nalgebra::Vector3::x(), nalgebra::Vector3::y(), nalgebra::Vector3::z()];
+        return vec![
+            nalgebra::Vector3::x(),
+            nalgebra::Vector3::y(),
+            nalgebra::Vector3::z(),
+        ];
     }
     let e0 = robot.wires[0].axis.into_inner();
     let parallel = robot
@@ -636,7 +708,11 @@ fn gauge_rotations(problem: &Problem, robot: &crate::model::Robot) -> Vec<nalgeb
 
 /// Restrict `H x = r` to the complement of the columns of `g`: the solution has no component
 /// along them. (`P H P + c G Gᵀ` is regular where `H` was singular only along `G`.)
-fn project_out(h: &DMatrix<f64>, r: &DVector<f64>, g: Option<&DMatrix<f64>>) -> (DMatrix<f64>, DVector<f64>) {
+fn project_out(
+    h: &DMatrix<f64>,
+    r: &DVector<f64>,
+    g: Option<&DMatrix<f64>>,
+) -> (DMatrix<f64>, DVector<f64>) {
     let Some(g) = g else {
         return (h.clone(), r.clone());
     };
@@ -658,7 +734,11 @@ fn align_to_external(
     rotations: &[nalgebra::Vector3<f64>],
 ) -> Option<Pose> {
     let pairs: Vec<(Pose, Pose, f64, f64)> = (0..problem.samples.len())
-        .filter_map(|j| problem.external_sigma(j).map(|(y, sp, so)| (est.poses[j], y, sp, so)))
+        .filter_map(|j| {
+            problem
+                .external_sigma(j)
+                .map(|(y, sp, so)| (est.poses[j], y, sp, so))
+        })
         .collect();
     if pairs.is_empty() {
         return None;
@@ -670,16 +750,20 @@ fn align_to_external(
         for (x, y, sp, so) in &pairs {
             let q = t.transform_point(&x.position);
             let rp = (q - y.position) / *sp;
-            let ro = crate::model::pose::rotation_vector(&(t.rotation * x.rotation * y.rotation.inverse())) / *so;
+            let ro = crate::model::pose::rotation_vector(
+                &(t.rotation * x.rotation * y.rotation.inverse()),
+            ) / *so;
             // d(R x + t)/d[δt; δo] = [I, −[R x]×]; the orientation residual moves one to one.
             let rx = t.rotation * x.position;
             let skew = rx.cross_matrix();
             let mut jp = nalgebra::Matrix3x6::<f64>::zeros();
-            jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&nalgebra::Matrix3::identity());
+            jp.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&nalgebra::Matrix3::identity());
             jp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew));
             let jp = jp / *sp;
             let mut jo = nalgebra::Matrix3x6::<f64>::zeros();
-            jo.fixed_view_mut::<3, 3>(0, 3).copy_from(&(nalgebra::Matrix3::identity() / *so));
+            jo.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&(nalgebra::Matrix3::identity() / *so));
             h += jp.transpose() * jp + jo.transpose() * jo;
             g += jp.transpose() * rp + jo.transpose() * ro;
         }
@@ -695,7 +779,9 @@ fn align_to_external(
         }
         let hd = DMatrix::from_column_slice(6, 6, h.as_slice());
         let gd = DVector::from_column_slice(g.as_slice());
-        let y = -(basis.transpose() * &hd * &basis).cholesky()?.solve(&(basis.transpose() * gd));
+        let y = -(basis.transpose() * &hd * &basis)
+            .cholesky()?
+            .solve(&(basis.transpose() * gd));
         let step = &basis * y;
         let dp = nalgebra::Vector3::new(step[0], step[1], step[2]);
         let dor = nalgebra::Vector3::new(step[3], step[4], step[5]);
@@ -759,7 +845,10 @@ fn joint(
             break;
         };
         *est = next;
-        emit(iteration_report(problem, est, iteration, new_cost, step_norm), report);
+        emit(
+            iteration_report(problem, est, iteration, new_cost, step_norm),
+            report,
+        );
         let done = converged(cost, new_cost, step_norm);
         cost = new_cost;
         if done {
@@ -777,19 +866,28 @@ fn joint(
 
 /// The reduced information matrix at an estimate: poses eliminated, priors included, no
 /// damping, robust weights as at the estimate.
-fn information(problem: &Problem, est: &Estimate) -> Result<DMatrix<f64>, (usize, KinematicsError)> {
+fn information(
+    problem: &Problem,
+    est: &Estimate,
+) -> Result<DMatrix<f64>, (usize, KinematicsError)> {
     let lin = problem::linearise(problem, est)?;
     Ok(reduce(problem, &lin, 0.0, true).s)
 }
 
-fn identifiability(problem: &Problem, est: &Estimate) -> Result<Identifiability, (usize, KinematicsError)> {
+fn identifiability(
+    problem: &Problem,
+    est: &Estimate,
+) -> Result<Identifiability, (usize, KinematicsError)> {
     let s = information(problem, est)?;
     Ok(identify::analyse(problem, est, &s))
 }
 
 /// 1σ of every free parameter from the inverse of the reduced information matrix; `None`
 /// for a parameter that lies in a direction the data and priors do not determine.
-pub fn covariance_sigma(problem: &Problem, est: &Estimate) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+pub fn covariance_sigma(
+    problem: &Problem,
+    est: &Estimate,
+) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
     let s = information(problem, est)?;
     Ok(sigma_from_information(&s))
 }
@@ -806,11 +904,9 @@ pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
     let inv = pseudo_inverse(s);
     (0..p)
         .map(|k| {
-            let in_null = eig
-                .eigenvalues
-                .iter()
-                .enumerate()
-                .any(|(e, &l)| l <= super::normal::RANK_TOLERANCE * max && eig.eigenvectors[(k, e)].abs() > 1e-6);
+            let in_null = eig.eigenvalues.iter().enumerate().any(|(e, &l)| {
+                l <= super::normal::RANK_TOLERANCE * max && eig.eigenvectors[(k, e)].abs() > 1e-6
+            });
             (!in_null).then(|| inv[(k, k)].max(0.0).sqrt())
         })
         .collect()
@@ -819,13 +915,20 @@ pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
 /// The Cramér–Rao bound: the smallest 1σ any unbiased estimator can reach for each free
 /// parameter with these poses and noise levels (poses are nuisance parameters, external
 /// measurements and priors included).
-pub fn cramer_rao(problem: &Problem, truth: &Estimate) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
+pub fn cramer_rao(
+    problem: &Problem,
+    truth: &Estimate,
+) -> Result<Vec<Option<f64>>, (usize, KinematicsError)> {
     let mut p = problem.clone();
     p.loss = super::problem::Loss::None;
     covariance_sigma(&p, truth)
 }
 
-fn parameter_table(problem: &Problem, est: &Estimate, sigma: &[Option<f64>]) -> Vec<ParameterEstimate> {
+fn parameter_table(
+    problem: &Problem,
+    est: &Estimate,
+    sigma: &[Option<f64>],
+) -> Vec<ParameterEstimate> {
     let dev = problem.deviation(&est.robot);
     problem
         .layout
@@ -854,4 +957,3 @@ fn nominal_value(w: &crate::model::Wire, local: usize) -> f64 {
         _ => w.offset,
     }
 }
-

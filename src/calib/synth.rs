@@ -27,7 +27,13 @@ pub struct Noise {
 }
 
 /// A sample of `truth` at `pose`, with Gaussian noise.
-pub fn sample(truth: &Robot, id: &str, pose: &Pose, noise: &Noise, rng: &mut Rng) -> Result<Sample, KinematicsError> {
+pub fn sample(
+    truth: &Robot,
+    id: &str,
+    pose: &Pose,
+    noise: &Noise,
+    rng: &mut Rng,
+) -> Result<Sample, KinematicsError> {
     let readings = readings(truth, pose)?
         .into_iter()
         .map(|m| m + noise.reading * rng.normal())
