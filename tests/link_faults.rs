@@ -70,7 +70,11 @@ fn a_controller_that_stops_answering_times_out_and_its_watchdog_holds() {
     server.rig().go_silent(1.0);
     let err = link.get(Address(1), keys::SPEED_MAX).unwrap_err();
     assert!(matches!(err, LinkError::Timeout { .. }), "{err:?}");
-    assert!(wait_for(&link, |e| matches!(e, LinkEvent::Timeout { .. }).then_some(())).is_some());
+    assert!(
+        wait_for(&link, |e| matches!(e, LinkEvent::Timeout { .. })
+            .then_some(()))
+        .is_some()
+    );
     // The controller heard no heartbeat: it went to HOLD with the WATCHDOG bit, and stays there
     // once the line is back, until the host commands a mode.
     let deadline = std::time::Instant::now() + PATIENCE;
@@ -122,7 +126,14 @@ fn a_vanished_port_is_reported_and_reopened_when_it_comes_back() {
     let (master, guard) = pty.into_parts();
     std::os::unix::fs::symlink(guard.path(), &link_path).unwrap();
     let _server = SimServer::spawn_shared(rig, master);
-    assert!(wait_for(&link, |e| matches!(e, LinkEvent::PortReconnected { port: 0 }).then_some(())).is_some());
+    assert!(
+        wait_for(&link, |e| matches!(
+            e,
+            LinkEvent::PortReconnected { port: 0 }
+        )
+        .then_some(()))
+        .is_some()
+    );
     link.hello(Address(1)).unwrap();
     // The controller kept streaming at the rate it was given.
     assert!(telemetry_until(&link, 1, |_| true).is_some());
@@ -163,7 +174,8 @@ fn estop_while_moving_stops_every_winch_and_latches() {
     for a in 1..=8u8 {
         link.set_rate(Address(a), 50).unwrap();
         let speed = if a <= 4 { -0.02 } else { 0.02 };
-        link.set_mode(Address(a), Message::Velocity { speed }).unwrap();
+        link.set_mode(Address(a), Message::Velocity { speed })
+            .unwrap();
     }
     telemetry_until(&link, 8, |t| t.speed.abs() > 0.01).expect("moving");
     link.estop().unwrap();
@@ -179,7 +191,13 @@ fn estop_while_moving_stops_every_winch_and_latches() {
     // Latched: modes are refused until CLR, and the winch stays in IDLE after it.
     let refused = link.set_mode(Address(2), Message::Hold);
     assert!(
-        matches!(refused, Err(LinkError::Nak { code: NakCode::Faulted, .. })),
+        matches!(
+            refused,
+            Err(LinkError::Nak {
+                code: NakCode::Faulted,
+                ..
+            })
+        ),
         "{refused:?}"
     );
     link.clear_faults(Address(2), Faults::ESTOP).unwrap();

@@ -57,12 +57,24 @@ fn refusals_come_back_as_naks() {
     let (link, _server) = in_process();
     let too_fast = link.set_mode(Address(3), Message::Velocity { speed: 5.0 });
     assert!(
-        matches!(too_fast, Err(LinkError::Nak { code: NakCode::OutOfRange, .. })),
+        matches!(
+            too_fast,
+            Err(LinkError::Nak {
+                code: NakCode::OutOfRange,
+                ..
+            })
+        ),
         "{too_fast:?}"
     );
     let sensor_mode = link.set_mode(Address(100), Message::Hold);
     assert!(
-        matches!(sensor_mode, Err(LinkError::Nak { code: NakCode::Unsupported, .. })),
+        matches!(
+            sensor_mode,
+            Err(LinkError::Nak {
+                code: NakCode::Unsupported,
+                ..
+            })
+        ),
         "{sensor_mode:?}"
     );
     assert!(matches!(

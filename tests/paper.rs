@@ -80,7 +80,13 @@ fn anchor_error(truth: &Robot, est: &Robot) -> f64 {
 
 fn run(s: &Scenario, stages: &[Stage], pose_sigma: (f64, f64)) -> wirecal::calib::Calibration {
     let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-    let problem = Problem::new(&s.nominal, layout, s.samples.clone(), pose_sigma, Loss::None);
+    let problem = Problem::new(
+        &s.nominal,
+        layout,
+        s.samples.clone(),
+        pose_sigma,
+        Loss::None,
+    );
     let options = Options {
         stages: stages.to_vec(),
         ..Options::default()
@@ -128,23 +134,35 @@ fn aligned_anchor_error(truth: &Robot, est: &Robot) -> f64 {
 #[test]
 fn staged_calibration_with_pose_errors() {
     for (reading, a) in [("per pose", 0.04), ("whole vector", 0.04 / 20f64.sqrt())] {
-      for seed in [2, 3, 4] {
-        let s = scenario(a, seed);
-        let all = [Stage::Explicit, Stage::Pose, Stage::Loop, Stage::Joint];
-        for k in 1..=4 {
-            let mut o = Options::default();
-            let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-            let problem = Problem::new(&s.nominal, layout, s.samples.clone(), (a / 3f64.sqrt(), 1e-6), Loss::None);
-            o.stages = all[..k].to_vec();
-            let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
-            let st = cal.report.stages.last().unwrap();
-            let last = st.last().unwrap();
-            let rms = (last.wire_rms.iter().map(|r| r * r).sum::<f64>() / 8.0).sqrt();
-            let err = anchor_error(&s.truth, &cal.estimate.robot);
-            let al = aligned_anchor_error(&s.truth, &cal.estimate.robot);
-            eprintln!("{reading} seed {seed} {:?}: {} it, residual rms {rms:.2e}, anchors {err:.4} aligned {al:.2e} {:?} conv {}", st.stage, st.iterations.len(), st.notes, st.converged);
+        for seed in [2, 3, 4] {
+            let s = scenario(a, seed);
+            let all = [Stage::Explicit, Stage::Pose, Stage::Loop, Stage::Joint];
+            for k in 1..=4 {
+                let mut o = Options::default();
+                let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
+                let problem = Problem::new(
+                    &s.nominal,
+                    layout,
+                    s.samples.clone(),
+                    (a / 3f64.sqrt(), 1e-6),
+                    Loss::None,
+                );
+                o.stages = all[..k].to_vec();
+                let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
+                let st = cal.report.stages.last().unwrap();
+                let last = st.last().unwrap();
+                let rms = (last.wire_rms.iter().map(|r| r * r).sum::<f64>() / 8.0).sqrt();
+                let err = anchor_error(&s.truth, &cal.estimate.robot);
+                let al = aligned_anchor_error(&s.truth, &cal.estimate.robot);
+                eprintln!(
+                    "{reading} seed {seed} {:?}: {} it, residual rms {rms:.2e}, anchors {err:.4} aligned {al:.2e} {:?} conv {}",
+                    st.stage,
+                    st.iterations.len(),
+                    st.notes,
+                    st.converged
+                );
+            }
         }
-      }
     }
 }
 
@@ -152,8 +170,22 @@ fn staged_calibration_with_pose_errors() {
 fn debug_loop() {
     let s = scenario(0.04 / 20f64.sqrt(), 3);
     let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-    let problem = Problem::new(&s.nominal, layout, s.samples.clone(), (0.005, 1e-6), Loss::None);
-    let o = Options { stages: vec![Stage::Explicit, Stage::Pose, Stage::Loop], ..Options::default() };
+    let problem = Problem::new(
+        &s.nominal,
+        layout,
+        s.samples.clone(),
+        (0.005, 1e-6),
+        Loss::None,
+    );
+    let o = Options {
+        stages: vec![Stage::Explicit, Stage::Pose, Stage::Loop],
+        ..Options::default()
+    };
     let cal = calibrate(problem, Vec::new(), &o, &mut |_| {}).unwrap();
-    for it in &cal.report.stages[2].iterations { eprintln!("{} cost {:e} step {:e}", it.iteration, it.cost, it.step_norm); }
+    for it in &cal.report.stages[2].iterations {
+        eprintln!(
+            "{} cost {:e} step {:e}",
+            it.iteration, it.cost, it.step_norm
+        );
+    }
 }

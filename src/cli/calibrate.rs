@@ -32,9 +32,10 @@ struct Json<'a> {
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
     let nominal = load(args.profile)?;
-    let stages = Stage::parse_list(args.stages).map_err(|e| CliError::input(format!("--stages: {e}")))?;
-    let layout =
-        Layout::parse(args.free, &nominal.robot).map_err(|e| CliError::input(format!("--free: {e}")))?;
+    let stages =
+        Stage::parse_list(args.stages).map_err(|e| CliError::input(format!("--stages: {e}")))?;
+    let layout = Layout::parse(args.free, &nominal.robot)
+        .map_err(|e| CliError::input(format!("--free: {e}")))?;
     let loss = Loss::parse(args.loss).map_err(|e| CliError::input(format!("--loss: {e}")))?;
     let sigma = parse_numbers(args.pose_sigma, "--pose-sigma")?;
     let pose_sigma = match sigma.as_slice() {
@@ -49,8 +50,12 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
     let text = String::from_utf8(bytes.clone())
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
-    let set = read_csv(&text, &args.samples.display().to_string(), nominal.robot.wire_count())
-        .map_err(|e| CliError::input(e.to_string()))?;
+    let set = read_csv(
+        &text,
+        &args.samples.display().to_string(),
+        nominal.robot.wire_count(),
+    )
+    .map_err(|e| CliError::input(e.to_string()))?;
     let problem = Problem::new(&nominal, layout.clone(), set.samples, pose_sigma, loss);
     let options = Options {
         stages,

@@ -11,8 +11,8 @@ use clap::{Parser, Subcommand};
 use serde::Serialize;
 
 use crate::model::{ForwardOptions, Pose};
-use kinematics::{check, fk, ik};
 use crate::profile::Profile;
+use kinematics::{check, fk, ik};
 
 /// Exit codes, stable for scripts.
 pub mod exit {

@@ -35,8 +35,14 @@ pub(super) fn run(scenario: &Path, pty: bool, seed: Option<u64>) -> Result<Outpu
     let (master, guard) = pty.into_parts();
     // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
     unsafe {
-        libc::signal(libc::SIGINT, on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t);
+        libc::signal(
+            libc::SIGINT,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGTERM,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
     }
     let server = SimServer::spawn(SimRig::new(&scenario), master);
     // The path goes out at once (the command's output is otherwise printed when it ends), so

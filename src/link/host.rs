@@ -19,8 +19,8 @@ use std::time::{Duration, Instant};
 
 use super::journal::{Direction, Journal};
 use super::protocol::{
-    Address, Decoder, Faults, Frame, FrameError, LinkCounters, Message, NakCode,
-    PROTOCOL_VERSION, PoseReading, SensorInfo, Telemetry, Token, WinchInfo,
+    Address, Decoder, Faults, Frame, FrameError, LinkCounters, Message, NakCode, PROTOCOL_VERSION,
+    PoseReading, SensorInfo, Telemetry, Token, WinchInfo,
 };
 use super::transport::{SerialConfig, SerialTransport, Transport, TransportError};
 
@@ -96,7 +96,9 @@ pub enum LinkEvent {
         reply: Frame,
     },
     /// A request that was not answered after all its retries.
-    Timeout { request: Frame },
+    Timeout {
+        request: Frame,
+    },
     /// A node's fault bits changed (seen in its telemetry).
     Faults {
         node: Address,
@@ -104,12 +106,23 @@ pub enum LinkEvent {
         previous: Faults,
     },
     /// A frame that answers nothing pending (late answers, frames for other hosts).
-    Unmatched { port: usize, frame: Frame },
+    Unmatched {
+        port: usize,
+        frame: Frame,
+    },
     /// A line that was not a good frame (checksum, malformed, too long); also counted.
-    BadFrame { port: usize, error: FrameError },
+    BadFrame {
+        port: usize,
+        error: FrameError,
+    },
     /// The port failed; a serial port is reopened until it comes back.
-    PortLost { port: usize, reason: String },
-    PortReconnected { port: usize },
+    PortLost {
+        port: usize,
+        reason: String,
+    },
+    PortReconnected {
+        port: usize,
+    },
     Health(LinkHealth),
 }
 
@@ -338,12 +351,10 @@ impl LinkHandle {
         self.submit(dst, body, Some(tx))?;
         let c = self.shared.config;
         let limit = c.request_timeout * (c.retries + 2) + Duration::from_secs(1);
-        let reply = rx
-            .recv_timeout(limit)
-            .map_err(|_| LinkError::Timeout {
-                dst,
-                request: body.mnemonic().into(),
-            })??;
+        let reply = rx.recv_timeout(limit).map_err(|_| LinkError::Timeout {
+            dst,
+            request: body.mnemonic().into(),
+        })??;
         match reply.body {
             Message::Nak { code } => Err(LinkError::Nak {
                 dst,
@@ -700,8 +711,7 @@ impl Worker {
         }
         match matched {
             Some(Pending {
-                waiter: Some(w),
-                ..
+                waiter: Some(w), ..
             }) => {
                 let _ = w.send(Ok(frame));
             }

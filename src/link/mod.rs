@@ -16,7 +16,9 @@ pub mod replay;
 pub mod sim;
 pub mod transport;
 
-pub use host::{Link, LinkConfig, LinkError, LinkEvent, LinkHandle, LinkHealth, NodeInfo, PortSpec};
+pub use host::{
+    Link, LinkConfig, LinkError, LinkEvent, LinkHandle, LinkHealth, NodeInfo, PortSpec,
+};
 pub use journal::{Journal, JournalError, Record, read_journal, samples_from_journal};
 pub use replay::{Divergence, ReplayTransport};
 pub use sim::{Scenario, SimRig, SimServer};

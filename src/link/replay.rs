@@ -67,13 +67,12 @@ impl ReplayTransport {
                 Entry::Rx { port: p, line } if p == port => (false, line),
                 _ => continue,
             };
-            let frame = Frame::decode(text.trim_end().as_bytes()).map_err(|e| {
-                JournalError::Corrupt {
+            let frame =
+                Frame::decode(text.trim_end().as_bytes()).map_err(|e| JournalError::Corrupt {
                     path: path.to_owned(),
                     line,
                     message: format!("frame `{text}`: {e}"),
-                }
-            })?;
+                })?;
             if tx {
                 if frame.body == Message::Heartbeat {
                     continue;
@@ -198,7 +197,8 @@ impl Transport for ReplayTransport {
     fn write_all(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
         self.decoder.feed(bytes);
         while let Some(result) = self.decoder.next_frame() {
-            let frame = result.map_err(|e| TransportError(format!("host sent a bad frame: {e}")))?;
+            let frame =
+                result.map_err(|e| TransportError(format!("host sent a bad frame: {e}")))?;
             // The host retrying a frame it already sent (same sequence number) is timing.
             if self.steps[..self.next]
                 .iter()

@@ -187,12 +187,14 @@ impl Scenario {
 
     fn from_file(file: ScenarioFile, nominal: Profile) -> Result<Scenario, String> {
         if file.format != "wirecal-sim/1" {
-            return Err(format!(
-                "format: `{}` is not `wirecal-sim/1`",
-                file.format
-            ));
+            return Err(format!("format: `{}` is not `wirecal-sim/1`", file.format));
         }
-        let names: Vec<&str> = nominal.robot.wires.iter().map(|w| w.name.as_str()).collect();
+        let names: Vec<&str> = nominal
+            .robot
+            .wires
+            .iter()
+            .map(|w| w.name.as_str())
+            .collect();
         let index = |name: &str, what: &str| {
             names.iter().position(|n| *n == name).ok_or_else(|| {
                 format!(
@@ -377,7 +379,10 @@ impl SimRig {
                     (keys::SPEED_MAX, SPEED_MAX),
                     (keys::TENSION_MIN, w.tension.min),
                     (keys::TENSION_MAX, w.tension.max),
-                    (keys::WATCHDOG_TIMEOUT, super::protocol::DEFAULT_WATCHDOG_TIMEOUT),
+                    (
+                        keys::WATCHDOG_TIMEOUT,
+                        super::protocol::DEFAULT_WATCHDOG_TIMEOUT,
+                    ),
                     (keys::ANCHOR_X, a.x),
                     (keys::ANCHOR_Y, a.y),
                     (keys::ANCHOR_Z, a.z),
@@ -522,7 +527,11 @@ impl SimRig {
 
     /// Change one byte of each outgoing frame with this probability (0 to 1).
     pub fn set_corruption(&mut self, rate: f64) {
-        self.injection.corrupt_rate = if rate.is_finite() { rate.clamp(0.0, 1.0) } else { 0.0 };
+        self.injection.corrupt_rate = if rate.is_finite() {
+            rate.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
     }
 
     /// Send these bytes as they are (line noise).
@@ -645,7 +654,9 @@ impl SimRig {
                 w.pretension + w.stiffness * (w.length - w.target).max(0.0) + w.damping * w.speed
             }
             Mode::Impedance => w.pretension.max(PRETENSION),
-            _ if w.attached && all_attached => PRETENSION.clamp(w.tension_range.0, w.tension_range.1),
+            _ if w.attached && all_attached => {
+                PRETENSION.clamp(w.tension_range.0, w.tension_range.1)
+            }
             _ if w.attached => PRETENSION * 0.2,
             _ => 0.0,
         };
@@ -1134,7 +1145,12 @@ mod tests {
         let reading = |rig: &SimRig, i: usize| rig.winch_state(i).unwrap().length;
         for i in 0..4u8 {
             let target = reading(&rig, usize::from(i)) - 0.05 + rig.rehoming[usize::from(i)];
-            send(&mut rig, i + 1, 10 + u16::from(i), Message::Position { length: target });
+            send(
+                &mut rig,
+                i + 1,
+                10 + u16::from(i),
+                Message::Position { length: target },
+            );
         }
         for k in 0..100 {
             send(&mut rig, 255, 100 + k, Message::Heartbeat);
@@ -1159,7 +1175,7 @@ mod tests {
         let mut rig = SimRig::new(&lab());
         send(&mut rig, 2, 0, Message::Hold);
         rig.pull(1, 0.3);
-        assert_eq!(rig.winch_state(1).unwrap().attached, false);
+        assert!(!rig.winch_state(1).unwrap().attached);
         let before = rig.winch_state(1).unwrap().length;
         send(
             &mut rig,
@@ -1190,7 +1206,14 @@ mod tests {
         send(&mut rig, 1, 0, Message::Velocity { speed: 0.1 });
         send(&mut rig, 255, 1, Message::Estop);
         send(&mut rig, 1, 2, Message::Hold);
-        send(&mut rig, 1, 3, Message::ClearFaults { mask: Faults::ESTOP });
+        send(
+            &mut rig,
+            1,
+            3,
+            Message::ClearFaults {
+                mask: Faults::ESTOP,
+            },
+        );
         send(&mut rig, 1, 4, Message::Hold);
         let bodies: Vec<Message> = frames(&rig.take_output()).iter().map(|f| f.body).collect();
         assert_eq!(

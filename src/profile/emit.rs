@@ -6,8 +6,8 @@ use std::fmt::Write;
 
 use nalgebra::Vector3;
 
-use super::{CalibrationRecord, EstimatedSigma, Profile, WireUncertainty};
 use super::schema::FORMAT;
+use super::{CalibrationRecord, EstimatedSigma, Profile, WireUncertainty};
 
 pub fn profile(p: &Profile) -> String {
     let mut out = String::new();
