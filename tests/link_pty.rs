@@ -43,3 +43,63 @@ fn a_serial_session_against_wirecal_sim_pty_behaves_like_the_in_process_sim() {
     let status = child.wait().unwrap();
     assert!(status.success(), "{status:?}");
 }
+
+/// Figures for the README, not a timed test:
+/// `cargo test --release --test link_pty -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn measure_round_trip_and_telemetry_over_a_pty() {
+    use std::time::Instant;
+    use wirecal::link::protocol::{Address, keys};
+    use wirecal::link::{LinkEvent, Pty, SimRig, SimServer, pipe_pair};
+
+    let measure = |link: &Link, what: &str| {
+        link.hello(Address(1)).unwrap();
+        let n = 500;
+        let start = Instant::now();
+        for _ in 0..n {
+            link.get(Address(1), keys::SPEED_MAX).unwrap();
+        }
+        let rtt = start.elapsed().as_secs_f64() / f64::from(n);
+        for a in 1..=8u8 {
+            link.set_rate(Address(a), 250).unwrap();
+        }
+        while link.events().try_recv().is_ok() {}
+        let start = Instant::now();
+        let mut frames = 0u32;
+        while start.elapsed().as_secs_f64() < 2.0 {
+            if let Ok(LinkEvent::Telemetry { .. }) = link
+                .events()
+                .recv_timeout(std::time::Duration::from_millis(100))
+            {
+                frames += 1;
+            }
+        }
+        println!(
+            "{what}: GET round trip {:.0} µs; telemetry 8 × 250 Hz asked, {:.0} frames/s received",
+            rtt * 1e6,
+            f64::from(frames) / start.elapsed().as_secs_f64()
+        );
+    };
+    {
+        let (host, rig_end) = pipe_pair();
+        let _server = SimServer::spawn(SimRig::new(&lab()), rig_end);
+        let link = Link::open(
+            vec![PortSpec::Transport(Box::new(host))],
+            LinkConfig::default(),
+            None,
+        )
+        .unwrap();
+        measure(&link, "in-process pipe");
+    }
+    let pty = Pty::open().unwrap();
+    let (master, guard) = pty.into_parts();
+    let _server = SimServer::spawn(SimRig::new(&lab()), master);
+    let link = Link::open(
+        vec![PortSpec::Serial(SerialConfig::new(guard.path(), 230_400))],
+        LinkConfig::default(),
+        None,
+    )
+    .unwrap();
+    measure(&link, "pty, serial backend");
+}
