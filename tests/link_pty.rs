@@ -103,3 +103,52 @@ fn measure_round_trip_and_telemetry_over_a_pty() {
     .unwrap();
     measure(&link, "pty, serial backend");
 }
+
+#[test]
+fn several_ports_each_reach_their_own_nodes() {
+    use std::sync::{Arc, Mutex};
+    use wirecal::link::protocol::{Address, Faults, Message};
+    use wirecal::link::transport::Transport;
+    use wirecal::link::{LinkEvent, Pty, SimRig, SimServer};
+
+    // Winches 1–4 and the pose sensor on one port, winches 5–8 on another.
+    let (a, guard_a) = Pty::open().unwrap().into_parts();
+    let (b, guard_b) = Pty::open().unwrap().into_parts();
+    let first: Vec<Address> = (1..=4).map(Address).chain([Address(100)]).collect();
+    let second: Vec<Address> = (5..=8).map(Address).collect();
+    let rig = Arc::new(Mutex::new(SimRig::new(&lab())));
+    let _server = SimServer::spawn_ports(
+        Arc::clone(&rig),
+        vec![
+            (Box::new(a) as Box<dyn Transport>, Some(first)),
+            (Box::new(b) as Box<dyn Transport>, Some(second)),
+        ],
+    );
+    let link = Link::open(
+        vec![
+            PortSpec::Serial(SerialConfig::new(guard_a.path(), 230_400)),
+            PortSpec::Serial(SerialConfig::new(guard_b.path(), 230_400)),
+        ],
+        LinkConfig::default(),
+        None,
+    )
+    .unwrap();
+    for a in [1, 4, 5, 8, 100] {
+        link.hello(Address(a)).unwrap();
+    }
+    link.set_rate(Address(2), 20).unwrap();
+    link.set_rate(Address(7), 20).unwrap();
+    let port_of = |node: u8| {
+        wait_for(&link, |e| match e {
+            LinkEvent::Telemetry { port, node: n, .. } if n.0 == node => Some(*port),
+            _ => None,
+        })
+    };
+    assert_eq!(port_of(2), Some(0));
+    assert_eq!(port_of(7), Some(1));
+    // A broadcast goes out on every port.
+    link.set_mode(Address(7), Message::Hold).unwrap();
+    link.estop().unwrap();
+    assert!(telemetry_until(&link, 2, |t| t.faults.contains(Faults::ESTOP)).is_some());
+    assert!(telemetry_until(&link, 7, |t| t.faults.contains(Faults::ESTOP)).is_some());
+}

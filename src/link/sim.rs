@@ -352,8 +352,10 @@ pub struct SimRig {
     rng: Rng,
     length_noise: f64,
     tension_noise: f64,
-    decoder: Decoder,
-    out: Vec<u8>,
+    /// One per port the rig is served on: each bus has its own line stream.
+    decoders: Vec<Decoder>,
+    /// What the rig sent, frame by frame, with the node that sent it (`None`: line noise).
+    out: Vec<(Option<Address>, Vec<u8>)>,
     injection: Injection,
 }
 
@@ -435,7 +437,7 @@ impl SimRig {
             rng: Rng::new(scenario.seed),
             length_noise: scenario.length_noise,
             tension_noise: scenario.tension_noise,
-            decoder: Decoder::new(),
+            decoders: Vec::new(),
             out: Vec::new(),
             injection: Injection::default(),
         }
@@ -471,22 +473,49 @@ impl SimRig {
         self.winches.get(wire)?.saved.get(key).copied()
     }
 
-    /// Bytes from the host.
+    /// Bytes from the host, on a rig whose nodes all share one bus.
     pub fn receive(&mut self, bytes: &[u8]) {
-        if self.time < self.injection.silent_until {
+        self.receive_on(0, bytes, None);
+    }
+
+    /// Bytes from the host on port `port`, which only the nodes in `hears` are wired to
+    /// (`None`: all of them).
+    pub fn receive_on(&mut self, port: usize, bytes: &[u8], hears: Option<&[Address]>) {
+        if self.time < self.injection.silent_until || port > 255 {
             return;
         }
-        self.decoder.feed(bytes);
-        while let Some(result) = self.decoder.next_frame() {
+        if self.decoders.len() <= port {
+            self.decoders.resize_with(port + 1, Decoder::new);
+        }
+        self.decoders[port].feed(bytes);
+        while let Some(result) = self.decoders[port].next_frame() {
             if let Ok(frame) = result {
-                self.handle(&frame);
+                self.handle(&frame, hears);
             }
         }
     }
 
-    /// Everything the rig has sent since the last call.
+    /// Everything the rig has sent since the last call, as one stream.
     pub fn take_output(&mut self) -> Vec<u8> {
-        std::mem::take(&mut self.out)
+        self.out.drain(..).flat_map(|(_, bytes)| bytes).collect()
+    }
+
+    /// What the rig has sent since the last call, split over ports: port `k` carries the
+    /// frames of the nodes in `ports[k]` (`None`: every node) and all line noise.
+    pub fn take_output_split(&mut self, ports: &[Option<Vec<Address>>]) -> Vec<Vec<u8>> {
+        let mut split = vec![Vec::new(); ports.len()];
+        for (src, bytes) in self.out.drain(..) {
+            for (k, nodes) in ports.iter().enumerate() {
+                let wired = match (src, nodes) {
+                    (None, _) | (_, None) => true,
+                    (Some(a), Some(list)) => list.contains(&a),
+                };
+                if wired {
+                    split[k].extend_from_slice(&bytes);
+                }
+            }
+        }
+        split
     }
 
     // ---- operator and fault injection ----
@@ -536,7 +565,7 @@ impl SimRig {
 
     /// Send these bytes as they are (line noise).
     pub fn inject_bytes(&mut self, bytes: &[u8]) {
-        self.out.extend_from_slice(bytes);
+        self.out.push((None, bytes.to_vec()));
     }
 
     /// For `seconds` of sim time, hear nothing and answer nothing (a cut line, a hung
@@ -664,7 +693,8 @@ impl SimRig {
             time_us: self.time_us(),
             length: reading,
             speed: w.speed,
-            tension: Some((tension + noise_t).max(0.0)),
+            // Absurd gains from the host must not make the frame unencodable.
+            tension: Some((tension + noise_t).clamp(0.0, 1e9)),
             mode: w.mode,
             faults: w.faults,
         }
@@ -717,22 +747,23 @@ impl SimRig {
         if self.time < self.injection.silent_until {
             return;
         }
-        let start = self.out.len();
-        if frame.encode(&mut self.out).is_err() {
+        let mut bytes = Vec::with_capacity(80);
+        if frame.encode(&mut bytes).is_err() {
             return;
         }
         if self.injection.corrupt_rate > 0.0 && self.rng.unit() < self.injection.corrupt_rate {
             // Flip a bit of a digit or letter after the `$`: the checksum no longer matches,
             // and no `$` or newline is created.
-            let len = self.out.len() - start;
+            let len = bytes.len();
             if len > 7 {
-                let k = start + 1 + self.rng.index(len - 7);
-                self.out[k] ^= 0x01;
-                if matches!(self.out[k], b'$' | b'\n' | b'\r') {
-                    self.out[k] = b'#';
+                let k = 1 + self.rng.index(len - 7);
+                bytes[k] ^= 0x01;
+                if matches!(bytes[k], b'$' | b'\n' | b'\r') {
+                    bytes[k] = b'#';
                 }
             }
         }
+        self.out.push((Some(frame.src), bytes));
     }
 
     fn reply(&mut self, request: &Frame, body: Message) {
@@ -743,14 +774,17 @@ impl SimRig {
 
     // ---- protocol ----
 
-    fn handle(&mut self, frame: &Frame) {
+    fn handle(&mut self, frame: &Frame, hears: Option<&[Address]>) {
+        let wired = |a: Address| hears.is_none_or(|list| list.contains(&a));
         let targets: Vec<usize> = (0..self.winches.len())
-            .filter(|&i| frame.dst.is_broadcast() || frame.dst == self.winches[i].address)
+            .filter(|&i| {
+                let a = self.winches[i].address;
+                wired(a) && (frame.dst.is_broadcast() || frame.dst == a)
+            })
             .collect();
-        let to_sensor = self
-            .sensor
-            .as_ref()
-            .is_some_and(|s| frame.dst.is_broadcast() || frame.dst == s.spec.address);
+        let to_sensor = self.sensor.as_ref().is_some_and(|s| {
+            wired(s.spec.address) && (frame.dst.is_broadcast() || frame.dst == s.spec.address)
+        });
         if frame.body == Message::Estop {
             for &i in &targets {
                 let w = &mut self.winches[i];
@@ -999,34 +1033,51 @@ impl SimServer {
     /// new transport, with the controllers still powered.
     pub fn spawn_shared<T: Transport + 'static>(
         rig: Arc<Mutex<SimRig>>,
-        mut transport: T,
+        transport: T,
+    ) -> SimServer {
+        SimServer::spawn_ports(rig, vec![(Box::new(transport), None)])
+    }
+
+    /// Serve a rig on several ports: each transport is wired to the listed nodes (`None`:
+    /// all), which hear only that port and answer only on it.
+    pub fn spawn_ports(
+        rig: Arc<Mutex<SimRig>>,
+        ports: Vec<(Box<dyn Transport>, Option<Vec<Address>>)>,
     ) -> SimServer {
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let rig = Arc::clone(&rig);
             let stop = Arc::clone(&stop);
             std::thread::spawn(move || {
+                let (mut transports, wiring): (Vec<_>, Vec<_>) = ports.into_iter().unzip();
+                let poll = SERVER_PERIOD / u32::try_from(transports.len().max(1)).unwrap_or(1);
                 let mut buf = [0u8; 4096];
                 let mut last = Instant::now();
                 while !stop.load(Ordering::Relaxed) {
-                    let n = match transport.read(&mut buf, SERVER_PERIOD) {
-                        Ok(n) => n,
-                        // No peer (a pty whose host went away): wait and go on serving.
-                        Err(_) => {
-                            std::thread::sleep(SERVER_PERIOD);
-                            0
+                    for (k, transport) in transports.iter_mut().enumerate() {
+                        let n = match transport.read(&mut buf, poll) {
+                            Ok(n) => n,
+                            // No peer (a pty whose host went away): wait and go on serving.
+                            Err(_) => {
+                                std::thread::sleep(poll);
+                                0
+                            }
+                        };
+                        if n > 0 {
+                            lock(&rig).receive_on(k, &buf[..n], wiring[k].as_deref());
                         }
-                    };
+                    }
                     let out = {
                         let mut rig = lock(&rig);
-                        rig.receive(&buf[..n]);
                         let now = Instant::now();
                         rig.step(now.duration_since(last).as_secs_f64());
                         last = now;
-                        rig.take_output()
+                        rig.take_output_split(&wiring)
                     };
-                    if !out.is_empty() {
-                        let _ = transport.write_all(&out);
+                    for (transport, bytes) in transports.iter_mut().zip(out) {
+                        if !bytes.is_empty() {
+                            let _ = transport.write_all(&bytes);
+                        }
                     }
                 }
             })
