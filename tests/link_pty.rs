@@ -152,3 +152,41 @@ fn several_ports_each_reach_their_own_nodes() {
     assert!(telemetry_until(&link, 2, |t| t.faults.contains(Faults::ESTOP)).is_some());
     assert!(telemetry_until(&link, 7, |t| t.faults.contains(Faults::ESTOP)).is_some());
 }
+
+#[test]
+fn sim_without_pty_summarises_the_scenario_and_bad_scenarios_exit_2() {
+    let out = Command::new(env!("CARGO_BIN_EXE_wirecal"))
+        .args(["sim", "--seed", "99", "--scenario"])
+        .arg(fixture("crane-new-workpiece.yaml"))
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("robot        crane-7"), "{text}");
+    assert!(text.contains("seed         99"), "{text}");
+
+    let dir = std::env::temp_dir().join(format!("wirecal-badsim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.yaml");
+    let profile = fixture("../../profiles/lab-8x4m.yaml");
+    std::fs::write(
+        &bad,
+        format!(
+            "format: wirecal-sim/1\nprofile: {}\ntruth:\n  anchors:\n    w9: [0.1, 0, 0]\n",
+            profile.display()
+        ),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_wirecal"))
+        .args(["sim", "--scenario"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("bad.yaml") && err.contains("no wire `w9`"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

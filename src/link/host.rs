@@ -350,7 +350,11 @@ impl LinkHandle {
         let (tx, rx) = mpsc::channel();
         self.submit(dst, body, Some(tx))?;
         let c = self.shared.config;
-        let limit = c.request_timeout * (c.retries + 2) + Duration::from_secs(1);
+        let limit = c
+            .request_timeout
+            .checked_mul(c.retries.saturating_add(2))
+            .unwrap_or(Duration::MAX)
+            .saturating_add(Duration::from_secs(1));
         let reply = rx.recv_timeout(limit).map_err(|_| LinkError::Timeout {
             dst,
             request: body.mnemonic().into(),

@@ -1021,6 +1021,9 @@ pub struct SimServer {
     thread: Option<JoinHandle<()>>,
 }
 
+/// A transport and the nodes wired to it (`None`: every node).
+pub type WiredPort = (Box<dyn Transport>, Option<Vec<Address>>);
+
 /// How often the server steps the rig, s: the control period of the simulated winches.
 pub const SERVER_PERIOD: Duration = Duration::from_millis(2);
 
@@ -1040,10 +1043,7 @@ impl SimServer {
 
     /// Serve a rig on several ports: each transport is wired to the listed nodes (`None`:
     /// all), which hear only that port and answer only on it.
-    pub fn spawn_ports(
-        rig: Arc<Mutex<SimRig>>,
-        ports: Vec<(Box<dyn Transport>, Option<Vec<Address>>)>,
-    ) -> SimServer {
+    pub fn spawn_ports(rig: Arc<Mutex<SimRig>>, ports: Vec<WiredPort>) -> SimServer {
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let rig = Arc::clone(&rig);
