@@ -454,3 +454,39 @@ fn cli_calibrates_the_paper_fixture() {
     assert_eq!(o.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn weak_combinations_are_warned_about_by_name() {
+    // Poses close to a line through w3's anchor (a few cm off it): its offset and its anchor
+    // along the cable are determined, but only just.
+    let mut truth = shipped_profile("lab-8x4m");
+    truth.robot.wires[2].radius = 0.0;
+    let w3 = truth.robot.wires[2].clone();
+    let towards = (Vector3::new(0.0, 0.0, 1.2) - w3.anchor).normalize();
+    let side = towards.cross(&Vector3::z()).normalize();
+    let up = towards.cross(&side);
+    let mut rng = Rng::new(9);
+    let samples: Vec<Sample> = (0..24)
+        .map(|j| {
+            let off = side * rng.uniform(-0.03, 0.03) + up * rng.uniform(-0.03, 0.03);
+            let b = w3.anchor + towards * (1.8 + 0.05 * j as f64) + off;
+            let pose = Pose::new(b - w3.attachment, Vector3::zeros());
+            synth::sample(&truth.robot, &format!("p{j}"), &pose, &TRACKER, &mut rng).unwrap()
+        })
+        .collect();
+    let cal = run(&truth, "anchors:w3,offsets:w3", samples, &[Stage::Joint]).unwrap();
+    let weak: Vec<&str> = cal
+        .report
+        .identifiability
+        .weak
+        .iter()
+        .map(|w| w.message.as_str())
+        .collect();
+    assert!(
+        weak.iter()
+            .any(|m| m.contains("w3 offset") && m.contains("w3 anchor along its cable")),
+        "{weak:?}"
+    );
+    assert!(cal.report.identifiability.condition_number > 1e3);
+    assert!(cal.sigma.iter().all(|s| s.is_some()));
+}

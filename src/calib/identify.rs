@@ -67,12 +67,10 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
             weak: Vec::new(),
         };
     }
-    let eig = scaled.symmetric_eigen();
-    let mut order: Vec<usize> = (0..p).collect();
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let (order, eigenvalues, eigenvectors) = weakest_directions(&scaled, &values, WEAK * WEAK);
     let sv: Vec<f64> = order
         .iter()
-        .map(|&k| eig.eigenvalues[k].max(0.0).sqrt())
+        .map(|&k| eigenvalues[k].max(0.0).sqrt())
         .collect();
     let names: Vec<String> = (0..p).map(|k| problem.layout.name(&est.robot, k)).collect();
     let entries = problem.layout.entries();
@@ -83,7 +81,7 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         if relative >= WEAK {
             continue;
         }
-        let v = eig.eigenvectors.column(k);
+        let v = eigenvectors.column(k);
         let biggest = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let mut parts: Vec<(usize, f64)> = (0..p)
             .filter(|&i| v[i].abs() >= 0.2 * biggest)
@@ -122,10 +120,84 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         });
     }
     Identifiability {
-        singular_values: sv,
+        singular_values: values,
         condition_number,
         weak,
     }
+}
+
+/// The eigenpairs of the scaled information below `threshold` (relative to the largest
+/// eigenvalue), smallest last in `order`. When every direction is determined they come from
+/// block inverse iteration, which costs a Cholesky factorisation instead of a full
+/// eigendecomposition; a (nearly) singular matrix gets the full one.
+fn weakest_directions(
+    scaled: &DMatrix<f64>,
+    values: &[f64],
+    threshold: f64,
+) -> (Vec<usize>, Vec<f64>, DMatrix<f64>) {
+    let p = scaled.nrows();
+    let max = values.first().map(|v| v * v).unwrap_or(0.0);
+    let weak = values
+        .iter()
+        .filter(|v| *v * *v < threshold * max)
+        .count()
+        .max(1);
+    // Near a true null space the inverse iteration would amplify rounding; there (the error
+    // path, where cost does not matter) the full decomposition gives clean vectors.
+    let smallest = values.last().map(|v| v * v).unwrap_or(0.0);
+    let chol = if smallest > UNOBSERVABLE * UNOBSERVABLE * max {
+        scaled.clone().cholesky()
+    } else {
+        None
+    };
+    if let Some(chol) = chol {
+        // Start from the coordinate axes of the least informed parameters.
+        let mut diag: Vec<usize> = (0..p).collect();
+        diag.sort_by(|&a, &b| scaled[(a, a)].total_cmp(&scaled[(b, b)]));
+        let block = (2 * weak).min(p);
+        let mut x = DMatrix::<f64>::from_fn(p, block, |r, c| {
+            if r == diag[c] {
+                1.0
+            } else {
+                1e-3 * ((r * 7 + c * 13) % 17) as f64
+            }
+        });
+        for _ in 0..12 {
+            x = chol.solve(&x);
+            x = x.qr().q();
+        }
+        let t = x.transpose() * scaled * &x;
+        let small = t.symmetric_eigen();
+        let vectors = &x * &small.eigenvectors;
+        let mut order: Vec<usize> = (0..block).collect();
+        order.sort_by(|&a, &b| small.eigenvalues[b].total_cmp(&small.eigenvalues[a]));
+        // Only the `weak` smallest are trusted; the rest of the block only sped convergence.
+        let keep = order.split_off(block - weak.min(block));
+        return (keep, small.eigenvalues.iter().copied().collect(), vectors);
+    }
+    let eig = scaled.clone().symmetric_eigen();
+    let mut order: Vec<usize> = (0..p).collect();
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    (
+        order,
+        eig.eigenvalues.iter().copied().collect(),
+        eig.eigenvectors,
+    )
+}
+
+/// A cheap proof that every combination is determined, from the 1σ of the parameters:
+/// with `Ŝ` the information scaled to unit diagonal, `λ_min(Ŝ) ≥ 1 / trace(Ŝ⁻¹)` and
+/// `λ_max(Ŝ) ≤ trace(Ŝ) = P`. `false` means "cannot tell", not "unobservable".
+pub fn surely_observable(s: &DMatrix<f64>, sigma: &[Option<f64>]) -> bool {
+    let p = s.nrows();
+    let mut trace_inverse = 0.0;
+    for (k, sk) in sigma.iter().enumerate() {
+        match sk {
+            Some(v) => trace_inverse += v * v * s[(k, k)],
+            None => return false,
+        }
+    }
+    trace_inverse.is_finite() && (p as f64) * trace_inverse < 1.0 / (UNOBSERVABLE * UNOBSERVABLE)
 }
 
 /// Name the parameter groups of a combination: "w3 offset", "w3 anchor along its cable".

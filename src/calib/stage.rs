@@ -153,13 +153,17 @@ pub fn calibrate(
     };
     let mut cache = None;
     // Refuse to produce a garbage estimate: name what cannot be determined before we start.
-    let initial = {
+    {
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
-        identify::analyse(&problem, &est, &info.red.s)
-    };
-    let unobservable: Vec<&str> = initial.unobservable().map(|w| w.message.as_str()).collect();
-    if !unobservable.is_empty() {
-        return Err(CalibError::Unobservable(unobservable.join("; ")));
+        let sigma = info.sigma();
+        if !identify::surely_observable(&info.red.s, &sigma) {
+            let initial = identify::analyse(&problem, &est, &info.red.s);
+            let unobservable: Vec<&str> =
+                initial.unobservable().map(|w| w.message.as_str()).collect();
+            if !unobservable.is_empty() {
+                return Err(CalibError::Unobservable(unobservable.join("; ")));
+            }
+        }
     }
 
     let mut reports = Vec::new();
@@ -389,8 +393,14 @@ const COST_TOLERANCE: f64 = 1e-10;
 const STEP_TOLERANCE: f64 = 1e-11;
 
 fn converged(before: f64, after: f64, step: f64) -> bool {
-    step < STEP_TOLERANCE || (before - after).abs() <= COST_TOLERANCE * before.max(1e-300)
+    step < STEP_TOLERANCE
+        || (before - after).abs() <= COST_TOLERANCE * before.max(1e-300)
+        || after <= ROUNDING_COST
 }
+
+/// A cost this small means residuals at rounding level (about 1e-11 m against a 1 mm σ for
+/// a few hundred readings): exact data has been fitted exactly, nothing is left to gain.
+const ROUNDING_COST: f64 = 1e-16;
 
 /// Algorithm 1: the poses are held at their external measurements and the parameters are
 /// fitted by iterated linear regression on the reading residuals through the sensitivity
@@ -1011,8 +1021,12 @@ pub fn covariance_sigma(
 pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
     let p = s.nrows();
     if let Some(c) = s.clone().cholesky() {
-        let inv = c.inverse();
-        return (0..p).map(|k| Some(inv[(k, k)].max(0.0).sqrt())).collect();
+        // (S⁻¹)_kk is the squared norm of column k of L⁻¹: no need for the whole inverse.
+        if let Some(l_inv) = c.l().solve_lower_triangular(&DMatrix::identity(p, p)) {
+            return (0..p)
+                .map(|k| Some(l_inv.column(k).norm_squared().sqrt()))
+                .collect();
+        }
     }
     // Singular: report σ only for parameters outside the null space.
     let eig = s.clone().symmetric_eigen();
