@@ -105,23 +105,28 @@ fn benches(c: &mut Criterion) {
     }
     let layout = Layout::parse("anchors,attachments,axes,radii,offsets", &nominal.robot).unwrap();
     assert_eq!(layout.count, 320);
-    let problem = Problem::new(
-        &nominal,
-        layout,
-        samples,
-        (1e-4, 2e-4),
-        Loss::Huber(Loss::HUBER_SCALE),
-    );
     let joint = Options {
         stages: vec![Stage::Joint],
         ..Options::default()
     };
     let mut group = c.benchmark_group("joint");
     group.sample_size(10);
-    group.bench_function(
-        "joint stage, 32 wires × 1000 poses × 10 parameters",
-        |b| b.iter(|| calibrate(problem.clone(), Vec::new(), &joint, &mut |_| {}).unwrap()),
-    );
+    for loss in [Loss::None, Loss::Huber(Loss::HUBER_SCALE)] {
+        let problem = Problem::new(
+            &nominal,
+            layout.clone(),
+            samples.clone(),
+            (1e-4, 2e-4),
+            loss,
+        );
+        let name = format!(
+            "joint stage, 32 wires × 1000 poses × 10 parameters, loss {}",
+            loss.name()
+        );
+        group.bench_function(name, |b| {
+            b.iter(|| calibrate(problem.clone(), Vec::new(), &joint, &mut |_| {}).unwrap())
+        });
+    }
     group.finish();
 }
 

@@ -17,8 +17,10 @@ pub const UNOBSERVABLE: f64 = 1e-6;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Identifiability {
-    /// Scaled singular values, largest first.
+    /// Scaled singular values, largest first: all of them, or for large problems (see
+    /// `spectrum_complete`) the largest and the smallest few.
     pub singular_values: Vec<f64>,
+    pub spectrum_complete: bool,
     pub condition_number: f64,
     pub weak: Vec<WeakCombination>,
 }
@@ -49,20 +51,14 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         })
         .collect();
     let scaled = DMatrix::from_fn(p, p, |r, c| s[(r, c)] * scale[r] * scale[c]);
-    // Eigenvalues alone are cheaper; the vectors are needed only to name weak combinations.
-    let mut values: Vec<f64> = scaled
-        .clone()
-        .symmetric_eigenvalues()
-        .iter()
-        .map(|l| l.max(0.0).sqrt())
-        .collect();
-    values.sort_by(|a, b| b.total_cmp(a));
+    let (values, spectrum_complete) = spectrum(&scaled);
     let max = values.first().copied().unwrap_or(0.0);
     let min = values.last().copied().unwrap_or(0.0);
     let condition_number = if min > 0.0 { max / min } else { f64::INFINITY };
     if max > 0.0 && min / max >= WEAK {
         return Identifiability {
             singular_values: values,
+            spectrum_complete,
             condition_number,
             weak: Vec::new(),
         };
@@ -121,9 +117,73 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
     }
     Identifiability {
         singular_values: values,
+        spectrum_complete,
         condition_number,
         weak,
     }
+}
+
+/// Up to this many parameters the whole spectrum is computed.
+const FULL_SPECTRUM: usize = 96;
+/// How many of the smallest singular values a large problem reports.
+const SMALLEST: usize = 8;
+
+/// Singular values of the scaled whitened Jacobian, largest first, and whether they are all
+/// of them. Beyond [`FULL_SPECTRUM`] parameters only the largest (power iteration) and the
+/// [`SMALLEST`] smallest (block inverse iteration on the Cholesky factor) are computed: that
+/// is what the condition number and the weak directions need, at a fraction of the cost of
+/// a full eigendecomposition.
+fn spectrum(scaled: &DMatrix<f64>) -> (Vec<f64>, bool) {
+    let p = scaled.nrows();
+    let full = |m: &DMatrix<f64>| {
+        let mut v: Vec<f64> = m
+            .clone()
+            .symmetric_eigenvalues()
+            .iter()
+            .map(|l| l.max(0.0).sqrt())
+            .collect();
+        v.sort_by(|a, b| b.total_cmp(a));
+        (v, true)
+    };
+    if p <= FULL_SPECTRUM {
+        return full(scaled);
+    }
+    let Some(chol) = scaled.clone().cholesky() else {
+        return full(scaled);
+    };
+    // Largest: power iteration (the scaled matrix has unit diagonal, so λ_max ∈ [1, P]).
+    let mut x = nalgebra::DVector::<f64>::from_element(p, 1.0 / (p as f64).sqrt());
+    let mut largest = 0.0;
+    for _ in 0..100 {
+        let y = scaled * &x;
+        let next = y.norm();
+        x = y / next.max(f64::MIN_POSITIVE);
+        if (next - largest).abs() <= 1e-10 * next {
+            largest = next;
+            break;
+        }
+        largest = next;
+    }
+    // Smallest: block inverse iteration, then Rayleigh–Ritz.
+    let block = (2 * SMALLEST).min(p);
+    let mut diag: Vec<usize> = (0..p).collect();
+    diag.sort_by(|&a, &b| scaled[(a, a)].total_cmp(&scaled[(b, b)]));
+    let mut q = DMatrix::<f64>::from_fn(p, block, |r, c| {
+        if r == diag[c] {
+            1.0
+        } else {
+            1e-3 * ((r * 7 + c * 13) % 17) as f64
+        }
+    });
+    for _ in 0..12 {
+        q = chol.solve(&q).qr().q();
+    }
+    let ritz = (q.transpose() * scaled * &q).symmetric_eigenvalues();
+    let mut small: Vec<f64> = ritz.iter().map(|l| l.max(0.0).sqrt()).collect();
+    small.sort_by(|a, b| b.total_cmp(a));
+    let mut values = vec![largest.sqrt()];
+    values.extend(small.into_iter().skip(block - SMALLEST.min(block)));
+    (values, false)
 }
 
 /// The eigenpairs of the scaled information below `threshold` (relative to the largest

@@ -11,7 +11,7 @@ use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 
 use super::params::LOCAL;
 
-use super::problem::{Linearisation, Problem, ReadingRow};
+use super::problem::{Linearisation, Problem};
 
 /// The reduced (pose-eliminated) system `S δθ = −b` and what back-substitution needs.
 pub struct Reduced {
@@ -149,7 +149,14 @@ pub fn reduce(
         pose_gradient.push(gx);
     }
     // One pair of wires at a time: a LOCAL × LOCAL accumulator stays in registers while
-    // the poses stream past (the whole S would not stay in cache).
+    // the poses stream past (the whole S would not stay in cache). Each wire's parameter rows
+    // are gathered into one contiguous run first, so that a pair reads two short arrays.
+    let mut by_wire = vec![[0.0; LOCAL]; n * samples];
+    for j in 0..samples {
+        for i in 0..n {
+            by_wire[i * samples + j] = lin.rows[j * n + i].params;
+        }
+    }
     for i in 0..n {
         let pi = width(i);
         if pi == 0 {
@@ -162,7 +169,11 @@ pub fn reduce(
                 continue;
             }
             let c = &coupling[pair(i, k) * samples..(pair(i, k) + 1) * samples];
-            let acc = pair_block(&lin.rows, n, i, k, c);
+            let acc = pair_block(
+                &by_wire[i * samples..(i + 1) * samples],
+                &by_wire[k * samples..(k + 1) * samples],
+                c,
+            );
             let sk = problem.layout.start[k];
             for v in 0..pk {
                 for u in 0..pi {
@@ -188,24 +199,16 @@ pub fn reduce(
 /// `Σ_j c_j a_ij a_kjᵀ` for wires `i` and `k` over all poses, column-major in the result.
 /// This is the innermost loop of the whole calibration; on x86-64 it runs with fused
 /// multiply-adds where the processor has them (checked at run time).
-fn pair_block(
-    rows: &[ReadingRow],
-    n: usize,
-    i: usize,
-    k: usize,
-    c: &[f64],
-) -> [[f64; LOCAL]; LOCAL] {
+fn pair_block(a_i: &[[f64; LOCAL]], a_k: &[[f64; LOCAL]], c: &[f64]) -> [[f64; LOCAL]; LOCAL] {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the processor supports the features `pair_block_fma` is compiled for.
-            return unsafe { pair_block_fma(rows, n, i, k, c) };
+            return unsafe { pair_block_fma(a_i, a_k, c) };
         }
     }
     let mut acc = [[0.0; LOCAL]; LOCAL];
-    for (j, &cj) in c.iter().enumerate() {
-        let ai = &rows[j * n + i].params;
-        let ak = &rows[j * n + k].params;
+    for ((&cj, ai), ak) in c.iter().zip(a_i).zip(a_k) {
         for (col, &akv) in acc.iter_mut().zip(ak) {
             let f = cj * akv;
             for (slot, &aiu) in col.iter_mut().zip(ai) {
@@ -218,17 +221,9 @@ fn pair_block(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn pair_block_fma(
-    rows: &[ReadingRow],
-    n: usize,
-    i: usize,
-    k: usize,
-    c: &[f64],
-) -> [[f64; LOCAL]; LOCAL] {
+fn pair_block_fma(a_i: &[[f64; LOCAL]], a_k: &[[f64; LOCAL]], c: &[f64]) -> [[f64; LOCAL]; LOCAL] {
     let mut acc = [[0.0; LOCAL]; LOCAL];
-    for (j, &cj) in c.iter().enumerate() {
-        let ai = &rows[j * n + i].params;
-        let ak = &rows[j * n + k].params;
+    for ((&cj, ai), ak) in c.iter().zip(a_i).zip(a_k) {
         for (col, &akv) in acc.iter_mut().zip(ak) {
             let f = cj * akv;
             for (slot, &aiu) in col.iter_mut().zip(ai) {

@@ -950,7 +950,9 @@ fn joint(
             report_from_residuals(problem, &res, iteration, new_cost, step_norm),
             report,
         );
-        let done = step_norm < STEP_TOLERANCE || cost - new_cost <= JOINT_COST_TOLERANCE * cost;
+        let done = step_norm < STEP_TOLERANCE
+            || cost - new_cost <= JOINT_CHI2_TOLERANCE.max(1e-12 * cost)
+            || new_cost <= ROUNDING_COST;
         cost = new_cost;
         if done {
             report.converged = true;
@@ -965,9 +967,9 @@ fn joint(
     Ok(())
 }
 
-/// The joint stage stops when an iteration lowers the cost by less than this share: for a
-/// cost of N whitened residuals that moves the estimate by far less than its 1σ.
-const JOINT_COST_TOLERANCE: f64 = 1e-9;
+/// The joint stage stops when an iteration lowers the whitened cost (a χ²) by less than
+/// this: the estimate then moves by a few hundredths of its 1σ at most.
+const JOINT_CHI2_TOLERANCE: f64 = 1e-3;
 
 /// The linearisation and reduced system at one estimate, kept so that the identifiability
 /// check, the joint iterations and the end-of-stage covariance do not rebuild it.
