@@ -490,3 +490,48 @@ fn weak_combinations_are_warned_about_by_name() {
     assert!(cal.report.identifiability.condition_number > 1e3);
     assert!(cal.sigma.iter().all(|s| s.is_some()));
 }
+
+#[test]
+fn cli_reads_samples_from_a_session_journal() {
+    use wirecal::link::Journal;
+    let truth = shipped_profile("lab-8x4m");
+    let samples = lab_samples(&truth, 40, TRACKER, 11);
+    let dir = std::env::temp_dir().join(format!("wirecal-journal-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let journal_path = dir.join("session.jsonl");
+    {
+        let mut journal = Journal::open(&journal_path).unwrap();
+        // A first capture of p0 that the operator redid: the later one counts.
+        let mut bad = samples[0].clone();
+        bad.readings[0] += 0.5;
+        journal.record_sample(&bad).unwrap();
+        for s in &samples {
+            journal.record_sample(s).unwrap();
+        }
+    }
+    let nominal = moved(&truth, 0.02, 12);
+    let nominal_path = dir.join("nominal.yaml");
+    nominal.save(&nominal_path).unwrap();
+    let out = dir.join("cal.yaml");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
+        .args(["calibrate", "--profile"])
+        .arg(&nominal_path)
+        .arg("--samples")
+        .arg(&journal_path)
+        .args(["--stages", "joint", "--pose-sigma", "1e-4,2e-4", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let cal = Profile::load(&out).unwrap();
+    assert_eq!(cal.calibration.as_ref().unwrap().samples_used, 40);
+    for (w, t) in cal.robot.wires.iter().zip(&truth.robot.wires) {
+        assert!((w.anchor - t.anchor).norm() < 0.02, "{}", w.name);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -315,3 +315,31 @@ pub fn write_csv(samples: &[Sample], wires: usize) -> String {
     }
     out
 }
+
+/// Screen samples that came from elsewhere than CSV (the session journal): a sample captured
+/// again under the same id replaces the earlier one (a redo), a sample with a missing or
+/// non-finite reading is excluded with the reason, and one with the wrong number of readings
+/// is an error (the journal belongs to another robot).
+pub fn screen(samples: Vec<Sample>, wires: usize) -> Result<SampleSet, String> {
+    let mut set = SampleSet::default();
+    for s in samples {
+        if s.readings.len() != wires {
+            return Err(format!(
+                "sample {} has {} readings, but the profile has {wires} wires",
+                s.id,
+                s.readings.len()
+            ));
+        }
+        set.samples.retain(|t| t.id != s.id);
+        set.excluded.retain(|e| e.id != s.id);
+        if let Some(i) = s.readings.iter().position(|r| !r.is_finite()) {
+            set.excluded.push(Excluded {
+                id: s.id,
+                reason: format!("reading s{} is missing or not a number", i + 1),
+            });
+        } else {
+            set.samples.push(s);
+        }
+    }
+    Ok(set)
+}

@@ -7,7 +7,7 @@ use serde::Serialize;
 use super::{CliError, Output, exit, load, parse_numbers, to_json};
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::report::CalibrationReport;
-use crate::calib::samples::read_csv;
+use crate::calib::samples::{read_csv, screen};
 use crate::calib::stage::{CalibError, Options};
 use crate::calib::{Layout, Loss, Problem, Stage, calibrate};
 
@@ -50,12 +50,17 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
     let text = String::from_utf8(bytes.clone())
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
-    let set = read_csv(
-        &text,
-        &args.samples.display().to_string(),
-        nominal.robot.wire_count(),
-    )
-    .map_err(|e| CliError::input(e.to_string()))?;
+    let wires = nominal.robot.wire_count();
+    // A session journal (JSON Lines) or a CSV file.
+    let set = if text.trim_start().starts_with('{') {
+        let samples = crate::link::samples_from_journal(args.samples)
+            .map_err(|e| CliError::input(e.to_string()))?;
+        screen(samples, wires)
+            .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?
+    } else {
+        read_csv(&text, &args.samples.display().to_string(), wires)
+            .map_err(|e| CliError::input(e.to_string()))?
+    };
     let problem = Problem::new(&nominal, layout.clone(), set.samples, pose_sigma, loss);
     let options = Options {
         stages,

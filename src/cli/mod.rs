@@ -101,7 +101,8 @@ pub enum Command {
         /// Nominal robot profile: the starting guess, with optional *_sigma priors
         #[arg(long)]
         profile: PathBuf,
-        /// Samples file (CSV, see wirecal-samples(5))
+        /// Samples: a CSV file (see wirecal-samples(5)) or a session journal
+        /// (wirecal-session(5)), whose captured samples are used
         #[arg(long)]
         samples: PathBuf,
         /// Stages to run, in order
