@@ -5,10 +5,12 @@
 //! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
 //! - [`calib`]: calibration from held poses: the paper's stages and the joint estimator.
 //! - [`link`]: the line protocol spoken with winch controllers and pose-sensor nodes.
+//! - [`export`]: writing a profile into the winch controllers.
 //! - [`cli`]: the command-line interface.
 
 pub mod calib;
 pub mod cli;
+pub mod export;
 pub mod fsutil;
 pub mod link;
 pub mod model;

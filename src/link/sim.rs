@@ -344,7 +344,10 @@ pub struct WinchState {
 /// The simulated rig. See the module documentation.
 pub struct SimRig {
     truth: Robot,
-    rehoming: Vec<f64>,
+    /// Reading minus true cable length, per wire: the nominal offset plus the re-homing.
+    /// Fixed by the hardware: `encoder.offset` is what the controller *knows* of it (it
+    /// converts with it), writing it does not move the readings.
+    true_offset: Vec<f64>,
     winches: Vec<Winch>,
     sensor: Option<Sensor>,
     pose: Pose,
@@ -424,7 +427,14 @@ impl SimRig {
             .collect();
         SimRig {
             truth: scenario.truth.clone(),
-            rehoming: scenario.rehoming.clone(),
+            true_offset: scenario
+                .nominal
+                .robot
+                .wires
+                .iter()
+                .zip(&scenario.rehoming)
+                .map(|(w, h)| w.offset + h)
+                .collect(),
             winches,
             sensor: scenario.pose_sensor.map(|spec| Sensor {
                 spec,
@@ -676,7 +686,7 @@ impl SimRig {
         let noise_t = self.tension_noise * self.rng.normal();
         let w = &self.winches[i];
         let all_attached = self.winches.iter().all(|w| w.attached);
-        let reading = w.length + self.rehoming[i] + w.param(keys::ENCODER_OFFSET) + noise_l;
+        let reading = w.length + self.true_offset[i] + noise_l;
         let tension = match w.mode {
             Mode::Tension => w.tension_setpoint,
             Mode::Impedance if !w.attached => {
@@ -948,7 +958,7 @@ impl SimRig {
             }
             Message::Position { length } => {
                 // The setpoint is a reading; the drive moves the cable to the matching length.
-                let cable = length - self.rehoming[i] - w.param(keys::ENCODER_OFFSET);
+                let cable = length - self.true_offset[i];
                 if cable < 0.0 {
                     return Self::nak(NakCode::OutOfRange);
                 }
@@ -1195,7 +1205,7 @@ mod tests {
         }
         let reading = |rig: &SimRig, i: usize| rig.winch_state(i).unwrap().length;
         for i in 0..4u8 {
-            let target = reading(&rig, usize::from(i)) - 0.05 + rig.rehoming[usize::from(i)];
+            let target = reading(&rig, usize::from(i)) - 0.05 + rig.true_offset[usize::from(i)];
             send(
                 &mut rig,
                 i + 1,

@@ -47,6 +47,17 @@ pub fn profile(p: &Profile) -> String {
     if let Some(c) = &p.calibration {
         calibration(&mut out, c);
     }
+    if let Some(v) = &p.provenance {
+        let _ = writeln!(out, "provenance:");
+        let _ = writeln!(out, "  created: {}", string(&v.created));
+        if let Some(prev) = &v.previous {
+            let _ = writeln!(out, "  previous: {}", string(prev));
+        }
+        if let Some(sha) = &v.session_sha256 {
+            let _ = writeln!(out, "  session_sha256: {}", string(sha));
+        }
+        let _ = writeln!(out, "  wirecal_version: {}", string(&v.wirecal_version));
+    }
     out
 }
 

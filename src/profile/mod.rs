@@ -1,8 +1,10 @@
 //! Robot profiles: the YAML file that describes one reconfiguration of a robot.
 //! Loading validates everything (see [`schema`]); saving is atomic and round-trips exactly.
 
+pub mod diff;
 mod emit;
 pub mod schema;
+pub mod store;
 
 use std::path::{Path, PathBuf};
 
@@ -25,6 +27,21 @@ pub struct Profile {
     pub estimated: Vec<EstimatedSigma>,
     /// How a calibrated profile came about.
     pub calibration: Option<CalibrationRecord>,
+    /// Where a stored profile came from (see [`store`]).
+    pub provenance: Option<Provenance>,
+}
+
+/// Where a stored profile came from: when it was written, the profile it replaces, the
+/// session that produced it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Provenance {
+    /// UTC, RFC 3339, e.g. `2026-12-13T23:45:00Z`.
+    pub created: String,
+    /// Path of the profile this one follows, as stored.
+    pub previous: Option<String>,
+    /// SHA-256 of the session journal the profile came from.
+    pub session_sha256: Option<String>,
+    pub wirecal_version: String,
 }
 
 /// What is known about a wire before calibration, as 1σ: the placement survey's accuracy
@@ -206,6 +223,12 @@ impl Profile {
             },
             uncertainty,
             estimated,
+            provenance: file.provenance.map(|p| Provenance {
+                created: p.created,
+                previous: p.previous,
+                session_sha256: p.session_sha256,
+                wirecal_version: p.wirecal_version,
+            }),
             calibration: file.calibration.map(|c| CalibrationRecord {
                 stages: c.stages,
                 free: c.free,
@@ -241,6 +264,7 @@ impl Profile {
             uncertainty: vec![WireUncertainty::default(); n],
             estimated: vec![EstimatedSigma::default(); n],
             calibration: None,
+            provenance: None,
         }
     }
 

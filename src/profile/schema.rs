@@ -27,6 +27,20 @@ pub struct ProfileFile {
     pub wires: WireList,
     #[serde(default)]
     pub calibration: Option<CalibrationFile>,
+    #[serde(default)]
+    pub provenance: Option<ProvenanceFile>,
+}
+
+/// The `provenance:` section of a stored profile.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProvenanceFile {
+    pub created: String,
+    #[serde(default)]
+    pub previous: Option<String>,
+    #[serde(default)]
+    pub session_sha256: Option<String>,
+    pub wirecal_version: String,
 }
 
 #[derive(Debug, Deserialize)]
