@@ -21,7 +21,8 @@ pub struct Args<'a> {
     pub max_iterations: usize,
     pub label: Option<&'a str>,
     pub json: bool,
-    pub out: &'a Path,
+    pub out: Option<&'a Path>,
+    pub store: Option<&'a Path>,
 }
 
 #[derive(Serialize)]
@@ -52,7 +53,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
     let wires = nominal.robot.wire_count();
     // A session journal (JSON Lines) or a CSV file.
-    let set = if text.trim_start().starts_with('{') {
+    let from_journal = text.trim_start().starts_with('{');
+    let set = if from_journal {
         let samples = crate::link::samples_from_journal(args.samples)
             .map_err(|e| CliError::input(e.to_string()))?;
         screen(samples, wires)
@@ -81,16 +83,28 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     };
     let label = args.label.unwrap_or("calibrated");
     let profile = calibrated_profile(&nominal, &layout, &cal, &provenance, label);
-    profile
-        .save(args.out)
-        .map_err(|e| CliError::input(e.to_string()))?;
+    let written = match (args.out, args.store) {
+        (Some(out), _) => {
+            profile
+                .save(out)
+                .map_err(|e| CliError::input(e.to_string()))?;
+            out.to_owned()
+        }
+        (None, Some(root)) => {
+            // A journal is the session the profile came from.
+            let session = from_journal.then(|| provenance.samples_sha256.clone());
+            crate::profile::store::store(&profile, root, std::time::SystemTime::now(), session)
+                .map_err(|e| CliError::input(e.to_string()))?
+        }
+        (None, None) => return Err(CliError::input("give --out FILE or --store DIR")),
+    };
     let stdout = if args.json {
         to_json(&Json {
             report: &cal.report,
-            profile: args.out.display().to_string(),
+            profile: written.display().to_string(),
         })
     } else {
-        format!("{}\nwrote {}\n", cal.report.table(), args.out.display())
+        format!("{}\nwrote {}\n", cal.report.table(), written.display())
     };
     let unconverged: Vec<&str> = cal
         .report

@@ -4,7 +4,9 @@
 use std::path::PathBuf;
 
 mod calibrate;
+mod export;
 mod kinematics;
+mod profile;
 mod sim;
 
 use clap::{Parser, Subcommand};
@@ -128,8 +130,12 @@ pub enum Command {
         #[arg(long)]
         json: bool,
         /// Where to write the calibrated profile
-        #[arg(long)]
-        out: PathBuf,
+        #[arg(long, required_unless_present = "store", conflicts_with = "store")]
+        out: Option<PathBuf>,
+        /// Instead of --out: keep it in the profile store under this directory, as
+        /// <robot>/<UTC time>-<label>.yaml, never overwriting (see `wirecal profile`)
+        #[arg(long, value_name = "DIR")]
+        store: Option<PathBuf>,
     },
     /// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
     #[command(
@@ -150,6 +156,75 @@ pub enum Command {
         /// Seed for the noise, instead of the scenario's
         #[arg(long)]
         seed: Option<u64>,
+    },
+    /// The profile store: diff two profiles, list a robot's reconfigurations, store one
+    Profile {
+        #[command(subcommand)]
+        action: ProfileCommand,
+    },
+    /// Write a profile into the winch controllers: SET what differs, SAVE, read back, verify
+    #[command(
+        long_about = "Write a profile into the winch controllers. Each controller \
+        (wire i of the profile at address i+1) keeps its wire's encoder offset, pulley anchor, \
+        axis and radius, attachment and tension limits. wirecal reads what every controller \
+        holds, writes what differs, saves it, reads it back and verifies. --dry-run only shows \
+        what would change. A failure part-way says which controllers hold the new values and \
+        which the old; running the command again finishes the job."
+    )]
+    Export {
+        /// The profile to export
+        profile: PathBuf,
+        /// Serial port(s) of the controllers
+        #[arg(
+            long = "port",
+            value_name = "DEV",
+            required_unless_present = "sim",
+            conflicts_with = "sim"
+        )]
+        ports: Vec<PathBuf>,
+        /// Baud rate of the serial ports
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+        /// Export to a simulated rig instead (a scenario file, see `wirecal sim`)
+        #[arg(long, value_name = "SCENARIO")]
+        sim: Option<PathBuf>,
+        /// Show what would change; write nothing
+        #[arg(long)]
+        dry_run: bool,
+        /// Print JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell)
+    Completions { shell: clap_complete::Shell },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ProfileCommand {
+    /// Per-wire changes from profile A to B, in mm and mrad, with their σ and significance
+    Diff {
+        a: PathBuf,
+        b: PathBuf,
+        /// Print JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+    /// A robot's reconfigurations over time, from the profile store
+    History {
+        robot: String,
+        /// The store's directory
+        #[arg(long, default_value = "profiles")]
+        root: PathBuf,
+        /// Print JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+    /// Keep a profile in the store as <robot>/<UTC time>-<label>.yaml (never overwritten)
+    Store {
+        profile: PathBuf,
+        /// The store's directory
+        #[arg(long, default_value = "profiles")]
+        root: PathBuf,
     },
 }
 
@@ -244,6 +319,7 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
             label,
             json,
             out,
+            store,
         } => calibrate::run(&calibrate::Args {
             profile,
             samples,
@@ -254,13 +330,33 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
             max_iterations: *max_iterations,
             label: label.as_deref(),
             json: *json,
-            out,
+            out: out.as_deref(),
+            store: store.as_deref(),
         }),
         Command::Sim {
             scenario,
             pty,
             seed,
         } => sim::run(scenario, *pty, *seed),
+        Command::Profile { action } => profile::run(action),
+        Command::Export {
+            profile,
+            ports,
+            baud,
+            sim,
+            dry_run,
+            json,
+        } => export::run(profile, ports, *baud, sim.as_deref(), *dry_run, *json),
+        Command::Completions { shell } => {
+            let mut out = Vec::new();
+            clap_complete::generate(
+                *shell,
+                &mut <Cli as clap::CommandFactory>::command(),
+                "wirecal",
+                &mut out,
+            );
+            Ok(String::from_utf8_lossy(&out).into_owned().into())
+        }
     }
 }
 

@@ -1,0 +1,126 @@
+//! `export`: write a profile into the winch controllers.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::{CliError, Output, exit, load, to_json};
+use crate::export::{Outcome, WinchPlan, apply, plan};
+use crate::link::{
+    Link, LinkConfig, PortSpec, Scenario, SerialConfig, SimRig, SimServer, pipe_pair,
+};
+
+#[derive(Serialize)]
+struct Json<'a> {
+    plan: &'a [WinchPlan],
+    dry_run: bool,
+    outcome: Option<&'a Outcome>,
+}
+
+pub(super) fn run(
+    profile: &Path,
+    ports: &[PathBuf],
+    baud: u32,
+    sim: Option<&Path>,
+    dry_run: bool,
+    json: bool,
+) -> Result<Output, CliError> {
+    let profile = load(profile)?;
+    // The simulated rig lives as long as this command.
+    let mut _server = None;
+    let specs = match sim {
+        Some(path) => {
+            let scenario = Scenario::load(path).map_err(|e| CliError::input(e.to_string()))?;
+            let (host, rig) = pipe_pair();
+            _server = Some(SimServer::spawn(SimRig::new(&scenario), rig));
+            vec![PortSpec::Transport(Box::new(host))]
+        }
+        None => ports
+            .iter()
+            .map(|p| PortSpec::Serial(SerialConfig::new(p.display().to_string(), baud)))
+            .collect(),
+    };
+    let link = Link::open(specs, LinkConfig::default(), None).map_err(|e| CliError {
+        code: exit::FAILED,
+        message: format!("cannot open the link: {e}"),
+    })?;
+    let handle = link.handle();
+    let plans = plan(&handle, &profile).map_err(|e| CliError {
+        code: exit::FAILED,
+        message: format!("cannot read the controllers: {e}; nothing was written"),
+    })?;
+    let outcome = (!dry_run).then(|| apply(&handle, &plans));
+    let text = if json {
+        to_json(&Json {
+            plan: &plans,
+            dry_run,
+            outcome: outcome.as_ref(),
+        })
+    } else {
+        table(&plans, dry_run, outcome.as_ref())
+    };
+    let (code, note) = match &outcome {
+        Some(o) if !o.complete() => {
+            let (wire, why) = o.failed.clone().unwrap_or_default();
+            (
+                exit::FAILED,
+                Some(format!(
+                    "export stopped at {wire}: {why}. New values saved on: {}. Old values still on: {}. Run the command again to finish.",
+                    list(&o.updated),
+                    list(&[vec![wire.clone()], o.not_reached.clone()].concat())
+                )),
+            )
+        }
+        _ => (exit::SUCCESS, None),
+    };
+    Ok(Output {
+        stdout: text,
+        code,
+        note,
+    })
+}
+
+fn list(v: &[String]) -> String {
+    if v.is_empty() {
+        "none".into()
+    } else {
+        v.join(", ")
+    }
+}
+
+fn table(plans: &[WinchPlan], dry_run: bool, outcome: Option<&Outcome>) -> String {
+    let mut out = String::new();
+    for p in plans {
+        if p.changes.is_empty() {
+            let _ = writeln!(out, "{} (controller {}): up to date", p.wire, p.node);
+            continue;
+        }
+        let _ = writeln!(out, "{} (controller {}):", p.wire, p.node);
+        for c in &p.changes {
+            let _ = writeln!(
+                out,
+                "    {:<16} {:>16} -> {:<16}",
+                c.key,
+                format!("{}", c.current),
+                format!("{}", c.target)
+            );
+        }
+    }
+    match outcome {
+        None if dry_run => {
+            let n: usize = plans.iter().map(|p| p.changes.len()).sum();
+            let _ = writeln!(out, "dry run: {n} values would change; nothing was written");
+        }
+        Some(o) if o.complete() => {
+            let _ = writeln!(
+                out,
+                "exported: {} updated and verified, {} already up to date",
+                o.updated.len(),
+                o.unchanged.len()
+            );
+        }
+        _ => {}
+    }
+    out
+}

@@ -1,0 +1,104 @@
+//! `profile diff`, `profile history`, `profile store`.
+
+use std::fmt::Write as _;
+
+use super::{CliError, Output, ProfileCommand, load, to_json};
+use crate::profile::diff::{Diff, diff};
+use crate::profile::store::{history, store};
+
+pub(super) fn run(action: &ProfileCommand) -> Result<Output, CliError> {
+    match action {
+        ProfileCommand::Diff { a, b, json } => {
+            let (pa, pb) = (load(a)?, load(b)?);
+            let d = diff(&pa, &pb);
+            Ok(if *json { to_json(&d) } else { diff_table(&d) }.into())
+        }
+        ProfileCommand::History { robot, root, json } => {
+            let entries = history(root, robot).map_err(|e| CliError::input(e.to_string()))?;
+            if *json {
+                return Ok(to_json(&entries).into());
+            }
+            let mut out = String::new();
+            let _ = writeln!(
+                out,
+                "{:<22} {:<24} {:<26} {:>8} {:>12}",
+                "created", "label", "stages", "samples", "residual m"
+            );
+            for e in &entries {
+                let _ = writeln!(
+                    out,
+                    "{:<22} {:<24} {:<26} {:>8} {:>12}",
+                    e.created.as_deref().unwrap_or("—"),
+                    e.label,
+                    if e.stages.is_empty() {
+                        "—".to_owned()
+                    } else {
+                        e.stages.join(",")
+                    },
+                    e.samples_used
+                        .map(|n| n.to_string())
+                        .unwrap_or_else(|| "—".into()),
+                    e.residual_rms
+                        .map(|r| format!("{r:.3e}"))
+                        .unwrap_or_else(|| "—".into())
+                );
+                let _ = writeln!(out, "    {}", e.path);
+            }
+            Ok(out.into())
+        }
+        ProfileCommand::Store { profile, root } => {
+            let p = load(profile)?;
+            let path = store(&p, root, std::time::SystemTime::now(), None)
+                .map_err(|e| CliError::input(e.to_string()))?;
+            Ok(format!("{}\n", path.display()).into())
+        }
+    }
+}
+
+/// Changes in mm (lengths) and mrad (the axis), with the combined σ and a mark for changes
+/// beyond 3σ.
+fn diff_table(d: &Diff) -> String {
+    let mut out = String::new();
+    if d.changes.is_empty() && d.added.is_empty() && d.removed.is_empty() {
+        out.push_str("no differences\n");
+        return out;
+    }
+    let _ = writeln!(
+        out,
+        "{:<8} {:<13} {:>12} {:>10} {:>13}",
+        "wire", "parameter", "change", "±1σ", "significant"
+    );
+    for c in &d.changes {
+        let (scale, unit) = if c.parameter == "axis" {
+            (1e3, "mrad")
+        } else {
+            (1e3, "mm")
+        };
+        let sigma = c
+            .sigma
+            .map(|s| format!("{:.2}", s * scale))
+            .unwrap_or_else(|| "—".into());
+        let significant = match c.significant {
+            Some(true) => "yes",
+            Some(false) => "no",
+            None => "unknown",
+        };
+        let _ = writeln!(
+            out,
+            "{:<8} {:<13} {:>7.2} {:<4} {:>10} {:>13}",
+            c.wire,
+            c.parameter,
+            c.change * scale,
+            unit,
+            sigma,
+            significant
+        );
+    }
+    for w in &d.removed {
+        let _ = writeln!(out, "{w:<8} removed");
+    }
+    for w in &d.added {
+        let _ = writeln!(out, "{w:<8} added");
+    }
+    out
+}
