@@ -535,3 +535,26 @@ fn cli_reads_samples_from_a_session_journal() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_pose_forward_kinematics_cannot_place_is_excluded_with_the_reason() {
+    let truth = shipped_profile("lab-8x4m");
+    let mut samples = lab_samples(&truth, 40, TRACKER, 13);
+    samples.iter_mut().for_each(|s| s.external = None);
+    // Readings no pose can produce: every cable 20 m in a 4 m frame.
+    samples[7].readings = vec![20.0; 8];
+    let mut homed = truth.clone();
+    homed.robot.wires.iter_mut().for_each(|w| w.offset += 0.002);
+    let cal = run(&homed, "offsets", samples, &[Stage::Joint]).unwrap();
+    assert_eq!(cal.report.excluded.len(), 1);
+    assert_eq!(cal.report.excluded[0].id, "p7");
+    assert!(
+        cal.report.excluded[0]
+            .reason
+            .contains("forward kinematics cannot place this pose"),
+        "{:?}",
+        cal.report.excluded
+    );
+    assert_eq!(cal.used.len(), 39);
+    assert!(cal.report.table().contains("excluded sample p7"));
+}

@@ -246,8 +246,17 @@ fn fk_pose(
         .zip(&robot.wires)
         .map(|(m, w)| m - w.offset)
         .collect();
+    // A geometry that is off by survey-sized errors leaves residuals of centimetres; readings
+    // that leave more than this share of the cable length match no pose at all.
+    let mean = lengths.iter().sum::<f64>() / lengths.len().max(1) as f64;
+    let sigma = problem.length_sigma.iter().cloned().fold(0.0, f64::max);
+    let plausible = (IMPLAUSIBLE_SHARE * mean).max(20.0 * sigma);
     match forward_kinematics(robot, &lengths, start, &ForwardOptions::default()) {
-        Ok(sol) if sol.converged => Ok(sol.pose),
+        Ok(sol) if sol.converged && sol.rms_residual() <= plausible => Ok(sol.pose),
+        Ok(sol) if sol.converged => Err(format!(
+            "forward kinematics cannot place this pose: the readings match no pose (RMS residual {:.3} m)",
+            sol.rms_residual()
+        )),
         Ok(sol) => Err(format!(
             "forward kinematics cannot place this pose (no convergence, RMS residual {:.3e} m)",
             sol.rms_residual()
@@ -255,6 +264,10 @@ fn fk_pose(
         Err(e) => Err(format!("forward kinematics cannot place this pose: {e}")),
     }
 }
+
+/// Readings whose best pose leaves an RMS residual above this share of the mean cable length
+/// belong to no pose of the robot.
+const IMPLAUSIBLE_SHARE: f64 = 0.05;
 
 /// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
 /// parameter step the last pose is within the quadratic basin, so this needs two or three
