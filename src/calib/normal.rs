@@ -207,27 +207,32 @@ fn pair_block(a_i: &[[f64; LOCAL]], a_k: &[[f64; LOCAL]], c: &[f64]) -> [[f64; L
             return unsafe { pair_block_fma(a_i, a_k, c) };
         }
     }
-    let mut acc = [[0.0; LOCAL]; LOCAL];
-    for ((&cj, ai), ak) in c.iter().zip(a_i).zip(a_k) {
-        for (col, &akv) in acc.iter_mut().zip(ak) {
-            let f = cj * akv;
-            for (slot, &aiu) in col.iter_mut().zip(ai) {
-                *slot += f * aiu;
-            }
-        }
-    }
-    acc
+    accumulate(a_i, a_k, c, |f, a, s| s + f * a)
 }
 
+/// The same loop compiled for AVX2 + FMA (the body is inlined here, so it gets the features).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn pair_block_fma(a_i: &[[f64; LOCAL]], a_k: &[[f64; LOCAL]], c: &[f64]) -> [[f64; LOCAL]; LOCAL] {
+    accumulate(a_i, a_k, c, |f, a, s| f.mul_add(a, s))
+}
+
+/// `acc[v][u] = madd(c_j a_k[v], a_i[u], acc[v][u])` over the poses; `madd` is a plain
+/// multiply-add or a fused one (without hardware FMA, `mul_add` would call a slow library
+/// routine).
+#[inline(always)]
+fn accumulate(
+    a_i: &[[f64; LOCAL]],
+    a_k: &[[f64; LOCAL]],
+    c: &[f64],
+    madd: impl Fn(f64, f64, f64) -> f64,
+) -> [[f64; LOCAL]; LOCAL] {
     let mut acc = [[0.0; LOCAL]; LOCAL];
     for ((&cj, ai), ak) in c.iter().zip(a_i).zip(a_k) {
         for (col, &akv) in acc.iter_mut().zip(ak) {
             let f = cj * akv;
             for (slot, &aiu) in col.iter_mut().zip(ai) {
-                *slot = f.mul_add(aiu, *slot);
+                *slot = madd(f, aiu, *slot);
             }
         }
     }

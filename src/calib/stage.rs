@@ -269,6 +269,37 @@ fn fk_pose(
 /// belong to no pose of the robot.
 const IMPLAUSIBLE_SHARE: f64 = 0.05;
 
+/// One Gauss–Newton step on one pose, parameters held: the readings (robustly weighted)
+/// and, with `with_prior`, the sample's external pose as a prior. `Ok(None)` when the
+/// normal matrix is singular.
+fn pose_step(
+    problem: &Problem,
+    robot: &crate::model::Robot,
+    j: usize,
+    pose: &Pose,
+    with_prior: bool,
+) -> Result<Option<Vector6<f64>>, KinematicsError> {
+    let readings = &problem.samples[j].readings;
+    let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let mut g = Vector6::zeros();
+    for (i, w) in robot.wires.iter().enumerate() {
+        let k = crate::model::wire_kinematics(w, pose)?;
+        let inv = 1.0 / problem.length_sigma[i];
+        let z = (k.state.length + w.offset - readings[i]) * inv;
+        let row = k.jacobian_row() * inv;
+        let weight = problem.loss.weight(z);
+        h += row * row.transpose() * weight;
+        g += row * (weight * z);
+    }
+    if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
+        for d in 0..6 {
+            h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
+            g[d] += pp.inv_sigma[d] * pp.z[d];
+        }
+    }
+    Ok(h.cholesky().map(|c| -c.solve(&g)))
+}
+
 /// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
 /// parameter step the last pose is within the quadratic basin, so this needs two or three
 /// steps and no safeguards. `None` when it does not settle (the caller falls back to the
@@ -279,19 +310,9 @@ fn place_pose(
     j: usize,
     start: &Pose,
 ) -> Option<Pose> {
-    let readings = &problem.samples[j].readings;
     let mut pose = *start;
     for _ in 0..8 {
-        let mut h = nalgebra::Matrix6::<f64>::zeros();
-        let mut g = Vector6::zeros();
-        for (i, w) in robot.wires.iter().enumerate() {
-            let k = crate::model::wire_kinematics(w, &pose).ok()?;
-            let inv = 1.0 / problem.length_sigma[i];
-            let row = k.jacobian_row() * inv;
-            h += row * row.transpose();
-            g += row * ((k.state.length + w.offset - readings[i]) * inv);
-        }
-        let step: Vector6<f64> = -h.cholesky()?.solve(&g);
+        let step = pose_step(problem, robot, j, &pose, false).ok()??;
         pose = pose.perturbed(&step);
         // Quadratic convergence: the error after a step this small is far below rounding.
         if step.norm() < 1e-9 * (1.0 + pose.position.norm()) {
@@ -516,32 +537,13 @@ fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
 /// Refine one pose by Gauss–Newton on its readings and its external measurement (the prior),
 /// parameters held: the paper's per-pose correction through the wire Jacobian.
 fn refine_pose(problem: &Problem, est: &mut Estimate, j: usize) -> Result<(), CalibError> {
-    let sample = &problem.samples[j];
     for _ in 0..POSE_STEPS {
-        let pose = est.poses[j];
-        let mut h = nalgebra::Matrix6::<f64>::zeros();
-        let mut g = Vector6::zeros();
-        for (i, w) in est.robot.wires.iter().enumerate() {
-            let k =
-                crate::model::wire_kinematics(w, &pose).map_err(|e| kin_error(problem, (j, e)))?;
-            let inv = 1.0 / problem.length_sigma[i];
-            let z = (k.state.length + w.offset - sample.readings[i]) * inv;
-            let row = k.jacobian_row() * inv;
-            let weight = problem.loss.weight(z);
-            h += row * row.transpose() * weight;
-            g += row * (weight * z);
-        }
-        if let Some(pp) = problem::pose_prior(problem, j, &pose) {
-            for d in 0..6 {
-                h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
-                g[d] += pp.inv_sigma[d] * pp.z[d];
-            }
-        }
-        let Some(chol) = h.cholesky() else {
+        let step = pose_step(problem, &est.robot, j, &est.poses[j], true)
+            .map_err(|e| kin_error(problem, (j, e)))?;
+        let Some(step) = step else {
             return Ok(());
         };
-        let step: Vector6<f64> = -chol.solve(&g);
-        est.poses[j] = pose.perturbed(&step);
+        est.poses[j] = est.poses[j].perturbed(&step);
         if step.norm() < 1e-12 {
             break;
         }

@@ -7,26 +7,18 @@ use nalgebra::{Unit, Vector3};
 use wirecal::model::{Pose, TensionRange, Wire};
 use wirecal::profile::Profile;
 
-/// SplitMix64: small, seeded, and good enough to spread test geometries.
-pub struct Rng(u64);
+/// The library's seeded generator, with the helpers the tests use to spread geometries.
+pub struct Rng(wirecal::rng::Rng);
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Rng(seed)
+        Rng(wirecal::rng::Rng::new(seed))
     }
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.next_u64()
     }
     pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.unit()
+        self.0.uniform(lo, hi)
     }
     pub fn vector(&mut self, half: f64) -> Vector3<f64> {
         Vector3::new(
