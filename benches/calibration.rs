@@ -48,6 +48,7 @@ fn robot32() -> Robot {
                     min: 10.0,
                     max: 5000.0,
                 },
+                stiffness: None,
             });
         }
     }
@@ -55,6 +56,7 @@ fn robot32() -> Robot {
         platform: Platform {
             mass: 50.0,
             center_of_mass: Vector3::zeros(),
+            gravity: Vector3::new(0.0, 0.0, -9.81),
         },
         wires,
     }

@@ -142,6 +142,7 @@ fn singular_geometry_is_a_typed_error() {
         platform: wirecal::model::Platform {
             mass: 1.0,
             center_of_mass: Vector3::zeros(),
+            gravity: Vector3::new(0.0, 0.0, -9.81),
         },
         wires: vec![Wire {
             name: "w7".into(),
@@ -255,6 +256,7 @@ fn jacobian_rate_matches_finite_difference_of_the_jacobian() {
             platform: wirecal::model::Platform {
                 mass: 1.0,
                 center_of_mass: Vector3::zeros(),
+                gravity: Vector3::new(0.0, 0.0, -9.81),
             },
             wires: vec![w.clone()],
         };

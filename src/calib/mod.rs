@@ -10,10 +10,12 @@ pub mod identify;
 pub mod normal;
 pub mod output;
 pub mod params;
+pub mod plan;
 pub mod problem;
 pub mod report;
 pub mod samples;
 pub mod stage;
+pub mod stretch;
 pub mod synth;
 
 pub use params::{Class, Layout};

@@ -56,7 +56,10 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         nominal.robot.wire_count(),
     )
     .map_err(|e| CliError::input(e.to_string()))?;
-    let problem = Problem::new(&nominal, layout.clone(), set.samples, pose_sigma, loss);
+    let mut samples = set.samples;
+    // Readings taken under tension on elastic cables: map them to geometric lengths first.
+    crate::calib::stretch::correct_samples(&nominal.robot, &mut samples);
+    let problem = Problem::new(&nominal, layout.clone(), samples, pose_sigma, loss);
     let options = Options {
         stages,
         max_iterations: args.max_iterations,

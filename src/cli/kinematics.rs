@@ -58,24 +58,56 @@ struct IkWireJson<'a> {
     free_length: f64,
     wrap: f64,
     swivel: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    unstretched_length: Option<f64>,
 }
 
-pub(super) fn ik(profile: &Profile, pose: &Pose, json: bool) -> Result<String, CliError> {
+pub(super) fn ik(
+    profile: &Profile,
+    pose: &Pose,
+    tensions: Option<&[f64]>,
+    json: bool,
+) -> Result<String, CliError> {
     let r = &profile.robot;
     let ks = model::inverse_kinematics(r, pose)
         .map_err(|e| CliError::input(format!("pose cannot be reached: {e}")))?;
+    if let Some(t) = tensions {
+        if t.len() != r.wire_count() {
+            return Err(CliError::input(format!(
+                "--tensions: expected {} tensions (one per wire), got {}",
+                r.wire_count(),
+                t.len()
+            )));
+        }
+        if let Some(i) = t.iter().position(|t| *t < 0.0) {
+            return Err(CliError::input(format!(
+                "--tensions: tension {} is negative ({}); a cable can only pull",
+                i + 1,
+                t[i]
+            )));
+        }
+    }
+    let unstretched: Vec<Option<f64>> = r
+        .wires
+        .iter()
+        .zip(&ks)
+        .enumerate()
+        .map(|(i, (w, k))| tensions.map(|t| w.unstretched_length(k.state.length, t[i])))
+        .collect();
     if json {
         let doc = IkJson {
             wires: r
                 .wires
                 .iter()
                 .zip(&ks)
-                .map(|(w, k)| IkWireJson {
+                .zip(&unstretched)
+                .map(|((w, k), u)| IkWireJson {
                     name: &w.name,
                     length: k.state.length,
                     free_length: k.state.free_length,
                     wrap: k.state.wrap,
                     swivel: k.state.swivel(w),
+                    unstretched_length: *u,
                 })
                 .collect(),
         };
@@ -83,13 +115,17 @@ pub(super) fn ik(profile: &Profile, pose: &Pose, json: bool) -> Result<String, C
     }
     let width = name_width(profile);
     let mut out = String::new();
-    let _ = writeln!(
+    let _ = write!(
         out,
         "{:<width$}  {:>12}  {:>12}  {:>9}  {:>9}",
         "wire", "length m", "free m", "wrap °", "swivel °"
     );
-    for (w, k) in r.wires.iter().zip(&ks) {
-        let _ = writeln!(
+    if tensions.is_some() {
+        let _ = write!(out, "  {:>14}", "unstretched m");
+    }
+    let _ = writeln!(out);
+    for ((w, k), u) in r.wires.iter().zip(&ks).zip(&unstretched) {
+        let _ = write!(
             out,
             "{:<width$}  {:>12.6}  {:>12.6}  {:>9.3}  {:>9.3}",
             w.name,
@@ -98,6 +134,10 @@ pub(super) fn ik(profile: &Profile, pose: &Pose, json: bool) -> Result<String, C
             k.state.wrap.to_degrees(),
             k.state.swivel(w).to_degrees()
         );
+        if let Some(u) = u {
+            let _ = write!(out, "  {u:>14.6}");
+        }
+        let _ = writeln!(out);
     }
     Ok(out)
 }

@@ -5,6 +5,8 @@ use std::path::PathBuf;
 
 mod calibrate;
 mod kinematics;
+mod plan;
+mod statics;
 
 use clap::{Parser, Subcommand};
 use serde::Serialize;
@@ -54,7 +56,114 @@ pub enum Command {
         /// Platform pose "x y z rx ry rz": position in m, rotation vector (axis × angle) in rad
         #[arg(long, allow_hyphen_values = true)]
         pose: String,
+        /// Measured tensions "t1 … tn" in N: also report each cable's unstretched length
+        /// (for wires whose profile gives the stiffness `ea`)
+        #[arg(long, allow_hyphen_values = true)]
+        tensions: Option<String>,
         /// Print JSON in SI units (radians) instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+    /// Tension distribution: the tensions that hold the platform at a pose, and their margins
+    #[command(
+        long_about = "Tension distribution: the wire tensions that hold the platform at a pose \
+                      against its weight (mass, centre of mass and gravity from the profile) \
+                      plus an optional external wrench, inside every wire's tension range and \
+                      as close as possible to the middle of the ranges. The closed-form method \
+                      answers when it stays inside the limits, an exact QP otherwise.\n\n\
+                      A pose outside the wrench-feasible workspace is an error (exit code 2), \
+                      never a wrong tension set. `--json` prints \
+                      {\"tensions\":[…],\"feasible\":true,\"margins\":[…],\"method\":…,\"wrench\":[…]}."
+    )]
+    Tension {
+        /// Robot profile (YAML, format wirecal-profile/1)
+        #[arg(long)]
+        profile: PathBuf,
+        /// Platform pose "x y z rx ry rz": position in m, rotation vector (axis × angle) in rad
+        #[arg(long, allow_hyphen_values = true)]
+        pose: String,
+        /// External wrench on the platform "fx fy fz mx my mz" (N, N·m about the platform
+        /// origin, world frame), added to the weight
+        #[arg(long, allow_hyphen_values = true)]
+        wrench: Option<String>,
+        /// Print JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+    /// Wrench-feasible workspace: bounding box, volume and feasible share, top and side views
+    #[command(
+        long_about = "Sample the wrench-feasible workspace over a grid of platform positions at \
+                      a fixed orientation: a position belongs to it when tensions inside every \
+                      wire's range less the margin hold the platform's weight and every platform \
+                      point stays clear of its pulley's swivel axis and circle. Reports the \
+                      feasible bounding box, the estimated volume and the feasible share of the \
+                      sampled region, and draws a top and a side view."
+    )]
+    Workspace {
+        /// Robot profile (YAML, format wirecal-profile/1)
+        #[arg(long)]
+        profile: PathBuf,
+        /// Tension margin, N: every tension at least this far inside its range
+        #[arg(long, default_value_t = 0.0)]
+        margin: f64,
+        /// Grid cells along the longest side of the anchors' bounding box
+        #[arg(long, default_value_t = 24)]
+        cells: usize,
+        /// Platform orientation "rx ry rz" (rotation vector, rad)
+        #[arg(long, default_value = "0 0 0", allow_hyphen_values = true)]
+        orientation: String,
+        /// Least distance of platform points from pulley axes and circles, m (default 2 % of
+        /// the anchors' bounding-box diagonal)
+        #[arg(long)]
+        clearance: Option<f64>,
+        /// Print JSON instead of the summary and views
+        #[arg(long)]
+        json: bool,
+    },
+    /// Plan calibration poses: N feasible poses that minimise the predicted uncertainty
+    #[command(
+        long_about = "Plan calibration poses: choose N poses from the wrench-feasible workspace \
+                      (with a tension margin) that minimise the predicted uncertainty (the \
+                      Cramér–Rao bound, D-optimal) of the free parameters, order them into a short \
+                      jog path from the start pose, and report the predicted 1σ per parameter \
+                      class. The plan file (format wirecal-plan/1, see wirecal-plan(5)) is what \
+                      the wizard's jog-and-hold step follows."
+    )]
+    Plan {
+        /// Robot profile (YAML, format wirecal-profile/1): nominal geometry, reading noise
+        /// (length_sigma) and survey priors
+        #[arg(long)]
+        profile: PathBuf,
+        /// Number of poses to plan
+        #[arg(long)]
+        poses: usize,
+        /// Free parameters by class (anchors, attachments, axes, radii, offsets), optionally
+        /// per wire: "anchors:w1,w2,offsets"
+        #[arg(long, default_value = "anchors,offsets")]
+        free: String,
+        /// 1σ of the external pose measurement, "position_m,orientation_rad"; without it the
+        /// poses are unmeasured and the frame must be fixed by anchor_sigma priors
+        #[arg(long, allow_hyphen_values = true)]
+        pose_sigma: Option<String>,
+        /// Candidate poses drawn from the workspace
+        #[arg(long, default_value_t = 2000)]
+        candidates: usize,
+        /// Largest rotation of a candidate pose, rad
+        #[arg(long, default_value_t = 0.3)]
+        max_angle: f64,
+        /// Tension margin, N
+        #[arg(long, default_value_t = 0.0)]
+        margin: f64,
+        /// Start of the jog path "x y z rx ry rz" (default: the workspace centre)
+        #[arg(long, allow_hyphen_values = true)]
+        start: Option<String>,
+        /// Seed of the candidate draw
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write the plan file here (YAML, format wirecal-plan/1)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print JSON instead of a table
         #[arg(long)]
         json: bool,
     },
@@ -173,12 +282,90 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
         Command::Ik {
             profile,
             pose,
+            tensions,
             json,
         } => {
             let profile = load(profile)?;
             let pose = parse_pose(pose, "--pose")?;
-            ik(&profile, &pose, *json).map(Output::from)
+            let tensions = tensions
+                .as_deref()
+                .map(|t| parse_numbers(t, "--tensions"))
+                .transpose()?;
+            ik(&profile, &pose, tensions.as_deref(), *json).map(Output::from)
         }
+        Command::Tension {
+            profile,
+            pose,
+            wrench,
+            json,
+        } => {
+            let profile = load(profile)?;
+            let pose = parse_pose(pose, "--pose")?;
+            let wrench = wrench
+                .as_deref()
+                .map(|w| {
+                    let v = parse_numbers(w, "--wrench")?;
+                    if v.len() != 6 {
+                        return Err(CliError::input(format!(
+                            "--wrench: expected 6 numbers \"fx fy fz mx my mz\", got {}",
+                            v.len()
+                        )));
+                    }
+                    Ok(nalgebra::Vector6::from_column_slice(&v))
+                })
+                .transpose()?;
+            statics::tension(&profile, &pose, wrench.as_ref(), *json).map(Output::from)
+        }
+        Command::Workspace {
+            profile,
+            margin,
+            cells,
+            orientation,
+            clearance,
+            json,
+        } => {
+            let profile = load(profile)?;
+            let o = parse_numbers(orientation, "--orientation")?;
+            let [rx, ry, rz]: [f64; 3] = o.as_slice().try_into().map_err(|_| {
+                CliError::input(format!(
+                    "--orientation: expected 3 numbers \"rx ry rz\", got {}",
+                    o.len()
+                ))
+            })?;
+            let options = crate::model::workspace::GridOptions {
+                region: None,
+                cells: *cells,
+                orientation: nalgebra::Vector3::new(rx, ry, rz),
+                margin: *margin,
+                clearance: *clearance,
+            };
+            statics::workspace(&profile, &options, *json).map(Output::from)
+        }
+        Command::Plan {
+            profile,
+            poses,
+            free,
+            pose_sigma,
+            candidates,
+            max_angle,
+            margin,
+            start,
+            seed,
+            out,
+            json,
+        } => plan::run(&plan::Args {
+            profile,
+            poses: *poses,
+            free,
+            pose_sigma: pose_sigma.as_deref(),
+            candidates: *candidates,
+            max_angle: *max_angle,
+            margin: *margin,
+            start: start.as_deref(),
+            seed: *seed,
+            out: out.as_deref(),
+            json: *json,
+        }),
         Command::Fk {
             profile,
             lengths,

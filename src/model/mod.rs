@@ -7,6 +7,8 @@ pub mod pose;
 pub mod pulley;
 pub mod robot;
 pub mod sensitivity;
+pub mod statics;
+pub mod workspace;
 
 pub use forward::{ForwardError, ForwardOptions, ForwardSolution, forward_kinematics};
 pub use kinematics::{

@@ -26,9 +26,21 @@ pub struct Wire {
     /// Encoder zero, m: reading = cable length + offset.
     pub offset: f64,
     pub tension: TensionRange,
+    /// Axial stiffness `EA` of the cable, N, when known: under tension `T` a cable of
+    /// unstretched length `l₀` spans `l₀ (1 + T/EA)`.
+    pub stiffness: Option<f64>,
 }
 
 impl Wire {
+    /// The unstretched (material) length of a cable that spans `stretched` under `tension`:
+    /// `l₀ = l / (1 + T/EA)`; without a stiffness the cable is taken as rigid.
+    pub fn unstretched_length(&self, stretched: f64, tension: f64) -> f64 {
+        match self.stiffness {
+            Some(ea) => stretched / (1.0 + tension / ea),
+            None => stretched,
+        }
+    }
+
     /// Two unit directions `k1`, `k2` perpendicular to the swivel axis, `k2 = e × k1`.
     /// They are the reference of the swivel angle (measured from `k1` towards `k2`) and the
     /// two tilt directions of the axis in the sensitivity model. `k1` is the world axis least
@@ -58,6 +70,13 @@ pub struct Platform {
     pub mass: f64,
     /// m, platform frame
     pub center_of_mass: Vector3<f64>,
+    /// Gravitational acceleration, m/s², world frame.
+    pub gravity: Vector3<f64>,
+}
+
+impl Platform {
+    /// Standard gravity along −z, the default when a profile gives none.
+    pub const STANDARD_GRAVITY: [f64; 3] = [0.0, 0.0, -9.81];
 }
 
 /// Geometry of a whole robot: the platform and its wires, in profile order.

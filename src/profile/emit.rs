@@ -23,6 +23,9 @@ pub fn profile(p: &Profile) -> String {
         "  center_of_mass: {}",
         vector(&r.platform.center_of_mass)
     );
+    if r.platform.gravity != Vector3::from(crate::model::Platform::STANDARD_GRAVITY) {
+        let _ = writeln!(out, "  gravity: {}", vector(&r.platform.gravity));
+    }
     let _ = writeln!(out, "wires:");
     for (i, w) in r.wires.iter().enumerate() {
         let _ = writeln!(out, "  - name: {}", string(&w.name));
@@ -37,6 +40,9 @@ pub fn profile(p: &Profile) -> String {
             number(w.tension.min),
             number(w.tension.max)
         );
+        if let Some(ea) = w.stiffness {
+            let _ = writeln!(out, "    ea: {}", number(ea));
+        }
         if let Some(u) = p.uncertainty.get(i) {
             uncertainty(&mut out, u);
         }

@@ -1,7 +1,7 @@
 //! Robot profiles: the YAML file that describes one reconfiguration of a robot.
 //! Loading validates everything (see [`schema`]); saving is atomic and round-trips exactly.
 
-mod emit;
+pub(crate) mod emit;
 pub mod schema;
 
 use std::path::{Path, PathBuf};
@@ -192,6 +192,7 @@ impl Profile {
                     min: w.tension.0[0],
                     max: w.tension.0[1],
                 },
+                stiffness: w.ea.map(|e| e.0),
             });
         }
         Profile {
@@ -201,6 +202,11 @@ impl Profile {
                 platform: Platform {
                     mass: file.platform.mass.0,
                     center_of_mass: v(file.platform.center_of_mass),
+                    gravity: file
+                        .platform
+                        .gravity
+                        .map(v)
+                        .unwrap_or_else(|| Vector3::from(Platform::STANDARD_GRAVITY)),
                 },
                 wires,
             },

@@ -35,6 +35,9 @@ pub struct PlatformFile {
     pub mass: Positive,
     #[serde(default)]
     pub center_of_mass: Vec3,
+    /// Gravitational acceleration, m/s², world frame; standard gravity along −z if absent.
+    #[serde(default)]
+    pub gravity: Option<Vec3>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -48,6 +51,9 @@ pub struct WireFile {
     #[serde(default)]
     pub offset: Finite,
     pub tension: Tension,
+    /// Axial stiffness `EA` of the cable, N.
+    #[serde(default)]
+    pub ea: Option<Positive>,
     #[serde(default)]
     pub anchor_sigma: Option<Sigma3>,
     #[serde(default)]

@@ -73,6 +73,7 @@ pub fn wire(
             min: 1.0,
             max: 100.0,
         },
+        stiffness: None,
     }
 }
 

@@ -1,0 +1,812 @@
+//! Calibration pose planning: choose N poses from the wrench-feasible workspace that
+//! minimise the predicted uncertainty of the free parameters, and order them into a short
+//! jog path.
+//!
+//! Objective. The Cramér–Rao bound with the poses as nuisance parameters (as
+//! [`super::cramer_rao`]): pose `j` contributes the reduced information
+//! `F_j = Aᵀ (I − G M Gᵀ) A` with `A` the whitened parameter sensitivities of its readings,
+//! `G` their whitened pose sensitivities and `M = (GᵀG + P₀)⁻¹`, `P₀` the external pose
+//! measurement's information (from `pose_sigma`; zero without one). Each candidate's `F_j` is
+//! computed once, as a factor `U_j` (`F_j = U_j U_jᵀ`, at most one column per wire).
+//!
+//! Selection. D-optimal: maximise `log det(F₀ + Σ F_j)`, `F₀` the survey priors plus a small
+//! ridge. Greedy, each step adding the candidate with the largest `log det(I + U_jᵀ C U_j)`
+//! (`C = F⁻¹`), then exchange passes that swap a chosen pose for a better candidate. All
+//! candidates' `U_jᵀ C U_j` are kept and updated by low-rank corrections after each change,
+//! one matrix product over all candidates at a time.
+//!
+//! Order. Nearest neighbour from the start pose, then 2-opt, on the distance
+//! `|Δp| + L |Δθ|` with `L` the platform's largest attachment radius.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use nalgebra::{DMatrix, Vector3};
+use serde::Deserialize;
+
+use super::params::{self, Class, Layout};
+use super::stage::sigma_from_information;
+use crate::fsutil;
+use crate::model::workspace::{
+    Checker, WorkspaceError, default_clearance, nothing_feasible_message,
+};
+use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
+use crate::profile::Profile;
+use crate::profile::emit::{number, string};
+use crate::rng::Rng;
+
+pub const FORMAT: &str = "wirecal-plan/1";
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanOptions {
+    /// Poses to plan.
+    pub poses: usize,
+    /// Feasible candidate poses to choose from.
+    pub candidates: usize,
+    /// Largest rotation of a candidate, rad.
+    pub max_angle: f64,
+    /// Tension margin, N.
+    pub margin: f64,
+    /// Pulley clearance, m ([`default_clearance`] if `None`).
+    pub clearance: Option<f64>,
+    /// 1σ of an external pose measurement (m, rad) at every held pose, if there is one.
+    pub pose_sigma: Option<(f64, f64)>,
+    /// Where the jog path starts (the workspace centre if `None`).
+    pub start: Option<Pose>,
+    pub seed: u64,
+    pub exchange_passes: usize,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        PlanOptions {
+            poses: 20,
+            candidates: 2000,
+            max_angle: 0.3,
+            margin: 0.0,
+            clearance: None,
+            pose_sigma: None,
+            start: None,
+            seed: 1,
+            exchange_passes: 2,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("{0}")]
+    Workspace(WorkspaceError),
+    #[error("{0}")]
+    NothingFeasible(String),
+    #[error(
+        "asked for {asked} poses, but only {feasible} of {drawn} candidate poses drawn in the frame are feasible (wrench-feasible with a margin of {margin} N, clear of the pulleys): ask for fewer poses, lower --margin or --max-angle"
+    )]
+    TooFewCandidates {
+        asked: usize,
+        feasible: usize,
+        drawn: usize,
+        margin: f64,
+    },
+    #[error("{0}")]
+    BadRequest(String),
+    #[error(
+        "the planned poses cannot determine {}: {hint}",
+        names.join(", ")
+    )]
+    Unobservable { names: Vec<String>, hint: String },
+    #[error("{0}")]
+    Kinematics(KinematicsError),
+}
+
+/// A feasible pose to choose from, with its tensions and information factor.
+#[derive(Debug, Clone)]
+pub struct Candidate {
+    pub pose: Pose,
+    pub tensions: Vec<f64>,
+    /// `U` with the pose's reduced information `F = U Uᵀ` (free parameters × rank).
+    pub factor: DMatrix<f64>,
+}
+
+/// One planned pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedPose {
+    pub id: String,
+    pub pose: Pose,
+    /// Predicted tensions, N, in wire order.
+    pub tensions: Vec<f64>,
+}
+
+/// Predicted 1σ of one parameter class over its free parameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ClassSigma {
+    pub class: Class,
+    pub unit: &'static str,
+    pub rms: f64,
+    pub max: f64,
+}
+
+/// A calibration plan: poses in jog order and the uncertainty they predict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    pub robot: String,
+    pub profile_label: String,
+    pub free: String,
+    pub candidates: usize,
+    pub margin: f64,
+    pub length_sigma: Vec<f64>,
+    pub pose_sigma: Option<(f64, f64)>,
+    pub start: Pose,
+    pub path_length: f64,
+    pub poses: Vec<PlannedPose>,
+    /// Predicted 1σ per free parameter, in layout order (`None`: not determined).
+    pub sigma: Vec<Option<f64>>,
+    pub classes: Vec<ClassSigma>,
+}
+
+/// The unit of a class's parameters.
+pub fn class_unit(class: Class) -> &'static str {
+    match class {
+        Class::Axes => "rad",
+        _ => "m",
+    }
+}
+
+/// The reduced information factor `U` (`F = U Uᵀ`) of one held pose.
+pub fn information_factor(
+    robot: &Robot,
+    layout: &Layout,
+    length_sigma: &[f64],
+    pose_sigma: Option<(f64, f64)>,
+    pose: &Pose,
+) -> Result<DMatrix<f64>, KinematicsError> {
+    let n = robot.wire_count();
+    let p = layout.count;
+    let mut g = DMatrix::<f64>::zeros(n, 6);
+    // Per wire: its free parameters' whitened sensitivities.
+    let mut a: Vec<[f64; params::LOCAL]> = Vec::with_capacity(n);
+    for (i, wire) in robot.wires.iter().enumerate() {
+        let k = wire_kinematics(wire, pose)?;
+        let s = wire_sensitivity(wire, pose, &k);
+        let inv = 1.0 / length_sigma[i];
+        for d in 0..6 {
+            g[(i, d)] = s.pose[d] * inv;
+        }
+        let local = [
+            s.anchor.x,
+            s.anchor.y,
+            s.anchor.z,
+            s.attachment.x,
+            s.attachment.y,
+            s.attachment.z,
+            s.tilt.x,
+            s.tilt.y,
+            s.radius,
+            s.offset,
+        ];
+        let mut packed = [0.0; params::LOCAL];
+        for (slot, &l) in layout.free[i].iter().enumerate() {
+            packed[slot] = local[l] * inv;
+        }
+        a.push(packed);
+    }
+    let mut gtg = g.transpose() * &g;
+    if let Some((sp, so)) = pose_sigma {
+        for d in 0..3 {
+            gtg[(d, d)] += 1.0 / (sp * sp);
+            gtg[(d + 3, d + 3)] += 1.0 / (so * so);
+        }
+    }
+    // W = I − G M Gᵀ, symmetric positive semidefinite; W = V Λ Vᵀ.
+    let m = pseudo_inverse_psd(&gtg);
+    let mut w = -(&g * m * g.transpose());
+    for i in 0..n {
+        w[(i, i)] += 1.0;
+    }
+    let w = (&w + w.transpose()) * 0.5;
+    let eig = w.symmetric_eigen();
+    let top = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let keep: Vec<usize> = (0..n)
+        .filter(|&c| eig.eigenvalues[c] > 1e-12 * top.max(1e-300))
+        .collect();
+    let mut u = DMatrix::<f64>::zeros(p, keep.len());
+    for (col, &c) in keep.iter().enumerate() {
+        let root = eig.eigenvalues[c].sqrt();
+        for (i, packed) in a.iter().enumerate() {
+            let v = eig.eigenvectors[(i, c)] * root;
+            let start = layout.start[i];
+            for slot in 0..layout.free[i].len() {
+                u[(start + slot, col)] += packed[slot] * v;
+            }
+        }
+    }
+    Ok(u)
+}
+
+fn pseudo_inverse_psd(m: &DMatrix<f64>) -> DMatrix<f64> {
+    if let Some(c) = m.clone().cholesky() {
+        return c.inverse();
+    }
+    let eig = m.clone().symmetric_eigen();
+    let top = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let mut inv = DMatrix::zeros(m.nrows(), m.ncols());
+    for (k, &l) in eig.eigenvalues.iter().enumerate() {
+        if l > 1e-12 * top {
+            let v = eig.eigenvectors.column(k);
+            inv += v * v.transpose() / l;
+        }
+    }
+    inv
+}
+
+/// Draw feasible candidate poses: positions uniform in the anchors' bounding box, rotations
+/// up to `max_angle` about random axes, kept when the workspace checker accepts them.
+/// Returns the candidates and how many poses were drawn.
+pub fn draw_candidates(
+    profile: &Profile,
+    layout: &Layout,
+    options: &PlanOptions,
+) -> Result<(Vec<Candidate>, usize), PlanError> {
+    let robot = &profile.robot;
+    let clearance = options
+        .clearance
+        .unwrap_or_else(|| default_clearance(robot));
+    let mut checker =
+        Checker::new(robot, options.margin, clearance).map_err(PlanError::Workspace)?;
+    let length_sigma = length_sigmas(profile);
+    let (lo, hi) = robot.anchor_bounds();
+    let mut rng = Rng::new(options.seed);
+    let mut out = Vec::with_capacity(options.candidates);
+    let budget = 20 * options.candidates.max(options.poses).max(1);
+    let mut drawn = 0;
+    while out.len() < options.candidates && drawn < budget {
+        drawn += 1;
+        let p = Vector3::new(
+            rng.uniform(lo.x, hi.x),
+            rng.uniform(lo.y, hi.y),
+            rng.uniform(lo.z, hi.z),
+        );
+        let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+        let Some(axis) = axis.try_normalize(1e-9) else {
+            continue;
+        };
+        let pose = Pose::new(p, axis * rng.uniform(0.0, options.max_angle));
+        let Ok(d) = checker.check(robot, &pose) else {
+            continue;
+        };
+        let Ok(factor) =
+            information_factor(robot, layout, &length_sigma, options.pose_sigma, &pose)
+        else {
+            continue;
+        };
+        out.push(Candidate {
+            pose,
+            tensions: d.tensions,
+            factor,
+        });
+    }
+    Ok((out, drawn))
+}
+
+fn length_sigmas(profile: &Profile) -> Vec<f64> {
+    (0..profile.robot.wire_count())
+        .map(|i| profile.wire_uncertainty(i).length_sigma())
+        .collect()
+}
+
+/// The prior information: survey priors on the free parameters (diagonal).
+pub fn prior_information(profile: &Profile, layout: &Layout) -> DMatrix<f64> {
+    let pri = params::priors(profile, layout);
+    let mut f = DMatrix::zeros(layout.count, layout.count);
+    for (k, s) in pri.iter().enumerate() {
+        if let Some(s) = s {
+            f[(k, k)] = 1.0 / (s * s);
+        }
+    }
+    f
+}
+
+/// All candidates' factors side by side, and where each one's columns start.
+struct Factors {
+    all: DMatrix<f64>,
+    start: Vec<usize>,
+    rank: Vec<usize>,
+}
+
+impl Factors {
+    fn new(candidates: &[DMatrix<f64>], p: usize) -> Factors {
+        let rank: Vec<usize> = candidates.iter().map(|u| u.ncols()).collect();
+        let mut start = Vec::with_capacity(rank.len());
+        let mut total = 0;
+        for r in &rank {
+            start.push(total);
+            total += r;
+        }
+        let mut all = DMatrix::zeros(p, total);
+        for (u, &s) in candidates.iter().zip(&start) {
+            all.columns_mut(s, u.ncols()).copy_from(u);
+        }
+        Factors { all, start, rank }
+    }
+
+    fn of(&self, j: usize) -> nalgebra::DMatrixView<'_, f64> {
+        self.all.columns(self.start[j], self.rank[j])
+    }
+}
+
+/// The selection state: `C = F⁻¹` and every candidate's `Q_j = U_jᵀ C U_j`.
+struct Selection<'a> {
+    factors: &'a Factors,
+    c: DMatrix<f64>,
+    q: Vec<DMatrix<f64>>,
+}
+
+fn log_det_plus_identity(q: &DMatrix<f64>) -> f64 {
+    let mut m = q.clone();
+    for i in 0..m.nrows() {
+        m[(i, i)] += 1.0;
+    }
+    match m.cholesky() {
+        Some(c) => 2.0 * c.l().diagonal().iter().map(|v| v.ln()).sum::<f64>(),
+        None => f64::NEG_INFINITY,
+    }
+}
+
+impl<'a> Selection<'a> {
+    fn new(factors: &'a Factors, information: &DMatrix<f64>) -> Selection<'a> {
+        let c = pseudo_inverse_psd(information);
+        let mut s = Selection {
+            factors,
+            c,
+            q: Vec::new(),
+        };
+        s.resync_q();
+        s
+    }
+
+    fn resync_q(&mut self) {
+        let cu = &self.c * &self.factors.all;
+        self.q = (0..self.factors.rank.len())
+            .map(|j| {
+                let (s, r) = (self.factors.start[j], self.factors.rank[j]);
+                self.factors.of(j).transpose() * cu.columns(s, r)
+            })
+            .collect();
+    }
+
+    fn gain(&self, j: usize) -> f64 {
+        log_det_plus_identity(&self.q[j])
+    }
+
+    /// Add (`sign = 1`) or remove (`sign = −1`) candidate `k`'s information.
+    fn update(&mut self, k: usize, sign: f64) -> bool {
+        let uk = self.factors.of(k).into_owned();
+        let v = &self.c * &uk; // p × r
+        let mut s = self.q[k].clone() * sign;
+        for i in 0..s.nrows() {
+            s[(i, i)] += 1.0;
+        }
+        let Some(chol) = s.cholesky() else {
+            return false;
+        };
+        let s_inv = chol.inverse();
+        // C ← C − sign · V S⁻¹ Vᵀ;  Q_j ← Q_j − sign · X_j S⁻¹ X_jᵀ with X = Uᵀ V.
+        let vs = &v * &s_inv;
+        self.c -= &vs * v.transpose() * sign;
+        let x = self.factors.all.transpose() * &v; // R × r
+        let xs = &x * &s_inv;
+        for j in 0..self.q.len() {
+            let (st, r) = (self.factors.start[j], self.factors.rank[j]);
+            let xj = x.rows(st, r);
+            let xsj = xs.rows(st, r);
+            self.q[j] -= xsj * xj.transpose() * sign;
+        }
+        true
+    }
+}
+
+/// D-optimal selection of `count` candidates: greedy, then exchange passes. `prior` is the
+/// information before any pose (it is regularised here with a small ridge).
+pub fn select_d_optimal(
+    factors: &[DMatrix<f64>],
+    prior: &DMatrix<f64>,
+    count: usize,
+    exchange_passes: usize,
+) -> Vec<usize> {
+    let p = prior.nrows();
+    let factors = Factors::new(factors, p);
+    let n = factors.rank.len();
+    if count == 0 || n == 0 {
+        return Vec::new();
+    }
+    // Ridge: a tiny fraction of the mean information per parameter and candidate, so that
+    // the first picks see a well-posed (if vague) prior.
+    let mean = factors.all.norm_squared() / (n as f64 * p.max(1) as f64);
+    let ridge = 1e-8 * mean.max(f64::MIN_POSITIVE);
+    let mut information = prior.clone();
+    for k in 0..p {
+        information[(k, k)] += ridge;
+    }
+    let mut sel = Selection::new(&factors, &information);
+    let mut chosen: Vec<usize> = Vec::with_capacity(count);
+    let mut taken = vec![false; n];
+    let best_free = |sel: &Selection, taken: &[bool]| {
+        (0..n)
+            .filter(|&j| !taken[j])
+            .map(|j| (j, sel.gain(j)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+    };
+    while chosen.len() < count.min(n) {
+        let Some((j, _)) = best_free(&sel, &taken) else {
+            break;
+        };
+        sel.update(j, 1.0);
+        taken[j] = true;
+        chosen.push(j);
+    }
+    for _ in 0..exchange_passes {
+        // Start each pass from exact values: the low-rank updates drift with rounding.
+        let mut f = information.clone();
+        for &j in &chosen {
+            let u = factors.of(j);
+            f += &u * u.transpose();
+        }
+        sel.c = pseudo_inverse_psd(&f);
+        sel.resync_q();
+        let mut improved = false;
+        for slot in 0..chosen.len() {
+            let k = chosen[slot];
+            if !sel.update(k, -1.0) {
+                continue;
+            }
+            taken[k] = false;
+            let keep = sel.gain(k);
+            let (best, gain) = best_free(&sel, &taken).unwrap_or((k, keep));
+            let pick = if gain > keep + 1e-9 { best } else { k };
+            improved |= pick != k;
+            sel.update(pick, 1.0);
+            taken[pick] = true;
+            chosen[slot] = pick;
+        }
+        if !improved {
+            break;
+        }
+    }
+    chosen
+}
+
+/// The distance used for ordering: `|Δp| + L |Δθ|`.
+pub fn jog_distance(a: &Pose, b: &Pose, lever: f64) -> f64 {
+    let d = a.difference(b);
+    Vector3::new(d[0], d[1], d[2]).norm() + lever * Vector3::new(d[3], d[4], d[5]).norm()
+}
+
+/// Order `poses` into a short open path from `start`: nearest neighbour, then 2-opt.
+/// Returns the visiting order (indices into `poses`) and the path length.
+pub fn order_path(start: &Pose, poses: &[Pose], lever: f64) -> (Vec<usize>, f64) {
+    let n = poses.len();
+    let mut order = Vec::with_capacity(n);
+    let mut used = vec![false; n];
+    let mut at = *start;
+    for _ in 0..n {
+        let next = (0..n).filter(|&i| !used[i]).min_by(|&a, &b| {
+            jog_distance(&at, &poses[a], lever).total_cmp(&jog_distance(&at, &poses[b], lever))
+        });
+        let Some(next) = next else { break };
+        used[next] = true;
+        order.push(next);
+        at = poses[next];
+    }
+    // 2-opt on the open path start → order[0] → … → order[n−1].
+    let point =
+        |order: &[usize], i: usize| -> Pose { if i == 0 { *start } else { poses[order[i - 1]] } };
+    let d = |a: &Pose, b: &Pose| jog_distance(a, b, lever);
+    let mut improved = true;
+    let mut rounds = 0;
+    while improved && rounds < 50 {
+        improved = false;
+        rounds += 1;
+        // Path positions 1..=n hold order[0..n]; reverse positions i..=k.
+        for i in 1..n {
+            for k in i + 1..=n {
+                let before = point(&order, i - 1);
+                let first = point(&order, i);
+                let last = point(&order, k);
+                let mut delta = d(&before, &last) - d(&before, &first);
+                if k < n {
+                    let after = point(&order, k + 1);
+                    delta += d(&first, &after) - d(&last, &after);
+                }
+                if delta < -1e-12 {
+                    order[i - 1..k].reverse();
+                    improved = true;
+                }
+            }
+        }
+    }
+    let mut length = 0.0;
+    let mut at = *start;
+    for &i in &order {
+        length += d(&at, &poses[i]);
+        at = poses[i];
+    }
+    (order, length)
+}
+
+/// The predicted 1σ per free parameter for a set of held poses (their factors).
+pub fn predicted_sigma(prior: &DMatrix<f64>, factors: &[&DMatrix<f64>]) -> Vec<Option<f64>> {
+    let mut f = prior.clone();
+    for u in factors {
+        f += *u * u.transpose();
+    }
+    sigma_from_information(&f)
+}
+
+/// RMS and max of the predicted σ per class (classes with an undetermined parameter are
+/// left out; see [`PlanError::Unobservable`]).
+pub fn class_sigma(layout: &Layout, sigma: &[Option<f64>]) -> Vec<ClassSigma> {
+    let entries = layout.entries();
+    Class::ALL
+        .iter()
+        .filter_map(|&class| {
+            let values: Vec<f64> = entries
+                .iter()
+                .zip(sigma)
+                .filter(|((_, l), _)| class.locals().contains(l))
+                .filter_map(|(_, s)| *s)
+                .collect();
+            if values.is_empty() {
+                return None;
+            }
+            let rms = (values.iter().map(|v| v * v).sum::<f64>() / values.len() as f64).sqrt();
+            let max = values.iter().cloned().fold(0.0, f64::max);
+            Some(ClassSigma {
+                class,
+                unit: class_unit(class),
+                rms,
+                max,
+            })
+        })
+        .collect()
+}
+
+/// The platform's largest attachment radius (the lever of a rotation in the jog distance).
+pub fn platform_lever(robot: &Robot) -> f64 {
+    robot
+        .wires
+        .iter()
+        .map(|w| w.attachment.norm())
+        .fold(0.0, f64::max)
+}
+
+/// Plan `options.poses` calibration poses for `profile` with free parameters `layout`.
+pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result<Plan, PlanError> {
+    if options.poses == 0 {
+        return Err(PlanError::BadRequest(
+            "--poses: plan at least one pose".into(),
+        ));
+    }
+    if !(options.max_angle.is_finite() && options.max_angle >= 0.0) {
+        return Err(PlanError::BadRequest(format!(
+            "--max-angle: must be a non-negative angle in rad (got {})",
+            options.max_angle
+        )));
+    }
+    if let Some((sp, so)) = options.pose_sigma
+        && !(sp > 0.0 && so > 0.0 && sp.is_finite() && so.is_finite())
+    {
+        return Err(PlanError::BadRequest(
+            "--pose-sigma: give two positive numbers \"position_m,orientation_rad\"".into(),
+        ));
+    }
+    let robot = &profile.robot;
+    let (candidates, drawn) = draw_candidates(profile, layout, options)?;
+    if candidates.is_empty() {
+        return Err(PlanError::NothingFeasible(nothing_feasible_message(
+            robot,
+            options.margin,
+            drawn,
+        )));
+    }
+    if candidates.len() < options.poses {
+        return Err(PlanError::TooFewCandidates {
+            asked: options.poses,
+            feasible: candidates.len(),
+            drawn,
+            margin: options.margin,
+        });
+    }
+    let prior = prior_information(profile, layout);
+    let factors: Vec<DMatrix<f64>> = candidates.iter().map(|c| c.factor.clone()).collect();
+    let chosen = select_d_optimal(&factors, &prior, options.poses, options.exchange_passes);
+    let chosen_factors: Vec<&DMatrix<f64>> = chosen.iter().map(|&j| &factors[j]).collect();
+    let sigma = predicted_sigma(&prior, &chosen_factors);
+    let undetermined: Vec<String> = sigma
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.is_none())
+        .map(|(k, _)| layout.name(robot, k))
+        .collect();
+    if !undetermined.is_empty() {
+        let hint = if options.pose_sigma.is_none() {
+            "cable lengths alone cannot fix the world frame; give --pose-sigma (an external pose measurement at each held pose) or anchor_sigma survey priors in the profile, or plan more poses"
+        } else {
+            "plan more poses or free fewer parameters"
+        };
+        return Err(PlanError::Unobservable {
+            names: undetermined,
+            hint: hint.into(),
+        });
+    }
+    let start = options.start.unwrap_or_else(|| robot.workspace_centre());
+    let poses: Vec<Pose> = chosen.iter().map(|&j| candidates[j].pose).collect();
+    let (order, path_length) = order_path(&start, &poses, platform_lever(robot));
+    let width = order.len().to_string().len().max(2);
+    let planned = order
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| PlannedPose {
+            id: format!("p{:0width$}", k + 1),
+            pose: poses[i],
+            tensions: candidates[chosen[i]].tensions.clone(),
+        })
+        .collect();
+    Ok(Plan {
+        robot: profile.robot_name.clone(),
+        profile_label: profile.label.clone(),
+        free: layout.spec.clone(),
+        candidates: candidates.len(),
+        margin: options.margin,
+        length_sigma: length_sigmas(profile),
+        pose_sigma: options.pose_sigma,
+        start,
+        path_length,
+        poses: planned,
+        classes: class_sigma(layout, &sigma),
+        sigma,
+    })
+}
+
+fn numbers(v: &[f64]) -> String {
+    let n: Vec<String> = v.iter().map(|x| number(*x)).collect();
+    format!("[{}]", n.join(", "))
+}
+
+impl Plan {
+    /// The plan file (`format: wirecal-plan/1`, see `man/wirecal-plan.5`).
+    pub fn to_yaml(&self) -> String {
+        let mut out = String::new();
+        let _ = writeln!(out, "format: {FORMAT}");
+        let _ = writeln!(out, "robot: {}", string(&self.robot));
+        let _ = writeln!(out, "profile_label: {}", string(&self.profile_label));
+        let _ = writeln!(out, "free: {}", string(&self.free));
+        let _ = writeln!(out, "objective: d-optimal");
+        let _ = writeln!(out, "candidates: {}", self.candidates);
+        let _ = writeln!(out, "tension_margin: {}", number(self.margin));
+        let _ = writeln!(out, "noise:");
+        let _ = writeln!(out, "  length_sigma: {}", numbers(&self.length_sigma));
+        if let Some((sp, so)) = self.pose_sigma {
+            let _ = writeln!(out, "  pose_sigma: [{}, {}]", number(sp), number(so));
+        }
+        let _ = writeln!(out, "start: {}", numbers(&self.start.to_array()));
+        let _ = writeln!(out, "path_length: {}", number(self.path_length));
+        let _ = writeln!(out, "poses:");
+        for p in &self.poses {
+            let _ = writeln!(out, "  - id: {}", string(&p.id));
+            let _ = writeln!(out, "    pose: {}", numbers(&p.pose.to_array()));
+            let _ = writeln!(out, "    tensions: {}", numbers(&p.tensions));
+        }
+        let _ = writeln!(out, "predicted_sigma:");
+        for c in &self.classes {
+            let _ = writeln!(out, "  - class: {}", c.class.name());
+            let _ = writeln!(out, "    unit: {}", c.unit);
+            let _ = writeln!(out, "    rms: {}", number(c.rms));
+            let _ = writeln!(out, "    max: {}", number(c.max));
+        }
+        out
+    }
+
+    /// Write the plan file atomically.
+    pub fn save(&self, path: &Path) -> std::io::Result<()> {
+        fsutil::write_atomic(path, self.to_yaml().as_bytes())
+    }
+}
+
+/// A plan file as read back (what the wizard's jog-and-hold step follows).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanFile {
+    pub format: String,
+    pub robot: String,
+    pub profile_label: String,
+    pub free: String,
+    pub objective: String,
+    pub candidates: usize,
+    pub tension_margin: f64,
+    pub noise: NoiseFile,
+    pub start: [f64; 6],
+    pub path_length: f64,
+    pub poses: Vec<PoseFile>,
+    pub predicted_sigma: Vec<ClassSigmaFile>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseFile {
+    pub length_sigma: Vec<f64>,
+    #[serde(default)]
+    pub pose_sigma: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseFile {
+    pub id: String,
+    pub pose: [f64; 6],
+    pub tensions: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassSigmaFile {
+    pub class: String,
+    pub unit: String,
+    pub rms: f64,
+    pub max: f64,
+}
+
+impl PlanFile {
+    /// Read a plan file; `source` names it in error messages.
+    pub fn parse(text: &str, source: &str) -> Result<PlanFile, String> {
+        let file: PlanFile = serde_yaml::from_str(text).map_err(|e| match e.location() {
+            Some(l) => format!("{source}:{}:{}: {e}", l.line(), l.column()),
+            None => format!("{source}: {e}"),
+        })?;
+        if file.format != FORMAT {
+            return Err(format!(
+                "{source}: unknown format `{}`: this wirecal reads `{FORMAT}`",
+                file.format
+            ));
+        }
+        let wires = file.noise.length_sigma.len();
+        if let Some(p) = file.poses.iter().find(|p| p.tensions.len() != wires) {
+            return Err(format!(
+                "{source}: pose {}: {} tensions for {wires} wires",
+                p.id,
+                p.tensions.len()
+            ));
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !file
+            .poses
+            .iter()
+            .all(|p| finite(&p.pose) && finite(&p.tensions))
+        {
+            return Err(format!(
+                "{source}: a pose or tension is not a finite number"
+            ));
+        }
+        Ok(file)
+    }
+
+    pub fn poses(&self) -> Vec<Pose> {
+        self.poses
+            .iter()
+            .map(|p| Pose::from_array(p.pose))
+            .collect()
+    }
+}
+
+/// Convenience for tests and benchmarks: `U` for each of `poses` (errors at singular poses).
+pub fn factors_at(
+    profile: &Profile,
+    layout: &Layout,
+    pose_sigma: Option<(f64, f64)>,
+    poses: &[Pose],
+) -> Result<Vec<DMatrix<f64>>, KinematicsError> {
+    let ls = length_sigmas(profile);
+    poses
+        .iter()
+        .map(|p| information_factor(&profile.robot, layout, &ls, pose_sigma, p))
+        .collect()
+}

@@ -1,0 +1,426 @@
+//! Statics: the wrench the wires must hold at a pose, and a tension distribution that holds
+//! it inside every wire's tension range, as close as possible to the middle of the ranges.
+//!
+//! Equilibrium. Wire `i` pulls the platform at its attachment along `−wᵢ` (towards the
+//! pulley) with tension `tᵢ ≥ 0`. With the wire Jacobian `J` (rows `[wᵢᵀ, (bᵢ × wᵢ)ᵀ]`) the
+//! structure matrix is `−Jᵀ`, and the platform is at rest when `Jᵀ t = w`, `w = [f; m]` the
+//! external wrench on the platform (its weight included), moments about the platform origin.
+//!
+//! Distribution. Among all `t` with `Jᵀ t = w` and `t_min ≤ t ≤ t_max`, the one nearest the
+//! mean `t_m = (t_min + t_max)/2` in the Euclidean norm. Without active limits that is the
+//! closed-form method (Pott et al.): `t = t_m + J (JᵀJ)⁻¹ (w − Jᵀ t_m)`. When it leaves the
+//! limits, [`TensionSolver`] solves the exact QP with clarabel, reusing one solver across
+//! poses; if the QP has no solution the pose lies outside the wrench-feasible workspace.
+//! [`improved_closed_form`] (fix the worst wire at its limit, redistribute, repeat) is a
+//! fast feasible answer that is not always the nearest one.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus, SupportedConeT, ZeroConeT,
+};
+use nalgebra::{Matrix6, Vector3, Vector6};
+
+use super::kinematics::WireJacobian;
+use super::pose::Pose;
+use super::robot::{Robot, TensionRange};
+
+/// The platform's weight as a wrench `[f; m]` at `pose`: `f = mass · gravity` acting at the
+/// centre of mass, moment about the platform origin (world frame).
+pub fn weight_wrench(robot: &Robot, pose: &Pose) -> Vector6<f64> {
+    let p = &robot.platform;
+    let force = p.gravity * p.mass;
+    let moment = (pose.rotation * p.center_of_mass).cross(&force);
+    Vector6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z)
+}
+
+/// The wrench the wires must hold at `pose`: the weight plus an optional external wrench
+/// `[f; m]` (world frame, moment about the platform origin).
+pub fn platform_wrench(
+    robot: &Robot,
+    pose: &Pose,
+    external: Option<&Vector6<f64>>,
+) -> Vector6<f64> {
+    weight_wrench(robot, pose) + external.copied().unwrap_or_else(Vector6::zeros)
+}
+
+/// How a tension distribution was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The closed-form minimum-norm correction around the mean tension, inside the limits.
+    ClosedForm,
+    /// The improved closed form: some wires fixed at a limit.
+    ImprovedClosedForm,
+    /// The exact QP (clarabel).
+    Qp,
+}
+
+/// Tensions that hold the platform, N, in wire order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Distribution {
+    pub tensions: Vec<f64>,
+    pub method: Method,
+}
+
+impl Distribution {
+    /// The smallest distance of any tension to its nearer limit, N.
+    pub fn margin(&self, limits: &[TensionRange]) -> f64 {
+        margin(&self.tensions, limits)
+    }
+}
+
+/// The smallest distance of any tension to its nearer limit, N (negative when outside).
+pub fn margin(tensions: &[f64], limits: &[TensionRange]) -> f64 {
+    tensions
+        .iter()
+        .zip(limits)
+        .map(|(t, l)| (t - l.min).min(l.max - t))
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StaticsError {
+    #[error(
+        "the tension limits cannot hold the platform at this pose: it is outside the wrench-feasible workspace{detail}"
+    )]
+    Infeasible { detail: String },
+    #[error("{wires} wires cannot hold a wrench in all six directions: at least 6 are needed")]
+    TooFewWires { wires: usize },
+    #[error("the wire Jacobian and the robot disagree: {rows} rows for {wires} wires")]
+    Shape { rows: usize, wires: usize },
+    #[error("the wrench is not finite")]
+    NonFinite,
+    #[error("the QP solver failed to set up: {0}")]
+    Solver(String),
+}
+
+/// Relative tolerance on the limits when accepting a distribution (of the range's scale).
+const LIMIT_TOLERANCE: f64 = 1e-9;
+
+fn mean(limits: &[TensionRange]) -> impl Iterator<Item = f64> + '_ {
+    limits.iter().map(|l| 0.5 * (l.min + l.max))
+}
+
+fn within(t: f64, l: &TensionRange) -> bool {
+    let tol = LIMIT_TOLERANCE * l.max.abs().max(1.0);
+    t >= l.min - tol && t <= l.max + tol
+}
+
+/// The closed-form minimum-norm distribution `t = t_m + J (JᵀJ)⁻¹ (w − Jᵀ t_m)` with only
+/// the wires in `free` moving (the others held at `fixed`). `None` when the free wires' `J`
+/// has rank below 6.
+fn minimum_norm(
+    j: &WireJacobian,
+    wrench: &Vector6<f64>,
+    centre: &mut [f64],
+    free: &[bool],
+) -> Option<()> {
+    let mut jtj = Matrix6::zeros();
+    let mut residual = *wrench;
+    for (i, &c) in centre.iter().enumerate() {
+        let row: Vector6<f64> = j.row(i).transpose();
+        residual -= row * c;
+        if free[i] {
+            jtj += row * row.transpose();
+        }
+    }
+    let lambda = jtj.cholesky()?.solve(&residual);
+    if !lambda.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    for (i, c) in centre.iter_mut().enumerate() {
+        if free[i] {
+            *c += j.row(i).transpose().dot(&lambda);
+        }
+    }
+    Some(())
+}
+
+/// The closed-form distribution, and whether it lies inside the limits. When it does it is
+/// the exact answer. `None` when `J` has rank below 6 (a singular pose).
+pub fn closed_form(
+    j: &WireJacobian,
+    wrench: &Vector6<f64>,
+    limits: &[TensionRange],
+) -> Option<(Vec<f64>, bool)> {
+    let mut t: Vec<f64> = mean(limits).collect();
+    let free = vec![true; t.len()];
+    minimum_norm(j, wrench, &mut t, &free)?;
+    let inside = t.iter().zip(limits).all(|(t, l)| within(*t, l));
+    Some((t, inside))
+}
+
+/// The improved closed form: while the distribution leaves the limits and more than six
+/// wires are free, fix the wire furthest outside at the limit it crossed and redistribute
+/// over the others. A feasible distribution, not always the one nearest the mean; `None`
+/// when it runs out of redundancy.
+pub fn improved_closed_form(
+    j: &WireJacobian,
+    wrench: &Vector6<f64>,
+    limits: &[TensionRange],
+) -> Option<Vec<f64>> {
+    let n = limits.len();
+    let mut fixed: Vec<Option<f64>> = vec![None; n];
+    loop {
+        let mut t: Vec<f64> = mean(limits)
+            .zip(&fixed)
+            .map(|(m, f)| f.unwrap_or(m))
+            .collect();
+        let free: Vec<bool> = fixed.iter().map(Option::is_none).collect();
+        minimum_norm(j, wrench, &mut t, &free)?;
+        let worst = t
+            .iter()
+            .zip(limits)
+            .enumerate()
+            .filter(|(i, _)| free[*i])
+            .filter(|(_, (t, l))| !within(**t, l))
+            .map(|(i, (t, l))| {
+                let below = l.min - t;
+                let above = t - l.max;
+                (
+                    i,
+                    below.max(above),
+                    if below > above { l.min } else { l.max },
+                )
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        match worst {
+            None => return Some(t),
+            Some((i, _, limit)) => {
+                if free.iter().filter(|f| **f).count() <= 6 {
+                    return None;
+                }
+                fixed[i] = Some(limit);
+            }
+        }
+    }
+}
+
+/// The exact tension distribution as a QP, reusing one clarabel solver across poses:
+/// minimise `½‖t − t_m‖²` subject to `Jᵀ t = w` and `t_min ≤ t ≤ t_max`. Built once per
+/// robot; each pose updates `A` (the Jacobian) and `b` (the wrench) in place, which clarabel
+/// allows only with presolve off.
+pub struct TensionSolver {
+    limits: Vec<TensionRange>,
+    solver: DefaultSolver<f64>,
+    a_values: Vec<f64>,
+    b: Vec<f64>,
+}
+
+impl std::fmt::Debug for TensionSolver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TensionSolver")
+            .field("limits", &self.limits)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TensionSolver {
+    /// A solver for `robot`'s wires and tension limits.
+    pub fn new(robot: &Robot) -> Result<TensionSolver, StaticsError> {
+        let limits: Vec<TensionRange> = robot.wires.iter().map(|w| w.tension).collect();
+        TensionSolver::with_limits(limits)
+    }
+
+    /// A solver for these tension limits (finite, `min ≤ max`, as a validated profile has).
+    pub fn with_limits(limits: Vec<TensionRange>) -> Result<TensionSolver, StaticsError> {
+        let n = limits.len();
+        if n < 6 {
+            return Err(StaticsError::TooFewWires { wires: n });
+        }
+        if limits
+            .iter()
+            .any(|l| !(l.min.is_finite() && l.max.is_finite() && l.min <= l.max))
+        {
+            return Err(StaticsError::Solver(
+                "tension limits must be finite with min ≤ max".into(),
+            ));
+        }
+        // P = I (upper triangle: the diagonal), q = −t_m.
+        let p = CscMatrix::new(n, n, (0..=n).collect(), (0..n).collect(), vec![1.0; n]);
+        let q: Vec<f64> = mean(&limits).map(|m| -m).collect();
+        // A: rows 0..6 are Jᵀ (equality), rows 6..6+n are +I (t ≤ t_max), rows 6+n..6+2n
+        // are −I (−t ≤ −t_min). Column i holds J's row i, then +1, then −1: 8 entries, kept
+        // even where J is zero so that the sparsity pattern never changes.
+        let m = 6 + 2 * n;
+        let mut colptr = Vec::with_capacity(n + 1);
+        let mut rowval = Vec::with_capacity(8 * n);
+        colptr.push(0);
+        for i in 0..n {
+            rowval.extend(0..6);
+            rowval.push(6 + i);
+            rowval.push(6 + n + i);
+            colptr.push(rowval.len());
+        }
+        // A placeholder Jacobian of full rank: each pose overwrites it.
+        let mut a_values = Vec::with_capacity(8 * n);
+        for i in 0..n {
+            for r in 0..6 {
+                a_values.push(if i % 6 == r { 1.0 } else { 0.0 });
+            }
+            a_values.push(1.0);
+            a_values.push(-1.0);
+        }
+        let a = CscMatrix::new(m, n, colptr, rowval, a_values.clone());
+        let mut b = vec![0.0; m];
+        for (i, l) in limits.iter().enumerate() {
+            b[6 + i] = l.max;
+            b[6 + n + i] = -l.min;
+        }
+        let cones: [SupportedConeT<f64>; 2] = [ZeroConeT(6), NonnegativeConeT(2 * n)];
+        let settings: DefaultSettings<f64> = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .presolve_enable(false)
+            .input_sparse_dropzeros(false)
+            .max_iter(100)
+            .build()
+            .map_err(|e| StaticsError::Solver(e.to_string()))?;
+        let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
+            .map_err(|e| StaticsError::Solver(format!("{e:?}")))?;
+        Ok(TensionSolver {
+            limits,
+            solver,
+            a_values,
+            b,
+        })
+    }
+
+    pub fn limits(&self) -> &[TensionRange] {
+        &self.limits
+    }
+
+    /// The tension distribution for Jacobian `j` and wrench `wrench`: the closed form when it
+    /// stays inside the limits, else the QP. Infeasible when no tensions within the limits
+    /// hold the wrench.
+    pub fn solve(
+        &mut self,
+        j: &WireJacobian,
+        wrench: &Vector6<f64>,
+    ) -> Result<Distribution, StaticsError> {
+        let n = self.limits.len();
+        if j.nrows() != n {
+            return Err(StaticsError::Shape {
+                rows: j.nrows(),
+                wires: n,
+            });
+        }
+        if !wrench.iter().all(|v| v.is_finite()) || !j.iter().all(|v| v.is_finite()) {
+            return Err(StaticsError::NonFinite);
+        }
+        if let Some((tensions, true)) = closed_form(j, wrench, &self.limits) {
+            return Ok(Distribution {
+                tensions,
+                method: Method::ClosedForm,
+            });
+        }
+        self.qp(j, wrench).map(|tensions| Distribution {
+            tensions,
+            method: Method::Qp,
+        })
+    }
+
+    /// The QP alone (no closed-form shortcut), then polished on its active set so that
+    /// `Jᵀ t = w` holds to rounding.
+    pub fn qp(
+        &mut self,
+        j: &WireJacobian,
+        wrench: &Vector6<f64>,
+    ) -> Result<Vec<f64>, StaticsError> {
+        let n = self.limits.len();
+        for i in 0..n {
+            for r in 0..6 {
+                self.a_values[8 * i + r] = j[(i, r)];
+            }
+        }
+        self.b[..6].copy_from_slice(wrench.as_slice());
+        let update = self
+            .solver
+            .update_A(&self.a_values)
+            .and_then(|_| self.solver.update_b(&self.b));
+        if let Err(e) = update {
+            return Err(StaticsError::Solver(e.to_string()));
+        }
+        self.solver.solve();
+        let status = self.solver.solution.status;
+        if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+            return Err(StaticsError::Infeasible {
+                detail: match status {
+                    SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                        String::new()
+                    }
+                    other => format!(" (the QP stopped with status {other:?})"),
+                },
+            });
+        }
+        let mut t = self.solver.solution.x.clone();
+        polish(j, wrench, &self.limits, &mut t);
+        let residual = equilibrium_residual(j, &t, wrench);
+        let scale = wrench
+            .norm()
+            .max(self.limits.iter().map(|l| l.max).fold(1.0, f64::max));
+        let inside = t.iter().zip(&self.limits).all(|(t, l)| within(*t, l));
+        if !inside || residual > 1e-6 * scale {
+            return Err(StaticsError::Infeasible {
+                detail: format!(" (best effort misses the wrench by {residual:.3e})"),
+            });
+        }
+        for (t, l) in t.iter_mut().zip(&self.limits) {
+            *t = t.clamp(l.min, l.max);
+        }
+        Ok(t)
+    }
+}
+
+/// `|Jᵀ t − w|`.
+pub fn equilibrium_residual(j: &WireJacobian, tensions: &[f64], wrench: &Vector6<f64>) -> f64 {
+    let mut r = -*wrench;
+    for (i, t) in tensions.iter().enumerate() {
+        r += j.row(i).transpose() * *t;
+    }
+    r.norm()
+}
+
+/// Snap an interior-point solution onto its active set: wires within a small distance of a
+/// limit are held there and the rest take the minimum-norm correction, which satisfies the
+/// equilibrium to rounding. Kept only if it stays inside the limits.
+fn polish(j: &WireJacobian, wrench: &Vector6<f64>, limits: &[TensionRange], t: &mut [f64]) {
+    let mut centre: Vec<f64> = Vec::with_capacity(t.len());
+    let mut free = Vec::with_capacity(t.len());
+    for (ti, l) in t.iter().zip(limits) {
+        let tol = 1e-6 * (l.max - l.min).max(1.0);
+        if *ti <= l.min + tol {
+            centre.push(l.min);
+            free.push(false);
+        } else if *ti >= l.max - tol {
+            centre.push(l.max);
+            free.push(false);
+        } else {
+            centre.push(0.5 * (l.min + l.max));
+            free.push(true);
+        }
+    }
+    if minimum_norm(j, wrench, &mut centre, &free).is_some()
+        && centre.iter().zip(limits).all(|(c, l)| within(*c, l))
+    {
+        t.copy_from_slice(&centre);
+    }
+}
+
+/// Convenience: the tension distribution of `robot` at `pose` for its weight plus an optional
+/// external wrench, with the wire Jacobian computed here.
+pub fn tensions_at(
+    solver: &mut TensionSolver,
+    robot: &Robot,
+    pose: &Pose,
+    external: Option<&Vector6<f64>>,
+) -> Result<Result<Distribution, StaticsError>, super::KinematicsError> {
+    let ks = super::inverse_kinematics(robot, pose)?;
+    let j = super::jacobian(&ks);
+    Ok(solver.solve(&j, &platform_wrench(robot, pose, external)))
+}
+
+/// A vector from three numbers (for callers that build wrenches by parts).
+pub fn wrench(force: Vector3<f64>, moment: Vector3<f64>) -> Vector6<f64> {
+    Vector6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z)
+}
