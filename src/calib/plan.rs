@@ -256,10 +256,11 @@ pub fn draw_candidates(
     let length_sigma = length_sigmas(profile);
     let (lo, hi) = robot.anchor_bounds();
     let mut rng = Rng::new(options.seed);
-    let mut out = Vec::with_capacity(options.candidates);
-    let budget = 20 * options.candidates.max(options.poses).max(1);
+    let target = options.candidates.max(options.poses);
+    let mut out = Vec::with_capacity(target);
+    let budget = 50 * target.max(1);
     let mut drawn = 0;
-    while out.len() < options.candidates && drawn < budget {
+    while out.len() < target && drawn < budget {
         drawn += 1;
         let p = Vector3::new(
             rng.uniform(lo.x, hi.x),
