@@ -188,3 +188,221 @@ fn too_few_wires_and_bad_shapes_are_errors() {
         Err(StaticsError::Shape { rows: 8, wires: 7 })
     ));
 }
+
+mod cli {
+    use std::process::{Command, Output};
+
+    use super::common::repo_path;
+
+    fn wirecal(args: &[&str]) -> Output {
+        Command::new(env!("CARGO_BIN_EXE_wirecal"))
+            .args(args)
+            .output()
+            .expect("run wirecal")
+    }
+
+    fn lab() -> String {
+        repo_path("profiles/lab-8x4m.yaml").display().to_string()
+    }
+
+    fn json(o: &Output) -> serde_json::Value {
+        serde_json::from_slice(&o.stdout).expect("JSON on stdout")
+    }
+
+    #[test]
+    fn tension_json_shape_and_exit_codes() {
+        let o = wirecal(&[
+            "tension",
+            "--profile",
+            &lab(),
+            "--pose",
+            "0.2 0.1 1.3 0 0 0.1",
+            "--json",
+        ]);
+        assert_eq!(o.status.code(), Some(0));
+        let v = json(&o);
+        assert_eq!(v["feasible"], true);
+        assert_eq!(v["tensions"].as_array().unwrap().len(), 8);
+        assert_eq!(v["margins"].as_array().unwrap().len(), 8);
+        assert_eq!(v["method"], "closed-form");
+        let table = wirecal(&[
+            "tension",
+            "--profile",
+            &lab(),
+            "--pose",
+            "0.2 0.1 1.3 0 0 0.1",
+        ]);
+        let out = String::from_utf8_lossy(&table.stdout);
+        assert!(out.contains("margin N") && out.contains("w8"), "{out}");
+
+        // A wrench no tension set can hold: exit 2, the message says why.
+        let o = wirecal(&[
+            "tension",
+            "--profile",
+            &lab(),
+            "--pose",
+            "0 0 1.3 0 0 0",
+            "--wrench",
+            "0 0 -1e6 0 0 0",
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("wrench-feasible workspace"), "{err}");
+        // Bad arguments.
+        let o = wirecal(&[
+            "tension",
+            "--profile",
+            &lab(),
+            "--pose",
+            "0 0 1.3",
+            "--json",
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        let o = wirecal(&[
+            "tension",
+            "--profile",
+            &lab(),
+            "--pose",
+            "0 0 1.3 0 0 0",
+            "--wrench",
+            "1 2",
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+    }
+
+    #[test]
+    fn workspace_json_shape_views_and_impossible_limits() {
+        let o = wirecal(&["workspace", "--profile", &lab(), "--cells", "10", "--json"]);
+        assert_eq!(o.status.code(), Some(0));
+        let v = json(&o);
+        assert!(v["volume"].as_f64().unwrap() > 0.0);
+        let share = v["feasible_share"].as_f64().unwrap();
+        assert!(share > 0.0 && share <= 1.0);
+        assert_eq!(v["bounding_box"].as_array().unwrap().len(), 2);
+        let o = wirecal(&["workspace", "--profile", &lab(), "--cells", "10"]);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(out.contains("top view") && out.contains('#'), "{out}");
+        let o = wirecal(&["workspace", "--profile", &lab(), "--margin", "800"]);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(String::from_utf8_lossy(&o.stderr).contains("margin"));
+        let o = wirecal(&[
+            "workspace",
+            "--profile",
+            &lab(),
+            "--cells",
+            "8",
+            "--margin",
+            "700",
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("no pose among") && err.contains("weight"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn ik_reports_unstretched_lengths_with_tensions() {
+        let dir = std::env::temp_dir().join(format!("wirecal-ik-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = std::fs::read_to_string(lab()).unwrap().replace(
+            "tension: [10.0, 1500.0]",
+            "tension: [10.0, 1500.0]\n    ea: 100000.0",
+        );
+        let path = dir.join("elastic.yaml");
+        std::fs::write(&path, text).unwrap();
+        let p = path.display().to_string();
+        let pose = "0 0 1.3 0 0 0";
+        let t = "1000 1000 1000 1000 1000 1000 1000 1000";
+        let o = wirecal(&[
+            "ik",
+            "--profile",
+            &p,
+            "--pose",
+            pose,
+            "--tensions",
+            t,
+            "--json",
+        ]);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let v = json(&o);
+        let w = &v["wires"][0];
+        let (s, u) = (
+            w["length"].as_f64().unwrap(),
+            w["unstretched_length"].as_f64().unwrap(),
+        );
+        assert!((u - s / 1.01).abs() < 1e-12, "{u} vs {s}");
+        let o = wirecal(&["ik", "--profile", &p, "--pose", pose, "--tensions", "1 2"]);
+        assert_eq!(o.status.code(), Some(2));
+        let o = wirecal(&["ik", "--profile", &lab(), "--pose", pose, "--json"]);
+        assert!(json(&o)["wires"][0].get("unstretched_length").is_none());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn plan_writes_the_plan_file_and_reports_bad_requests() {
+        let dir = std::env::temp_dir().join(format!("wirecal-plan-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = dir.join("plan.yaml");
+        let o = wirecal(&[
+            "plan",
+            "--profile",
+            &lab(),
+            "--poses",
+            "8",
+            "--candidates",
+            "150",
+            "--free",
+            "anchors,offsets",
+            "--pose-sigma",
+            "0.01,0.001",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ]);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let v = json(&o);
+        assert_eq!(v["poses"].as_array().unwrap().len(), 8);
+        assert_eq!(v["poses"][0]["pose"].as_array().unwrap().len(), 6);
+        assert_eq!(v["predicted_sigma"][0]["class"], "anchors");
+        let text = std::fs::read_to_string(&out).unwrap();
+        let plan = wirecal::calib::plan::PlanFile::parse(&text, "plan.yaml").unwrap();
+        assert_eq!(plan.poses.len(), 8);
+        // No gauge: exit 2 and the fix named.
+        let o = wirecal(&[
+            "plan",
+            "--profile",
+            &lab(),
+            "--poses",
+            "8",
+            "--candidates",
+            "50",
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--pose-sigma"));
+        let o = wirecal(&[
+            "plan",
+            "--profile",
+            &lab(),
+            "--poses",
+            "8",
+            "--pose-sigma",
+            "0.01",
+            "--candidates",
+            "50",
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
