@@ -17,9 +17,9 @@
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
-    SolverStatus, SupportedConeT, ZeroConeT,
+    SolverStatus, SupportedConeT,
 };
-use nalgebra::{Matrix6, Vector3, Vector6};
+use nalgebra::{DMatrix, Matrix6, Vector3, Vector6};
 
 use super::kinematics::WireJacobian;
 use super::pose::Pose;
@@ -91,6 +91,10 @@ pub enum StaticsError {
     Shape { rows: usize, wires: usize },
     #[error("the wrench is not finite")]
     NonFinite,
+    #[error(
+        "the wire Jacobian is singular at this pose: the wires cannot hold a wrench in every direction"
+    )]
+    Singular,
     #[error("the QP solver failed to set up: {0}")]
     Solver(String),
 }
@@ -198,12 +202,19 @@ pub fn improved_closed_form(
 }
 
 /// The exact tension distribution as a QP, reusing one clarabel solver across poses:
-/// minimise `½‖t − t_m‖²` subject to `Jᵀ t = w` and `t_min ≤ t ≤ t_max`. Built once per
-/// robot; each pose updates `A` (the Jacobian) and `b` (the wrench) in place, which clarabel
+/// minimise `½‖t − t_m‖²` subject to `Jᵀ t = w` and `t_min ≤ t ≤ t_max`.
+///
+/// The equality is eliminated first: every solution is `t = t_cf + N λ` with `t_cf` the
+/// closed-form (minimum-norm) solution and `N` an orthonormal basis of the null space of
+/// `Jᵀ` (`n − 6` columns). `t_cf − t_m` lies in the range of `J`, orthogonal to `N`, so the
+/// objective is `½‖λ‖²` plus a constant: a QP in `n − 6` variables with `2n` bounds, whose
+/// answer holds `Jᵀ t = w` to rounding by construction. Built once per robot; each pose
+/// updates `A` (`±N`) and `b` (the slack of `t_cf` to the limits) in place, which clarabel
 /// allows only with presolve off.
 pub struct TensionSolver {
     limits: Vec<TensionRange>,
-    solver: DefaultSolver<f64>,
+    /// `None` without redundancy (six wires): the closed form is the only solution.
+    solver: Option<DefaultSolver<f64>>,
     a_values: Vec<f64>,
     b: Vec<f64>,
 }
@@ -237,53 +248,60 @@ impl TensionSolver {
                 "tension limits must be finite with min ≤ max".into(),
             ));
         }
-        // P = I (upper triangle: the diagonal), q = −t_m.
-        let p = CscMatrix::new(n, n, (0..=n).collect(), (0..n).collect(), vec![1.0; n]);
-        let q: Vec<f64> = mean(&limits).map(|m| -m).collect();
-        // A: rows 0..6 are Jᵀ (equality), rows 6..6+n are +I (t ≤ t_max), rows 6+n..6+2n
-        // are −I (−t ≤ −t_min). Column i holds J's row i, then +1, then −1: 8 entries, kept
-        // even where J is zero so that the sparsity pattern never changes.
-        let m = 6 + 2 * n;
-        let mut colptr = Vec::with_capacity(n + 1);
-        let mut rowval = Vec::with_capacity(8 * n);
-        colptr.push(0);
-        for i in 0..n {
-            rowval.extend(0..6);
-            rowval.push(6 + i);
-            rowval.push(6 + n + i);
-            colptr.push(rowval.len());
+        let r = n - 6;
+        if r == 0 {
+            return Ok(TensionSolver {
+                limits,
+                solver: None,
+                a_values: Vec::new(),
+                b: Vec::new(),
+            });
         }
-        // A placeholder Jacobian of full rank: each pose overwrites it.
-        let mut a_values = Vec::with_capacity(8 * n);
-        for i in 0..n {
-            for r in 0..6 {
-                a_values.push(if i % 6 == r { 1.0 } else { 0.0 });
-            }
-            a_values.push(1.0);
-            a_values.push(-1.0);
+        // P = I (upper triangle: the diagonal), q = 0.
+        let p = CscMatrix::new(r, r, (0..=r).collect(), (0..r).collect(), vec![1.0; r]);
+        let q = vec![0.0; r];
+        // A = [N; −N], dense (2n × r), every entry kept so that the pattern never changes.
+        let m = 2 * n;
+        let colptr: Vec<usize> = (0..=r).map(|c| c * m).collect();
+        let rowval: Vec<usize> = (0..r).flat_map(|_| 0..m).collect();
+        // A placeholder basis: each pose overwrites it.
+        let mut a_values = vec![0.0; m * r];
+        for c in 0..r {
+            a_values[c * m + c] = 1.0;
+            a_values[c * m + n + c] = -1.0;
         }
-        let a = CscMatrix::new(m, n, colptr, rowval, a_values.clone());
-        let mut b = vec![0.0; m];
-        for (i, l) in limits.iter().enumerate() {
-            b[6 + i] = l.max;
-            b[6 + n + i] = -l.min;
-        }
-        let cones: [SupportedConeT<f64>; 2] = [ZeroConeT(6), NonnegativeConeT(2 * n)];
+        let a = CscMatrix::new(m, r, colptr, rowval, a_values.clone());
+        let b: Vec<f64> = limits
+            .iter()
+            .map(|l| l.max - l.min)
+            .chain(limits.iter().map(|_| 0.0))
+            .collect();
+        let cones: [SupportedConeT<f64>; 1] = [NonnegativeConeT(m)];
         let settings: DefaultSettings<f64> = DefaultSettingsBuilder::default()
             .verbose(false)
             .presolve_enable(false)
             .input_sparse_dropzeros(false)
             .max_iter(100)
+            // The active-set polish below restores full accuracy; the interior-point method
+            // only has to find the active set.
+            .tol_gap_abs(1e-6)
+            .tol_gap_rel(1e-6)
+            .tol_feas(1e-7)
             .build()
             .map_err(|e| StaticsError::Solver(e.to_string()))?;
         let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
             .map_err(|e| StaticsError::Solver(format!("{e:?}")))?;
         Ok(TensionSolver {
             limits,
-            solver,
+            solver: Some(solver),
             a_values,
             b,
         })
+    }
+
+    /// Interior-point iterations of the last QP solve.
+    pub fn last_iterations(&self) -> u32 {
+        self.solver.as_ref().map_or(0, |s| s.info.iterations)
     }
 
     pub fn limits(&self) -> &[TensionRange] {
@@ -298,6 +316,21 @@ impl TensionSolver {
         j: &WireJacobian,
         wrench: &Vector6<f64>,
     ) -> Result<Distribution, StaticsError> {
+        self.check(j, wrench)?;
+        match closed_form(j, wrench, &self.limits) {
+            Some((tensions, true)) => Ok(Distribution {
+                tensions,
+                method: Method::ClosedForm,
+            }),
+            Some((cf, false)) => self.reduced_qp(j, wrench, cf).map(|tensions| Distribution {
+                tensions,
+                method: Method::Qp,
+            }),
+            None => Err(StaticsError::Singular),
+        }
+    }
+
+    fn check(&self, j: &WireJacobian, wrench: &Vector6<f64>) -> Result<(), StaticsError> {
         let n = self.limits.len();
         if j.nrows() != n {
             return Err(StaticsError::Shape {
@@ -308,41 +341,59 @@ impl TensionSolver {
         if !wrench.iter().all(|v| v.is_finite()) || !j.iter().all(|v| v.is_finite()) {
             return Err(StaticsError::NonFinite);
         }
-        if let Some((tensions, true)) = closed_form(j, wrench, &self.limits) {
-            return Ok(Distribution {
-                tensions,
-                method: Method::ClosedForm,
-            });
-        }
-        self.qp(j, wrench).map(|tensions| Distribution {
-            tensions,
-            method: Method::Qp,
-        })
+        Ok(())
     }
 
-    /// The QP alone (no closed-form shortcut), then polished on its active set so that
-    /// `Jᵀ t = w` holds to rounding.
+    /// The QP alone (no closed-form shortcut), then polished on its active set.
     pub fn qp(
         &mut self,
         j: &WireJacobian,
         wrench: &Vector6<f64>,
     ) -> Result<Vec<f64>, StaticsError> {
+        self.check(j, wrench)?;
+        let (cf, _) = closed_form(j, wrench, &self.limits).ok_or(StaticsError::Singular)?;
+        self.reduced_qp(j, wrench, cf)
+    }
+
+    fn reduced_qp(
+        &mut self,
+        j: &WireJacobian,
+        wrench: &Vector6<f64>,
+        cf: Vec<f64>,
+    ) -> Result<Vec<f64>, StaticsError> {
         let n = self.limits.len();
-        for i in 0..n {
-            for r in 0..6 {
-                self.a_values[8 * i + r] = j[(i, r)];
+        let Some(solver) = self.solver.as_mut() else {
+            // Six wires: the closed form is the only distribution.
+            return if cf.iter().zip(&self.limits).all(|(t, l)| within(*t, l)) {
+                Ok(cf)
+            } else {
+                Err(StaticsError::Infeasible {
+                    detail: String::new(),
+                })
+            };
+        };
+        let r = n - 6;
+        let basis = null_space(j, r).ok_or(StaticsError::Singular)?;
+        let m = 2 * n;
+        for c in 0..r {
+            for i in 0..n {
+                let v = basis[(i, c)];
+                self.a_values[c * m + i] = v;
+                self.a_values[c * m + n + i] = -v;
             }
         }
-        self.b[..6].copy_from_slice(wrench.as_slice());
-        let update = self
-            .solver
+        for (i, (t, l)) in cf.iter().zip(&self.limits).enumerate() {
+            self.b[i] = l.max - t;
+            self.b[n + i] = t - l.min;
+        }
+        let update = solver
             .update_A(&self.a_values)
-            .and_then(|_| self.solver.update_b(&self.b));
+            .and_then(|_| solver.update_b(&self.b));
         if let Err(e) = update {
             return Err(StaticsError::Solver(e.to_string()));
         }
-        self.solver.solve();
-        let status = self.solver.solution.status;
+        solver.solve();
+        let status = solver.solution.status;
         if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
             return Err(StaticsError::Infeasible {
                 detail: match status {
@@ -353,16 +404,19 @@ impl TensionSolver {
                 },
             });
         }
-        let mut t = self.solver.solution.x.clone();
+        let lambda = &solver.solution.x;
+        let mut t = cf;
+        for (i, ti) in t.iter_mut().enumerate() {
+            for (c, l) in lambda.iter().enumerate() {
+                *ti += basis[(i, c)] * l;
+            }
+        }
         polish(j, wrench, &self.limits, &mut t);
-        let residual = equilibrium_residual(j, &t, wrench);
-        let scale = wrench
-            .norm()
-            .max(self.limits.iter().map(|l| l.max).fold(1.0, f64::max));
         let inside = t.iter().zip(&self.limits).all(|(t, l)| within(*t, l));
-        if !inside || residual > 1e-6 * scale {
+        if !inside {
+            let worst = -margin(&t, &self.limits);
             return Err(StaticsError::Infeasible {
-                detail: format!(" (best effort misses the wrench by {residual:.3e})"),
+                detail: format!(" (the nearest distribution misses a limit by {worst:.3e} N)"),
             });
         }
         for (t, l) in t.iter_mut().zip(&self.limits) {
@@ -370,6 +424,26 @@ impl TensionSolver {
         }
         Ok(t)
     }
+}
+
+/// An orthonormal basis (`n × r`) of the null space of `Jᵀ`: the eigenvectors of the
+/// projector `I − J (JᵀJ)⁻¹ Jᵀ` with eigenvalue 1.
+fn null_space(j: &WireJacobian, r: usize) -> Option<DMatrix<f64>> {
+    let n = j.nrows();
+    let jtj: Matrix6<f64> = j.transpose() * j;
+    let inv = jtj.cholesky()?.inverse();
+    let mut projector = -(j * inv * j.transpose());
+    for i in 0..n {
+        projector[(i, i)] += 1.0;
+    }
+    let eig = projector.symmetric_eigen();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|a, b| eig.eigenvalues[*b].total_cmp(&eig.eigenvalues[*a]));
+    let mut basis = DMatrix::zeros(n, r);
+    for (c, &k) in order.iter().take(r).enumerate() {
+        basis.set_column(c, &eig.eigenvectors.column(k));
+    }
+    Some(basis)
 }
 
 /// `|Jᵀ t − w|`.
