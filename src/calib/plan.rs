@@ -450,13 +450,13 @@ pub fn select_d_optimal(
         let mut f = information.clone();
         for &j in &chosen {
             let u = factors.of(j);
-            f += &u * u.transpose();
+            f += u * u.transpose();
         }
         sel.c = pseudo_inverse_psd(&f);
         sel.resync_q();
         let mut improved = false;
-        for slot in 0..chosen.len() {
-            let k = chosen[slot];
+        for slot in chosen.iter_mut() {
+            let k = *slot;
             if !sel.update(k, -1.0) {
                 continue;
             }
@@ -467,7 +467,7 @@ pub fn select_d_optimal(
             improved |= pick != k;
             sel.update(pick, 1.0);
             taken[pick] = true;
-            chosen[slot] = pick;
+            *slot = pick;
         }
         if !improved {
             break;

@@ -287,6 +287,7 @@ impl TensionSolver {
             .tol_gap_abs(1e-6)
             .tol_gap_rel(1e-6)
             .tol_feas(1e-7)
+            .iterative_refinement_enable(false)
             .build()
             .map_err(|e| StaticsError::Solver(e.to_string()))?;
         let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
