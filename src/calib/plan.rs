@@ -95,8 +95,6 @@ pub enum PlanError {
         names.join(", ")
     )]
     Unobservable { names: Vec<String>, hint: String },
-    #[error("{0}")]
-    Kinematics(KinematicsError),
 }
 
 /// A feasible pose to choose from, with its tensions and information factor.

@@ -203,7 +203,10 @@ pub enum Command {
                       at once, robust, bounded, with honest uncertainties).\n\n\
                       The samples file is CSV: a header row `pose,x,y,z,rx,ry,rz,s1,…,sN` \
                       (optionally `t1,…,tN` and `sigma_p,sigma_o`), then one row per held pose; \
-                      leave x…rz empty where there is no external pose. See wirecal-samples(5)."
+                      leave x…rz empty where there is no external pose. See wirecal-samples(5).\n\n\
+                      Elastic cables: where the profile gives a wire's axial stiffness `ea` and \
+                      a sample carries tensions, its readings are first mapped to geometric \
+                      lengths, m + (m − offset)·T/EA (the encoder counts unstretched cable)."
     )]
     Calibrate {
         /// Nominal robot profile: the starting guess, with optional *_sigma priors

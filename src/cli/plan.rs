@@ -65,13 +65,9 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         seed: args.seed,
         ..PlanOptions::default()
     };
-    let p = plan(&profile, &layout, &options).map_err(|e| match e {
-        PlanError::Kinematics(_) => CliError {
-            code: super::exit::FAILED,
-            message: format!("planning failed: {e}"),
-        },
-        _ => CliError::input(e.to_string()),
-    })?;
+    // Every planning error is about the request: the profile, the limits, the counts.
+    let p =
+        plan(&profile, &layout, &options).map_err(|e: PlanError| CliError::input(e.to_string()))?;
     if let Some(out) = args.out {
         p.save(out)
             .map_err(|e| CliError::input(format!("{}: {e}", out.display())))?;

@@ -111,9 +111,9 @@ fn within(t: f64, l: &TensionRange) -> bool {
     t >= l.min - tol && t <= l.max + tol
 }
 
-/// The closed-form minimum-norm distribution `t = t_m + J (JᵀJ)⁻¹ (w − Jᵀ t_m)` with only
-/// the wires in `free` moving (the others held at `fixed`). `None` when the free wires' `J`
-/// has rank below 6.
+/// The minimum-norm correction of `centre` (in place) towards `Jᵀ t = w`, moving only the
+/// wires in `free` (the others stay at their value in `centre`):
+/// `t = c + J_f (J_fᵀJ_f)⁻¹ (w − Jᵀ c)`. `None` when the free wires' `J` has rank below 6.
 fn minimum_norm(
     j: &WireJacobian,
     wrench: &Vector6<f64>,
@@ -482,20 +482,7 @@ fn polish(j: &WireJacobian, wrench: &Vector6<f64>, limits: &[TensionRange], t: &
     }
 }
 
-/// Convenience: the tension distribution of `robot` at `pose` for its weight plus an optional
-/// external wrench, with the wire Jacobian computed here.
-pub fn tensions_at(
-    solver: &mut TensionSolver,
-    robot: &Robot,
-    pose: &Pose,
-    external: Option<&Vector6<f64>>,
-) -> Result<Result<Distribution, StaticsError>, super::KinematicsError> {
-    let ks = super::inverse_kinematics(robot, pose)?;
-    let j = super::jacobian(&ks);
-    Ok(solver.solve(&j, &platform_wrench(robot, pose, external)))
-}
-
-/// A vector from three numbers (for callers that build wrenches by parts).
+/// A wrench `[f; m]` from its force and moment.
 pub fn wrench(force: Vector3<f64>, moment: Vector3<f64>) -> Vector6<f64> {
     Vector6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z)
 }
