@@ -2,7 +2,7 @@
 //! Loading validates everything (see [`schema`]); saving is atomic and round-trips exactly.
 
 pub mod diff;
-mod emit;
+pub(crate) mod emit;
 pub mod schema;
 pub mod store;
 
@@ -209,6 +209,7 @@ impl Profile {
                     min: w.tension.0[0],
                     max: w.tension.0[1],
                 },
+                stiffness: w.ea.map(|e| e.0),
             });
         }
         Profile {
@@ -218,6 +219,11 @@ impl Profile {
                 platform: Platform {
                     mass: file.platform.mass.0,
                     center_of_mass: v(file.platform.center_of_mass),
+                    gravity: file
+                        .platform
+                        .gravity
+                        .map(v)
+                        .unwrap_or_else(|| Vector3::from(Platform::STANDARD_GRAVITY)),
                 },
                 wires,
             },
