@@ -109,3 +109,35 @@ fn impossible_limits_and_margins_are_errors() {
     assert_eq!(ws.feasible_count(), 0);
     assert!(ws.bounding_box().is_none());
 }
+
+#[test]
+fn poses_outside_the_frame_are_rejected_and_plans_stay_inside() {
+    let profile = shipped_profile("lab-8x4m");
+    let robot = &profile.robot;
+    let mut checker = Checker::new(robot, 0.0, 0.1).unwrap();
+    // Centred in y and z, but with its corners past the frame's x = 2 m posts.
+    let e = checker
+        .check(
+            robot,
+            &Pose::new(Vector3::new(1.95, 0.0, 1.3), Vector3::zeros()),
+        )
+        .unwrap_err();
+    assert!(matches!(e, Rejection::OutsideFrame { .. }), "{e}");
+    assert!(e.to_string().contains("leaves the frame"), "{e}");
+    // Every candidate a plan draws keeps its attachments inside the frame.
+    let layout = wirecal::calib::Layout::parse("anchors", robot).unwrap();
+    let options = wirecal::calib::plan::PlanOptions {
+        candidates: 200,
+        pose_sigma: Some((1e-3, 1e-3)),
+        ..Default::default()
+    };
+    let (candidates, _) =
+        wirecal::calib::plan::draw_candidates(&profile, &layout, &options).unwrap();
+    let (lo, hi) = robot.anchor_bounds();
+    for c in &candidates {
+        for w in &robot.wires {
+            let b = c.pose.transform_point(&w.attachment);
+            assert!((0..3).all(|d| b[d] > lo[d] && b[d] < hi[d]), "{b}");
+        }
+    }
+}

@@ -154,9 +154,11 @@ pub enum Command {
         /// Largest rotation of a candidate pose, rad
         #[arg(long, default_value_t = 0.3)]
         max_angle: f64,
-        /// Tension margin, N
-        #[arg(long, default_value_t = 0.0)]
-        margin: f64,
+        /// Tension margin, N: every planned pose keeps each tension at least this far inside
+        /// its range (default: 5 % of the narrowest wire's range, so that poses hold with
+        /// some reserve rather than at a limit)
+        #[arg(long)]
+        margin: Option<f64>,
         /// Start of the jog path "x y z rx ry rz" (default: the workspace centre)
         #[arg(long, allow_hyphen_values = true)]
         start: Option<String>,

@@ -16,7 +16,7 @@ pub struct Args<'a> {
     pub pose_sigma: Option<&'a str>,
     pub candidates: usize,
     pub max_angle: f64,
-    pub margin: f64,
+    pub margin: Option<f64>,
     pub start: Option<&'a str>,
     pub seed: u64,
     pub out: Option<&'a Path>,
@@ -58,7 +58,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         poses: args.poses,
         candidates: args.candidates.max(args.poses),
         max_angle: args.max_angle,
-        margin: args.margin,
+        margin: args.margin.unwrap_or_else(|| default_margin(&profile)),
         clearance: None,
         pose_sigma,
         start,
@@ -129,4 +129,19 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         s
     };
     Ok(Output::from(stdout))
+}
+
+/// 5 % of the narrowest wire's tension range.
+fn default_margin(profile: &crate::profile::Profile) -> f64 {
+    let narrowest = profile
+        .robot
+        .wires
+        .iter()
+        .map(|w| w.tension.max - w.tension.min)
+        .fold(f64::INFINITY, f64::min);
+    if narrowest.is_finite() {
+        0.05 * narrowest
+    } else {
+        0.0
+    }
 }

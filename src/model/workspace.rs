@@ -41,6 +41,10 @@ pub enum Rejection {
         distance: f64,
         clearance: f64,
     },
+    #[error(
+        "wire {wire}: the platform point leaves the frame (the anchors' box less the clearance)"
+    )]
+    OutsideFrame { wire: String },
     #[error("{0}")]
     Wrench(StaticsError),
 }
@@ -115,6 +119,21 @@ impl Checker {
                     wire: w.name.clone(),
                     distance,
                     clearance: self.clearance,
+                });
+            }
+        }
+        // The platform stays inside the frame: a point beyond the anchors' box would be in
+        // the frame's posts or outside the robot, wherever the statics would allow it.
+        let (lo, hi) = robot.anchor_bounds();
+        let inner = |v: f64, a: f64, b: f64| {
+            // A flat box (all anchors at one height) only bounds the other axes.
+            b - a <= 2.0 * self.clearance || (v >= a + self.clearance && v <= b - self.clearance)
+        };
+        for w in &robot.wires {
+            let b = pose.transform_point(&w.attachment);
+            if !(0..3).all(|d| inner(b[d], lo[d], hi[d])) {
+                return Err(Rejection::OutsideFrame {
+                    wire: w.name.clone(),
                 });
             }
         }
