@@ -5,6 +5,7 @@
 //! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
 //! - [`calib`]: calibration from held poses: the paper's stages and the joint estimator.
 //! - [`link`]: the line protocol spoken with winch controllers and pose-sensor nodes.
+//! - [`wizard`]: the interactive commissioning wizard (terminal UI).
 //! - [`cli`]: the command-line interface.
 
 pub mod calib;
@@ -14,3 +15,4 @@ pub mod link;
 pub mod model;
 pub mod profile;
 pub mod rng;
+pub mod wizard;

@@ -104,6 +104,7 @@ pub enum CalibError {
     },
 }
 
+#[derive(Debug, Clone)]
 pub struct Calibration {
     pub estimate: Estimate,
     pub report: CalibrationReport,

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 mod calibrate;
 mod kinematics;
 mod sim;
+mod wizard;
 
 use clap::{Parser, Subcommand};
 use serde::Serialize;
@@ -129,6 +130,61 @@ pub enum Command {
         /// Where to write the calibrated profile
         #[arg(long)]
         out: PathBuf,
+    },
+    /// The interactive commissioning wizard (on the built-in simulated lab robot by default)
+    #[command(
+        long_about = "The interactive commissioning wizard: six steps walk an operator through \
+                      a recommissioning. 1 Reconfiguration: what changed (winches moved, new \
+                      platform, pulleys replaced, encoders re-homed) sets the free parameters, \
+                      the pose plan and the predicted accuracy. 2 Winch placement: the surveyed \
+                      geometry, editable, with top and side views. 3 Wire attachment under \
+                      impedance control, then pretension. 4 Jog-and-hold pose sequence, samples \
+                      captured once the platform settles. 5 Staged calibration with live \
+                      residual tables. 6 Export: the calibrated profile, its diff, the push to \
+                      the controllers.\n\n\
+                      With no backend flag the wizard runs on a simulated lab robot built into \
+                      the binary (fixtures/sim/lab-moved.yaml). Every frame, action and sample \
+                      goes to a session journal (wirecal-session(5)) under OUT_DIR/sessions; \
+                      --resume continues a session that stopped, even after a crash.\n\n\
+                      Keys in every step: Space EMERGENCY STOP (every winch at once); R then y \
+                      clears it; Tab next step; Shift-Tab back; ? help; q quit (asks first while \
+                      captured samples are not exported); Ctrl-C quit.\n\
+                      1: Up/Down choose, Enter or x tick, l edit the label.\n\
+                      2: arrows move between cells, Enter edit, Esc cancel.\n\
+                      3: Up/Down wire, i impedance, p pull and a hook on (simulated rig), Enter \
+                      confirm the detected attachment, t pretension all.\n\
+                      4: arrows jog x/y, PgUp/PgDn z, r rotate mode, +/- step size, g go to the \
+                      next planned pose, Enter hold and capture, e external pose source (sensor, \
+                      typed, none), d redo the last sample, s skip a pose.\n\
+                      5: a accept, r run again, Up/Down scroll.\n\
+                      6: w write the profile, p push to the controllers.\n\n\
+                      Works down to 80x24; NO_COLOR turns colours off."
+    )]
+    Wizard {
+        /// Nominal robot profile (default: the simulated rig's)
+        #[arg(long)]
+        profile: Option<PathBuf>,
+        /// Run on a simulated rig from this scenario file (wirecal-sim/1)
+        #[arg(long, value_name = "SCENARIO")]
+        sim: Option<PathBuf>,
+        /// Serial ports of the rig's nodes (one per node, or one shared bus)
+        #[arg(long = "port", value_name = "DEV", num_args = 1..)]
+        ports: Vec<PathBuf>,
+        /// Baud rate of the serial ports
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+        /// Play a recorded session journal back as the rig
+        #[arg(long, value_name = "SESSION")]
+        replay: Option<PathBuf>,
+        /// Continue the session of this journal (appended to)
+        #[arg(long, value_name = "JOURNAL")]
+        resume: Option<PathBuf>,
+        /// Where profiles (OUT_DIR/<robot>/) and session journals (OUT_DIR/sessions/) go
+        #[arg(long, value_name = "OUT_DIR", default_value = "profiles")]
+        out_dir: PathBuf,
+        /// Seed for the simulated rig's noise, instead of the scenario's
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
     #[command(
@@ -260,6 +316,25 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
             pty,
             seed,
         } => sim::run(scenario, *pty, *seed),
+        Command::Wizard {
+            profile,
+            sim,
+            ports,
+            baud,
+            replay,
+            resume,
+            out_dir,
+            seed,
+        } => wizard::run(&wizard::Args {
+            profile: profile.as_deref(),
+            sim: sim.as_deref(),
+            ports,
+            baud: *baud,
+            replay: replay.as_deref(),
+            resume: resume.as_deref(),
+            out_dir,
+            seed: *seed,
+        }),
     }
 }
 

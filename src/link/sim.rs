@@ -40,7 +40,10 @@
 //! length control reads a fixed pretension ([`PRETENSION`], within the wire's range) plus
 //! noise; a free wire reads ≈ 0, except in impedance mode, where it reads the spring force
 //! `pretension + stiffness·(l − l₀)` as the operator pulls it out ([`SimRig::pull`]); in
-//! tension mode it reads the setpoint.
+//! tension mode it reads the setpoint. Tension control keeps a cable taut: while every wire
+//! is attached, a winch in tension mode pays out exactly the true geometric length to the
+//! platform, so readings held under tension control are consistent with the true robot
+//! (lengths commanded from a wrong model are not).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -167,6 +170,17 @@ impl Scenario {
         let dir = path.parent().unwrap_or(Path::new("."));
         let profile_path = dir.join(&file.profile);
         let nominal = Profile::load(&profile_path).map_err(|e| err(e.to_string()))?;
+        Scenario::from_file(file, nominal).map_err(err)
+    }
+
+    /// A scenario from its text, with its nominal profile already loaded (the `profile` key
+    /// is then only checked to be present): for scenarios built into the binary.
+    pub fn parse(text: &str, source_name: &str, nominal: Profile) -> Result<Scenario, ScenarioError> {
+        let err = |message: String| ScenarioError {
+            source_name: source_name.to_owned(),
+            message,
+        };
+        let file: ScenarioFile = serde_yaml::from_str(text).map_err(|e| err(e.to_string()))?;
         Scenario::from_file(file, nominal).map_err(err)
     }
 
@@ -639,6 +653,20 @@ impl SimRig {
             ) && sol.pose.is_finite()
             {
                 self.pose = sol.pose;
+            }
+            // A winch under tension control keeps its cable taut: it reels in or pays out
+            // until the cable runs straight to the platform, so its length is the true
+            // geometric one at the pose (the other winches' lengths, when they disagree
+            // with the true geometry, only decide where the platform is).
+            if self.winches.iter().any(|w| w.mode == Mode::Tension)
+                && let Ok(geometric) = cable_lengths(&self.truth, &self.pose)
+            {
+                for (w, l) in self.winches.iter_mut().zip(geometric) {
+                    if w.mode == Mode::Tension {
+                        w.length = l;
+                        w.target = l;
+                    }
+                }
             }
         }
         for i in 0..self.winches.len() {
@@ -1249,6 +1277,41 @@ mod tests {
         assert!((t.tension.unwrap() - 70.0).abs() < 15.0, "{t:?}");
         rig.attach(1);
         assert!(rig.winch_state(1).unwrap().attached);
+    }
+
+    #[test]
+    fn tension_control_makes_the_readings_follow_the_true_geometry() {
+        let s = lab();
+        let mut rig = SimRig::new(&s);
+        // Command every winch 2 cm longer than the nominal lengths say: inconsistent with
+        // the true robot, so the platform takes a least-squares pose.
+        for i in 0..8u8 {
+            let reading = rig.winch_state(usize::from(i)).unwrap().length
+                + rig.rehoming[usize::from(i)]
+                + 0.02 * f64::from(i % 3);
+            send(&mut rig, i + 1, u16::from(i), Message::Position { length: reading });
+        }
+        for k in 0..50 {
+            send(&mut rig, 255, 100 + k, Message::Heartbeat);
+            rig.step(0.01);
+        }
+        let geometric = cable_lengths(&s.truth, &rig.pose()).unwrap();
+        let off: f64 = (0..8)
+            .map(|i| (rig.winch_state(i).unwrap().length - geometric[i]).abs())
+            .fold(0.0, f64::max);
+        assert!(off > 1e-3, "position control leaves {off} m of disagreement");
+        for i in 0..8u8 {
+            send(&mut rig, i + 1, 20 + u16::from(i), Message::Tension { setpoint: 50.0 });
+        }
+        for k in 0..10 {
+            send(&mut rig, 255, 200 + k, Message::Heartbeat);
+            rig.step(0.01);
+        }
+        let geometric = cable_lengths(&s.truth, &rig.pose()).unwrap();
+        for i in 0..8 {
+            let l = rig.winch_state(i).unwrap().length;
+            assert!((l - geometric[i]).abs() < 1e-9, "wire {i}: {l} vs {}", geometric[i]);
+        }
     }
 
     #[test]

@@ -1,0 +1,444 @@
+//! The wizard's state: one owner (the runtime's loop), changed only by
+//! [`update`](super::update::update).
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+
+use crate::calib::report::{IterationReport, StageReport};
+use crate::calib::{Calibration, Sample, Stage};
+use crate::link::LinkHealth;
+use crate::link::protocol::{Faults, Mode};
+use crate::model::Pose;
+use crate::profile::Profile;
+
+use super::plan::{Change, ExpectedNoise, Plan};
+
+/// The six steps, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Step {
+    Reconfiguration,
+    Placement,
+    Attachment,
+    Poses,
+    Calibration,
+    Export,
+}
+
+impl Step {
+    pub const ALL: [Step; 6] = [
+        Step::Reconfiguration,
+        Step::Placement,
+        Step::Attachment,
+        Step::Poses,
+        Step::Calibration,
+        Step::Export,
+    ];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    pub fn title(self) -> &'static str {
+        match self {
+            Step::Reconfiguration => "Reconfiguration",
+            Step::Placement => "Winch placement",
+            Step::Attachment => "Wire attachment",
+            Step::Poses => "Pose sequence",
+            Step::Calibration => "Calibration",
+            Step::Export => "Export",
+        }
+    }
+
+    /// What the step is for, in one line.
+    pub fn purpose(self) -> &'static str {
+        match self {
+            Step::Reconfiguration => {
+                "Say what changed: it sets the free parameters, the poses and the expected accuracy."
+            }
+            Step::Placement => {
+                "Check the surveyed winch geometry; edit anchors, radii and survey uncertainty."
+            }
+            Step::Attachment => {
+                "Attach each wire by hand under impedance control, then pretension them all."
+            }
+            Step::Poses => {
+                "Jog to each planned pose and hold it; samples are captured once it settles."
+            }
+            Step::Calibration => {
+                "Identify the geometry from the samples, stage by stage; accept when it fits."
+            }
+            Step::Export => "Write the calibrated profile and push it to the winch controllers.",
+        }
+    }
+
+    pub fn next(self) -> Option<Step> {
+        Step::ALL.get(self.index() + 1).copied()
+    }
+
+    pub fn previous(self) -> Option<Step> {
+        self.index().checked_sub(1).map(|i| Step::ALL[i])
+    }
+}
+
+/// What the wizard knows of one winch, from its telemetry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WinchLive {
+    pub reading: f64,
+    pub speed: f64,
+    pub tension: Option<f64>,
+    pub mode: Mode,
+    pub faults: Faults,
+    /// Wizard time of the last telemetry, s (`None`: never heard).
+    pub seen: Option<f64>,
+}
+
+impl Default for WinchLive {
+    fn default() -> Self {
+        WinchLive {
+            reading: 0.0,
+            speed: 0.0,
+            tension: None,
+            mode: Mode::Idle,
+            faults: Faults::NONE,
+            seen: None,
+        }
+    }
+}
+
+/// The emergency-stop latch. Engaging is one key; clearing takes two (arm, then confirm).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Estop {
+    pub engaged: bool,
+    /// The operator asked to clear; the next `y` clears, any other key cancels.
+    pub clear_armed: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Overlay {
+    None,
+    Help,
+    QuitConfirm,
+}
+
+/// Where a text field's input goes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Editing {
+    Label,
+    /// Placement table cell (wire, column).
+    Cell(usize, usize),
+    /// The external pose typed from a total station.
+    ExternalPose,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextInput {
+    pub target: Editing,
+    pub text: String,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReconfigState {
+    pub cursor: usize,
+    pub changes: Vec<Change>,
+    pub label: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PlacementState {
+    pub row: usize,
+    pub column: usize,
+}
+
+/// Placement table columns that can be edited.
+pub const PLACEMENT_COLUMNS: [&str; 5] = ["anchor x", "anchor y", "anchor z", "radius", "σ survey"];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AttachPhase {
+    /// Not yet touched: the winch is in whatever mode it was.
+    Waiting,
+    /// In impedance: pull the wire out and hook it on.
+    Impedance,
+    /// The tension step of a hooked wire was seen; the operator confirms.
+    Detected,
+    /// Confirmed by the operator; the winch holds.
+    Attached,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct AttachState {
+    pub selected: usize,
+    pub phase: Vec<AttachPhase>,
+    /// Per wire: recent (time, tension) while in impedance, for the step detector.
+    pub history: Vec<VecDeque<(f64, f64)>>,
+    /// Per wire: the reading on entering impedance (to show the paid-out length).
+    pub reading_at_entry: Vec<f64>,
+    /// Per wire: the wire was pulled out (paid out, or its tension fell) since entering.
+    pub pulled: Vec<bool>,
+    pub pretensioned: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExternalSource {
+    /// From the pose-sensor node.
+    Sensor,
+    /// Typed in by the operator (total station).
+    Typed,
+    None,
+}
+
+impl ExternalSource {
+    pub fn label(self) -> &'static str {
+        match self {
+            ExternalSource::Sensor => "pose sensor",
+            ExternalSource::Typed => "typed (total station)",
+            ExternalSource::None => "none",
+        }
+    }
+}
+
+/// One telemetry/pose snapshot while holding, for the settle check and averaging.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HoldSample {
+    pub t: f64,
+    pub readings: Vec<f64>,
+    pub tensions: Vec<f64>,
+    pub speed: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Motion {
+    /// Not commanding positions (before the first jog, or after an E-stop).
+    Idle,
+    /// Following the jog target.
+    Jogging,
+    /// Reached the target, holding, waiting for the platform to settle and then capturing.
+    Settling,
+    /// Settled; waiting for the operator to type the external pose.
+    AwaitingExternal,
+}
+
+/// A captured sample and its quality.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Captured {
+    pub sample: Sample,
+    /// Index in the plan, `None` for a pose jogged to freely.
+    pub planned: Option<usize>,
+    /// Largest 1σ of the averaged readings over the dwell, m.
+    pub reading_spread: f64,
+    /// RMS residual of forward kinematics on the nominal, m.
+    pub fk_rms: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseState {
+    /// The next planned pose.
+    pub index: usize,
+    pub skipped: Vec<usize>,
+    /// Where the operator wants the platform.
+    pub target: Pose,
+    /// What is commanded now (ramps towards the target).
+    pub commanded: Pose,
+    /// The readings and the pose they were taken at when jogging began: setpoints are these
+    /// readings plus the nominal model's length change from this pose (so that wrong encoder
+    /// offsets do not jerk the platform).
+    pub base: Option<(Vec<f64>, Pose)>,
+    pub speed_step: usize,
+    pub rotate: bool,
+    pub motion: Motion,
+    pub capture_armed: bool,
+    pub window: VecDeque<HoldSample>,
+    pub poses_seen: VecDeque<(f64, [f64; 6], [f64; 6])>,
+    pub hold_since: Option<f64>,
+    pub external: ExternalSource,
+    pub captured: Vec<Captured>,
+    /// Forward kinematics of the live readings on the nominal profile.
+    pub fk_estimate: Option<Pose>,
+    pub last_setpoint: Option<f64>,
+    pub pending_sample: Option<Captured>,
+}
+
+/// Jog step sizes: translation m per key press and rotation rad per key press.
+pub const JOG_STEPS: [(f64, f64); 4] = [(0.001, 0.001), (0.01, 0.005), (0.05, 0.02), (0.2, 0.05)];
+
+/// The calibration run as the screen shows it.
+#[derive(Debug, Default)]
+pub struct CalibState {
+    /// Identifies the worker whose messages count (older ones are ignored).
+    pub job: u64,
+    pub running: bool,
+    pub stage: Option<Stage>,
+    pub last: Option<IterationReport>,
+    /// Cost of every iteration so far, for the sparkline.
+    pub costs: Vec<f64>,
+    pub finished: Vec<StageReport>,
+    pub result: Option<Box<Calibration>>,
+    pub error: Option<String>,
+    pub accepted: bool,
+    /// Sample ids in the order they went to the solver.
+    pub sample_ids: Vec<String>,
+    pub scroll: usize,
+}
+
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct ExportState {
+    pub written: Option<PathBuf>,
+    pub error: Option<String>,
+    pub pushing: bool,
+    pub pushed: Option<Vec<String>>,
+}
+
+/// How the wizard was started (fixed for the session).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Session {
+    /// The backend, for the status bar: `built-in sim`, `sim FILE`, `serial …`, `replay …`.
+    pub backend: String,
+    /// The simulated operator's pull and attach keys work (the built-in or a scenario sim).
+    pub simulated: bool,
+    pub profile_source: String,
+    pub out_dir: PathBuf,
+    pub journal: Option<PathBuf>,
+    pub color: bool,
+}
+
+/// The whole state.
+#[derive(Debug)]
+pub struct App {
+    pub session: Session,
+    pub step: Step,
+    /// The profile as the operator has it now (placement edits land here).
+    pub nominal: Profile,
+    pub wires: Vec<WinchLive>,
+    pub pose_sensor: Option<(f64, [f64; 6], [f64; 6])>,
+    pub health: Vec<LinkHealth>,
+    pub estop: Estop,
+    pub overlay: Overlay,
+    pub input: Option<TextInput>,
+    pub reconfig: ReconfigState,
+    pub plan: Result<Plan, String>,
+    pub placement: PlacementState,
+    pub attach: AttachState,
+    pub poses: PoseState,
+    pub calib: CalibState,
+    pub export: ExportState,
+    /// Wizard time, s (from ticks).
+    pub now: f64,
+    /// The latest notice for the operator (errors, confirmations).
+    pub notice: Option<String>,
+    pub quit: bool,
+}
+
+impl App {
+    pub fn new(session: Session, nominal: Profile) -> App {
+        let n = nominal.robot.wire_count();
+        let start = nominal.robot.workspace_centre();
+        let reconfig = ReconfigState {
+            cursor: 0,
+            changes: vec![Change::WinchesMoved],
+            label: "recommissioning".into(),
+        };
+        let mut app = App {
+            session,
+            step: Step::Reconfiguration,
+            wires: vec![WinchLive::default(); n],
+            pose_sensor: None,
+            health: Vec::new(),
+            estop: Estop::default(),
+            overlay: Overlay::None,
+            input: None,
+            plan: Err("not planned yet".into()),
+            placement: PlacementState::default(),
+            attach: AttachState {
+                selected: 0,
+                phase: vec![AttachPhase::Waiting; n],
+                history: vec![VecDeque::new(); n],
+                reading_at_entry: vec![0.0; n],
+                pulled: vec![false; n],
+                pretensioned: false,
+            },
+            poses: PoseState {
+                index: 0,
+                skipped: Vec::new(),
+                target: start,
+                commanded: start,
+                base: None,
+                speed_step: 1,
+                rotate: false,
+                motion: Motion::Idle,
+                capture_armed: false,
+                window: VecDeque::new(),
+                poses_seen: VecDeque::new(),
+                hold_since: None,
+                external: ExternalSource::Sensor,
+                captured: Vec::new(),
+                fk_estimate: None,
+                last_setpoint: None,
+                pending_sample: None,
+            },
+            calib: CalibState::default(),
+            export: ExportState::default(),
+            reconfig,
+            nominal,
+            now: 0.0,
+            notice: None,
+            quit: false,
+        };
+        app.replan();
+        app
+    }
+
+    pub fn wire_count(&self) -> usize {
+        self.nominal.robot.wire_count()
+    }
+
+    /// Recompute the pose plan after the changes, the profile or the external source changed.
+    pub fn replan(&mut self) {
+        let start = self.poses.fk_estimate.unwrap_or(self.nominal.robot.workspace_centre());
+        let noise = ExpectedNoise {
+            external: match self.poses.external {
+                ExternalSource::None => None,
+                _ => Some((
+                    self.pose_sensor
+                        .map(|(_, _, s)| s[0])
+                        .filter(|s| *s > 0.0)
+                        .unwrap_or(0.0005),
+                    self.pose_sensor
+                        .map(|(_, _, s)| s[3])
+                        .filter(|s| *s > 0.0)
+                        .unwrap_or(0.001),
+                )),
+            },
+        };
+        self.plan = super::plan::plan(&self.nominal, &self.reconfig.changes, &start, noise);
+    }
+
+    /// Captured samples not yet written into an exported profile.
+    pub fn has_unexported(&self) -> bool {
+        !self.poses.captured.is_empty() && self.export.written.is_none()
+    }
+
+    pub fn planned_count(&self) -> usize {
+        self.plan.as_ref().map(|p| p.poses.len()).unwrap_or(0)
+    }
+
+    /// The fewest samples the calibration can work with for the planned free parameters.
+    pub fn minimum_samples(&self) -> usize {
+        let params = self.plan.as_ref().map(|p| p.layout.count).unwrap_or(0);
+        let w = self.wire_count();
+        let with_external = self.poses.external != ExternalSource::None
+            || self.poses.captured.iter().any(|c| c.sample.external.is_some());
+        let per_pose = if with_external { w } else { w.saturating_sub(6) };
+        params.div_ceil(per_pose.max(1)).max(6)
+    }
+
+    /// A wire is slack when it is not attached or reads less than its minimum tension.
+    pub fn slack_wires(&self) -> Vec<usize> {
+        (0..self.wire_count())
+            .filter(|&i| {
+                let range = self.nominal.robot.wires[i].tension;
+                self.attach.phase[i] != AttachPhase::Attached
+                    || self.wires[i].tension.is_none_or(|t| t < range.min)
+                    || self.wires[i].faults.contains(Faults::SLACK)
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,52 @@
+//! Every key the wizard knows, for the key bar and the help overlay (and nothing else: the
+//! behaviour is in `update`).
+
+use super::app::Step;
+
+/// Keys that work in every step.
+pub const GLOBAL: [(&str, &str); 6] = [
+    ("Space", "EMERGENCY STOP"),
+    ("R y", "clear E-stop"),
+    ("Tab", "next step"),
+    ("S-Tab", "back"),
+    ("?", "help"),
+    ("q", "quit"),
+];
+
+/// The keys of one step.
+pub fn step_keys(step: Step, simulated: bool) -> Vec<(&'static str, &'static str)> {
+    match step {
+        Step::Reconfiguration => vec![
+            ("↑↓", "choose"),
+            ("Enter/x", "tick what changed"),
+            ("l", "label"),
+        ],
+        Step::Placement => vec![("↑↓←→", "cell"), ("Enter", "edit"), ("Esc", "cancel edit")],
+        Step::Attachment => {
+            let mut k = vec![
+                ("↑↓", "wire"),
+                ("i", "impedance"),
+                ("Enter", "confirm attached"),
+                ("t", "pretension all"),
+            ];
+            if simulated {
+                k.insert(2, ("p", "pull (sim)"));
+                k.insert(3, ("a", "hook on (sim)"));
+            }
+            k
+        }
+        Step::Poses => vec![
+            ("←→↑↓", "jog x y"),
+            ("PgUp/Dn", "jog z"),
+            ("r", "rotate mode"),
+            ("+/-", "step size"),
+            ("g", "go to next pose"),
+            ("Enter", "hold + capture"),
+            ("e", "external source"),
+            ("d", "redo last"),
+            ("s", "skip pose"),
+        ],
+        Step::Calibration => vec![("a", "accept"), ("r", "run again"), ("↑↓", "scroll")],
+        Step::Export => vec![("w", "write profile"), ("p", "push to controllers")],
+    }
+}

@@ -1,0 +1,146 @@
+//! `--resume JOURNAL`: rebuild the wizard's state from a session journal, so that a session
+//! that stopped (or crashed) goes on where it was. Pure: it reads the journal's records.
+
+use crate::link::journal::{Entry, JournalContents};
+use crate::calib::{ExternalPose, Sample};
+use crate::model::Pose;
+
+use super::app::{App, AttachPhase, Captured, ExternalSource, Step};
+use super::plan::Change;
+use super::update::{Effect, change_key, enter_step};
+
+/// What a journal says about the session, in journal order.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Restored {
+    pub changes: Option<Vec<Change>>,
+    pub label: Option<String>,
+    pub step: Option<Step>,
+    pub external: Option<ExternalSource>,
+    /// Samples still standing (a later sample with the same id replaces an earlier one;
+    /// discarded ones are gone).
+    pub samples: Vec<Sample>,
+}
+
+pub fn read(contents: &JournalContents) -> Restored {
+    let mut r = Restored::default();
+    for (_, record) in &contents.records {
+        match &record.entry {
+            Entry::Action { text } => {
+                let (verb, rest) = text.split_once(' ').unwrap_or((text.as_str(), ""));
+                match verb {
+                    "wizard.changes" => {
+                        r.changes = Some(
+                            rest.split(',')
+                                .filter_map(|k| {
+                                    Change::ALL.into_iter().find(|c| change_key(*c) == k.trim())
+                                })
+                                .collect(),
+                        );
+                    }
+                    "wizard.label" if !rest.is_empty() => r.label = Some(rest.to_owned()),
+                    "wizard.step" => {
+                        if let Some(s) = rest
+                            .trim()
+                            .parse::<usize>()
+                            .ok()
+                            .and_then(|n| n.checked_sub(1))
+                            .and_then(|i| Step::ALL.get(i))
+                        {
+                            r.step = Some(*s);
+                        }
+                    }
+                    "wizard.external" => {
+                        r.external = [
+                            ExternalSource::Sensor,
+                            ExternalSource::Typed,
+                            ExternalSource::None,
+                        ]
+                        .into_iter()
+                        .find(|e| e.label() == rest);
+                    }
+                    "wizard.discard" => r.samples.retain(|s| s.id != rest),
+                    _ => {}
+                }
+            }
+            Entry::Sample {
+                id,
+                readings,
+                tensions,
+                external,
+            } => {
+                r.samples.retain(|s| s.id != *id);
+                r.samples.push(Sample {
+                    id: id.clone(),
+                    readings: readings.clone(),
+                    tensions: tensions.clone(),
+                    external: external.as_ref().map(|e| ExternalPose {
+                        pose: Pose::from_array(e.pose),
+                        sigma_position: e.sigma_position,
+                        sigma_orientation: e.sigma_orientation,
+                    }),
+                });
+            }
+            _ => {}
+        }
+    }
+    r
+}
+
+/// Put what the journal holds back into `app`. Samples of the wrong wire count are left
+/// out (with a notice): they belong to another robot.
+pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
+    let mut fx = Vec::new();
+    if let Some(changes) = r.changes {
+        app.reconfig.changes = changes;
+    }
+    if let Some(label) = r.label {
+        app.reconfig.label = label;
+    }
+    if let Some(e) = r.external {
+        app.poses.external = e;
+    }
+    app.replan();
+    let n = app.wire_count();
+    let total = r.samples.len();
+    app.poses.captured = r
+        .samples
+        .into_iter()
+        .filter(|s| s.readings.len() == n)
+        .map(|sample| {
+            let planned = sample
+                .id
+                .strip_prefix('p')
+                .and_then(|k| k.parse::<usize>().ok())
+                .and_then(|k| k.checked_sub(1));
+            Captured {
+                sample,
+                planned,
+                reading_spread: 0.0,
+                fk_rms: 0.0,
+            }
+        })
+        .collect();
+    let planned = app.planned_count();
+    app.poses.index = (0..planned)
+        .find(|k| !app.poses.captured.iter().any(|c| c.planned == Some(*k)))
+        .unwrap_or(planned);
+    let step = r.step.unwrap_or(Step::Reconfiguration);
+    if step >= Step::Poses {
+        // The rig was rigged when the session stopped; the operator sees the live tensions
+        // and the wizard still refuses to jog a faulted winch.
+        app.attach.phase = vec![AttachPhase::Attached; n];
+        app.attach.pretensioned = true;
+    }
+    let resume_at = step.min(Step::Calibration);
+    enter_step(app, resume_at, &mut fx);
+    app.notice = Some(format!(
+        "resumed: {} of {total} journaled samples restored, at step {}",
+        app.poses.captured.len(),
+        resume_at.index() + 1
+    ));
+    fx.push(Effect::Journal(format!(
+        "wizard.resumed samples={}",
+        app.poses.captured.len()
+    )));
+    fx
+}

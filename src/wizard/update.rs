@@ -1,0 +1,1312 @@
+//! `update(app, msg) -> effects`: the wizard's whole behaviour, pure. Keys, link events,
+//! calibration progress and clock ticks come in as [`Msg`]; what should happen outside (link
+//! commands, journal records, the calibration worker, files) goes out as [`Effect`]s, which
+//! the runtime carries out. Nothing here touches a terminal, a port or a clock.
+
+use std::path::PathBuf;
+
+use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use nalgebra::{Vector3, Vector6};
+
+use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
+use crate::calib::report::{IterationReport, StageReport};
+use crate::calib::samples::{ExternalPose, write_csv};
+use crate::calib::stage::Options;
+use crate::calib::{Calibration, Loss, Problem, Sample, Stage};
+use crate::link::LinkEvent;
+use crate::link::protocol::{Faults, Message, NakCode};
+use crate::model::{ForwardOptions, Pose, Robot, forward_kinematics, inverse_kinematics, jacobian};
+use crate::profile::Profile;
+
+use super::app::{
+    App, AttachPhase, Captured, Editing, ExternalSource, HoldSample, JOG_STEPS, Motion, Overlay,
+    PLACEMENT_COLUMNS, Step, TextInput,
+};
+use super::plan::Change;
+
+/// Everything that can happen to the wizard.
+#[derive(Debug)]
+pub enum Msg {
+    Key(KeyEvent),
+    /// The clock: wizard time now, s.
+    Tick(f64),
+    Link(LinkEvent),
+    /// Progress of calibration worker `job`.
+    Calib { job: u64, event: CalibMsg },
+    /// The profile was written (its path), or why not.
+    Exported(Result<PathBuf, String>),
+    /// The push to the controllers finished: one line per winch, and whether all verified.
+    Pushed { lines: Vec<String>, ok: bool },
+}
+
+/// What the calibration worker reports.
+#[derive(Debug)]
+pub enum CalibMsg {
+    StageStarted(Stage),
+    Iteration(Stage, IterationReport),
+    StageFinished(StageReport),
+    Done(Result<Box<Calibration>, String>),
+}
+
+/// What the wizard asks the outside world to do.
+#[derive(Debug, Clone)]
+pub enum Effect {
+    /// Stop every winch at once.
+    Estop,
+    /// Clear every latched fault on every winch.
+    ClearFaults,
+    /// Command a mode (one of the mode messages) on wire `wire` (0-based).
+    Mode { wire: usize, mode: Message },
+    /// Position setpoints (readings, m) for every wire, in wire order.
+    Positions(Vec<f64>),
+    /// The simulated operator pulls cable out of a winch by hand.
+    SimPull { wire: usize, metres: f64 },
+    /// The simulated operator hooks a wire onto the platform.
+    SimAttach { wire: usize },
+    /// Journal an operator action or a wizard decision.
+    Journal(String),
+    /// Journal a captured sample (flushed to disk).
+    JournalSample(Sample),
+    StartCalibration {
+        job: u64,
+        problem: Box<Problem>,
+        options: Options,
+    },
+    /// Write the profile as `<dir>/<robot>/<UTC time>-<label>.yaml`, never over a file.
+    WriteProfile {
+        profile: Box<Profile>,
+        dir: PathBuf,
+        label: String,
+    },
+    /// Push the profile to the winch controllers and verify.
+    Push(Box<Profile>),
+    Quit,
+}
+
+/// Impedance for attaching: soft enough to pull out by hand.
+pub const ATTACH_STIFFNESS: f64 = 50.0;
+pub const ATTACH_DAMPING: f64 = 5.0;
+pub const ATTACH_PRETENSION: f64 = 5.0;
+/// A tension rise this large within [`ATTACH_WINDOW`] while in impedance means "hooked on".
+pub const ATTACH_STEP: f64 = 15.0;
+pub const ATTACH_WINDOW: f64 = 0.5;
+/// Paid out this much in impedance: the wire was pulled.
+pub const PULLED_OUT: f64 = 0.02;
+/// How far the simulated operator pulls per key press, m.
+pub const SIM_PULL: f64 = 0.3;
+/// Settling: the platform holds still this long …
+pub const DWELL: f64 = 1.0;
+/// … with every winch slower than this, m/s …
+pub const SETTLE_SPEED: f64 = 0.002;
+/// … and every tension's standard deviation below this, N.
+pub const SETTLE_TENSION_SD: f64 = 5.0;
+/// Ramp of the commanded pose towards the jog target: m/s and rad/s.
+pub const JOG_SPEED: (f64, f64) = (0.15, 0.15);
+/// Smallest scaled singular value of the wire Jacobian a jog target may have.
+pub const MIN_CONDITION: f64 = 1e-3;
+/// Stay this far inside the anchors' box, m.
+pub const BOX_MARGIN: f64 = 0.05;
+
+/// The tension each wire is pretensioned to before jogging. Until the statics of the
+/// planning issue land this is a fixed share of the wire's range, at least its minimum.
+pub fn hold_tension(robot: &Robot, wire: usize) -> f64 {
+    let r = robot.wires[wire].tension;
+    (r.min + 0.025 * (r.max - r.min)).clamp(r.min, r.max)
+}
+
+/// Apply one message. Returns what the runtime should do, in order.
+pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
+    let mut fx = Vec::new();
+    match msg {
+        Msg::Key(key) => {
+            if key.kind != KeyEventKind::Release {
+                on_key(app, key, &mut fx);
+            }
+        }
+        Msg::Tick(now) => on_tick(app, now, &mut fx),
+        Msg::Link(event) => on_link(app, event, &mut fx),
+        Msg::Calib { job, event } => on_calib(app, job, event, &mut fx),
+        Msg::Exported(result) => match result {
+            Ok(path) => {
+                fx.push(Effect::Journal(format!(
+                    "wizard.exported {}",
+                    path.display()
+                )));
+                app.notice = Some(format!("wrote {}", path.display()));
+                app.export.written = Some(path);
+                app.export.error = None;
+            }
+            Err(e) => app.export.error = Some(e),
+        },
+        Msg::Pushed { lines, ok } => {
+            app.export.pushing = false;
+            app.notice = Some(if ok {
+                "pushed to every controller and verified".into()
+            } else {
+                "push incomplete: see the table".into()
+            });
+            fx.push(Effect::Journal(format!("wizard.pushed ok={ok}")));
+            app.export.pushed = Some(lines);
+        }
+    }
+    fx
+}
+
+// ---------------------------------------------------------------------------------------------
+// Keys
+// ---------------------------------------------------------------------------------------------
+
+fn on_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
+    // The emergency stop comes first, whatever else is open.
+    if key.code == KeyCode::Char(' ') {
+        engage_estop(app, fx, "operator pressed Space");
+        return;
+    }
+    let ctrl = key.modifiers.contains(KeyModifiers::CONTROL);
+    if ctrl && key.code == KeyCode::Char('c') {
+        if app.overlay == Overlay::QuitConfirm || !app.has_unexported() {
+            quit(app, fx);
+        } else {
+            app.overlay = Overlay::QuitConfirm;
+        }
+        return;
+    }
+    if app.estop.clear_armed {
+        app.estop.clear_armed = false;
+        if key.code == KeyCode::Char('y') {
+            app.estop.engaged = false;
+            app.notice = Some("emergency stop cleared: the winches are idle".into());
+            fx.push(Effect::ClearFaults);
+            fx.push(Effect::Journal("wizard.estop-cleared".into()));
+        } else {
+            app.notice = Some("emergency stop stays engaged".into());
+        }
+        return;
+    }
+    match app.overlay {
+        Overlay::Help => {
+            if matches!(
+                key.code,
+                KeyCode::Esc | KeyCode::Char('?') | KeyCode::Char('q') | KeyCode::Enter
+            ) {
+                app.overlay = Overlay::None;
+            }
+            return;
+        }
+        Overlay::QuitConfirm => {
+            match key.code {
+                KeyCode::Char('y') => quit(app, fx),
+                _ => app.overlay = Overlay::None,
+            }
+            return;
+        }
+        Overlay::None => {}
+    }
+    if app.input.is_some() {
+        on_text_key(app, key, fx);
+        return;
+    }
+    match key.code {
+        KeyCode::Char('?') => {
+            app.overlay = Overlay::Help;
+            return;
+        }
+        KeyCode::Char('q') => {
+            if app.has_unexported() {
+                app.overlay = Overlay::QuitConfirm;
+            } else {
+                quit(app, fx);
+            }
+            return;
+        }
+        KeyCode::Char('R') if app.estop.engaged => {
+            app.estop.clear_armed = true;
+            app.notice =
+                Some("clear the emergency stop? Check the rig is safe, then press y".into());
+            return;
+        }
+        KeyCode::Tab => {
+            go_next(app, fx);
+            return;
+        }
+        KeyCode::BackTab => {
+            if let Some(prev) = app.step.previous() {
+                enter_step(app, prev, fx);
+            }
+            return;
+        }
+        _ => {}
+    }
+    match app.step {
+        Step::Reconfiguration => reconfig_key(app, key, fx),
+        Step::Placement => placement_key(app, key),
+        Step::Attachment => attach_key(app, key, fx),
+        Step::Poses => poses_key(app, key, fx),
+        Step::Calibration => calib_key(app, key, fx),
+        Step::Export => export_key(app, key, fx),
+    }
+}
+
+fn quit(app: &mut App, fx: &mut Vec<Effect>) {
+    app.overlay = Overlay::None;
+    app.quit = true;
+    fx.push(Effect::Journal("wizard.quit".into()));
+    fx.push(Effect::Quit);
+}
+
+pub fn engage_estop(app: &mut App, fx: &mut Vec<Effect>, why: &str) {
+    fx.push(Effect::Estop);
+    if !app.estop.engaged {
+        fx.push(Effect::Journal(format!("wizard.estop {why}")));
+    }
+    app.estop.engaged = true;
+    app.estop.clear_armed = false;
+    app.poses.motion = Motion::Idle;
+    app.poses.capture_armed = false;
+    app.poses.base = None;
+    app.poses.window.clear();
+    app.attach.pretensioned = false;
+    app.notice = Some("EMERGENCY STOP: every winch stopped. R then y clears it".into());
+}
+
+/// Refuse a command to the rig while the emergency stop is engaged.
+fn rig_blocked(app: &mut App) -> bool {
+    if app.estop.engaged {
+        app.notice = Some("emergency stop engaged: R then y clears it first".into());
+    }
+    app.estop.engaged
+}
+
+fn go_next(app: &mut App, fx: &mut Vec<Effect>) {
+    let Some(next) = app.step.next() else {
+        return;
+    };
+    if let Some(reason) = blocker(app) {
+        app.notice = Some(reason);
+        return;
+    }
+    enter_step(app, next, fx);
+}
+
+/// Why the current step cannot be left forwards, if it cannot.
+pub fn blocker(app: &App) -> Option<String> {
+    match app.step {
+        Step::Reconfiguration => app.plan.as_ref().err().cloned(),
+        Step::Placement => super::view::placement::geometry_errors(&app.nominal)
+            .first()
+            .cloned(),
+        Step::Attachment => {
+            let slack = app.slack_wires();
+            if !slack.is_empty() {
+                let names: Vec<&str> = slack
+                    .iter()
+                    .map(|&i| app.nominal.robot.wires[i].name.as_str())
+                    .collect();
+                Some(format!(
+                    "not while a wire is slack or unattached: {}",
+                    names.join(", ")
+                ))
+            } else if !app.attach.pretensioned {
+                Some("pretension the wires first (t)".into())
+            } else {
+                None
+            }
+        }
+        Step::Poses => {
+            let need = app.minimum_samples();
+            (app.poses.captured.len() < need).then(|| {
+                format!(
+                    "capture at least {need} samples first ({} so far)",
+                    app.poses.captured.len()
+                )
+            })
+        }
+        Step::Calibration => (!app.calib.accepted).then(|| "accept the calibration first (a)".into()),
+        Step::Export => None,
+    }
+}
+
+pub fn enter_step(app: &mut App, step: Step, fx: &mut Vec<Effect>) {
+    if step == app.step {
+        return;
+    }
+    if app.step == Step::Poses {
+        app.poses.capture_armed = false;
+        if app.poses.motion == Motion::Jogging {
+            app.poses.target = app.poses.commanded;
+        }
+    }
+    app.step = step;
+    app.notice = None;
+    fx.push(Effect::Journal(format!("wizard.step {}", step.index() + 1)));
+    if step == Step::Calibration {
+        let ids: Vec<String> = app
+            .poses
+            .captured
+            .iter()
+            .map(|c| c.sample.id.clone())
+            .collect();
+        if !app.calib.running && (app.calib.result.is_none() || ids != app.calib.sample_ids) {
+            start_calibration(app, fx);
+        }
+    }
+}
+
+fn on_text_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
+    let Some(input) = app.input.as_mut() else {
+        return;
+    };
+    match key.code {
+        KeyCode::Esc => {
+            if input.target == Editing::ExternalPose {
+                app.notice = Some("capture cancelled; Enter captures again".into());
+                app.poses.motion = Motion::Idle;
+                app.poses.pending_sample = None;
+            }
+            app.input = None;
+        }
+        KeyCode::Backspace => {
+            input.text.pop();
+        }
+        KeyCode::Enter => {
+            let input = app.input.take().unwrap_or(TextInput {
+                target: Editing::Label,
+                text: String::new(),
+            });
+            commit_text(app, input, fx);
+        }
+        KeyCode::Char(c) if input.text.chars().count() < 64 && !c.is_control() => {
+            input.text.push(c);
+        }
+        _ => {}
+    }
+}
+
+fn commit_text(app: &mut App, input: TextInput, fx: &mut Vec<Effect>) {
+    match input.target {
+        Editing::Label => {
+            let ok = !input.text.is_empty()
+                && input
+                    .text
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+            if ok {
+                app.reconfig.label = input.text;
+                fx.push(Effect::Journal(format!(
+                    "wizard.label {}",
+                    app.reconfig.label
+                )));
+            } else {
+                app.notice = Some("a label is letters, digits, - _ . (it names the file)".into());
+            }
+        }
+        Editing::Cell(wire, column) => match parse_number(&input.text) {
+            Some(v) => {
+                if let Err(e) = set_cell(&mut app.nominal, wire, column, v) {
+                    app.notice = Some(e);
+                } else {
+                    fx.push(Effect::Journal(format!(
+                        "wizard.placement {} {} {v}",
+                        app.nominal.robot.wires[wire].name, PLACEMENT_COLUMNS[column]
+                    )));
+                    app.replan();
+                }
+            }
+            None => app.notice = Some(format!("`{}` is not a number", input.text)),
+        },
+        Editing::ExternalPose => {
+            let values: Vec<f64> = input
+                .text
+                .split(|c: char| c == ',' || c == ';' || c == '/')
+                .filter(|t| !t.trim().is_empty())
+                .filter_map(|t| parse_number(t))
+                .collect();
+            match <[f64; 6]>::try_from(values.as_slice()) {
+                Ok(v) => {
+                    if let Some(mut c) = app.poses.pending_sample.take() {
+                        c.sample.external = Some(ExternalPose {
+                            pose: Pose::from_array(v),
+                            sigma_position: Some(0.001),
+                            sigma_orientation: Some(0.002),
+                        });
+                        store_capture(app, c, fx);
+                    }
+                }
+                Err(_) => {
+                    app.notice = Some("type six numbers x,y,z,rx,ry,rz (m, rad)".into());
+                    app.input = Some(TextInput {
+                        target: Editing::ExternalPose,
+                        text: input.text,
+                    });
+                }
+            }
+        }
+    }
+}
+
+fn parse_number(text: &str) -> Option<f64> {
+    text.trim().parse::<f64>().ok().filter(|v| v.is_finite())
+}
+
+/// Write an edited placement cell into the profile.
+fn set_cell(profile: &mut Profile, wire: usize, column: usize, v: f64) -> Result<(), String> {
+    let Some(w) = profile.robot.wires.get_mut(wire) else {
+        return Err("no such wire".into());
+    };
+    match column {
+        0..=2 => w.anchor[column] = v,
+        3 if v >= 0.0 => w.radius = v,
+        3 => return Err("a radius is ≥ 0".into()),
+        4 if v > 0.0 => {
+            if let Some(u) = profile.uncertainty.get_mut(wire) {
+                u.anchor = Some(Vector3::repeat(v));
+            }
+        }
+        4 => return Err("a survey 1σ is > 0 (m)".into()),
+        _ => return Err("not an editable column".into()),
+    }
+    Ok(())
+}
+
+fn reconfig_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
+    let n = Change::ALL.len();
+    match key.code {
+        KeyCode::Up => app.reconfig.cursor = app.reconfig.cursor.saturating_sub(1),
+        KeyCode::Down => app.reconfig.cursor = (app.reconfig.cursor + 1).min(n - 1),
+        KeyCode::Enter | KeyCode::Char('x') => {
+            let change = Change::ALL[app.reconfig.cursor.min(n - 1)];
+            if let Some(k) = app.reconfig.changes.iter().position(|c| *c == change) {
+                app.reconfig.changes.remove(k);
+            } else {
+                app.reconfig.changes.push(change);
+            }
+            app.replan();
+            fx.push(Effect::Journal(reconfig_action(app)));
+        }
+        KeyCode::Char('l') => {
+            app.input = Some(TextInput {
+                target: Editing::Label,
+                text: app.reconfig.label.clone(),
+            });
+        }
+        _ => {}
+    }
+}
+
+/// The journal line that records the reconfiguration choices (read back by `--resume`).
+pub fn reconfig_action(app: &App) -> String {
+    let names: Vec<&str> = Change::ALL
+        .iter()
+        .filter(|c| app.reconfig.changes.contains(c))
+        .map(|c| change_key(*c))
+        .collect();
+    format!("wizard.changes {}", names.join(","))
+}
+
+pub fn change_key(c: Change) -> &'static str {
+    match c {
+        Change::WinchesMoved => "winches",
+        Change::NewPlatform => "platform",
+        Change::PulleysReplaced => "pulleys",
+        Change::EncodersRehomed => "encoders",
+    }
+}
+
+fn placement_key(app: &mut App, key: KeyEvent) {
+    let n = app.wire_count();
+    let p = &mut app.placement;
+    match key.code {
+        KeyCode::Up => p.row = p.row.saturating_sub(1),
+        KeyCode::Down => p.row = (p.row + 1).min(n.saturating_sub(1)),
+        KeyCode::Left => p.column = p.column.saturating_sub(1),
+        KeyCode::Right => p.column = (p.column + 1).min(PLACEMENT_COLUMNS.len() - 1),
+        KeyCode::Enter | KeyCode::Char('e') => {
+            let (row, column) = (p.row, p.column);
+            let w = &app.nominal.robot.wires[row];
+            let current = match column {
+                0..=2 => w.anchor[column],
+                3 => w.radius,
+                _ => app
+                    .nominal
+                    .wire_uncertainty(row)
+                    .anchor
+                    .map(|a| a.max())
+                    .unwrap_or(0.01),
+            };
+            app.input = Some(TextInput {
+                target: Editing::Cell(row, column),
+                text: format!("{current}"),
+            });
+        }
+        _ => {}
+    }
+}
+
+fn attach_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
+    let n = app.wire_count();
+    let i = app.attach.selected.min(n.saturating_sub(1));
+    match key.code {
+        KeyCode::Up => app.attach.selected = i.saturating_sub(1),
+        KeyCode::Down => app.attach.selected = (i + 1).min(n.saturating_sub(1)),
+        KeyCode::Char('i') => {
+            if rig_blocked(app) {
+                return;
+            }
+            fx.push(Effect::Mode {
+                wire: i,
+                mode: Message::Impedance {
+                    stiffness: ATTACH_STIFFNESS,
+                    damping: ATTACH_DAMPING,
+                    pretension: ATTACH_PRETENSION,
+                },
+            });
+            app.attach.phase[i] = AttachPhase::Impedance;
+            app.attach.history[i].clear();
+            app.attach.reading_at_entry[i] = app.wires[i].reading;
+            app.attach.pulled[i] = false;
+            app.attach.pretensioned = false;
+            fx.push(Effect::Journal(format!(
+                "wizard.impedance {}",
+                app.nominal.robot.wires[i].name
+            )));
+        }
+        KeyCode::Char('p') if app.session.simulated => {
+            fx.push(Effect::SimPull {
+                wire: i,
+                metres: SIM_PULL,
+            });
+        }
+        KeyCode::Char('a') if app.session.simulated => fx.push(Effect::SimAttach { wire: i }),
+        KeyCode::Enter => {
+            if app.attach.phase[i] != AttachPhase::Detected {
+                app.notice = Some(match app.attach.phase[i] {
+                    AttachPhase::Waiting => "switch the winch to impedance first (i)".into(),
+                    AttachPhase::Impedance => {
+                        "no attachment seen yet: pull the wire out and hook it on".into()
+                    }
+                    _ => "already attached".into(),
+                });
+                return;
+            }
+            if rig_blocked(app) {
+                return;
+            }
+            app.attach.phase[i] = AttachPhase::Attached;
+            fx.push(Effect::Mode {
+                wire: i,
+                mode: Message::Hold,
+            });
+            fx.push(Effect::Journal(format!(
+                "wizard.attached {}",
+                app.nominal.robot.wires[i].name
+            )));
+            if let Some(next) = (0..n).find(|&k| app.attach.phase[k] != AttachPhase::Attached) {
+                app.attach.selected = next;
+            }
+        }
+        KeyCode::Char('t') => {
+            if rig_blocked(app) {
+                return;
+            }
+            if let Some(k) = (0..n).find(|&k| app.attach.phase[k] != AttachPhase::Attached) {
+                app.notice = Some(format!(
+                    "attach every wire first ({} is not)",
+                    app.nominal.robot.wires[k].name
+                ));
+                return;
+            }
+            for wire in 0..n {
+                fx.push(Effect::Mode {
+                    wire,
+                    mode: Message::Tension {
+                        setpoint: hold_tension(&app.nominal.robot, wire),
+                    },
+                });
+            }
+            app.attach.pretensioned = true;
+            fx.push(Effect::Journal("wizard.pretensioned".into()));
+            app.notice = Some("pretensioned: Tab goes on to the poses".into());
+        }
+        _ => {}
+    }
+}
+
+fn poses_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
+    let (dt, dr) = JOG_STEPS[app.poses.speed_step.min(JOG_STEPS.len() - 1)];
+    let mut delta = Vector6::zeros();
+    let axis = match key.code {
+        KeyCode::Right => Some((0, 1.0)),
+        KeyCode::Left => Some((0, -1.0)),
+        KeyCode::Up => Some((1, 1.0)),
+        KeyCode::Down => Some((1, -1.0)),
+        KeyCode::PageUp => Some((2, 1.0)),
+        KeyCode::PageDown => Some((2, -1.0)),
+        _ => None,
+    };
+    if let Some((k, sign)) = axis {
+        if app.poses.rotate {
+            delta[3 + k] = sign * dr;
+        } else {
+            delta[k] = sign * dt;
+        }
+        let target = app.poses.target.perturbed(&delta);
+        jog_to(app, target, fx);
+        return;
+    }
+    match key.code {
+        KeyCode::Char('r') => app.poses.rotate = !app.poses.rotate,
+        KeyCode::Char('+') | KeyCode::Char('=') => {
+            app.poses.speed_step = (app.poses.speed_step + 1).min(JOG_STEPS.len() - 1);
+        }
+        KeyCode::Char('-') => app.poses.speed_step = app.poses.speed_step.saturating_sub(1),
+        KeyCode::Char('g') => match next_planned(app) {
+            Some(p) => jog_to(app, p, fx),
+            None => app.notice = Some("every planned pose is done".into()),
+        },
+        KeyCode::Enter => {
+            if rig_blocked(app) {
+                return;
+            }
+            if app.poses.motion == Motion::AwaitingExternal {
+                return;
+            }
+            ensure_base(app);
+            app.poses.capture_armed = true;
+            if app.poses.motion == Motion::Idle {
+                app.poses.target = app.poses.commanded;
+                begin_hold(app, fx);
+            }
+        }
+        KeyCode::Char('e') => {
+            app.poses.external = match app.poses.external {
+                ExternalSource::Sensor => ExternalSource::Typed,
+                ExternalSource::Typed => ExternalSource::None,
+                ExternalSource::None => ExternalSource::Sensor,
+            };
+            fx.push(Effect::Journal(format!(
+                "wizard.external {}",
+                app.poses.external.label()
+            )));
+        }
+        KeyCode::Char('s') => {
+            if app.poses.index < app.planned_count() {
+                app.poses.skipped.push(app.poses.index);
+                fx.push(Effect::Journal(format!(
+                    "wizard.skip p{}",
+                    app.poses.index + 1
+                )));
+                app.poses.index += 1;
+            }
+        }
+        KeyCode::Char('d') => {
+            if let Some(c) = app.poses.captured.pop() {
+                fx.push(Effect::Journal(format!("wizard.discard {}", c.sample.id)));
+                if let Some(k) = c.planned {
+                    app.poses.index = k;
+                }
+                app.notice = Some(format!("discarded {}: capture it again", c.sample.id));
+            }
+        }
+        _ => {}
+    }
+}
+
+fn next_planned(app: &App) -> Option<Pose> {
+    app.plan
+        .as_ref()
+        .ok()
+        .and_then(|p| p.poses.get(app.poses.index).copied())
+}
+
+/// Why a jog target cannot be taken, if it cannot.
+pub fn check_target(robot: &Robot, pose: &Pose) -> Result<(), String> {
+    let (lo, hi) = robot.anchor_bounds();
+    for w in &robot.wires {
+        let b = pose.transform_point(&w.attachment);
+        for k in 0..3 {
+            if b[k] < lo[k] + BOX_MARGIN || b[k] > hi[k] - BOX_MARGIN {
+                return Err(format!(
+                    "attachment of {} would leave the anchors' box",
+                    w.name
+                ));
+            }
+        }
+    }
+    let k = inverse_kinematics(robot, pose).map_err(|e| e.to_string())?;
+    let j = jacobian(&k);
+    let sv = j.svd(false, false).singular_values;
+    let max = sv.iter().cloned().fold(0.0, f64::max);
+    let min = sv.iter().cloned().fold(f64::INFINITY, f64::min);
+    if !(max > 0.0 && min / max >= MIN_CONDITION) {
+        return Err("the pose is near a singularity".into());
+    }
+    Ok(())
+}
+
+fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
+    if rig_blocked(app) {
+        return;
+    }
+    if app.poses.motion == Motion::AwaitingExternal {
+        app.notice = Some("type the external pose first (Esc cancels)".into());
+        return;
+    }
+    if let Err(e) = check_target(&app.nominal.robot, &target) {
+        app.notice = Some(format!("refused: {e}"));
+        return;
+    }
+    if let Some((i, t)) = app
+        .wires
+        .iter()
+        .enumerate()
+        .find_map(|(i, w)| w.tension.map(|t| (i, t)))
+        .filter(|&(i, t)| t > app.nominal.robot.wires[i].tension.max)
+    {
+        app.notice = Some(format!(
+            "refused: {} is over its tension limit ({t:.0} N)",
+            app.nominal.robot.wires[i].name
+        ));
+        return;
+    }
+    ensure_base(app);
+    app.poses.target = target;
+    app.poses.motion = Motion::Jogging;
+    app.poses.capture_armed = false;
+    app.poses.hold_since = None;
+    let _ = fx;
+}
+
+/// The reference for position setpoints, taken once when jogging begins.
+fn ensure_base(app: &mut App) {
+    if app.poses.base.is_some() {
+        return;
+    }
+    let pose = app
+        .pose_sensor
+        .map(|(_, p, _)| Pose::from_array(p))
+        .or(app.poses.fk_estimate)
+        .unwrap_or(app.poses.commanded);
+    let readings = app.wires.iter().map(|w| w.reading).collect();
+    app.poses.base = Some((readings, pose));
+    app.poses.commanded = pose;
+    if app.poses.motion == Motion::Idle {
+        app.poses.target = pose;
+    }
+}
+
+/// Position setpoints (readings) for `pose`: the base readings plus the nominal model's
+/// change of cable length from the base pose.
+pub fn setpoints(robot: &Robot, base: &(Vec<f64>, Pose), pose: &Pose) -> Option<Vec<f64>> {
+    let now = crate::model::cable_lengths(robot, pose).ok()?;
+    let then = crate::model::cable_lengths(robot, &base.1).ok()?;
+    Some(
+        base.0
+            .iter()
+            .zip(now.iter().zip(&then))
+            .map(|(m, (s, s0))| m + s - s0)
+            .collect(),
+    )
+}
+
+fn begin_hold(app: &mut App, fx: &mut Vec<Effect>) {
+    app.poses.motion = Motion::Settling;
+    app.poses.hold_since = Some(app.now);
+    app.poses.window.clear();
+    // Hold under tension control: the cables stay taut at the hold tensions, so the
+    // readings follow the true geometry rather than the nominal model's setpoints.
+    for wire in 0..app.wire_count() {
+        fx.push(Effect::Mode {
+            wire,
+            mode: Message::Tension {
+                setpoint: hold_tension(&app.nominal.robot, wire),
+            },
+        });
+    }
+}
+
+fn calib_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
+    match key.code {
+        KeyCode::Char('a') => {
+            if app.calib.result.is_some() && !app.calib.running {
+                app.calib.accepted = true;
+                fx.push(Effect::Journal("wizard.accepted".into()));
+                enter_step(app, Step::Export, fx);
+            } else {
+                app.notice = Some("nothing to accept yet".into());
+            }
+        }
+        KeyCode::Char('r') if !app.calib.running => start_calibration(app, fx),
+        KeyCode::Down => app.calib.scroll = app.calib.scroll.saturating_add(1),
+        KeyCode::Up => app.calib.scroll = app.calib.scroll.saturating_sub(1),
+        _ => {}
+    }
+}
+
+fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
+    let Ok(plan) = &app.plan else {
+        app.calib.error = Some("no plan: go back to step 1".into());
+        return;
+    };
+    let samples: Vec<Sample> = app
+        .poses
+        .captured
+        .iter()
+        .map(|c| c.sample.clone())
+        .collect();
+    let external = samples.iter().any(|s| s.external.is_some());
+    let sigma = app
+        .pose_sensor
+        .map(|(_, _, s)| (s[0].max(1e-6), s[3].max(1e-6)))
+        .unwrap_or((0.001, 0.002));
+    let problem = Problem::new(
+        &app.nominal,
+        plan.layout.clone(),
+        samples,
+        sigma,
+        Loss::Huber(Loss::HUBER_SCALE),
+    );
+    let stages = if external {
+        Stage::ALL.to_vec()
+    } else {
+        vec![Stage::Loop, Stage::Joint]
+    };
+    app.calib.job += 1;
+    app.calib.running = true;
+    app.calib.stage = None;
+    app.calib.last = None;
+    app.calib.costs.clear();
+    app.calib.finished.clear();
+    app.calib.result = None;
+    app.calib.error = None;
+    app.calib.accepted = false;
+    app.calib.sample_ids = app
+        .poses
+        .captured
+        .iter()
+        .map(|c| c.sample.id.clone())
+        .collect();
+    fx.push(Effect::Journal(format!(
+        "wizard.calibrate free={} samples={}",
+        plan.free,
+        app.calib.sample_ids.len()
+    )));
+    fx.push(Effect::StartCalibration {
+        job: app.calib.job,
+        problem: Box::new(problem),
+        options: Options {
+            stages,
+            max_iterations: 50,
+        },
+    });
+}
+
+fn export_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
+    match key.code {
+        KeyCode::Char('w') => {
+            if app.export.written.is_some() {
+                app.notice = Some("already written; a new run writes a new file".into());
+                return;
+            }
+            match exported_profile(app) {
+                Some(profile) => fx.push(Effect::WriteProfile {
+                    profile: Box::new(profile),
+                    dir: app.session.out_dir.clone(),
+                    label: app.reconfig.label.clone(),
+                }),
+                None => app.notice = Some("no accepted calibration".into()),
+            }
+        }
+        KeyCode::Char('p') => {
+            if app.export.written.is_none() {
+                app.notice = Some("write the profile first (w)".into());
+                return;
+            }
+            if rig_blocked(app) || app.export.pushing {
+                return;
+            }
+            if let Some(profile) = exported_profile(app) {
+                app.export.pushing = true;
+                fx.push(Effect::Push(Box::new(profile)));
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The calibrated profile the export step writes.
+pub fn exported_profile(app: &App) -> Option<Profile> {
+    let cal = app.calib.result.as_ref()?;
+    let plan = app.plan.as_ref().ok()?;
+    let samples: Vec<Sample> = app
+        .poses
+        .captured
+        .iter()
+        .map(|c| c.sample.clone())
+        .collect();
+    let csv = write_csv(&samples, app.wire_count());
+    let provenance = Provenance {
+        samples: app
+            .session
+            .journal
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "wizard session (no journal)".into()),
+        samples_sha256: sha256_hex(csv.as_bytes()),
+    };
+    Some(calibrated_profile(
+        &app.nominal,
+        &plan.layout,
+        cal,
+        &provenance,
+        &app.reconfig.label,
+    ))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Ticks: jogging, settling, capture
+// ---------------------------------------------------------------------------------------------
+
+fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
+    let dt = (now - app.now).clamp(0.0, 0.5);
+    app.now = now;
+    update_fk(app);
+    if app.estop.engaged || app.step != Step::Poses {
+        return;
+    }
+    match app.poses.motion {
+        Motion::Jogging => {
+            let d = app.poses.commanded.difference(&app.poses.target);
+            let (lin, ang) = (
+                d.fixed_rows::<3>(0).norm(),
+                d.fixed_rows::<3>(3).norm(),
+            );
+            let scale = ((JOG_SPEED.0 * dt) / lin.max(1e-12))
+                .min((JOG_SPEED.1 * dt) / ang.max(1e-12))
+                .min(1.0);
+            let reached = scale >= 1.0 || (lin < 1e-6 && ang < 1e-6);
+            app.poses.commanded = if reached {
+                app.poses.target
+            } else {
+                app.poses.commanded.perturbed(&(d * scale))
+            };
+            if let Some(base) = &app.poses.base
+                && let Some(sp) = setpoints(&app.nominal.robot, base, &app.poses.commanded)
+            {
+                fx.push(Effect::Positions(sp));
+            }
+            if reached && app.poses.capture_armed {
+                begin_hold(app, fx);
+            }
+        }
+        Motion::Settling => settle(app, fx),
+        Motion::Idle | Motion::AwaitingExternal => {}
+    }
+}
+
+fn update_fk(app: &mut App) {
+    if app.wires.iter().any(|w| w.seen.is_none()) {
+        return;
+    }
+    let lengths: Vec<f64> = app
+        .wires
+        .iter()
+        .zip(&app.nominal.robot.wires)
+        .map(|(l, w)| l.reading - w.offset)
+        .collect();
+    let start = app.poses.fk_estimate;
+    if let Ok(sol) = forward_kinematics(
+        &app.nominal.robot,
+        &lengths,
+        start.as_ref(),
+        &ForwardOptions {
+            max_iterations: 20,
+            ..ForwardOptions::default()
+        },
+    ) && sol.pose.is_finite()
+    {
+        app.poses.fk_estimate = Some(sol.pose);
+    }
+}
+
+fn settle(app: &mut App, fx: &mut Vec<Effect>) {
+    let snapshot = HoldSample {
+        t: app.now,
+        readings: app.wires.iter().map(|w| w.reading).collect(),
+        tensions: app.wires.iter().map(|w| w.tension.unwrap_or(0.0)).collect(),
+        speed: app.wires.iter().map(|w| w.speed.abs()).fold(0.0, f64::max),
+    };
+    let moving = snapshot.speed > SETTLE_SPEED;
+    let n = app.wire_count();
+    let window = &mut app.poses.window;
+    if moving {
+        window.clear();
+        return;
+    }
+    window.push_back(snapshot);
+    while window.front().is_some_and(|s| s.t < app.now - DWELL) {
+        window.pop_front();
+    }
+    let span = match (window.front(), window.back()) {
+        (Some(a), Some(b)) => b.t - a.t,
+        _ => 0.0,
+    };
+    if span < DWELL * 0.9 || window.len() < 3 {
+        return;
+    }
+    let k = window.len() as f64;
+    let mean = |f: &dyn Fn(&HoldSample) -> f64| window.iter().map(f).sum::<f64>() / k;
+    let sd = |f: &dyn Fn(&HoldSample) -> f64| {
+        let m = mean(f);
+        (window.iter().map(|s| (f(s) - m).powi(2)).sum::<f64>() / k).sqrt()
+    };
+    let tension_sd = (0..n)
+        .map(|i| sd(&|s: &HoldSample| s.tensions[i]))
+        .fold(0.0, f64::max);
+    if tension_sd > SETTLE_TENSION_SD {
+        return;
+    }
+    let readings: Vec<f64> = (0..n).map(|i| mean(&|s: &HoldSample| s.readings[i])).collect();
+    let tensions: Vec<f64> = (0..n).map(|i| mean(&|s: &HoldSample| s.tensions[i])).collect();
+    let reading_spread = (0..n)
+        .map(|i| sd(&|s: &HoldSample| s.readings[i]))
+        .fold(0.0, f64::max);
+    let since = app.now - DWELL;
+    let seen: Vec<&(f64, [f64; 6], [f64; 6])> = app
+        .poses
+        .poses_seen
+        .iter()
+        .filter(|(t, _, _)| *t >= since)
+        .collect();
+    let planned = next_planned(app)
+        .filter(|p| {
+            let d = p.difference(&app.poses.target);
+            d.norm() < 1e-9
+        })
+        .map(|_| app.poses.index);
+    let id = match planned {
+        Some(k) => format!("p{}", k + 1),
+        None => format!(
+            "j{}",
+            app.poses
+                .captured
+                .iter()
+                .filter(|c| c.planned.is_none())
+                .count()
+                + 1
+        ),
+    };
+    let fk_rms = forward_kinematics(
+        &app.nominal.robot,
+        &readings
+            .iter()
+            .zip(&app.nominal.robot.wires)
+            .map(|(m, w)| m - w.offset)
+            .collect::<Vec<_>>(),
+        app.poses.fk_estimate.as_ref(),
+        &ForwardOptions::default(),
+    )
+    .map(|s| s.rms_residual())
+    .unwrap_or(f64::NAN);
+    let mut captured = Captured {
+        sample: Sample {
+            id,
+            readings,
+            tensions: Some(tensions),
+            external: None,
+        },
+        planned,
+        reading_spread,
+        fk_rms,
+    };
+    app.poses.window.clear();
+    app.poses.capture_armed = false;
+    match app.poses.external {
+        ExternalSource::Sensor if !seen.is_empty() => {
+            let m = seen.len() as f64;
+            let mut avg = [0.0; 6];
+            for (_, p, _) in &seen {
+                for (a, v) in avg.iter_mut().zip(p) {
+                    *a += v / m;
+                }
+            }
+            let sigma = seen[0].2;
+            captured.sample.external = Some(ExternalPose {
+                pose: Pose::from_array(avg),
+                sigma_position: Some(sigma[0]).filter(|s| *s > 0.0),
+                sigma_orientation: Some(sigma[3]).filter(|s| *s > 0.0),
+            });
+            store_capture(app, captured, fx);
+        }
+        ExternalSource::Sensor => {
+            app.notice = Some("no pose-sensor reading in the dwell: captured without".into());
+            store_capture(app, captured, fx);
+        }
+        ExternalSource::Typed => {
+            app.poses.motion = Motion::AwaitingExternal;
+            app.poses.pending_sample = Some(captured);
+            app.input = Some(TextInput {
+                target: Editing::ExternalPose,
+                text: String::new(),
+            });
+        }
+        ExternalSource::None => store_capture(app, captured, fx),
+    }
+}
+
+fn store_capture(app: &mut App, c: Captured, fx: &mut Vec<Effect>) {
+    fx.push(Effect::JournalSample(c.sample.clone()));
+    if let Some(k) = c.planned {
+        app.poses.index = k + 1;
+        app.poses.captured.retain(|o| o.planned != Some(k));
+    }
+    app.notice = Some(format!(
+        "captured {} ({} of {})",
+        c.sample.id,
+        app.poses.captured.len() + 1,
+        app.planned_count()
+    ));
+    app.poses.captured.push(c);
+    app.poses.motion = Motion::Idle;
+    app.poses.pending_sample = None;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Link events
+// ---------------------------------------------------------------------------------------------
+
+fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
+    match event {
+        LinkEvent::Telemetry {
+            node, telemetry, ..
+        } => {
+            let Some(i) = usize::from(node.0).checked_sub(1) else {
+                return;
+            };
+            let Some(w) = app.wires.get_mut(i) else {
+                return;
+            };
+            w.reading = telemetry.length;
+            w.speed = telemetry.speed;
+            w.tension = telemetry.tension;
+            w.mode = telemetry.mode;
+            w.faults = telemetry.faults;
+            w.seen = Some(app.now);
+            if telemetry.faults.contains(Faults::ESTOP) && !app.estop.engaged {
+                let name = app.nominal.robot.wires[i].name.clone();
+                engage_estop(app, fx, &format!("controller of {name} reports ESTOP"));
+            }
+            detect_attachment(app, i);
+        }
+        LinkEvent::Pose { reading, .. } => {
+            app.pose_sensor = Some((app.now, reading.pose, reading.sigma));
+            app.poses
+                .poses_seen
+                .push_back((app.now, reading.pose, reading.sigma));
+            while app
+                .poses
+                .poses_seen
+                .front()
+                .is_some_and(|(t, _, _)| *t < app.now - 2.0 * DWELL)
+            {
+                app.poses.poses_seen.pop_front();
+            }
+        }
+        LinkEvent::Health(h) => match app.health.iter_mut().find(|x| x.port == h.port) {
+            Some(slot) => *slot = h,
+            None => {
+                app.health.push(h);
+                app.health.sort_by_key(|h| h.port);
+            }
+        },
+        LinkEvent::Faults { node, faults, .. } => {
+            if !faults.is_empty() {
+                app.notice = Some(format!("node {node}: faults {:#06x}", faults.0));
+            }
+        }
+        LinkEvent::Timeout { request } => {
+            app.notice = Some(format!(
+                "node {} did not answer {}",
+                request.dst,
+                request.body.mnemonic()
+            ));
+        }
+        LinkEvent::Reply { request, reply, .. } => {
+            if let Message::Nak { code } = reply.body {
+                app.notice = Some(format!(
+                    "node {} refused {}: {}",
+                    request.dst,
+                    request.body.mnemonic(),
+                    nak_words(code)
+                ));
+            }
+        }
+        LinkEvent::PortLost { port, reason } => {
+            app.notice = Some(format!("port {port} lost: {reason}"));
+        }
+        LinkEvent::PortReconnected { port } => {
+            app.notice = Some(format!("port {port} is back"));
+        }
+        LinkEvent::Unmatched { .. } | LinkEvent::BadFrame { .. } => {}
+    }
+}
+
+fn nak_words(code: NakCode) -> &'static str {
+    match code {
+        NakCode::Faulted => "faulted (clear the emergency stop or faults first)",
+        NakCode::OutOfRange => "value out of range",
+        _ => "refused",
+    }
+}
+
+fn detect_attachment(app: &mut App, i: usize) {
+    if app.attach.phase[i] != AttachPhase::Impedance {
+        return;
+    }
+    let Some(t) = app.wires[i].tension else {
+        return;
+    };
+    let now = app.now;
+    if app.wires[i].reading - app.attach.reading_at_entry[i] > PULLED_OUT {
+        app.attach.pulled[i] = true;
+    }
+    let h = &mut app.attach.history[i];
+    h.push_back((now, t));
+    while h.front().is_some_and(|(s, _)| *s < now - ATTACH_WINDOW) {
+        h.pop_front();
+    }
+    let low = h.iter().map(|(_, t)| *t).fold(f64::INFINITY, f64::min);
+    if app.attach.pulled[i] && t - low > ATTACH_STEP {
+        app.attach.phase[i] = AttachPhase::Detected;
+        app.notice = Some(format!(
+            "{}: attachment detected (tension step {:.0} N); Enter confirms",
+            app.nominal.robot.wires[i].name,
+            t - low
+        ));
+    }
+}
+
+/// What `update` needs from a calibration event.
+fn on_calib(app: &mut App, job: u64, event: CalibMsg, fx: &mut Vec<Effect>) {
+    if job != app.calib.job {
+        return;
+    }
+    match event {
+        CalibMsg::StageStarted(s) => app.calib.stage = Some(s),
+        CalibMsg::Iteration(s, it) => {
+            app.calib.stage = Some(s);
+            app.calib.costs.push(it.cost);
+            app.calib.last = Some(it);
+        }
+        CalibMsg::StageFinished(r) => app.calib.finished.push(r),
+        CalibMsg::Done(result) => {
+            app.calib.running = false;
+            match result {
+                Ok(cal) => {
+                    fx.push(Effect::Journal("wizard.calibrated".into()));
+                    app.calib.result = Some(cal);
+                }
+                Err(e) => app.calib.error = Some(e),
+            }
+        }
+    }
+}

@@ -1,0 +1,107 @@
+//! Step 6: write the calibrated profile, show what changed, push it to the controllers.
+
+use ratatui::Frame;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
+
+use super::{Theme, mm};
+use crate::wizard::app::App;
+use crate::wizard::update::exported_profile;
+
+pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
+    let push_h = if app.export.pushed.is_some() { 5 } else { 3 };
+    let [head, diff, push] = Layout::vertical([
+        Constraint::Length(3),
+        Constraint::Min(3),
+        Constraint::Length(push_h),
+    ])
+    .areas(area);
+    let head_line = match (&app.export.written, &app.export.error) {
+        (Some(p), _) => Line::from(vec![
+            Span::styled("written ", t.ok()),
+            Span::raw(p.display().to_string()),
+        ]),
+        (None, Some(e)) => Line::from(Span::styled(format!("not written: {e}"), t.warn())),
+        (None, None) => Line::from(format!(
+            "w writes {}/{}/<UTC time>-{}.yaml (never over an earlier profile)",
+            app.session.out_dir.display(),
+            app.nominal.robot_name,
+            app.reconfig.label
+        )),
+    };
+    frame.render_widget(
+        Paragraph::new(head_line).block(Block::default().borders(Borders::ALL).title(" Profile ")),
+        head,
+    );
+    let new = exported_profile(app);
+    let visible = diff.height.saturating_sub(3) as usize;
+    let rows: Vec<Row> = match &new {
+        Some(p) => p
+            .robot
+            .wires
+            .iter()
+            .zip(&app.nominal.robot.wires)
+            .take(visible.max(1))
+            .map(|(n, o)| {
+                let d = n.anchor - o.anchor;
+                let tilt = n.axis.angle(&o.axis);
+                Row::new(vec![
+                    Cell::from(n.name.clone()),
+                    Cell::from(mm(d.x)),
+                    Cell::from(mm(d.y)),
+                    Cell::from(mm(d.z)),
+                    Cell::from(mm(d.norm())),
+                    Cell::from(format!("{:.2}", tilt.to_degrees())),
+                    Cell::from(mm(n.radius - o.radius)),
+                    Cell::from(mm((n.attachment - o.attachment).norm())),
+                    Cell::from(mm(n.offset - o.offset)),
+                ])
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    frame.render_widget(
+        Table::new(
+            rows,
+            [
+                Constraint::Length(5),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(7),
+                Constraint::Length(7),
+                Constraint::Length(8),
+                Constraint::Length(8),
+            ],
+        )
+        .header(
+            Row::new(vec!["wire", "Δax mm", "Δay", "Δaz", "|Δa|", "axis°", "Δr", "|Δatt|", "Δoff"])
+                .style(t.title()),
+        )
+        .block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title(format!(" Changes against {} ", app.nominal.label)),
+        ),
+        diff,
+    );
+    let mut lines = Vec::new();
+    if app.export.pushing {
+        lines.push(Line::from(Span::styled("pushing…", t.warn())));
+    }
+    match &app.export.pushed {
+        Some(pushed) => lines.push(Line::from(pushed.join(" · "))),
+        None if app.export.written.is_some() => {
+            lines.push(Line::from("p pushes the profile to every winch controller"))
+        }
+        None => {}
+    }
+    frame.render_widget(
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: true })
+            .block(Block::default().borders(Borders::ALL).title(" Controllers ")),
+        push,
+    );
+}

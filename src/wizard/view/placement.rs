@@ -1,0 +1,256 @@
+//! Step 2: the winch geometry as surveyed, editable, with a top and a side view.
+
+use ratatui::Frame;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Color, Style};
+use ratatui::symbols::Marker;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::canvas::{Canvas, Line as CLine, Points, Rectangle};
+use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
+
+use super::Theme;
+use crate::model::{Pose, cable_lengths};
+use crate::profile::Profile;
+use crate::wizard::app::{App, Editing, PLACEMENT_COLUMNS};
+
+/// Geometry that cannot work at all: the wizard will not go on with it.
+pub fn geometry_errors(profile: &Profile) -> Vec<String> {
+    let robot = &profile.robot;
+    let mut out = Vec::new();
+    if robot.wire_count() < 6 {
+        out.push(format!(
+            "{} wires cannot hold a platform in six degrees of freedom (need ≥ 6)",
+            robot.wire_count()
+        ));
+    }
+    if cable_lengths(robot, &robot.workspace_centre()).is_err() {
+        out.push("the workspace centre is singular for some wire".into());
+    }
+    out
+}
+
+/// Geometry that may work but deserves a second look.
+pub fn geometry_warnings(profile: &Profile) -> Vec<String> {
+    let robot = &profile.robot;
+    let mut out = Vec::new();
+    for (i, a) in robot.wires.iter().enumerate() {
+        for b in &robot.wires[i + 1..] {
+            if (a.anchor - b.anchor).norm() < 0.05 {
+                out.push(format!(
+                    "{} and {} anchors are less than 5 cm apart",
+                    a.name, b.name
+                ));
+            }
+        }
+    }
+    let (lo, hi) = robot.anchor_bounds();
+    let span = hi - lo;
+    if span.min() < 0.2 {
+        out.push(format!(
+            "the anchors are nearly coplanar (box {:.2} × {:.2} × {:.2} m): poor stiffness",
+            span.x, span.y, span.z
+        ));
+    }
+    if !robot.wires.iter().any(|w| w.anchor.z > robot.workspace_centre().position.z) {
+        out.push("no anchor above the platform: it cannot be held against gravity".into());
+    }
+    out
+}
+
+pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
+    let n = app.wire_count();
+    let table_h = (n as u16 + 3).min(area.height.saturating_sub(6).max(5));
+    let [table_area, lower] =
+        Layout::vertical([Constraint::Length(table_h), Constraint::Min(3)]).areas(area);
+    let visible = table_h.saturating_sub(3) as usize;
+    let first = app
+        .placement
+        .row
+        .saturating_sub(visible.saturating_sub(1))
+        .min(n.saturating_sub(visible.max(1)));
+    let editing = match &app.input {
+        Some(i) => match i.target {
+            Editing::Cell(w, c) => Some((w, c, i.text.clone())),
+            _ => None,
+        },
+        None => None,
+    };
+    let rows: Vec<Row> = app
+        .nominal
+        .robot
+        .wires
+        .iter()
+        .enumerate()
+        .skip(first)
+        .take(visible.max(1))
+        .map(|(i, w)| {
+            let sigma = app
+                .nominal
+                .wire_uncertainty(i)
+                .anchor
+                .map(|a| format!("{:.3}", a.max()))
+                .unwrap_or_else(|| "—".into());
+            let values = [
+                format!("{:.3}", w.anchor.x),
+                format!("{:.3}", w.anchor.y),
+                format!("{:.3}", w.anchor.z),
+                format!("{:.3}", w.radius),
+                sigma,
+            ];
+            let e = w.axis.into_inner();
+            let mut cells = vec![Cell::from(w.name.clone())];
+            for (c, v) in values.into_iter().enumerate() {
+                let text = match &editing {
+                    Some((ew, ec, text)) if *ew == i && *ec == c => format!("{text}▏"),
+                    _ => v,
+                };
+                let style = if i == app.placement.row && c == app.placement.column {
+                    t.selected()
+                } else {
+                    Style::default()
+                };
+                cells.push(Cell::from(text).style(style));
+                if c == 2 {
+                    cells.push(Cell::from(format!("{:.2} {:.2} {:.2}", e.x, e.y, e.z)));
+                }
+            }
+            Row::new(cells)
+        })
+        .collect();
+    let mut header = vec!["wire"];
+    header.extend(&PLACEMENT_COLUMNS[..3]);
+    header.push("axis");
+    header.extend(&PLACEMENT_COLUMNS[3..]);
+    let table = Table::new(
+        rows,
+        [
+            Constraint::Length(5),
+            Constraint::Length(9),
+            Constraint::Length(9),
+            Constraint::Length(9),
+            Constraint::Length(16),
+            Constraint::Length(7),
+            Constraint::Length(9),
+        ],
+    )
+    .header(Row::new(header).style(t.title()))
+    .block(
+        Block::default()
+            .borders(Borders::ALL)
+            .title(" Anchors, axes, radii (m); survey 1σ (m) "),
+    );
+    frame.render_widget(table, table_area);
+
+    let warn_w = if lower.width >= 120 { 40 } else { 0 };
+    let [top, side, warn] = Layout::horizontal([
+        Constraint::Fill(1),
+        Constraint::Fill(1),
+        Constraint::Length(warn_w),
+    ])
+    .areas(lower);
+    let pose = app.poses.fk_estimate.unwrap_or(app.nominal.robot.workspace_centre());
+    view(frame, top, app, &pose, (0, 1), " Top view x–y ", t);
+    view(frame, side, app, &pose, (0, 2), " Side view x–z ", t);
+    let mut problems: Vec<Line> = geometry_errors(&app.nominal)
+        .into_iter()
+        .map(|e| Line::from(Span::styled(format!("✗ {e}"), t.warn())))
+        .collect();
+    problems.extend(
+        geometry_warnings(&app.nominal)
+            .into_iter()
+            .map(|w| Line::from(format!("! {w}"))),
+    );
+    if problems.is_empty() {
+        problems.push(Line::from(Span::styled("geometry ok", t.ok())));
+    }
+    if warn_w > 0 {
+        frame.render_widget(
+            Paragraph::new(problems)
+                .wrap(ratatui::widgets::Wrap { trim: true })
+                .block(Block::default().borders(Borders::ALL).title(" Checks ")),
+            warn,
+        );
+    } else if let Some(first) = problems.into_iter().next() {
+        // Narrow screens: the first check goes in the top view's bottom border.
+        let y = top.y + top.height.saturating_sub(1);
+        let r = Rect::new(top.x + 1, y, lower.width.saturating_sub(2), 1);
+        if top.height > 2 {
+            frame.render_widget(Paragraph::new(first), r);
+        }
+    }
+}
+
+/// One projection of anchors (points), cables to the platform (lines), the platform
+/// outline and the planned poses.
+fn view(
+    frame: &mut Frame,
+    area: Rect,
+    app: &App,
+    pose: &Pose,
+    (a, b): (usize, usize),
+    title: &str,
+    t: Theme,
+) {
+    let pick = |c: Color| if t.color { c } else { Color::Reset };
+    let (grey, blue, green, yellow) = (
+        pick(Color::DarkGray),
+        pick(Color::Blue),
+        pick(Color::Green),
+        pick(Color::Yellow),
+    );
+    let robot = &app.nominal.robot;
+    let (lo, hi) = robot.anchor_bounds();
+    let pad = 0.1 * (hi - lo).max() + 0.1;
+    let anchors: Vec<(f64, f64)> = robot
+        .wires
+        .iter()
+        .map(|w| (w.anchor[a], w.anchor[b]))
+        .collect();
+    let attach: Vec<(f64, f64)> = robot
+        .wires
+        .iter()
+        .map(|w| {
+            let p = pose.transform_point(&w.attachment);
+            (p[a], p[b])
+        })
+        .collect();
+    let planned: Vec<(f64, f64)> = app
+        .plan
+        .as_ref()
+        .map(|p| p.poses.iter().map(|q| (q.position[a], q.position[b])).collect())
+        .unwrap_or_default();
+    let (rc, rh) = crate::wizard::plan::pose_region(robot);
+    let canvas = Canvas::default()
+        .block(Block::default().borders(Borders::ALL).title(title.to_owned()))
+        .marker(Marker::Braille)
+        .x_bounds([lo[a] - pad, hi[a] + pad])
+        .y_bounds([lo[b] - pad, hi[b] + pad])
+        .paint(move |ctx| {
+            ctx.draw(&Rectangle {
+                x: rc[a] - rh[a],
+                y: rc[b] - rh[b],
+                width: 2.0 * rh[a],
+                height: 2.0 * rh[b],
+                color: grey,
+            });
+            for (&(x1, y1), &(x2, y2)) in anchors.iter().zip(&attach) {
+                ctx.draw(&CLine {
+                    x1,
+                    y1,
+                    x2,
+                    y2,
+                    color: blue,
+                });
+            }
+            ctx.draw(&Points {
+                coords: &planned,
+                color: green,
+            });
+            ctx.layer();
+            ctx.draw(&Points {
+                coords: &anchors,
+                color: yellow,
+            });
+        });
+    frame.render_widget(canvas, area);
+}

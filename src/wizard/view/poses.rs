@@ -1,0 +1,191 @@
+//! Step 4: the planned poses, the jog, the hold and the captured samples.
+
+use ratatui::Frame;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::Style;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Borders, Cell, Gauge, Paragraph, Row, Table};
+
+use super::{Theme, mm};
+use crate::model::Pose;
+use crate::wizard::app::{App, JOG_STEPS, Motion};
+use crate::wizard::update::DWELL;
+
+fn pose_text(p: &Pose) -> String {
+    let a = p.to_array();
+    format!(
+        "{:6.3} {:6.3} {:6.3} {:5.1} {:5.1} {:5.1}°",
+        a[0],
+        a[1],
+        a[2],
+        a[3].to_degrees(),
+        a[4].to_degrees(),
+        a[5].to_degrees()
+    )
+}
+
+pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
+    let [left, right] =
+        Layout::horizontal([Constraint::Percentage(38), Constraint::Percentage(62)]).areas(area);
+    // The plan, the next pose highlighted with its offset from the live pose.
+    let live = app
+        .pose_sensor
+        .map(|(_, p, _)| Pose::from_array(p))
+        .or(app.poses.fk_estimate);
+    let planned: &[Pose] = app.plan.as_ref().map(|p| p.poses.as_slice()).unwrap_or(&[]);
+    let visible = left.height.saturating_sub(3) as usize;
+    let first = app
+        .poses
+        .index
+        .saturating_sub(visible / 3)
+        .min(planned.len().saturating_sub(visible.max(1)));
+    let rows: Vec<Row> = planned
+        .iter()
+        .enumerate()
+        .skip(first)
+        .take(visible.max(1))
+        .map(|(k, p)| {
+            let captured = app.poses.captured.iter().find(|c| c.planned == Some(k));
+            let status = if let Some(c) = captured {
+                Span::styled(format!("✓ {}", mm(c.reading_spread)), t.ok())
+            } else if app.poses.skipped.contains(&k) {
+                Span::styled("skipped", t.dim())
+            } else if k == app.poses.index {
+                Span::styled("next", t.warn())
+            } else {
+                Span::raw("")
+            };
+            let offset = match live {
+                Some(l) if k == app.poses.index => {
+                    format!("{} mm", mm((p.position - l.position).norm()))
+                }
+                _ => String::new(),
+            };
+            let style = if k == app.poses.index {
+                t.selected()
+            } else {
+                Style::default()
+            };
+            Row::new(vec![
+                Cell::from(format!("p{}", k + 1)),
+                Cell::from(format!(
+                    "{:5.2} {:5.2} {:5.2}",
+                    p.position.x, p.position.y, p.position.z
+                )),
+                Cell::from(Line::from(status)),
+                Cell::from(offset),
+            ])
+            .style(style)
+        })
+        .collect();
+    frame.render_widget(
+        Table::new(
+            rows,
+            [
+                Constraint::Length(4),
+                Constraint::Length(17),
+                Constraint::Length(9),
+                Constraint::Fill(1),
+            ],
+        )
+        .header(Row::new(vec!["pose", "x y z (m)", "sample", "offset"]).style(t.title()))
+        .block(Block::default().borders(Borders::ALL).title(" Plan ")),
+        left,
+    );
+
+    let [info, progress, quality] = Layout::vertical([
+        Constraint::Min(7),
+        Constraint::Length(3),
+        Constraint::Length(4),
+    ])
+    .areas(right);
+    let (step_t, step_r) = JOG_STEPS[app.poses.speed_step.min(JOG_STEPS.len() - 1)];
+    let motion = match app.poses.motion {
+        Motion::Idle => Span::raw("idle (holding)"),
+        Motion::Jogging => Span::styled("jogging", t.warn()),
+        Motion::Settling => {
+            let held = app
+                .poses
+                .window
+                .back()
+                .zip(app.poses.window.front())
+                .map(|(b, a)| b.t - a.t)
+                .unwrap_or(0.0);
+            Span::styled(format!("settling {held:.1}/{DWELL:.1} s"), t.warn())
+        }
+        Motion::AwaitingExternal => Span::styled("type the external pose", t.warn()),
+    };
+    let mut lines = vec![
+        Line::from(vec![Span::styled("target ", t.dim()), Span::raw(pose_text(&app.poses.target))]),
+        Line::from(vec![
+            Span::styled("cmd    ", t.dim()),
+            Span::raw(pose_text(&app.poses.commanded)),
+        ]),
+        Line::from(vec![
+            Span::styled("FK     ", t.dim()),
+            Span::raw(app.poses.fk_estimate.map(|p| pose_text(&p)).unwrap_or_else(|| "—".into())),
+        ]),
+        Line::from(vec![
+            Span::styled("sensor ", t.dim()),
+            Span::raw(
+                app.pose_sensor
+                    .map(|(_, p, _)| pose_text(&Pose::from_array(p)))
+                    .unwrap_or_else(|| "—".into()),
+            ),
+        ]),
+        Line::from(vec![
+            Span::styled("jog    ", t.dim()),
+            Span::raw(format!(
+                "{} {} mm/{:.1}° · ",
+                if app.poses.rotate { "rotate" } else { "translate" },
+                step_t * 1000.0,
+                step_r.to_degrees()
+            )),
+            motion,
+        ]),
+        Line::from(vec![
+            Span::styled("ext    ", t.dim()),
+            Span::raw(app.poses.external.label()),
+            Span::raw(if app.poses.capture_armed { " · capture armed" } else { "" }),
+        ]),
+    ];
+    if app.estop.engaged {
+        lines.push(Line::from(Span::styled("E-STOP engaged: no motion", t.danger())));
+    }
+    frame.render_widget(
+        Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Platform ")),
+        info,
+    );
+    let done = app.poses.captured.len();
+    let total = app.planned_count().max(1);
+    frame.render_widget(
+        Gauge::default()
+            .block(Block::default().borders(Borders::ALL).title(" Samples "))
+            .gauge_style(t.ok())
+            .ratio((done as f64 / total as f64).clamp(0.0, 1.0))
+            .label(format!(
+                "{done} of {total} (at least {} to calibrate)",
+                app.minimum_samples()
+            )),
+        progress,
+    );
+    let last = app.poses.captured.last().map(|c| {
+        Line::from(format!(
+            "last {}: readings ±{} mm over the dwell, FK residual {} mm, {}",
+            c.sample.id,
+            mm(c.reading_spread),
+            mm(c.fk_rms),
+            if c.sample.external.is_some() {
+                "with external pose"
+            } else {
+                "no external pose"
+            }
+        ))
+    });
+    frame.render_widget(
+        Paragraph::new(last.into_iter().collect::<Vec<_>>())
+            .wrap(ratatui::widgets::Wrap { trim: true })
+            .block(Block::default().borders(Borders::ALL).title(" Quality ")),
+        quality,
+    );
+}

@@ -1,0 +1,466 @@
+//! The wizard's state machine, without a terminal or a link: each step's keys and gates,
+//! the emergency stop from every step and screen and its deliberate clear, going back, the
+//! quit confirmation, capture after settling, the calibration messages, export, resume.
+
+mod wizard_util;
+
+use crossterm::event::KeyCode;
+use wirecal::link::journal::{Entry, ExternalRecord, JournalContents, Record};
+use wirecal::link::protocol::{Message, Mode};
+use wirecal::model::Pose;
+use wirecal::wizard::app::{AttachPhase, Editing, ExternalSource, Motion, Overlay, TextInput};
+use wirecal::wizard::plan::Change;
+use wirecal::wizard::update::{DWELL, Effect, Msg, blocker, hold_tension, update};
+use wirecal::wizard::{Step, resume};
+use wizard_util::*;
+
+fn has(fx: &[Effect], pred: impl Fn(&Effect) -> bool) -> bool {
+    fx.iter().any(pred)
+}
+
+#[test]
+fn space_stops_every_winch_from_every_step_and_screen() {
+    for step in Step::ALL {
+        for screen in ["plain", "help", "quit", "typing"] {
+            let mut a = app();
+            a.step = step;
+            match screen {
+                "help" => a.overlay = Overlay::Help,
+                "quit" => a.overlay = Overlay::QuitConfirm,
+                "typing" => {
+                    a.input = Some(TextInput {
+                        target: Editing::Label,
+                        text: "x".into(),
+                    })
+                }
+                _ => {}
+            }
+            let fx = send(&mut a, [ch(' ')]);
+            assert!(
+                has(&fx, |e| matches!(e, Effect::Estop)),
+                "{step:?} {screen}: {fx:?}"
+            );
+            assert!(a.estop.engaged, "{step:?} {screen}");
+            assert!(!a.quit);
+            // Typing is not disturbed: Space never becomes text.
+            if let Some(i) = &a.input {
+                assert_eq!(i.text, "x");
+            }
+        }
+    }
+}
+
+#[test]
+fn clearing_the_estop_takes_two_deliberate_keys() {
+    let mut a = app_on_poses();
+    send(&mut a, [ch(' ')]);
+    // Any key but R leaves it engaged; R arms; anything but y cancels.
+    let fx = send(&mut a, [ch('y'), ch('R'), ch('n')]);
+    assert!(a.estop.engaged);
+    assert!(!has(&fx, |e| matches!(e, Effect::ClearFaults)));
+    // While engaged the rig takes no commands: jogging is refused.
+    let fx = send(&mut a, [key(KeyCode::Right), Msg::Tick(0.2)]);
+    assert!(!has(&fx, |e| matches!(e, Effect::Positions(_))), "{fx:?}");
+    assert!(a.notice.as_deref().unwrap_or("").contains("emergency stop"));
+    let fx = send(&mut a, [ch('R'), ch('y')]);
+    assert!(!a.estop.engaged);
+    assert!(has(&fx, |e| matches!(e, Effect::ClearFaults)));
+    // A controller that reports ESTOP (its own button) latches the wizard too.
+    let fx = send(
+        &mut a,
+        [Msg::Link(wirecal::link::LinkEvent::Telemetry {
+            port: 0,
+            node: wirecal::link::protocol::Address(3),
+            seq: 0,
+            telemetry: wirecal::link::protocol::Telemetry {
+                time_us: 0,
+                length: 2.0,
+                speed: 0.0,
+                tension: Some(0.0),
+                mode: Mode::Idle,
+                faults: wirecal::link::protocol::Faults::ESTOP,
+            },
+        })],
+    );
+    assert!(a.estop.engaged);
+    assert!(has(&fx, |e| matches!(e, Effect::Estop)));
+}
+
+#[test]
+fn tab_goes_on_only_when_the_step_is_done_and_shift_tab_goes_back() {
+    let mut a = app();
+    assert!(a.plan.is_ok());
+    send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Placement);
+    send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Attachment);
+    // Wires not attached: refused, and the notice names them.
+    send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Attachment);
+    assert!(a.notice.as_deref().unwrap().contains("w1"), "{:?}", a.notice);
+    send(&mut a, [key(KeyCode::BackTab)]);
+    assert_eq!(a.step, Step::Placement);
+    send(&mut a, [key(KeyCode::BackTab), key(KeyCode::BackTab)]);
+    assert_eq!(a.step, Step::Reconfiguration);
+    // Nothing ticked: no plan, step 1 cannot be left.
+    send(&mut a, [key(KeyCode::Enter)]);
+    assert!(a.reconfig.changes.is_empty());
+    assert!(a.plan.is_err());
+    send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Reconfiguration);
+}
+
+#[test]
+fn reconfiguration_choices_set_free_parameters_poses_and_label() {
+    let mut a = app();
+    assert_eq!(a.plan.as_ref().unwrap().free, "anchors,offsets");
+    assert_eq!(a.planned_count(), 12);
+    // Tick "new platform" (third row is pulleys; second is platform).
+    let fx = send(&mut a, [key(KeyCode::Down), ch('x')]);
+    assert!(a.reconfig.changes.contains(&Change::NewPlatform));
+    let plan = a.plan.as_ref().unwrap();
+    assert_eq!(plan.free, "anchors,attachments,offsets");
+    assert_eq!(plan.layout.count, 8 * 7);
+    assert_eq!(plan.poses.len(), 21);
+    assert!(plan.predicted.iter().all(|s| s.is_some_and(|s| s > 0.0)));
+    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t == "wizard.changes winches,platform")));
+    // The label: `l`, type, Enter. Space is the E-stop, so it never enters a label.
+    send(&mut a, [ch('l')]);
+    for _ in 0..20 {
+        send(&mut a, [key(KeyCode::Backspace)]);
+    }
+    send(&mut a, "field-b".chars().map(ch));
+    send(&mut a, [key(KeyCode::Enter)]);
+    assert_eq!(a.reconfig.label, "field-b");
+    // A label with a slash would escape the profile folder: refused.
+    send(&mut a, [ch('l'), ch('/'), key(KeyCode::Enter)]);
+    assert_eq!(a.reconfig.label, "field-b");
+}
+
+#[test]
+fn placement_cells_are_edited_in_place_and_replan() {
+    let mut a = app();
+    a.step = Step::Placement;
+    send(&mut a, [key(KeyCode::Down), key(KeyCode::Right), key(KeyCode::Right)]);
+    assert_eq!((a.placement.row, a.placement.column), (1, 2));
+    send(&mut a, [key(KeyCode::Enter)]);
+    for _ in 0..10 {
+        send(&mut a, [key(KeyCode::Backspace)]);
+    }
+    send(&mut a, "2.55".chars().map(ch));
+    let fx = send(&mut a, [key(KeyCode::Enter)]);
+    assert_eq!(a.nominal.robot.wires[1].anchor.z, 2.55);
+    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.placement w2"))));
+    // Survey uncertainty column, and a bad number.
+    send(&mut a, [key(KeyCode::Right), key(KeyCode::Right), key(KeyCode::Enter)]);
+    for _ in 0..10 {
+        send(&mut a, [key(KeyCode::Backspace)]);
+    }
+    send(&mut a, "0.02".chars().map(ch));
+    send(&mut a, [key(KeyCode::Enter)]);
+    assert_eq!(a.nominal.wire_uncertainty(1).anchor.unwrap().x, 0.02);
+    send(&mut a, [key(KeyCode::Enter), ch('z'), key(KeyCode::Enter)]);
+    assert!(a.notice.as_deref().unwrap().contains("not a number"));
+}
+
+#[test]
+fn attachment_is_detected_from_the_tension_step_confirmed_then_pretensioned() {
+    let mut a = app();
+    a.step = Step::Attachment;
+    rig_at(&mut a, &scenario().start_pose, 50.0, Mode::Idle);
+    let r0 = a.wires[0].reading;
+    let fx = send(&mut a, [ch('i')]);
+    assert!(has(&fx, |e| matches!(
+        e,
+        Effect::Mode { wire: 0, mode: Message::Impedance { .. } }
+    )));
+    assert_eq!(a.attach.phase[0], AttachPhase::Impedance);
+    // Simulated operator keys go to the sim.
+    let fx = send(&mut a, [ch('p'), ch('a')]);
+    assert!(has(&fx, |e| matches!(e, Effect::SimPull { wire: 0, .. })));
+    assert!(has(&fx, |e| matches!(e, Effect::SimAttach { wire: 0 })));
+    // Enter before any attachment is seen does nothing.
+    send(&mut a, [key(KeyCode::Enter)]);
+    assert_eq!(a.attach.phase[0], AttachPhase::Impedance);
+    // Pulled out 0.3 m on the soft spring: 20 N; hooked on: 50 N within the window.
+    let mut t = 0.2;
+    for _ in 0..5 {
+        t += 0.05;
+        send(&mut a, [Msg::Tick(t), telemetry(0, r0 + 0.3, 0.0, 20.0, Mode::Impedance)]);
+    }
+    assert_eq!(a.attach.phase[0], AttachPhase::Impedance);
+    send(&mut a, [Msg::Tick(t + 0.05), telemetry(0, r0, 0.0, 50.0, Mode::Impedance)]);
+    assert_eq!(a.attach.phase[0], AttachPhase::Detected);
+    let fx = send(&mut a, [key(KeyCode::Enter)]);
+    assert_eq!(a.attach.phase[0], AttachPhase::Attached);
+    assert!(has(&fx, |e| matches!(e, Effect::Mode { wire: 0, mode: Message::Hold })));
+    assert_eq!(a.attach.selected, 1, "goes on to the next wire");
+    // Pretension refuses until every wire is attached; the step refuses to be left.
+    let fx = send(&mut a, [ch('t')]);
+    assert!(fx.iter().all(|e| !matches!(e, Effect::Mode { .. })));
+    assert!(blocker(&a).is_some());
+    a.attach.phase = vec![AttachPhase::Attached; 8];
+    let fx = send(&mut a, [ch('t')]);
+    let tensions = fx
+        .iter()
+        .filter(|e| matches!(e, Effect::Mode { mode: Message::Tension { .. }, .. }))
+        .count();
+    assert_eq!(tensions, 8);
+    let h = hold_tension(&a.nominal.robot, 0);
+    assert!(h >= a.nominal.robot.wires[0].tension.min);
+    // A slack wire (tension below its minimum) still blocks.
+    send(&mut a, [telemetry(4, 2.0, 0.0, 1.0, Mode::Tension)]);
+    assert!(blocker(&a).unwrap().contains("w5"));
+    send(&mut a, [telemetry(4, 2.0, 0.0, 50.0, Mode::Tension)]);
+    assert_eq!(blocker(&a), None);
+    send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Poses);
+}
+
+#[test]
+fn jogging_commands_positions_and_refuses_targets_outside_the_box() {
+    let mut a = app_on_poses();
+    let start = a.poses.commanded;
+    let fx = send(&mut a, [key(KeyCode::Right), Msg::Tick(0.15), Msg::Tick(0.2)]);
+    assert_eq!(a.poses.motion, Motion::Jogging);
+    let sp: Vec<&Vec<f64>> = fx
+        .iter()
+        .filter_map(|e| match e {
+            Effect::Positions(sp) => Some(sp),
+            _ => None,
+        })
+        .collect();
+    assert!(!sp.is_empty());
+    assert_eq!(sp[0].len(), 8);
+    // 10 mm in +x at the default step.
+    assert!((a.poses.target.position.x - start.position.x - 0.01).abs() < 1e-12);
+    // Rotation mode and step sizes.
+    send(&mut a, [ch('r'), ch('+'), key(KeyCode::PageUp)]);
+    assert!(a.poses.rotate);
+    assert_eq!(a.poses.speed_step, 2);
+    // Far outside the anchors' box: refused, the target stays.
+    let before = a.poses.target;
+    send(&mut a, [ch('r'), ch('+')]);
+    for _ in 0..20 {
+        send(&mut a, [key(KeyCode::PageUp)]);
+    }
+    assert!(a.poses.target.position.z < 2.5);
+    assert!(a.notice.as_deref().unwrap().contains("refused"), "{:?}", a.notice);
+    assert!(a.poses.target.position.z >= before.position.z);
+}
+
+#[test]
+fn a_held_pose_is_captured_after_settling_with_the_sensor_pose() {
+    let mut a = app_on_poses();
+    let plan_pose = a.plan.as_ref().unwrap().poses[0];
+    let mut t = 0.2;
+    send(&mut a, [ch('g'), key(KeyCode::Enter)]);
+    assert!(a.poses.capture_armed);
+    // Ramp to the target; then the winches hold under tension control.
+    let mut fx = Vec::new();
+    while a.poses.motion == Motion::Jogging {
+        t += 0.05;
+        fx.extend(send(&mut a, [Msg::Tick(t)]));
+        assert!(t < 60.0);
+    }
+    assert_eq!(a.poses.motion, Motion::Settling);
+    assert!(has(&fx, |e| matches!(e, Effect::Mode { mode: Message::Tension { .. }, .. })));
+    // Still moving: no capture however long.
+    for _ in 0..30 {
+        t += 0.05;
+        send(&mut a, [Msg::Tick(t), telemetry(0, 2.0, 0.01, 50.0, Mode::Tension)]);
+    }
+    assert!(a.poses.captured.is_empty());
+    // Still: after the dwell the sample is captured and journaled.
+    let mut fx = Vec::new();
+    while a.poses.captured.is_empty() {
+        t += 0.05;
+        rig_at(&mut a, &plan_pose, 50.0, Mode::Tension);
+        fx.extend(send(&mut a, [Msg::Tick(t)]));
+        assert!(t < 10.0, "never settled");
+    }
+    let c = &a.poses.captured[0];
+    assert_eq!(c.sample.id, "p1");
+    assert_eq!(c.planned, Some(0));
+    let ext = c.sample.external.as_ref().unwrap();
+    assert!((ext.pose.position - plan_pose.position).norm() < 1e-9);
+    assert!(has(&fx, |e| matches!(e, Effect::JournalSample(s) if s.id == "p1")));
+    assert_eq!(a.poses.index, 1);
+    assert!(DWELL > 0.5);
+    // Redo: the sample goes, the plan comes back to it.
+    let fx = send(&mut a, [ch('d')]);
+    assert!(a.poses.captured.is_empty());
+    assert_eq!(a.poses.index, 0);
+    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t == "wizard.discard p1")));
+    // Skip.
+    send(&mut a, [ch('s')]);
+    assert_eq!(a.poses.index, 1);
+    assert_eq!(a.poses.skipped, vec![0]);
+}
+
+#[test]
+fn a_typed_external_pose_completes_the_capture() {
+    let mut a = app_on_poses();
+    send(&mut a, [ch('e')]);
+    assert_eq!(a.poses.external, ExternalSource::Typed);
+    send(&mut a, [key(KeyCode::Enter)]);
+    let pose = a.poses.commanded;
+    let mut t = 0.2;
+    while a.poses.motion != Motion::AwaitingExternal {
+        t += 0.05;
+        rig_at(&mut a, &pose, 50.0, Mode::Tension);
+        send(&mut a, [Msg::Tick(t)]);
+        assert!(t < 10.0);
+    }
+    assert!(a.input.is_some());
+    send(&mut a, "0.1,0.2,1.3,0,0,0.05".chars().map(ch));
+    let fx = send(&mut a, [key(KeyCode::Enter)]);
+    let c = a.poses.captured.last().unwrap();
+    let e = c.sample.external.as_ref().unwrap().pose.to_array();
+    assert!((e[1] - 0.2).abs() < 1e-12 && (e[5] - 0.05).abs() < 1e-12);
+    assert_eq!(c.sample.id, "j1");
+    assert!(has(&fx, |e| matches!(e, Effect::JournalSample(_))));
+}
+
+#[test]
+fn quitting_with_unexported_samples_asks_first() {
+    let mut a = app();
+    let fx = send(&mut a, [ch('q')]);
+    assert!(a.quit && has(&fx, |e| matches!(e, Effect::Quit)));
+
+    let mut a = app_on_poses();
+    let s = true_samples(&a, 1);
+    capture_all(&mut a, s);
+    send(&mut a, [ch('q')]);
+    assert_eq!(a.overlay, Overlay::QuitConfirm);
+    assert!(!a.quit);
+    send(&mut a, [ch('n')]);
+    assert_eq!(a.overlay, Overlay::None);
+    assert!(!a.quit);
+    let fx = send(&mut a, [ctrl('c'), ch('y')]);
+    assert!(a.quit && has(&fx, |e| matches!(e, Effect::Quit)));
+    // Help opens and closes; it swallows step keys.
+    let mut a = app();
+    send(&mut a, [ch('?'), key(KeyCode::Tab)]);
+    assert_eq!(a.overlay, Overlay::Help);
+    assert_eq!(a.step, Step::Reconfiguration);
+    send(&mut a, [key(KeyCode::Esc)]);
+    assert_eq!(a.overlay, Overlay::None);
+}
+
+#[test]
+fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
+    let mut a = app_on_poses();
+    let samples = true_samples(&a, 12);
+    capture_all(&mut a, samples);
+    assert_eq!(blocker(&a), None);
+    let fx = send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Calibration);
+    assert!(a.calib.running);
+    // Messages of an older job are ignored.
+    let stale = a.calib.job + 7;
+    update(
+        &mut a,
+        Msg::Calib {
+            job: stale,
+            event: wirecal::wizard::update::CalibMsg::Done(Err("stale".into())),
+        },
+    );
+    assert!(a.calib.running && a.calib.error.is_none());
+    run_calibration(&mut a, &fx);
+    assert!(!a.calib.running);
+    assert!(a.calib.costs.len() > 3);
+    assert!(a.calib.finished.len() >= 3);
+    let cal = a.calib.result.as_ref().unwrap();
+    let truth = scenario().truth;
+    for (w, t) in cal.estimate.robot.wires.iter().zip(&truth.wires) {
+        // Worst predicted 1σ at this noise (0.2 mm readings) is about 4 mm.
+        assert!(
+            (w.anchor - t.anchor).norm() < 0.02,
+            "{}: {}",
+            w.name,
+            (w.anchor - t.anchor).norm()
+        );
+    }
+    // Not acceptable past the export without accepting.
+    send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Calibration);
+    let fx = send(&mut a, [ch('a')]);
+    assert_eq!(a.step, Step::Export);
+    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t == "wizard.accepted")));
+    // Export: write, then push.
+    let fx = send(&mut a, [ch('p')]);
+    assert!(!has(&fx, |e| matches!(e, Effect::Push(_))), "push before write");
+    let fx = send(&mut a, [ch('w')]);
+    let Some(Effect::WriteProfile { profile, label, .. }) =
+        fx.iter().find(|e| matches!(e, Effect::WriteProfile { .. }))
+    else {
+        panic!("{fx:?}")
+    };
+    assert_eq!(label, "recommissioning");
+    assert_eq!(profile.label, "recommissioning");
+    assert!(profile.calibration.is_some());
+    assert!(a.has_unexported());
+    send(&mut a, [Msg::Exported(Ok("/tmp/x/lab-8x4m/t-recommissioning.yaml".into()))]);
+    assert!(!a.has_unexported());
+    let fx = send(&mut a, [ch('p')]);
+    assert!(has(&fx, |e| matches!(e, Effect::Push(_))));
+    assert!(a.export.pushing);
+    send(&mut a, [Msg::Pushed {
+        lines: vec!["w1 ok".into()],
+        ok: true,
+    }]);
+    assert!(!a.export.pushing);
+    // Going back to add poses reruns the calibration on the new sample set.
+    send(&mut a, [key(KeyCode::BackTab), key(KeyCode::BackTab)]);
+    assert_eq!(a.step, Step::Poses);
+    a.poses.captured.pop();
+    let fx = send(&mut a, [key(KeyCode::Tab)]);
+    assert!(has(&fx, |e| matches!(e, Effect::StartCalibration { .. })));
+}
+
+fn record(t: f64, entry: Entry) -> (usize, Record) {
+    (0, Record { t, entry })
+}
+
+#[test]
+fn resume_restores_choices_samples_and_step_from_the_journal() {
+    let a0 = app();
+    let samples = true_samples(&a0, 3);
+    let sample_entry = |k: usize| Entry::Sample {
+        id: samples[k].id.clone(),
+        readings: samples[k].readings.clone(),
+        tensions: None,
+        external: samples[k].external.as_ref().map(|e| ExternalRecord {
+            pose: e.pose.to_array(),
+            sigma_position: None,
+            sigma_orientation: None,
+        }),
+    };
+    let contents = JournalContents {
+        records: vec![
+            record(0.0, Entry::Action { text: "wizard.changes winches,encoders".into() }),
+            record(0.1, Entry::Action { text: "wizard.label hall-3".into() }),
+            record(0.2, Entry::Action { text: "wizard.step 4".into() }),
+            record(1.0, sample_entry(0)),
+            record(2.0, sample_entry(1)),
+            record(2.5, Entry::Action { text: "wizard.discard p2".into() }),
+            record(3.0, sample_entry(2)),
+            record(3.1, Entry::Tx { port: 0, line: "$255,0,1,HB*0000".into() }),
+        ],
+        truncated_last_line: true,
+    };
+    let r = resume::read(&contents);
+    assert_eq!(r.samples.len(), 2);
+    let mut a = app();
+    let fx = resume::restore(&mut a, r);
+    assert_eq!(a.reconfig.label, "hall-3");
+    assert_eq!(a.reconfig.changes, vec![Change::WinchesMoved, Change::EncodersRehomed]);
+    assert_eq!(a.step, Step::Poses);
+    let ids: Vec<&str> = a.poses.captured.iter().map(|c| c.sample.id.as_str()).collect();
+    assert_eq!(ids, ["p1", "p3"]);
+    assert_eq!(a.poses.index, 1, "p2 was discarded: it is next");
+    assert!(a.attach.pretensioned);
+    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.resumed"))));
+    let _ = Pose::identity();
+}
