@@ -97,7 +97,11 @@ fn tab_goes_on_only_when_the_step_is_done_and_shift_tab_goes_back() {
     // Wires not attached: refused, and the notice names them.
     send(&mut a, [key(KeyCode::Tab)]);
     assert_eq!(a.step, Step::Attachment);
-    assert!(a.notice.as_deref().unwrap().contains("w1"), "{:?}", a.notice);
+    assert!(
+        a.notice.as_deref().unwrap().contains("w1"),
+        "{:?}",
+        a.notice
+    );
     send(&mut a, [key(KeyCode::BackTab)]);
     assert_eq!(a.step, Step::Placement);
     send(&mut a, [key(KeyCode::BackTab), key(KeyCode::BackTab)]);
@@ -123,7 +127,10 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
     assert_eq!(plan.layout.count, 8 * 7);
     assert_eq!(plan.poses.len(), 21);
     assert!(plan.predicted.iter().all(|s| s.is_some_and(|s| s > 0.0)));
-    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t == "wizard.changes winches,platform")));
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::Journal(t) if t == "wizard.changes winches,platform")
+    ));
     // The label: `l`, type, Enter. Space is the E-stop, so it never enters a label.
     send(&mut a, [ch('l')]);
     for _ in 0..20 {
@@ -141,7 +148,10 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
 fn placement_cells_are_edited_in_place_and_replan() {
     let mut a = app();
     a.step = Step::Placement;
-    send(&mut a, [key(KeyCode::Down), key(KeyCode::Right), key(KeyCode::Right)]);
+    send(
+        &mut a,
+        [key(KeyCode::Down), key(KeyCode::Right), key(KeyCode::Right)],
+    );
     assert_eq!((a.placement.row, a.placement.column), (1, 2));
     send(&mut a, [key(KeyCode::Enter)]);
     for _ in 0..10 {
@@ -150,9 +160,19 @@ fn placement_cells_are_edited_in_place_and_replan() {
     send(&mut a, "2.55".chars().map(ch));
     let fx = send(&mut a, [key(KeyCode::Enter)]);
     assert_eq!(a.nominal.robot.wires[1].anchor.z, 2.55);
-    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.placement w2"))));
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.placement w2"))
+    ));
     // Survey uncertainty column, and a bad number.
-    send(&mut a, [key(KeyCode::Right), key(KeyCode::Right), key(KeyCode::Enter)]);
+    send(
+        &mut a,
+        [
+            key(KeyCode::Right),
+            key(KeyCode::Right),
+            key(KeyCode::Enter),
+        ],
+    );
     for _ in 0..10 {
         send(&mut a, [key(KeyCode::Backspace)]);
     }
@@ -172,7 +192,10 @@ fn attachment_is_detected_from_the_tension_step_confirmed_then_pretensioned() {
     let fx = send(&mut a, [ch('i')]);
     assert!(has(&fx, |e| matches!(
         e,
-        Effect::Mode { wire: 0, mode: Message::Impedance { .. } }
+        Effect::Mode {
+            wire: 0,
+            mode: Message::Impedance { .. }
+        }
     )));
     assert_eq!(a.attach.phase[0], AttachPhase::Impedance);
     // Simulated operator keys go to the sim.
@@ -186,14 +209,32 @@ fn attachment_is_detected_from_the_tension_step_confirmed_then_pretensioned() {
     let mut t = 0.2;
     for _ in 0..5 {
         t += 0.05;
-        send(&mut a, [Msg::Tick(t), telemetry(0, r0 + 0.3, 0.0, 20.0, Mode::Impedance)]);
+        send(
+            &mut a,
+            [
+                Msg::Tick(t),
+                telemetry(0, r0 + 0.3, 0.0, 20.0, Mode::Impedance),
+            ],
+        );
     }
     assert_eq!(a.attach.phase[0], AttachPhase::Impedance);
-    send(&mut a, [Msg::Tick(t + 0.05), telemetry(0, r0, 0.0, 50.0, Mode::Impedance)]);
+    send(
+        &mut a,
+        [
+            Msg::Tick(t + 0.05),
+            telemetry(0, r0, 0.0, 50.0, Mode::Impedance),
+        ],
+    );
     assert_eq!(a.attach.phase[0], AttachPhase::Detected);
     let fx = send(&mut a, [key(KeyCode::Enter)]);
     assert_eq!(a.attach.phase[0], AttachPhase::Attached);
-    assert!(has(&fx, |e| matches!(e, Effect::Mode { wire: 0, mode: Message::Hold })));
+    assert!(has(&fx, |e| matches!(
+        e,
+        Effect::Mode {
+            wire: 0,
+            mode: Message::Hold
+        }
+    )));
     assert_eq!(a.attach.selected, 1, "goes on to the next wire");
     // Pretension refuses until every wire is attached; the step refuses to be left.
     let fx = send(&mut a, [ch('t')]);
@@ -203,7 +244,15 @@ fn attachment_is_detected_from_the_tension_step_confirmed_then_pretensioned() {
     let fx = send(&mut a, [ch('t')]);
     let tensions = fx
         .iter()
-        .filter(|e| matches!(e, Effect::Mode { mode: Message::Tension { .. }, .. }))
+        .filter(|e| {
+            matches!(
+                e,
+                Effect::Mode {
+                    mode: Message::Tension { .. },
+                    ..
+                }
+            )
+        })
         .count();
     assert_eq!(tensions, 8);
     let h = hold_tension(&a.nominal.robot, 0);
@@ -221,7 +270,10 @@ fn attachment_is_detected_from_the_tension_step_confirmed_then_pretensioned() {
 fn jogging_commands_positions_and_refuses_targets_outside_the_box() {
     let mut a = app_on_poses();
     let start = a.poses.commanded;
-    let fx = send(&mut a, [key(KeyCode::Right), Msg::Tick(0.15), Msg::Tick(0.2)]);
+    let fx = send(
+        &mut a,
+        [key(KeyCode::Right), Msg::Tick(0.15), Msg::Tick(0.2)],
+    );
     assert_eq!(a.poses.motion, Motion::Jogging);
     let sp: Vec<&Vec<f64>> = fx
         .iter()
@@ -245,7 +297,11 @@ fn jogging_commands_positions_and_refuses_targets_outside_the_box() {
         send(&mut a, [key(KeyCode::PageUp)]);
     }
     assert!(a.poses.target.position.z < 2.5);
-    assert!(a.notice.as_deref().unwrap().contains("refused"), "{:?}", a.notice);
+    assert!(
+        a.notice.as_deref().unwrap().contains("refused"),
+        "{:?}",
+        a.notice
+    );
     assert!(a.poses.target.position.z >= before.position.z);
 }
 
@@ -264,14 +320,24 @@ fn a_held_pose_is_captured_after_settling_with_the_sensor_pose() {
         assert!(t < 60.0);
     }
     assert_eq!(a.poses.motion, Motion::Settling);
-    assert!(has(&fx, |e| matches!(e, Effect::Mode { mode: Message::Tension { .. }, .. })));
+    assert!(has(&fx, |e| matches!(
+        e,
+        Effect::Mode {
+            mode: Message::Tension { .. },
+            ..
+        }
+    )));
     // Still moving: no capture however long.
     for _ in 0..30 {
         t += 0.05;
-        send(&mut a, [Msg::Tick(t), telemetry(0, 2.0, 0.01, 50.0, Mode::Tension)]);
+        send(
+            &mut a,
+            [Msg::Tick(t), telemetry(0, 2.0, 0.01, 50.0, Mode::Tension)],
+        );
     }
     assert!(a.poses.captured.is_empty());
     // Still: after the dwell the sample is captured and journaled.
+    let still_from = t;
     let mut fx = Vec::new();
     while a.poses.captured.is_empty() {
         t += 0.05;
@@ -284,14 +350,24 @@ fn a_held_pose_is_captured_after_settling_with_the_sensor_pose() {
     assert_eq!(c.planned, Some(0));
     let ext = c.sample.external.as_ref().unwrap();
     assert!((ext.pose.position - plan_pose.position).norm() < 1e-9);
-    assert!(has(&fx, |e| matches!(e, Effect::JournalSample(s) if s.id == "p1")));
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::JournalSample(s) if s.id == "p1")
+    ));
     assert_eq!(a.poses.index, 1);
-    assert!(DWELL > 0.5);
+    assert!(
+        t - still_from >= 0.9 * DWELL,
+        "captured after {} s",
+        t - still_from
+    );
     // Redo: the sample goes, the plan comes back to it.
     let fx = send(&mut a, [ch('d')]);
     assert!(a.poses.captured.is_empty());
     assert_eq!(a.poses.index, 0);
-    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t == "wizard.discard p1")));
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::Journal(t) if t == "wizard.discard p1")
+    ));
     // Skip.
     send(&mut a, [ch('s')]);
     assert_eq!(a.poses.index, 1);
@@ -387,10 +463,16 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     assert_eq!(a.step, Step::Calibration);
     let fx = send(&mut a, [ch('a')]);
     assert_eq!(a.step, Step::Export);
-    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t == "wizard.accepted")));
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::Journal(t) if t == "wizard.accepted")
+    ));
     // Export: write, then push.
     let fx = send(&mut a, [ch('p')]);
-    assert!(!has(&fx, |e| matches!(e, Effect::Push(_))), "push before write");
+    assert!(
+        !has(&fx, |e| matches!(e, Effect::Push(_))),
+        "push before write"
+    );
     let fx = send(&mut a, [ch('w')]);
     let Some(Effect::WriteProfile { profile, label, .. }) =
         fx.iter().find(|e| matches!(e, Effect::WriteProfile { .. }))
@@ -401,15 +483,23 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     assert_eq!(profile.label, "recommissioning");
     assert!(profile.calibration.is_some());
     assert!(a.has_unexported());
-    send(&mut a, [Msg::Exported(Ok("/tmp/x/lab-8x4m/t-recommissioning.yaml".into()))]);
+    send(
+        &mut a,
+        [Msg::Exported(Ok(
+            "/tmp/x/lab-8x4m/t-recommissioning.yaml".into()
+        ))],
+    );
     assert!(!a.has_unexported());
     let fx = send(&mut a, [ch('p')]);
     assert!(has(&fx, |e| matches!(e, Effect::Push(_))));
     assert!(a.export.pushing);
-    send(&mut a, [Msg::Pushed {
-        lines: vec!["w1 ok".into()],
-        ok: true,
-    }]);
+    send(
+        &mut a,
+        [Msg::Pushed {
+            lines: vec!["w1 ok".into()],
+            ok: true,
+        }],
+    );
     assert!(!a.export.pushing);
     // Going back to add poses reruns the calibration on the new sample set.
     send(&mut a, [key(KeyCode::BackTab), key(KeyCode::BackTab)]);
@@ -439,14 +529,40 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
     };
     let contents = JournalContents {
         records: vec![
-            record(0.0, Entry::Action { text: "wizard.changes winches,encoders".into() }),
-            record(0.1, Entry::Action { text: "wizard.label hall-3".into() }),
-            record(0.2, Entry::Action { text: "wizard.step 4".into() }),
+            record(
+                0.0,
+                Entry::Action {
+                    text: "wizard.changes winches,encoders".into(),
+                },
+            ),
+            record(
+                0.1,
+                Entry::Action {
+                    text: "wizard.label hall-3".into(),
+                },
+            ),
+            record(
+                0.2,
+                Entry::Action {
+                    text: "wizard.step 4".into(),
+                },
+            ),
             record(1.0, sample_entry(0)),
             record(2.0, sample_entry(1)),
-            record(2.5, Entry::Action { text: "wizard.discard p2".into() }),
+            record(
+                2.5,
+                Entry::Action {
+                    text: "wizard.discard p2".into(),
+                },
+            ),
             record(3.0, sample_entry(2)),
-            record(3.1, Entry::Tx { port: 0, line: "$255,0,1,HB*0000".into() }),
+            record(
+                3.1,
+                Entry::Tx {
+                    port: 0,
+                    line: "$255,0,1,HB*0000".into(),
+                },
+            ),
         ],
         truncated_last_line: true,
     };
@@ -455,12 +571,23 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
     let mut a = app();
     let fx = resume::restore(&mut a, r);
     assert_eq!(a.reconfig.label, "hall-3");
-    assert_eq!(a.reconfig.changes, vec![Change::WinchesMoved, Change::EncodersRehomed]);
+    assert_eq!(
+        a.reconfig.changes,
+        vec![Change::WinchesMoved, Change::EncodersRehomed]
+    );
     assert_eq!(a.step, Step::Poses);
-    let ids: Vec<&str> = a.poses.captured.iter().map(|c| c.sample.id.as_str()).collect();
+    let ids: Vec<&str> = a
+        .poses
+        .captured
+        .iter()
+        .map(|c| c.sample.id.as_str())
+        .collect();
     assert_eq!(ids, ["p1", "p3"]);
     assert_eq!(a.poses.index, 1, "p2 was discarded: it is next");
     assert!(a.attach.pretensioned);
-    assert!(has(&fx, |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.resumed"))));
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.resumed"))
+    ));
     let _ = Pose::identity();
 }

@@ -64,7 +64,10 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 "--port and --replay need --profile (the robot's nominal profile)",
             ));
         };
-        let source = args.profile.map(|p| p.display().to_string()).unwrap_or_default();
+        let source = args
+            .profile
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
         if let Some(replay) = args.replay {
             let t = ReplayTransport::from_journal(replay, 0)
                 .map_err(|e| CliError::input(e.to_string()))?;
@@ -83,7 +86,14 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 .map(|p| PortSpec::Serial(SerialConfig::new(p.clone(), args.baud)))
                 .collect();
             let names: Vec<String> = args.ports.iter().map(|p| p.display().to_string()).collect();
-            (ports, None, None, format!("serial {}", names.join(",")), profile, source)
+            (
+                ports,
+                None,
+                None,
+                format!("serial {}", names.join(",")),
+                profile,
+                source,
+            )
         }
     } else {
         let (mut scenario, name) = match args.sim {

@@ -175,7 +175,11 @@ impl Scenario {
 
     /// A scenario from its text, with its nominal profile already loaded (the `profile` key
     /// is then only checked to be present): for scenarios built into the binary.
-    pub fn parse(text: &str, source_name: &str, nominal: Profile) -> Result<Scenario, ScenarioError> {
+    pub fn parse(
+        text: &str,
+        source_name: &str,
+        nominal: Profile,
+    ) -> Result<Scenario, ScenarioError> {
         let err = |message: String| ScenarioError {
             source_name: source_name.to_owned(),
             message,
@@ -1289,7 +1293,12 @@ mod tests {
             let reading = rig.winch_state(usize::from(i)).unwrap().length
                 + rig.rehoming[usize::from(i)]
                 + 0.02 * f64::from(i % 3);
-            send(&mut rig, i + 1, u16::from(i), Message::Position { length: reading });
+            send(
+                &mut rig,
+                i + 1,
+                u16::from(i),
+                Message::Position { length: reading },
+            );
         }
         for k in 0..50 {
             send(&mut rig, 255, 100 + k, Message::Heartbeat);
@@ -1299,18 +1308,26 @@ mod tests {
         let off: f64 = (0..8)
             .map(|i| (rig.winch_state(i).unwrap().length - geometric[i]).abs())
             .fold(0.0, f64::max);
-        assert!(off > 1e-3, "position control leaves {off} m of disagreement");
+        assert!(
+            off > 1e-3,
+            "position control leaves {off} m of disagreement"
+        );
         for i in 0..8u8 {
-            send(&mut rig, i + 1, 20 + u16::from(i), Message::Tension { setpoint: 50.0 });
+            send(
+                &mut rig,
+                i + 1,
+                20 + u16::from(i),
+                Message::Tension { setpoint: 50.0 },
+            );
         }
         for k in 0..10 {
             send(&mut rig, 255, 200 + k, Message::Heartbeat);
             rig.step(0.01);
         }
         let geometric = cable_lengths(&s.truth, &rig.pose()).unwrap();
-        for i in 0..8 {
+        for (i, g) in geometric.iter().enumerate() {
             let l = rig.winch_state(i).unwrap().length;
-            assert!((l - geometric[i]).abs() < 1e-9, "wire {i}: {l} vs {}", geometric[i]);
+            assert!((l - g).abs() < 1e-9, "wire {i}: {l} vs {g}");
         }
     }
 

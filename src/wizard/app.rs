@@ -392,7 +392,10 @@ impl App {
 
     /// Recompute the pose plan after the changes, the profile or the external source changed.
     pub fn replan(&mut self) {
-        let start = self.poses.fk_estimate.unwrap_or(self.nominal.robot.workspace_centre());
+        let start = self
+            .poses
+            .fk_estimate
+            .unwrap_or(self.nominal.robot.workspace_centre());
         let noise = ExpectedNoise {
             external: match self.poses.external {
                 ExternalSource::None => None,
@@ -425,8 +428,16 @@ impl App {
         let params = self.plan.as_ref().map(|p| p.layout.count).unwrap_or(0);
         let w = self.wire_count();
         let with_external = self.poses.external != ExternalSource::None
-            || self.poses.captured.iter().any(|c| c.sample.external.is_some());
-        let per_pose = if with_external { w } else { w.saturating_sub(6) };
+            || self
+                .poses
+                .captured
+                .iter()
+                .any(|c| c.sample.external.is_some());
+        let per_pose = if with_external {
+            w
+        } else {
+            w.saturating_sub(6)
+        };
         params.div_ceil(per_pose.max(1)).max(6)
     }
 

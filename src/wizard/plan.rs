@@ -132,7 +132,10 @@ pub fn plan_poses(robot: &Robot, start: &Pose, count: usize, seed: u64) -> Vec<P
             .iter()
             .enumerate()
             .map(|(k, p)| (k, (p.position - at).norm()))
-            .fold((0, f64::INFINITY), |best, c| if c.1 < best.1 { c } else { best });
+            .fold(
+                (0, f64::INFINITY),
+                |best, c| if c.1 < best.1 { c } else { best },
+            );
         let p = pool.swap_remove(k);
         at = p.position;
         out.push(p);

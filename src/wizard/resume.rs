@@ -1,8 +1,8 @@
 //! `--resume JOURNAL`: rebuild the wizard's state from a session journal, so that a session
 //! that stopped (or crashed) goes on where it was. Pure: it reads the journal's records.
 
-use crate::link::journal::{Entry, JournalContents};
 use crate::calib::{ExternalPose, Sample};
+use crate::link::journal::{Entry, JournalContents};
 use crate::model::Pose;
 
 use super::app::{App, AttachPhase, Captured, ExternalSource, Step};

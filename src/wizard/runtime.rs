@@ -16,8 +16,8 @@ use crossterm::event::{self, Event};
 use ratatui::DefaultTerminal;
 
 use crate::calib::report::Event as CalibEvent;
-use crate::calib::{Problem, Sample, calibrate};
 use crate::calib::stage::Options;
+use crate::calib::{Problem, Sample, calibrate};
 use crate::link::protocol::{Address, Faults, Message};
 use crate::link::push::push_profile;
 use crate::link::sim::{SimRig, SimServer};
@@ -75,7 +75,9 @@ impl Backend for LinkBackend {
         let _ = self.link.estop();
     }
     fn clear_faults(&mut self) {
-        let _ = self.link.broadcast(Message::ClearFaults { mask: Faults::ALL });
+        let _ = self
+            .link
+            .broadcast(Message::ClearFaults { mask: Faults::ALL });
     }
     fn set_mode(&mut self, wire: usize, mode: Message) {
         let _ = self.link.send(address(wire), mode);
@@ -124,7 +126,10 @@ impl Backend for LinkBackend {
 
 /// `YYYYMMDDTHHMMSSZ` for a wall-clock time (UTC, proleptic Gregorian).
 pub fn utc_stamp(t: SystemTime) -> String {
-    let secs = t.duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let secs = t
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
     let days = (secs / 86_400) as i64;
     let rem = secs % 86_400;
     // Howard Hinnant's civil_from_days.

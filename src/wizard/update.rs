@@ -32,11 +32,17 @@ pub enum Msg {
     Tick(f64),
     Link(LinkEvent),
     /// Progress of calibration worker `job`.
-    Calib { job: u64, event: CalibMsg },
+    Calib {
+        job: u64,
+        event: CalibMsg,
+    },
     /// The profile was written (its path), or why not.
     Exported(Result<PathBuf, String>),
     /// The push to the controllers finished: one line per winch, and whether all verified.
-    Pushed { lines: Vec<String>, ok: bool },
+    Pushed {
+        lines: Vec<String>,
+        ok: bool,
+    },
 }
 
 /// What the calibration worker reports.
@@ -56,13 +62,21 @@ pub enum Effect {
     /// Clear every latched fault on every winch.
     ClearFaults,
     /// Command a mode (one of the mode messages) on wire `wire` (0-based).
-    Mode { wire: usize, mode: Message },
+    Mode {
+        wire: usize,
+        mode: Message,
+    },
     /// Position setpoints (readings, m) for every wire, in wire order.
     Positions(Vec<f64>),
     /// The simulated operator pulls cable out of a winch by hand.
-    SimPull { wire: usize, metres: f64 },
+    SimPull {
+        wire: usize,
+        metres: f64,
+    },
     /// The simulated operator hooks a wire onto the platform.
-    SimAttach { wire: usize },
+    SimAttach {
+        wire: usize,
+    },
     /// Journal an operator action or a wizard decision.
     Journal(String),
     /// Journal a captured sample (flushed to disk).
@@ -321,7 +335,9 @@ pub fn blocker(app: &App) -> Option<String> {
                 )
             })
         }
-        Step::Calibration => (!app.calib.accepted).then(|| "accept the calibration first (a)".into()),
+        Step::Calibration => {
+            (!app.calib.accepted).then(|| "accept the calibration first (a)".into())
+        }
         Step::Export => None,
     }
 }
@@ -417,9 +433,9 @@ fn commit_text(app: &mut App, input: TextInput, fx: &mut Vec<Effect>) {
         Editing::ExternalPose => {
             let values: Vec<f64> = input
                 .text
-                .split(|c: char| c == ',' || c == ';' || c == '/')
+                .split([',', ';', '/'])
                 .filter(|t| !t.trim().is_empty())
-                .filter_map(|t| parse_number(t))
+                .filter_map(parse_number)
                 .collect();
             match <[f64; 6]>::try_from(values.as_slice()) {
                 Ok(v) => {
@@ -688,15 +704,13 @@ fn poses_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
                 app.poses.external.label()
             )));
         }
-        KeyCode::Char('s') => {
-            if app.poses.index < app.planned_count() {
-                app.poses.skipped.push(app.poses.index);
-                fx.push(Effect::Journal(format!(
-                    "wizard.skip p{}",
-                    app.poses.index + 1
-                )));
-                app.poses.index += 1;
-            }
+        KeyCode::Char('s') if app.poses.index < app.planned_count() => {
+            app.poses.skipped.push(app.poses.index);
+            fx.push(Effect::Journal(format!(
+                "wizard.skip p{}",
+                app.poses.index + 1
+            )));
+            app.poses.index += 1;
         }
         KeyCode::Char('d') => {
             if let Some(c) = app.poses.captured.pop() {
@@ -976,10 +990,7 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
     match app.poses.motion {
         Motion::Jogging => {
             let d = app.poses.commanded.difference(&app.poses.target);
-            let (lin, ang) = (
-                d.fixed_rows::<3>(0).norm(),
-                d.fixed_rows::<3>(3).norm(),
-            );
+            let (lin, ang) = (d.fixed_rows::<3>(0).norm(), d.fixed_rows::<3>(3).norm());
             let scale = ((JOG_SPEED.0 * dt) / lin.max(1e-12))
                 .min((JOG_SPEED.1 * dt) / ang.max(1e-12))
                 .min(1.0);
@@ -1065,8 +1076,12 @@ fn settle(app: &mut App, fx: &mut Vec<Effect>) {
     if tension_sd > SETTLE_TENSION_SD {
         return;
     }
-    let readings: Vec<f64> = (0..n).map(|i| mean(&|s: &HoldSample| s.readings[i])).collect();
-    let tensions: Vec<f64> = (0..n).map(|i| mean(&|s: &HoldSample| s.tensions[i])).collect();
+    let readings: Vec<f64> = (0..n)
+        .map(|i| mean(&|s: &HoldSample| s.readings[i]))
+        .collect();
+    let tensions: Vec<f64> = (0..n)
+        .map(|i| mean(&|s: &HoldSample| s.tensions[i]))
+        .collect();
     let reading_spread = (0..n)
         .map(|i| sd(&|s: &HoldSample| s.readings[i]))
         .fold(0.0, f64::max);

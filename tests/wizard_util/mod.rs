@@ -177,4 +177,3 @@ pub fn run_calibration(app: &mut App, fx: &[Effect]) {
         },
     );
 }
-

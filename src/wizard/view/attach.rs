@@ -35,8 +35,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 AttachPhase::Detected => Span::styled("detected: Enter", t.warn()),
                 AttachPhase::Attached => Span::styled("attached", t.ok()),
             };
-            let paid = if matches!(app.attach.phase[i], AttachPhase::Impedance | AttachPhase::Detected)
-            {
+            let paid = if matches!(
+                app.attach.phase[i],
+                AttachPhase::Impedance | AttachPhase::Detected
+            ) {
                 mm(w.reading - app.attach.reading_at_entry[i])
             } else {
                 "—".into()
@@ -76,8 +78,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         ],
     )
     .header(
-        Row::new(vec!["wire", "mode", "N", "tension", "out mm", "phase", "state"])
-            .style(t.title()),
+        Row::new(vec![
+            "wire", "mode", "N", "tension", "out mm", "phase", "state",
+        ])
+        .style(t.title()),
     )
     .block(Block::default().borders(Borders::ALL).title(format!(
         " Wires — {} of {} attached{} ",

@@ -85,7 +85,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0);
         let mut order: Vec<usize> = (0..it.pose_max.len()).collect();
         order.sort_by(|&a, &b| it.pose_max[b].total_cmp(&it.pose_max[a]));
-        for k in order.into_iter().take(poses_area.height.saturating_sub(2) as usize) {
+        for k in order
+            .into_iter()
+            .take(poses_area.height.saturating_sub(2) as usize)
+        {
             let id = c.sample_ids.get(k).map(String::as_str).unwrap_or("?");
             let v = it.pose_max[k];
             let text = format!("{id:<5} {:>7} mm", mm(v));
@@ -97,8 +100,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         }
     }
     frame.render_widget(
-        Paragraph::new(pose_lines)
-            .block(Block::default().borders(Borders::ALL).title(" Worst poses ")),
+        Paragraph::new(pose_lines).block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title(" Worst poses "),
+        ),
         poses_area,
     );
     // Convergence: log cost, scaled to integers.
@@ -107,8 +113,14 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         .iter()
         .map(|v| ((v.max(1e-12)).log10() * 100.0 + 1300.0).max(0.0) as u64)
         .collect();
-    let tail = &data[data.len().saturating_sub(spark_area.width.saturating_sub(2) as usize)..];
-    let last_cost = c.costs.last().map(|v| format!(" cost {v:.3e} ")).unwrap_or_default();
+    let tail = &data[data
+        .len()
+        .saturating_sub(spark_area.width.saturating_sub(2) as usize)..];
+    let last_cost = c
+        .costs
+        .last()
+        .map(|v| format!(" cost {v:.3e} "))
+        .unwrap_or_default();
     frame.render_widget(
         Sparkline::default()
             .block(
@@ -136,7 +148,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let visible = params_area.height.saturating_sub(3) as usize;
     let rows: Vec<Row> = parameters
         .iter()
-        .skip(c.scroll.min(parameters.len().saturating_sub(visible.max(1))))
+        .skip(
+            c.scroll
+                .min(parameters.len().saturating_sub(visible.max(1))),
+        )
         .take(visible.max(1))
         .map(|p| {
             let change = p.estimate - p.nominal;
@@ -146,7 +161,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 Cell::from(format!("{:9.4}", p.nominal)),
                 Cell::from(format!("{:9.4}", p.estimate)),
                 Cell::from(format!("{:>8}", mm(change))),
-                Cell::from(p.sigma.map(|s| format!("{:>7}", mm(s))).unwrap_or_else(|| "      —".into())),
+                Cell::from(
+                    p.sigma
+                        .map(|s| format!("{:>7}", mm(s)))
+                        .unwrap_or_else(|| "      —".into()),
+                ),
             ])
             .style(if big { t.warn() } else { Style::default() })
         })
@@ -172,19 +191,32 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         let mut lines = Vec::new();
         if let Some(r) = &c.result {
             let id = &r.report.identifiability;
-            lines.push(Line::from(format!("condition number {:.2e}", id.condition_number)));
+            lines.push(Line::from(format!(
+                "condition number {:.2e}",
+                id.condition_number
+            )));
             lines.push(Line::from(format!("gauge: {}", r.report.gauge)));
             for w in &id.weak {
-                lines.push(Line::from(Span::styled(format!("! {}", w.message), t.warn())));
+                lines.push(Line::from(Span::styled(
+                    format!("! {}", w.message),
+                    t.warn(),
+                )));
             }
             if id.weak.is_empty() {
-                lines.push(Line::from(Span::styled("every parameter identifiable", t.ok())));
+                lines.push(Line::from(Span::styled(
+                    "every parameter identifiable",
+                    t.ok(),
+                )));
             }
         }
         frame.render_widget(
             Paragraph::new(lines)
                 .wrap(ratatui::widgets::Wrap { trim: true })
-                .block(Block::default().borders(Borders::ALL).title(" Identifiability ")),
+                .block(
+                    Block::default()
+                        .borders(Borders::ALL)
+                        .title(" Identifiability "),
+                ),
             warn_area,
         );
     }

@@ -77,8 +77,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             ],
         )
         .header(
-            Row::new(vec!["wire", "Δax mm", "Δay", "Δaz", "|Δa|", "axis°", "Δr", "|Δatt|", "Δoff"])
-                .style(t.title()),
+            Row::new(vec![
+                "wire", "Δax mm", "Δay", "Δaz", "|Δa|", "axis°", "Δr", "|Δatt|", "Δoff",
+            ])
+            .style(t.title()),
         )
         .block(
             Block::default()
@@ -101,7 +103,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     frame.render_widget(
         Paragraph::new(lines)
             .wrap(ratatui::widgets::Wrap { trim: true })
-            .block(Block::default().borders(Borders::ALL).title(" Controllers ")),
+            .block(
+                Block::default()
+                    .borders(Borders::ALL)
+                    .title(" Controllers "),
+            ),
         push,
     );
 }

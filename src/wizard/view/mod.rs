@@ -92,7 +92,10 @@ pub fn draw(frame: &mut Frame, app: &App) {
     step_bar(frame, bar, app, t);
     frame.render_widget(
         Paragraph::new(Line::from(vec![
-            Span::styled(format!(" {}. {}: ", app.step.index() + 1, app.step.title()), t.title()),
+            Span::styled(
+                format!(" {}. {}: ", app.step.index() + 1, app.step.title()),
+                t.title(),
+            ),
             Span::raw(app.step.purpose()),
         ])),
         purpose,
@@ -119,11 +122,7 @@ fn step_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let narrow = area.width < 110;
     let mut spans = Vec::new();
     for s in Step::ALL {
-        let name = if narrow {
-            short_title(s)
-        } else {
-            s.title()
-        };
+        let name = if narrow { short_title(s) } else { s.title() };
         let text = format!(" {} {} ", s.index() + 1, name);
         let style = if s == app.step {
             t.selected().add_modifier(Modifier::BOLD)
@@ -169,7 +168,11 @@ fn notice_line(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             Span::styled("  Enter ok, Esc cancel", t.dim()),
         ])
     } else if let Some(n) = &app.notice {
-        let style = if app.estop.engaged { t.warn() } else { Style::default() };
+        let style = if app.estop.engaged {
+            t.warn()
+        } else {
+            Style::default()
+        };
         Line::from(Span::styled(format!(" {n}"), style))
     } else {
         Line::from("")
@@ -189,7 +192,14 @@ fn key_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
 }
 
 fn status_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
-    let fps: f64 = app.health.iter().map(|h| h.frames_per_second).sum();
+    let fps = if app.health.is_empty() {
+        "—".to_owned()
+    } else {
+        format!(
+            "{:.0}",
+            app.health.iter().map(|h| h.frames_per_second).sum::<f64>()
+        )
+    };
     let bad: u64 = app.health.iter().map(|h| h.counters.checksum_errors).sum();
     let watchdog: Vec<String> = app
         .health
@@ -203,7 +213,7 @@ fn status_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Span::styled(" RUN ", t.ok().add_modifier(Modifier::REVERSED))
     }];
     spans.push(Span::raw(format!(
-        " step {}/6 {} │ {} │ {:.0} fr/s │ {} bad │ ",
+        " step {}/6 {} │ {} │ {} fr/s │ {} bad │ ",
         app.step.index() + 1,
         short_title(app.step),
         app.session.backend,
@@ -221,7 +231,10 @@ fn status_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     if !connected {
         spans.push(Span::styled(" │ PORT LOST", t.warn()));
     }
-    spans.push(Span::raw(format!(" │ {} samples", app.poses.captured.len())));
+    spans.push(Span::raw(format!(
+        " │ {} samples",
+        app.poses.captured.len()
+    )));
     frame.render_widget(Paragraph::new(Line::from(spans)), area);
 }
 
@@ -258,6 +271,25 @@ fn help(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         for (k, what) in keys::step_keys(s, app.session.simulated) {
             lines.push(row(k, what));
         }
+    }
+    if lines.len() + 2 > area.height as usize {
+        // Too short for every step: the global keys and this step's.
+        let mut short = vec![Line::from(Span::styled("Every step", t.title()))];
+        for (k, what) in keys::GLOBAL {
+            short.push(row(k, what));
+        }
+        short.push(Line::from(Span::styled(
+            format!("{}. {}", app.step.index() + 1, app.step.title()),
+            t.title(),
+        )));
+        for (k, what) in keys::step_keys(app.step, app.session.simulated) {
+            short.push(row(k, what));
+        }
+        short.push(Line::from(Span::styled(
+            "(taller terminal: every step's keys)",
+            t.dim(),
+        )));
+        lines = short;
     }
     let h = (lines.len() as u16 + 2).min(area.height);
     let rect = centred(area, 64, h);
@@ -302,7 +334,11 @@ fn quit_confirm(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
 
 /// A text bar of `width` cells filled to `share` (0 to 1).
 pub fn bar(share: f64, width: usize) -> String {
-    let share = if share.is_finite() { share.clamp(0.0, 1.0) } else { 0.0 };
+    let share = if share.is_finite() {
+        share.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let eighths = (share * width as f64 * 8.0).round() as usize;
     let full = eighths / 8;
     let part = eighths % 8;

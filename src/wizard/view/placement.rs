@@ -51,7 +51,11 @@ pub fn geometry_warnings(profile: &Profile) -> Vec<String> {
             span.x, span.y, span.z
         ));
     }
-    if !robot.wires.iter().any(|w| w.anchor.z > robot.workspace_centre().position.z) {
+    if !robot
+        .wires
+        .iter()
+        .any(|w| w.anchor.z > robot.workspace_centre().position.z)
+    {
         out.push("no anchor above the platform: it cannot be held against gravity".into());
     }
     out
@@ -148,7 +152,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Constraint::Length(warn_w),
     ])
     .areas(lower);
-    let pose = app.poses.fk_estimate.unwrap_or(app.nominal.robot.workspace_centre());
+    let pose = app
+        .poses
+        .fk_estimate
+        .unwrap_or(app.nominal.robot.workspace_centre());
     view(frame, top, app, &pose, (0, 1), " Top view x–y ", t);
     view(frame, side, app, &pose, (0, 2), " Side view x–z ", t);
     let mut problems: Vec<Line> = geometry_errors(&app.nominal)
@@ -217,11 +224,20 @@ fn view(
     let planned: Vec<(f64, f64)> = app
         .plan
         .as_ref()
-        .map(|p| p.poses.iter().map(|q| (q.position[a], q.position[b])).collect())
+        .map(|p| {
+            p.poses
+                .iter()
+                .map(|q| (q.position[a], q.position[b]))
+                .collect()
+        })
         .unwrap_or_default();
     let (rc, rh) = crate::wizard::plan::pose_region(robot);
     let canvas = Canvas::default()
-        .block(Block::default().borders(Borders::ALL).title(title.to_owned()))
+        .block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title(title.to_owned()),
+        )
         .marker(Marker::Braille)
         .x_bounds([lo[a] - pad, hi[a] + pad])
         .y_bounds([lo[b] - pad, hi[b] + pad])

@@ -116,14 +116,22 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Motion::AwaitingExternal => Span::styled("type the external pose", t.warn()),
     };
     let mut lines = vec![
-        Line::from(vec![Span::styled("target ", t.dim()), Span::raw(pose_text(&app.poses.target))]),
+        Line::from(vec![
+            Span::styled("target ", t.dim()),
+            Span::raw(pose_text(&app.poses.target)),
+        ]),
         Line::from(vec![
             Span::styled("cmd    ", t.dim()),
             Span::raw(pose_text(&app.poses.commanded)),
         ]),
         Line::from(vec![
             Span::styled("FK     ", t.dim()),
-            Span::raw(app.poses.fk_estimate.map(|p| pose_text(&p)).unwrap_or_else(|| "—".into())),
+            Span::raw(
+                app.poses
+                    .fk_estimate
+                    .map(|p| pose_text(&p))
+                    .unwrap_or_else(|| "—".into()),
+            ),
         ]),
         Line::from(vec![
             Span::styled("sensor ", t.dim()),
@@ -137,7 +145,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             Span::styled("jog    ", t.dim()),
             Span::raw(format!(
                 "{} {} mm/{:.1}° · ",
-                if app.poses.rotate { "rotate" } else { "translate" },
+                if app.poses.rotate {
+                    "rotate"
+                } else {
+                    "translate"
+                },
                 step_t * 1000.0,
                 step_r.to_degrees()
             )),
@@ -146,11 +158,18 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Line::from(vec![
             Span::styled("ext    ", t.dim()),
             Span::raw(app.poses.external.label()),
-            Span::raw(if app.poses.capture_armed { " · capture armed" } else { "" }),
+            Span::raw(if app.poses.capture_armed {
+                " · capture armed"
+            } else {
+                ""
+            }),
         ]),
     ];
     if app.estop.engaged {
-        lines.push(Line::from(Span::styled("E-STOP engaged: no motion", t.danger())));
+        lines.push(Line::from(Span::styled(
+            "E-STOP engaged: no motion",
+            t.danger(),
+        )));
     }
     frame.render_widget(
         Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Platform ")),

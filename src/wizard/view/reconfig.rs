@@ -43,7 +43,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         lines.push(Line::from(Span::styled(text, style)));
     }
     frame.render_widget(
-        Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Reconfiguration ")),
+        Paragraph::new(lines).block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title(" Reconfiguration "),
+        ),
         left,
     );
     let mut lines = Vec::new();

@@ -1,0 +1,210 @@
+//! End to end: the real binary inside tmux (send-keys / capture-pane), a whole
+//! commissioning on the built-in simulated rig, and the profile it writes checked against
+//! the scenario's truth. Then `--resume` on the session's journal. Skipped, saying so, when
+//! tmux is not installed.
+
+mod wizard_util;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use wirecal::link::samples_from_journal;
+use wirecal::profile::Profile;
+
+/// A private tmux server (its own socket), killed when the test ends.
+struct Tmux {
+    socket: String,
+    session: String,
+}
+
+impl Tmux {
+    fn run(&self, args: &[&str]) -> String {
+        let out = Command::new("tmux")
+            .arg("-L")
+            .arg(&self.socket)
+            .args(args)
+            .output()
+            .expect("run tmux");
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    fn start(&self, command: &str) {
+        self.run(&[
+            "new-session",
+            "-d",
+            "-s",
+            &self.session,
+            "-x",
+            "160",
+            "-y",
+            "48",
+            command,
+        ]);
+    }
+
+    fn keys(&self, keys: &[&str]) {
+        for k in keys {
+            self.run(&["send-keys", "-t", &self.session, k]);
+            std::thread::sleep(Duration::from_millis(150));
+        }
+    }
+
+    fn screen(&self) -> String {
+        self.run(&["capture-pane", "-p", "-t", &self.session])
+    }
+
+    fn wait_for(&self, text: &str, seconds: u64) {
+        let start = Instant::now();
+        loop {
+            let screen = self.screen();
+            if screen.contains(text) {
+                return;
+            }
+            if start.elapsed() > Duration::from_secs(seconds) {
+                panic!("waited {seconds} s for `{text}`; the screen:\n{screen}");
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn wait_gone(&self, seconds: u64) {
+        let start = Instant::now();
+        while Command::new("tmux")
+            .args(["-L", &self.socket, "has-session", "-t", &self.session])
+            .status()
+            .is_ok_and(|s| s.success())
+        {
+            if start.elapsed() > Duration::from_secs(seconds) {
+                panic!("the wizard did not exit:\n{}", self.screen());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["-L", &self.socket, "kill-server"])
+            .output();
+    }
+}
+
+fn tmux_available() -> bool {
+    Command::new("tmux")
+        .arg("-V")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+fn profiles_in(dir: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let t = Tmux {
+        socket: format!("wirecal-e2e-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    t.start(&format!(
+        "{bin} wizard --out-dir {} 2>{}",
+        out.display(),
+        out.join("stderr").display()
+    ));
+    t.wait_for("fr/s", 20);
+    t.wait_for("Poses to hold   12", 20);
+    // 1 → 2 → 3.
+    t.keys(&["Tab", "Tab"]);
+    t.wait_for("3. Wire attachment", 10);
+    for w in 1..=8 {
+        t.keys(&["i", "p", "a"]);
+        t.wait_for(&format!("w{w}: attachment detected"), 20);
+        t.keys(&["Enter"]);
+    }
+    t.keys(&["t"]);
+    t.wait_for("8 of 8 attached, pretensioned", 10);
+    t.keys(&["Tab"]);
+    t.wait_for("4. Pose sequence", 10);
+    for p in 1..=12 {
+        t.keys(&["g", "Enter"]);
+        t.wait_for(&format!("captured p{p} "), 60);
+    }
+    t.keys(&["Tab"]);
+    t.wait_for("5. Calibration", 10);
+    t.wait_for("done: a accepts", 180);
+    t.keys(&["a"]);
+    t.wait_for("6. Export", 10);
+    t.keys(&["w"]);
+    t.wait_for("written ", 20);
+    t.keys(&["p"]);
+    t.wait_for("pushed to every controller and verified", 30);
+    // An emergency stop and its clear, on the way out.
+    t.keys(&["Space"]);
+    t.wait_for("E-STOP", 5);
+    t.keys(&["R", "y"]);
+    t.wait_for("emergency stop cleared", 5);
+    t.keys(&["q"]);
+    t.wait_gone(20);
+
+    let written = profiles_in(&out.join("lab-8x4m"));
+    assert_eq!(written.len(), 1, "{written:?}");
+    let profile = Profile::load(&written[0]).unwrap();
+    assert_eq!(profile.label, "recommissioning");
+    assert!(profile.calibration.is_some());
+    // The scenario moved three anchors by up to 22 cm and re-homed w6 by 35 cm. Readings
+    // carry 0.2 mm noise (averaged over a 1 s dwell at 50 Hz) and the pose sensor 0.5 mm /
+    // 1 mrad; at that noise the Cramér–Rao 1σ of these 12 poses is at most ≈ 4 mm (the
+    // profile's own 1σ assume 1 mm readings and are five times larger). 12 mm is 3σ of the
+    // worst parameter, while a miss of the moves (≥ 50 mm) fails at once.
+    let truth = wizard_util::scenario().truth;
+    for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
+        let da = (w.anchor - t.anchor).norm();
+        let doff = (w.offset - t.offset).abs();
+        assert!(da < 0.012, "{}: anchor off by {da} m", w.name);
+        assert!(doff < 0.012, "{}: offset off by {doff} m", w.name);
+    }
+    // The journal holds every sample.
+    let journals = std::fs::read_dir(out.join("sessions"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect::<Vec<_>>();
+    assert_eq!(journals.len(), 1);
+    let samples = samples_from_journal(&journals[0]).unwrap();
+    assert_eq!(samples.len(), 12);
+
+    // --resume: the session comes back at the calibration with its 12 samples.
+    t.start(&format!(
+        "{bin} wizard --out-dir {} --resume {} 2>>{}",
+        out.display(),
+        journals[0].display(),
+        out.join("stderr").display()
+    ));
+    t.wait_for("resumed: 12 of 12 journaled samples restored", 20);
+    t.wait_for("done: a accepts", 180);
+    t.keys(&["q"]);
+    t.wait_for("Quit?", 10);
+    t.keys(&["y"]);
+    t.wait_gone(20);
+    assert_eq!(
+        profiles_in(&out.join("lab-8x4m")).len(),
+        1,
+        "nothing overwritten"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
