@@ -48,6 +48,7 @@ fn robot32() -> Robot {
                     min: 10.0,
                     max: 5000.0,
                 },
+                stiffness: None,
             });
         }
     }
@@ -55,6 +56,7 @@ fn robot32() -> Robot {
         platform: Platform {
             mass: 50.0,
             center_of_mass: Vector3::zeros(),
+            gravity: Vector3::new(0.0, 0.0, -9.81),
         },
         wires,
     }
@@ -105,23 +107,28 @@ fn benches(c: &mut Criterion) {
     }
     let layout = Layout::parse("anchors,attachments,axes,radii,offsets", &nominal.robot).unwrap();
     assert_eq!(layout.count, 320);
-    let problem = Problem::new(
-        &nominal,
-        layout,
-        samples,
-        (1e-4, 2e-4),
-        Loss::Huber(Loss::HUBER_SCALE),
-    );
     let joint = Options {
         stages: vec![Stage::Joint],
         ..Options::default()
     };
     let mut group = c.benchmark_group("joint");
     group.sample_size(10);
-    group.bench_function(
-        "joint stage, 32 wires × 1000 poses × 10 parameters",
-        |b| b.iter(|| calibrate(problem.clone(), Vec::new(), &joint, &mut |_| {}).unwrap()),
-    );
+    for loss in [Loss::None, Loss::Huber(Loss::HUBER_SCALE)] {
+        let problem = Problem::new(
+            &nominal,
+            layout.clone(),
+            samples.clone(),
+            (1e-4, 2e-4),
+            loss,
+        );
+        let name = format!(
+            "joint stage, 32 wires × 1000 poses × 10 parameters, loss {}",
+            loss.name()
+        );
+        group.bench_function(name, |b| {
+            b.iter(|| calibrate(problem.clone(), Vec::new(), &joint, &mut |_| {}).unwrap())
+        });
+    }
     group.finish();
 }
 

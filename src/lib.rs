@@ -6,10 +6,12 @@
 //! - [`calib`]: calibration from held poses: the paper's stages and the joint estimator.
 //! - [`link`]: the line protocol spoken with winch controllers and pose-sensor nodes.
 //! - [`wizard`]: the interactive commissioning wizard (terminal UI).
+//! - [`export`]: writing a profile into the winch controllers.
 //! - [`cli`]: the command-line interface.
 
 pub mod calib;
 pub mod cli;
+pub mod export;
 pub mod fsutil;
 pub mod link;
 pub mod model;

@@ -454,3 +454,107 @@ fn cli_calibrates_the_paper_fixture() {
     assert_eq!(o.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn weak_combinations_are_warned_about_by_name() {
+    // Poses close to a line through w3's anchor (a few cm off it): its offset and its anchor
+    // along the cable are determined, but only just.
+    let mut truth = shipped_profile("lab-8x4m");
+    truth.robot.wires[2].radius = 0.0;
+    let w3 = truth.robot.wires[2].clone();
+    let towards = (Vector3::new(0.0, 0.0, 1.2) - w3.anchor).normalize();
+    let side = towards.cross(&Vector3::z()).normalize();
+    let up = towards.cross(&side);
+    let mut rng = Rng::new(9);
+    let samples: Vec<Sample> = (0..24)
+        .map(|j| {
+            let off = side * rng.uniform(-0.03, 0.03) + up * rng.uniform(-0.03, 0.03);
+            let b = w3.anchor + towards * (1.8 + 0.05 * j as f64) + off;
+            let pose = Pose::new(b - w3.attachment, Vector3::zeros());
+            synth::sample(&truth.robot, &format!("p{j}"), &pose, &TRACKER, &mut rng).unwrap()
+        })
+        .collect();
+    let cal = run(&truth, "anchors:w3,offsets:w3", samples, &[Stage::Joint]).unwrap();
+    let weak: Vec<&str> = cal
+        .report
+        .identifiability
+        .weak
+        .iter()
+        .map(|w| w.message.as_str())
+        .collect();
+    assert!(
+        weak.iter()
+            .any(|m| m.contains("w3 offset") && m.contains("w3 anchor along its cable")),
+        "{weak:?}"
+    );
+    assert!(cal.report.identifiability.condition_number > 1e3);
+    assert!(cal.sigma.iter().all(|s| s.is_some()));
+}
+
+#[test]
+fn cli_reads_samples_from_a_session_journal() {
+    use wirecal::link::Journal;
+    let truth = shipped_profile("lab-8x4m");
+    let samples = lab_samples(&truth, 40, TRACKER, 11);
+    let dir = std::env::temp_dir().join(format!("wirecal-journal-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let journal_path = dir.join("session.jsonl");
+    {
+        let mut journal = Journal::open(&journal_path).unwrap();
+        // A first capture of p0 that the operator redid: the later one counts.
+        let mut bad = samples[0].clone();
+        bad.readings[0] += 0.5;
+        journal.record_sample(&bad).unwrap();
+        for s in &samples {
+            journal.record_sample(s).unwrap();
+        }
+    }
+    let nominal = moved(&truth, 0.02, 12);
+    let nominal_path = dir.join("nominal.yaml");
+    nominal.save(&nominal_path).unwrap();
+    let out = dir.join("cal.yaml");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
+        .args(["calibrate", "--profile"])
+        .arg(&nominal_path)
+        .arg("--samples")
+        .arg(&journal_path)
+        .args(["--stages", "joint", "--pose-sigma", "1e-4,2e-4", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let cal = Profile::load(&out).unwrap();
+    assert_eq!(cal.calibration.as_ref().unwrap().samples_used, 40);
+    for (w, t) in cal.robot.wires.iter().zip(&truth.robot.wires) {
+        assert!((w.anchor - t.anchor).norm() < 0.02, "{}", w.name);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_pose_forward_kinematics_cannot_place_is_excluded_with_the_reason() {
+    let truth = shipped_profile("lab-8x4m");
+    let mut samples = lab_samples(&truth, 40, TRACKER, 13);
+    samples.iter_mut().for_each(|s| s.external = None);
+    // Readings no pose can produce: every cable 20 m in a 4 m frame.
+    samples[7].readings = vec![20.0; 8];
+    let mut homed = truth.clone();
+    homed.robot.wires.iter_mut().for_each(|w| w.offset += 0.002);
+    let cal = run(&homed, "offsets", samples, &[Stage::Joint]).unwrap();
+    assert_eq!(cal.report.excluded.len(), 1);
+    assert_eq!(cal.report.excluded[0].id, "p7");
+    assert!(
+        cal.report.excluded[0]
+            .reason
+            .contains("forward kinematics cannot place this pose"),
+        "{:?}",
+        cal.report.excluded
+    );
+    assert_eq!(cal.used.len(), 39);
+    assert!(cal.report.table().contains("excluded sample p7"));
+}

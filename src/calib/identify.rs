@@ -17,8 +17,10 @@ pub const UNOBSERVABLE: f64 = 1e-6;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Identifiability {
-    /// Scaled singular values, largest first.
+    /// Scaled singular values, largest first: all of them, or for large problems (see
+    /// `spectrum_complete`) the largest and the smallest few.
     pub singular_values: Vec<f64>,
+    pub spectrum_complete: bool,
     pub condition_number: f64,
     pub weak: Vec<WeakCombination>,
 }
@@ -49,30 +51,22 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         })
         .collect();
     let scaled = DMatrix::from_fn(p, p, |r, c| s[(r, c)] * scale[r] * scale[c]);
-    // Eigenvalues alone are cheaper; the vectors are needed only to name weak combinations.
-    let mut values: Vec<f64> = scaled
-        .clone()
-        .symmetric_eigenvalues()
-        .iter()
-        .map(|l| l.max(0.0).sqrt())
-        .collect();
-    values.sort_by(|a, b| b.total_cmp(a));
+    let (values, spectrum_complete) = spectrum(&scaled);
     let max = values.first().copied().unwrap_or(0.0);
     let min = values.last().copied().unwrap_or(0.0);
     let condition_number = if min > 0.0 { max / min } else { f64::INFINITY };
     if max > 0.0 && min / max >= WEAK {
         return Identifiability {
             singular_values: values,
+            spectrum_complete,
             condition_number,
             weak: Vec::new(),
         };
     }
-    let eig = scaled.symmetric_eigen();
-    let mut order: Vec<usize> = (0..p).collect();
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let (order, eigenvalues, eigenvectors) = weakest_directions(&scaled, &values, WEAK * WEAK);
     let sv: Vec<f64> = order
         .iter()
-        .map(|&k| eig.eigenvalues[k].max(0.0).sqrt())
+        .map(|&k| eigenvalues[k].max(0.0).sqrt())
         .collect();
     let names: Vec<String> = (0..p).map(|k| problem.layout.name(&est.robot, k)).collect();
     let entries = problem.layout.entries();
@@ -83,7 +77,7 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         if relative >= WEAK {
             continue;
         }
-        let v = eig.eigenvectors.column(k);
+        let v = eigenvectors.column(k);
         let biggest = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let mut parts: Vec<(usize, f64)> = (0..p)
             .filter(|&i| v[i].abs() >= 0.2 * biggest)
@@ -122,10 +116,148 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         });
     }
     Identifiability {
-        singular_values: sv,
+        singular_values: values,
+        spectrum_complete,
         condition_number,
         weak,
     }
+}
+
+/// Up to this many parameters the whole spectrum is computed.
+const FULL_SPECTRUM: usize = 96;
+/// How many of the smallest singular values a large problem reports.
+const SMALLEST: usize = 8;
+
+/// Singular values of the scaled whitened Jacobian, largest first, and whether they are all
+/// of them. Beyond [`FULL_SPECTRUM`] parameters only the largest (power iteration) and the
+/// [`SMALLEST`] smallest (block inverse iteration on the Cholesky factor) are computed: that
+/// is what the condition number and the weak directions need, at a fraction of the cost of
+/// a full eigendecomposition.
+fn spectrum(scaled: &DMatrix<f64>) -> (Vec<f64>, bool) {
+    let p = scaled.nrows();
+    let full = |m: &DMatrix<f64>| {
+        let mut v: Vec<f64> = m
+            .clone()
+            .symmetric_eigenvalues()
+            .iter()
+            .map(|l| l.max(0.0).sqrt())
+            .collect();
+        v.sort_by(|a, b| b.total_cmp(a));
+        (v, true)
+    };
+    if p <= FULL_SPECTRUM {
+        return full(scaled);
+    }
+    let Some(chol) = scaled.clone().cholesky() else {
+        return full(scaled);
+    };
+    // Largest: power iteration (the scaled matrix has unit diagonal, so λ_max ∈ [1, P]).
+    let mut x = nalgebra::DVector::<f64>::from_element(p, 1.0 / (p as f64).sqrt());
+    let mut largest = 0.0;
+    for _ in 0..100 {
+        let y = scaled * &x;
+        let next = y.norm();
+        x = y / next.max(f64::MIN_POSITIVE);
+        if (next - largest).abs() <= 1e-10 * next {
+            largest = next;
+            break;
+        }
+        largest = next;
+    }
+    // Smallest: block inverse iteration, then Rayleigh–Ritz.
+    let block = (2 * SMALLEST).min(p);
+    let mut diag: Vec<usize> = (0..p).collect();
+    diag.sort_by(|&a, &b| scaled[(a, a)].total_cmp(&scaled[(b, b)]));
+    let mut q = DMatrix::<f64>::from_fn(p, block, |r, c| {
+        if r == diag[c] {
+            1.0
+        } else {
+            1e-3 * ((r * 7 + c * 13) % 17) as f64
+        }
+    });
+    for _ in 0..12 {
+        q = chol.solve(&q).qr().q();
+    }
+    let ritz = (q.transpose() * scaled * &q).symmetric_eigenvalues();
+    let mut small: Vec<f64> = ritz.iter().map(|l| l.max(0.0).sqrt()).collect();
+    small.sort_by(|a, b| b.total_cmp(a));
+    let mut values = vec![largest.sqrt()];
+    values.extend(small.into_iter().skip(block - SMALLEST.min(block)));
+    (values, false)
+}
+
+/// The eigenpairs of the scaled information below `threshold` (relative to the largest
+/// eigenvalue), smallest last in `order`. When every direction is determined they come from
+/// block inverse iteration, which costs a Cholesky factorisation instead of a full
+/// eigendecomposition; a (nearly) singular matrix gets the full one.
+fn weakest_directions(
+    scaled: &DMatrix<f64>,
+    values: &[f64],
+    threshold: f64,
+) -> (Vec<usize>, Vec<f64>, DMatrix<f64>) {
+    let p = scaled.nrows();
+    let max = values.first().map(|v| v * v).unwrap_or(0.0);
+    let weak = values
+        .iter()
+        .filter(|v| *v * *v < threshold * max)
+        .count()
+        .max(1);
+    // Near a true null space the inverse iteration would amplify rounding; there (the error
+    // path, where cost does not matter) the full decomposition gives clean vectors.
+    let smallest = values.last().map(|v| v * v).unwrap_or(0.0);
+    let chol = if smallest > UNOBSERVABLE * UNOBSERVABLE * max {
+        scaled.clone().cholesky()
+    } else {
+        None
+    };
+    if let Some(chol) = chol {
+        // Start from the coordinate axes of the least informed parameters.
+        let mut diag: Vec<usize> = (0..p).collect();
+        diag.sort_by(|&a, &b| scaled[(a, a)].total_cmp(&scaled[(b, b)]));
+        let block = (2 * weak).min(p);
+        let mut x = DMatrix::<f64>::from_fn(p, block, |r, c| {
+            if r == diag[c] {
+                1.0
+            } else {
+                1e-3 * ((r * 7 + c * 13) % 17) as f64
+            }
+        });
+        for _ in 0..12 {
+            x = chol.solve(&x);
+            x = x.qr().q();
+        }
+        let t = x.transpose() * scaled * &x;
+        let small = t.symmetric_eigen();
+        let vectors = &x * &small.eigenvectors;
+        let mut order: Vec<usize> = (0..block).collect();
+        order.sort_by(|&a, &b| small.eigenvalues[b].total_cmp(&small.eigenvalues[a]));
+        // Only the `weak` smallest are trusted; the rest of the block only sped convergence.
+        let keep = order.split_off(block - weak.min(block));
+        return (keep, small.eigenvalues.iter().copied().collect(), vectors);
+    }
+    let eig = scaled.clone().symmetric_eigen();
+    let mut order: Vec<usize> = (0..p).collect();
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    (
+        order,
+        eig.eigenvalues.iter().copied().collect(),
+        eig.eigenvectors,
+    )
+}
+
+/// A cheap proof that every combination is determined, from the 1σ of the parameters:
+/// with `Ŝ` the information scaled to unit diagonal, `λ_min(Ŝ) ≥ 1 / trace(Ŝ⁻¹)` and
+/// `λ_max(Ŝ) ≤ trace(Ŝ) = P`. `false` means "cannot tell", not "unobservable".
+pub fn surely_observable(s: &DMatrix<f64>, sigma: &[Option<f64>]) -> bool {
+    let p = s.nrows();
+    let mut trace_inverse = 0.0;
+    for (k, sk) in sigma.iter().enumerate() {
+        match sk {
+            Some(v) => trace_inverse += v * v * s[(k, k)],
+            None => return false,
+        }
+    }
+    trace_inverse.is_finite() && (p as f64) * trace_inverse < 1.0 / (UNOBSERVABLE * UNOBSERVABLE)
 }
 
 /// Name the parameter groups of a combination: "w3 offset", "w3 anchor along its cable".

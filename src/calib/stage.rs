@@ -154,13 +154,17 @@ pub fn calibrate(
     };
     let mut cache = None;
     // Refuse to produce a garbage estimate: name what cannot be determined before we start.
-    let initial = {
+    {
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
-        identify::analyse(&problem, &est, &info.red.s)
-    };
-    let unobservable: Vec<&str> = initial.unobservable().map(|w| w.message.as_str()).collect();
-    if !unobservable.is_empty() {
-        return Err(CalibError::Unobservable(unobservable.join("; ")));
+        let sigma = info.sigma();
+        if !identify::surely_observable(&info.red.s, &sigma) {
+            let initial = identify::analyse(&problem, &est, &info.red.s);
+            let unobservable: Vec<&str> =
+                initial.unobservable().map(|w| w.message.as_str()).collect();
+            if !unobservable.is_empty() {
+                return Err(CalibError::Unobservable(unobservable.join("; ")));
+            }
+        }
     }
 
     let mut reports = Vec::new();
@@ -243,14 +247,58 @@ fn fk_pose(
         .zip(&robot.wires)
         .map(|(m, w)| m - w.offset)
         .collect();
+    // A geometry that is off by survey-sized errors leaves residuals of centimetres; readings
+    // that leave more than this share of the cable length match no pose at all.
+    let mean = lengths.iter().sum::<f64>() / lengths.len().max(1) as f64;
+    let sigma = problem.length_sigma.iter().cloned().fold(0.0, f64::max);
+    let plausible = (IMPLAUSIBLE_SHARE * mean).max(20.0 * sigma);
     match forward_kinematics(robot, &lengths, start, &ForwardOptions::default()) {
-        Ok(sol) if sol.converged => Ok(sol.pose),
+        Ok(sol) if sol.converged && sol.rms_residual() <= plausible => Ok(sol.pose),
+        Ok(sol) if sol.converged => Err(format!(
+            "forward kinematics cannot place this pose: the readings match no pose (RMS residual {:.3} m)",
+            sol.rms_residual()
+        )),
         Ok(sol) => Err(format!(
             "forward kinematics cannot place this pose (no convergence, RMS residual {:.3e} m)",
             sol.rms_residual()
         )),
         Err(e) => Err(format!("forward kinematics cannot place this pose: {e}")),
     }
+}
+
+/// Readings whose best pose leaves an RMS residual above this share of the mean cable length
+/// belong to no pose of the robot.
+const IMPLAUSIBLE_SHARE: f64 = 0.05;
+
+/// One Gauss–Newton step on one pose, parameters held: the readings (robustly weighted)
+/// and, with `with_prior`, the sample's external pose as a prior. `Ok(None)` when the
+/// normal matrix is singular.
+fn pose_step(
+    problem: &Problem,
+    robot: &crate::model::Robot,
+    j: usize,
+    pose: &Pose,
+    with_prior: bool,
+) -> Result<Option<Vector6<f64>>, KinematicsError> {
+    let readings = &problem.samples[j].readings;
+    let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let mut g = Vector6::zeros();
+    for (i, w) in robot.wires.iter().enumerate() {
+        let k = crate::model::wire_kinematics(w, pose)?;
+        let inv = 1.0 / problem.length_sigma[i];
+        let z = (k.state.length + w.offset - readings[i]) * inv;
+        let row = k.jacobian_row() * inv;
+        let weight = problem.loss.weight(z);
+        h += row * row.transpose() * weight;
+        g += row * (weight * z);
+    }
+    if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
+        for d in 0..6 {
+            h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
+            g[d] += pp.inv_sigma[d] * pp.z[d];
+        }
+    }
+    Ok(h.cholesky().map(|c| -c.solve(&g)))
 }
 
 /// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
@@ -263,19 +311,9 @@ fn place_pose(
     j: usize,
     start: &Pose,
 ) -> Option<Pose> {
-    let readings = &problem.samples[j].readings;
     let mut pose = *start;
     for _ in 0..8 {
-        let mut h = nalgebra::Matrix6::<f64>::zeros();
-        let mut g = Vector6::zeros();
-        for (i, w) in robot.wires.iter().enumerate() {
-            let k = crate::model::wire_kinematics(w, &pose).ok()?;
-            let inv = 1.0 / problem.length_sigma[i];
-            let row = k.jacobian_row() * inv;
-            h += row * row.transpose();
-            g += row * ((k.state.length + w.offset - readings[i]) * inv);
-        }
-        let step: Vector6<f64> = -h.cholesky()?.solve(&g);
+        let step = pose_step(problem, robot, j, &pose, false).ok()??;
         pose = pose.perturbed(&step);
         // Quadratic convergence: the error after a step this small is far below rounding.
         if step.norm() < 1e-9 * (1.0 + pose.position.norm()) {
@@ -390,8 +428,14 @@ const COST_TOLERANCE: f64 = 1e-10;
 const STEP_TOLERANCE: f64 = 1e-11;
 
 fn converged(before: f64, after: f64, step: f64) -> bool {
-    step < STEP_TOLERANCE || (before - after).abs() <= COST_TOLERANCE * before.max(1e-300)
+    step < STEP_TOLERANCE
+        || (before - after).abs() <= COST_TOLERANCE * before.max(1e-300)
+        || after <= ROUNDING_COST
 }
+
+/// A cost this small means residuals at rounding level (about 1e-11 m against a 1 mm σ for
+/// a few hundred readings): exact data has been fitted exactly, nothing is left to gain.
+const ROUNDING_COST: f64 = 1e-16;
 
 /// Algorithm 1: the poses are held at their external measurements and the parameters are
 /// fitted by iterated linear regression on the reading residuals through the sensitivity
@@ -494,32 +538,13 @@ fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
 /// Refine one pose by Gauss–Newton on its readings and its external measurement (the prior),
 /// parameters held: the paper's per-pose correction through the wire Jacobian.
 fn refine_pose(problem: &Problem, est: &mut Estimate, j: usize) -> Result<(), CalibError> {
-    let sample = &problem.samples[j];
     for _ in 0..POSE_STEPS {
-        let pose = est.poses[j];
-        let mut h = nalgebra::Matrix6::<f64>::zeros();
-        let mut g = Vector6::zeros();
-        for (i, w) in est.robot.wires.iter().enumerate() {
-            let k =
-                crate::model::wire_kinematics(w, &pose).map_err(|e| kin_error(problem, (j, e)))?;
-            let inv = 1.0 / problem.length_sigma[i];
-            let z = (k.state.length + w.offset - sample.readings[i]) * inv;
-            let row = k.jacobian_row() * inv;
-            let weight = problem.loss.weight(z);
-            h += row * row.transpose() * weight;
-            g += row * (weight * z);
-        }
-        if let Some(pp) = problem::pose_prior(problem, j, &pose) {
-            for d in 0..6 {
-                h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
-                g[d] += pp.inv_sigma[d] * pp.z[d];
-            }
-        }
-        let Some(chol) = h.cholesky() else {
+        let step = pose_step(problem, &est.robot, j, &est.poses[j], true)
+            .map_err(|e| kin_error(problem, (j, e)))?;
+        let Some(step) = step else {
             return Ok(());
         };
-        let step: Vector6<f64> = -chol.solve(&g);
-        est.poses[j] = pose.perturbed(&step);
+        est.poses[j] = est.poses[j].perturbed(&step);
         if step.norm() < 1e-12 {
             break;
         }
@@ -941,7 +966,9 @@ fn joint(
             report_from_residuals(problem, &res, iteration, new_cost, step_norm),
             report,
         );
-        let done = step_norm < STEP_TOLERANCE || cost - new_cost <= JOINT_COST_TOLERANCE * cost;
+        let done = step_norm < STEP_TOLERANCE
+            || cost - new_cost <= JOINT_CHI2_TOLERANCE.max(1e-12 * cost)
+            || new_cost <= ROUNDING_COST;
         cost = new_cost;
         if done {
             report.converged = true;
@@ -956,9 +983,9 @@ fn joint(
     Ok(())
 }
 
-/// The joint stage stops when an iteration lowers the cost by less than this share: for a
-/// cost of N whitened residuals that moves the estimate by far less than its 1σ.
-const JOINT_COST_TOLERANCE: f64 = 1e-9;
+/// The joint stage stops when an iteration lowers the whitened cost (a χ²) by less than
+/// this: the estimate then moves by a few hundredths of its 1σ at most.
+const JOINT_CHI2_TOLERANCE: f64 = 1e-3;
 
 /// The linearisation and reduced system at one estimate, kept so that the identifiability
 /// check, the joint iterations and the end-of-stage covariance do not rebuild it.
@@ -1012,8 +1039,12 @@ pub fn covariance_sigma(
 pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
     let p = s.nrows();
     if let Some(c) = s.clone().cholesky() {
-        let inv = c.inverse();
-        return (0..p).map(|k| Some(inv[(k, k)].max(0.0).sqrt())).collect();
+        // (S⁻¹)_kk is the squared norm of column k of L⁻¹: no need for the whole inverse.
+        if let Some(l_inv) = c.l().solve_lower_triangular(&DMatrix::identity(p, p)) {
+            return (0..p)
+                .map(|k| Some(l_inv.column(k).norm_squared().sqrt()))
+                .collect();
+        }
     }
     // Singular: report σ only for parameters outside the null space.
     let eig = s.clone().symmetric_eigen();

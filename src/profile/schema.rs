@@ -27,6 +27,20 @@ pub struct ProfileFile {
     pub wires: WireList,
     #[serde(default)]
     pub calibration: Option<CalibrationFile>,
+    #[serde(default)]
+    pub provenance: Option<ProvenanceFile>,
+}
+
+/// The `provenance:` section of a stored profile.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProvenanceFile {
+    pub created: String,
+    #[serde(default)]
+    pub previous: Option<String>,
+    #[serde(default)]
+    pub session_sha256: Option<String>,
+    pub wirecal_version: String,
 }
 
 #[derive(Debug, Deserialize)]
@@ -35,6 +49,9 @@ pub struct PlatformFile {
     pub mass: Positive,
     #[serde(default)]
     pub center_of_mass: Vec3,
+    /// Gravitational acceleration, m/s², world frame; standard gravity along −z if absent.
+    #[serde(default)]
+    pub gravity: Option<Vec3>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -48,6 +65,9 @@ pub struct WireFile {
     #[serde(default)]
     pub offset: Finite,
     pub tension: Tension,
+    /// Axial stiffness `EA` of the cable, N.
+    #[serde(default)]
+    pub ea: Option<Positive>,
     #[serde(default)]
     pub anchor_sigma: Option<Sigma3>,
     #[serde(default)]
