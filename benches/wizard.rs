@@ -41,6 +41,7 @@ fn robot32() -> Robot {
                 radius: 0.0,
                 attachment,
                 offset: 0.0,
+                stiffness: None,
                 tension: TensionRange {
                     min: 10.0,
                     max: 1500.0,
@@ -52,6 +53,7 @@ fn robot32() -> Robot {
         platform: Platform {
             mass: 10.0,
             center_of_mass: Vector3::zeros(),
+            gravity: Vector3::new(0.0, 0.0, -9.81),
         },
         wires,
     }

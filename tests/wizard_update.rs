@@ -474,12 +474,13 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
         "push before write"
     );
     let fx = send(&mut a, [ch('w')]);
-    let Some(Effect::WriteProfile { profile, label, .. }) =
-        fx.iter().find(|e| matches!(e, Effect::WriteProfile { .. }))
+    let Some(Effect::WriteProfile {
+        profile, journal, ..
+    }) = fx.iter().find(|e| matches!(e, Effect::WriteProfile { .. }))
     else {
         panic!("{fx:?}")
     };
-    assert_eq!(label, "recommissioning");
+    assert!(journal.is_some());
     assert_eq!(profile.label, "recommissioning");
     assert!(profile.calibration.is_some());
     assert!(a.has_unexported());

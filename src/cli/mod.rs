@@ -9,8 +9,8 @@ mod kinematics;
 mod plan;
 mod profile;
 mod sim;
-mod wizard;
 mod statics;
+mod wizard;
 
 use clap::{Parser, Subcommand};
 use serde::Serialize;

@@ -13,7 +13,8 @@ use crate::link::sim::{Scenario, SimRig, SimServer};
 use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec, ReplayTransport, SerialConfig};
 use crate::profile::Profile;
-use crate::wizard::runtime::{LinkBackend, utc_stamp};
+use crate::profile::store::utc_stamp;
+use crate::wizard::runtime::LinkBackend;
 use crate::wizard::{App, Session, resume};
 
 /// The built-in rig: the lab robot after a reconfiguration (`fixtures/sim/lab-moved.yaml`).
@@ -151,7 +152,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             dir.join(format!(
                 "{}-{}.jsonl",
                 profile.robot_name,
-                utc_stamp(SystemTime::now())
+                utc_stamp(SystemTime::now()).0
             ))
         }
     };

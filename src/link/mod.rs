@@ -8,12 +8,10 @@
 //! - [`sim`]: a simulated rig whose true geometry differs from the nominal profile.
 //! - [`journal`]: the session journal, JSON Lines (`wirecal-session(5)`).
 //! - [`replay`]: plays a journal back and stops where the host diverges from it.
-//! - [`push`]: writes a profile's parameters into the winch controllers and verifies them.
 
 pub mod host;
 pub mod journal;
 pub mod protocol;
-pub mod push;
 pub mod replay;
 pub mod sim;
 pub mod transport;

@@ -1301,7 +1301,7 @@ mod tests {
         // the true robot, so the platform takes a least-squares pose.
         for i in 0..8u8 {
             let reading = rig.winch_state(usize::from(i)).unwrap().length
-                + rig.rehoming[usize::from(i)]
+                + rig.true_offset[usize::from(i)]
                 + 0.02 * f64::from(i % 3);
             send(
                 &mut rig,

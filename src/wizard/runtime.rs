@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime};
 
 use crossterm::event::{self, Event};
 use ratatui::DefaultTerminal;
@@ -18,8 +18,8 @@ use ratatui::DefaultTerminal;
 use crate::calib::report::Event as CalibEvent;
 use crate::calib::stage::Options;
 use crate::calib::{Problem, Sample, calibrate};
+use crate::link::LinkHandle;
 use crate::link::protocol::{Address, Faults, Message};
-use crate::link::push::push_profile;
 use crate::link::sim::{SimRig, SimServer};
 use crate::link::{Link, LinkEvent};
 use crate::profile::Profile;
@@ -102,16 +102,7 @@ impl Backend for LinkBackend {
     fn push(&mut self, profile: Profile, reply: Sender<Msg>) {
         let handle = self.link.handle();
         std::thread::spawn(move || {
-            let results = push_profile(&handle, &profile);
-            let ok = results.iter().all(|r| r.result.is_ok());
-            let lines = results
-                .into_iter()
-                .map(|r| match r.result {
-                    Ok(()) => format!("{} ok", r.wire),
-                    Err(e) => format!("{}: {e}", r.wire),
-                })
-                .collect();
-            let _ = reply.send(Msg::Pushed { lines, ok });
+            let _ = reply.send(push(&handle, &profile));
         });
     }
     fn drain(&mut self, out: &mut Vec<LinkEvent>) {
@@ -124,50 +115,54 @@ impl Backend for LinkBackend {
     }
 }
 
-/// `YYYYMMDDTHHMMSSZ` for a wall-clock time (UTC, proleptic Gregorian).
-pub fn utc_stamp(t: SystemTime) -> String {
-    let secs = t
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    // Howard Hinnant's civil_from_days.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
+/// Push a profile to the controllers with the export command's plan-write-verify
+/// ([`crate::export`]), as a message for the wizard: one line per winch.
+pub fn push(link: &LinkHandle, profile: &Profile) -> Msg {
+    let plans = match crate::export::plan(link, profile) {
+        Ok(p) => p,
+        Err(e) => {
+            return Msg::Pushed {
+                lines: vec![e.to_string()],
+                ok: false,
+            };
+        }
+    };
+    let outcome = crate::export::apply(link, &plans);
+    let mut lines: Vec<String> = plans
+        .iter()
+        .map(|p| {
+            if outcome.updated.contains(&p.wire) {
+                format!("{} updated ({} values)", p.wire, p.changes.len())
+            } else if outcome.unchanged.contains(&p.wire) {
+                format!("{} already current", p.wire)
+            } else if outcome.not_reached.contains(&p.wire) {
+                format!("{} not reached", p.wire)
+            } else {
+                format!("{} failed", p.wire)
+            }
+        })
+        .collect();
+    if let Some((wire, why)) = &outcome.failed {
+        lines.push(format!("{wire}: {why}"));
+    }
+    Msg::Pushed {
+        lines,
+        ok: outcome.complete(),
+    }
 }
 
-/// Write `profile` as `<dir>/<robot>/<stamp>-<label>.yaml`, failing if that file exists.
-pub fn write_new_profile(
+/// Store `profile` in the profile store under `dir` (never over an earlier profile), with
+/// the session journal's SHA-256 as its provenance.
+pub fn store_profile(
     profile: &Profile,
     dir: &Path,
-    label: &str,
-    stamp: &str,
+    journal: Option<&Path>,
 ) -> Result<PathBuf, String> {
-    let folder = dir.join(&profile.robot_name);
-    std::fs::create_dir_all(&folder).map_err(|e| format!("{}: {e}", folder.display()))?;
-    let path = folder.join(format!("{stamp}-{label}.yaml"));
-    // Claim the name first: an earlier profile is never replaced.
-    std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&path)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    profile.save(&path).map_err(|e| e.to_string())?;
-    Ok(path)
+    let session_sha256 = journal
+        .and_then(|j| std::fs::read(j).ok())
+        .map(|bytes| crate::calib::output::sha256_hex(&bytes));
+    crate::profile::store::store(profile, dir, SystemTime::now(), session_sha256)
+        .map_err(|e| e.to_string())
 }
 
 fn start_calibration(job: u64, problem: Problem, options: Options, tx: Sender<Msg>) {
@@ -209,11 +204,12 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
         Effect::WriteProfile {
             profile,
             dir,
-            label,
+            journal,
         } => {
-            let stamp = utc_stamp(SystemTime::now());
-            let _ = tx.send(Msg::Exported(write_new_profile(
-                &profile, &dir, &label, &stamp,
+            let _ = tx.send(Msg::Exported(store_profile(
+                &profile,
+                &dir,
+                journal.as_deref(),
             )));
         }
         Effect::Push(profile) => backend.push(*profile, tx.clone()),
@@ -291,19 +287,5 @@ fn main_loop(
             last_draw = Instant::now();
             terminal.draw(|f| view::draw(f, app))?;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn utc_stamps_known_instants() {
-        assert_eq!(utc_stamp(UNIX_EPOCH), "19700101T000000Z");
-        let t = UNIX_EPOCH + Duration::from_secs(1_797_205_968);
-        assert_eq!(utc_stamp(t), "20261213T235248Z");
-        let leap = UNIX_EPOCH + Duration::from_secs(951_782_400); // 2000-02-29
-        assert_eq!(utc_stamp(leap), "20000229T000000Z");
     }
 }

@@ -86,11 +86,12 @@ pub enum Effect {
         problem: Box<Problem>,
         options: Options,
     },
-    /// Write the profile as `<dir>/<robot>/<UTC time>-<label>.yaml`, never over a file.
+    /// Store the profile as `<dir>/<robot>/<UTC time>-<label>.yaml` (the profile store:
+    /// never over an earlier one), with the session journal's hash as provenance.
     WriteProfile {
         profile: Box<Profile>,
         dir: PathBuf,
-        label: String,
+        journal: Option<PathBuf>,
     },
     /// Push the profile to the winch controllers and verify.
     Push(Box<Profile>),
@@ -925,7 +926,7 @@ fn export_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
                 Some(profile) => fx.push(Effect::WriteProfile {
                     profile: Box::new(profile),
                     dir: app.session.out_dir.clone(),
-                    label: app.reconfig.label.clone(),
+                    journal: app.session.journal.clone(),
                 }),
                 None => app.notice = Some("no accepted calibration".into()),
             }
