@@ -176,6 +176,12 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
         let da = (w.anchor - t.anchor).norm();
         let doff = (w.offset - t.offset).abs();
+        eprintln!(
+            "{}: anchor error {:.2} mm, offset error {:.2} mm",
+            w.name,
+            da * 1e3,
+            doff * 1e3
+        );
         assert!(da < 0.012, "{}: anchor off by {da} m", w.name);
         assert!(doff < 0.012, "{}: offset off by {doff} m", w.name);
     }

@@ -10,7 +10,7 @@ use wirecal::link::protocol::{Message, Mode};
 use wirecal::model::Pose;
 use wirecal::wizard::app::{AttachPhase, Editing, ExternalSource, Motion, Overlay, TextInput};
 use wirecal::wizard::plan::Change;
-use wirecal::wizard::update::{DWELL, Effect, Msg, blocker, hold_tension, update};
+use wirecal::wizard::update::{DWELL, Effect, Msg, blocker, hold_tensions, update};
 use wirecal::wizard::{Step, resume};
 use wizard_util::*;
 
@@ -107,9 +107,10 @@ fn tab_goes_on_only_when_the_step_is_done_and_shift_tab_goes_back() {
     send(&mut a, [key(KeyCode::BackTab), key(KeyCode::BackTab)]);
     assert_eq!(a.step, Step::Reconfiguration);
     // Nothing ticked: no plan, step 1 cannot be left.
-    send(&mut a, [key(KeyCode::Enter)]);
+    let fx = send(&mut a, [key(KeyCode::Enter)]);
     assert!(a.reconfig.changes.is_empty());
-    assert!(a.plan.is_err());
+    plan_now(&mut a, &fx);
+    assert!(a.plan.as_ref().unwrap_err().contains("nothing is free"));
     send(&mut a, [key(KeyCode::Tab)]);
     assert_eq!(a.step, Step::Reconfiguration);
 }
@@ -119,14 +120,34 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
     let mut a = app();
     assert_eq!(a.plan.as_ref().unwrap().free, "anchors,offsets");
     assert_eq!(a.planned_count(), 12);
-    // Tick "new platform" (third row is pulleys; second is platform).
+    // Tick "new platform" (third row is pulleys; second is platform): a new plan is asked
+    // for, and until it comes the step cannot be left.
     let fx = send(&mut a, [key(KeyCode::Down), ch('x')]);
     assert!(a.reconfig.changes.contains(&Change::NewPlatform));
+    assert!(has(&fx, |e| matches!(e, Effect::Plan(_))));
+    send(&mut a, [key(KeyCode::Tab)]);
+    assert_eq!(a.step, Step::Reconfiguration);
+    // A stale plan (an older request) is ignored.
+    let stale = a.plan_job - 1;
+    update(
+        &mut a,
+        Msg::Planned {
+            job: stale,
+            result: Err("stale".into()),
+        },
+    );
+    assert_eq!(a.plan.as_ref().unwrap_err(), wirecal::wizard::app::PLANNING);
+    plan_now(&mut a, &fx);
     let plan = a.plan.as_ref().unwrap();
     assert_eq!(plan.free, "anchors,attachments,offsets");
     assert_eq!(plan.layout.count, 8 * 7);
     assert_eq!(plan.poses.len(), 21);
     assert!(plan.predicted.iter().all(|s| s.is_some_and(|s| s > 0.0)));
+    assert_eq!(plan.tensions.len(), plan.poses.len());
+    // Every planned pose is one the jog accepts.
+    for p in &plan.poses {
+        wirecal::wizard::update::check_target(&a.nominal.robot, p).unwrap();
+    }
     assert!(has(
         &fx,
         |e| matches!(e, Effect::Journal(t) if t == "wizard.changes winches,platform")
@@ -255,8 +276,17 @@ fn attachment_is_detected_from_the_tension_step_confirmed_then_pretensioned() {
         })
         .count();
     assert_eq!(tensions, 8);
-    let h = hold_tension(&a.nominal.robot, 0);
-    assert!(h >= a.nominal.robot.wires[0].tension.min);
+    // The hold tensions are the statics at the pose: inside the limits, holding the weight.
+    let h = a.attach.hold.clone().unwrap();
+    assert_eq!(h, hold_tensions(&a.nominal.robot, &scenario().start_pose));
+    for (t, w) in h.iter().zip(&a.nominal.robot.wires) {
+        assert!(*t >= w.tension.min && *t <= w.tension.max, "{t}");
+    }
+    let k = wirecal::model::inverse_kinematics(&a.nominal.robot, &scenario().start_pose).unwrap();
+    let j = wirecal::model::jacobian(&k);
+    let w =
+        wirecal::model::statics::platform_wrench(&a.nominal.robot, &scenario().start_pose, None);
+    assert!(wirecal::model::statics::equilibrium_residual(&j, &h, &w) < 1e-6);
     // A slack wire (tension below its minimum) still blocks.
     send(&mut a, [telemetry(4, 2.0, 0.0, 1.0, Mode::Tension)]);
     assert!(blocker(&a).unwrap().contains("w5"));
@@ -571,6 +601,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
     assert_eq!(r.samples.len(), 2);
     let mut a = app();
     let fx = resume::restore(&mut a, r);
+    plan_now(&mut a, &fx);
     assert_eq!(a.reconfig.label, "hall-3");
     assert_eq!(
         a.reconfig.changes,

@@ -176,12 +176,13 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         color: std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty()),
     };
     let mut app = App::new(session, profile);
-    let mut initial = vec![crate::wizard::Effect::Journal(
-        crate::wizard::update::reconfig_action(&app),
-    )];
-    if let Some(r) = restored {
-        initial = resume::restore(&mut app, r);
-    }
+    let initial = match restored {
+        Some(r) => resume::restore(&mut app, r),
+        None => vec![
+            app.request_plan(),
+            crate::wizard::Effect::Journal(crate::wizard::update::reconfig_action(&app)),
+        ],
+    };
     let mut backend = LinkBackend { link, rig, server };
     let app = crate::wizard::runtime::run(app, &mut backend, initial)
         .map_err(|e| failed(format!("terminal: {e}")))?;

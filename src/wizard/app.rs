@@ -11,7 +11,10 @@ use crate::link::protocol::{Faults, Mode};
 use crate::model::Pose;
 use crate::profile::Profile;
 
-use super::plan::{Change, ExpectedNoise, Plan};
+use super::plan::{Change, Plan, PlanRequest};
+
+/// What the plan says while the planner works.
+pub const PLANNING: &str = "planning the poses…";
 
 /// The six steps, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -175,6 +178,8 @@ pub struct AttachState {
     /// Per wire: the wire was pulled out (paid out, or its tension fell) since entering.
     pub pulled: Vec<bool>,
     pub pretensioned: bool,
+    /// The tensions the wires were pretensioned to, N (the statics at the pose).
+    pub hold: Option<Vec<f64>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -315,6 +320,8 @@ pub struct App {
     pub input: Option<TextInput>,
     pub reconfig: ReconfigState,
     pub plan: Result<Plan, String>,
+    /// Identifies the plan request whose answer counts.
+    pub plan_job: u64,
     pub placement: PlacementState,
     pub attach: AttachState,
     pub poses: PoseState,
@@ -336,7 +343,7 @@ impl App {
             changes: vec![Change::WinchesMoved],
             label: "recommissioning".into(),
         };
-        let mut app = App {
+        App {
             session,
             step: Step::Reconfiguration,
             wires: vec![WinchLive::default(); n],
@@ -345,7 +352,8 @@ impl App {
             estop: Estop::default(),
             overlay: Overlay::None,
             input: None,
-            plan: Err("not planned yet".into()),
+            plan: Err(PLANNING.into()),
+            plan_job: 0,
             placement: PlacementState::default(),
             attach: AttachState {
                 selected: 0,
@@ -354,6 +362,7 @@ impl App {
                 reading_at_entry: vec![0.0; n],
                 pulled: vec![false; n],
                 pretensioned: false,
+                hold: None,
             },
             poses: PoseState {
                 index: 0,
@@ -381,37 +390,44 @@ impl App {
             now: 0.0,
             notice: None,
             quit: false,
-        };
-        app.replan();
-        app
+        }
     }
 
     pub fn wire_count(&self) -> usize {
         self.nominal.robot.wire_count()
     }
 
-    /// Recompute the pose plan after the changes, the profile or the external source changed.
-    pub fn replan(&mut self) {
+    /// Ask for a new pose plan after the changes or the profile changed: the plan is
+    /// computed on a worker thread and comes back as `Msg::Planned`; until then the old one
+    /// is void.
+    pub fn request_plan(&mut self) -> super::update::Effect {
         let start = self
-            .poses
-            .fk_estimate
+            .pose_sensor
+            .map(|(_, p, _)| Pose::from_array(p))
+            .or(self.poses.fk_estimate)
             .unwrap_or(self.nominal.robot.workspace_centre());
-        let noise = ExpectedNoise {
-            external: match self.poses.external {
-                ExternalSource::None => None,
-                _ => Some((
-                    self.pose_sensor
-                        .map(|(_, _, s)| s[0])
-                        .filter(|s| *s > 0.0)
-                        .unwrap_or(0.0005),
-                    self.pose_sensor
-                        .map(|(_, _, s)| s[3])
-                        .filter(|s| *s > 0.0)
-                        .unwrap_or(0.001),
-                )),
-            },
+        let pose_sigma = match self.poses.external {
+            ExternalSource::None => None,
+            _ => Some((
+                self.pose_sensor
+                    .map(|(_, _, s)| s[0])
+                    .filter(|s| *s > 0.0)
+                    .unwrap_or(0.0005),
+                self.pose_sensor
+                    .map(|(_, _, s)| s[3])
+                    .filter(|s| *s > 0.0)
+                    .unwrap_or(0.001),
+            )),
         };
-        self.plan = super::plan::plan(&self.nominal, &self.reconfig.changes, &start, noise);
+        self.plan_job += 1;
+        self.plan = Err(PLANNING.into());
+        super::update::Effect::Plan(Box::new(PlanRequest {
+            job: self.plan_job,
+            profile: self.nominal.clone(),
+            changes: self.reconfig.changes.clone(),
+            pose_sigma,
+            start,
+        }))
     }
 
     /// Captured samples not yet written into an exported profile.

@@ -1,18 +1,13 @@
 //! What the reconfiguration implies: the free parameters, how many poses to hold, which
 //! poses, and the accuracy those poses predict (the Cramér–Rao bound at the nominal).
-//!
-//! [`plan_poses`] is the one place the pose choice is made, so that the planner of the
-//! planning issue (`calib::plan`, D/A-optimal on the Cramér–Rao bound) can replace the
-//! random box sampling used until it lands.
+//! [`compute`] is the one place the pose choice is made; it runs the calibration planner.
 
 use nalgebra::Vector3;
 
-use crate::calib::samples::{ExternalPose, Sample};
-use crate::calib::synth;
-use crate::calib::{Estimate, Layout, Loss, Problem, cramer_rao};
-use crate::model::{Pose, Robot, cable_lengths};
+use crate::calib::Layout;
+use crate::calib::plan::{self as calib_plan, PlanOptions};
+use crate::model::{Pose, Robot};
 use crate::profile::Profile;
-use crate::rng::Rng;
 
 /// What the operator says changed in the reconfiguration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -68,11 +63,16 @@ pub fn pose_count(free_parameters: usize, wires: usize) -> usize {
     (3 * free_parameters).div_ceil(wires.max(1)).max(12)
 }
 
-/// Noise levels the prediction assumes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ExpectedNoise {
-    /// 1σ of an external pose (m, rad), or `None` when no external pose will be taken.
-    pub external: Option<(f64, f64)>,
+/// What a plan is computed from (a plan runs on a worker thread: it takes a second).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanRequest {
+    pub job: u64,
+    pub profile: Profile,
+    pub changes: Vec<Change>,
+    /// 1σ of the external pose at every held pose (m, rad), if one will be taken.
+    pub pose_sigma: Option<(f64, f64)>,
+    /// Where the jog path starts.
+    pub start: Pose,
 }
 
 /// The pose plan of a reconfiguration.
@@ -81,6 +81,8 @@ pub struct Plan {
     pub free: String,
     pub layout: Layout,
     pub poses: Vec<Pose>,
+    /// The planner's tensions that hold the platform at each pose (nominal statics), N.
+    pub tensions: Vec<Vec<f64>>,
     /// Predicted 1σ of each free parameter (`None`: not determined by these poses).
     pub predicted: Vec<Option<f64>>,
     /// Names of the free parameters, in layout order.
@@ -114,104 +116,52 @@ impl Plan {
     }
 }
 
-/// The region the pose plan samples: the middle of the anchors' box (60 % of each side).
-pub fn pose_region(robot: &Robot) -> (Vector3<f64>, Vector3<f64>) {
-    let (lo, hi) = robot.anchor_bounds();
-    ((lo + hi) / 2.0, (hi - lo) * 0.3)
-}
+/// Candidate poses the planner draws from the wrench-feasible workspace.
+pub const CANDIDATES: usize = 400;
+/// Tension margin of the planned poses, N: room for the real rig to differ from the nominal.
+pub const TENSION_MARGIN: f64 = 50.0;
+/// Largest rotation of a planned pose, rad.
+pub const MAX_ANGLE: f64 = 0.2;
 
-/// Choose `count` poses for `robot`, ordered so that each is near the last (short jogs).
-pub fn plan_poses(robot: &Robot, start: &Pose, count: usize, seed: u64) -> Vec<Pose> {
-    let (centre, half) = pose_region(robot);
-    let mut rng = Rng::new(seed);
-    let mut pool = synth::poses_in_box(robot, centre, half, 0.2, count, &mut rng);
-    let mut out = Vec::with_capacity(pool.len());
-    let mut at = start.position;
-    while !pool.is_empty() {
-        let (k, _) = pool
-            .iter()
-            .enumerate()
-            .map(|(k, p)| (k, (p.position - at).norm()))
-            .fold(
-                (0, f64::INFINITY),
-                |best, c| if c.1 < best.1 { c } else { best },
-            );
-        let p = pool.swap_remove(k);
-        at = p.position;
-        out.push(p);
-    }
-    out
-}
-
-/// Plan a reconfiguration: free parameters from the changes, pose count, poses and the
-/// predicted accuracy. `Err` says why no plan can be made.
-pub fn plan(
-    profile: &Profile,
-    changes: &[Change],
-    start: &Pose,
-    noise: ExpectedNoise,
-) -> Result<Plan, String> {
-    let free = free_spec(changes).ok_or("say what changed: nothing is free")?;
+/// Plan a reconfiguration: the free parameters from the changes, the pose count, and the
+/// poses, chosen by the calibration planner (`calib::plan`: D-optimal on the Cramér–Rao
+/// bound over the wrench-feasible workspace, in jog order) with the 1σ they predict. This
+/// is the one place the wizard chooses poses. `Err` says why no plan can be made.
+pub fn compute(req: &PlanRequest) -> Result<Plan, String> {
+    let profile = &req.profile;
+    let free = free_spec(&req.changes).ok_or("say what changed: nothing is free")?;
     let layout = Layout::parse(&free, &profile.robot)?;
-    let wires = profile.robot.wire_count();
-    let count = pose_count(layout.count, wires);
-    let poses = plan_poses(&profile.robot, start, count, 1);
-    if poses.len() < count {
-        return Err(format!(
-            "only {} of {count} poses fit the workspace",
-            poses.len()
-        ));
-    }
-    let predicted = predict(profile, &layout, &poses, noise)?;
+    let count = pose_count(layout.count, profile.robot.wire_count());
+    let options = PlanOptions {
+        poses: count,
+        candidates: CANDIDATES,
+        max_angle: MAX_ANGLE,
+        margin: TENSION_MARGIN,
+        clearance: None,
+        pose_sigma: req.pose_sigma,
+        start: Some(req.start),
+        seed: 1,
+        exchange_passes: 1,
+    };
+    let plan = calib_plan::plan(profile, &layout, &options).map_err(|e| e.to_string())?;
     let names = (0..layout.count)
         .map(|k| layout.name(&profile.robot, k))
         .collect();
     Ok(Plan {
         free,
-        layout,
-        poses,
-        predicted,
+        poses: plan.poses.iter().map(|p| p.pose).collect(),
+        tensions: plan.poses.iter().map(|p| p.tensions.clone()).collect(),
+        predicted: plan.sigma,
         names,
+        layout,
     })
 }
 
-/// The Cramér–Rao 1σ of each free parameter for these poses, at the nominal geometry.
-pub fn predict(
-    profile: &Profile,
-    layout: &Layout,
-    poses: &[Pose],
-    noise: ExpectedNoise,
-) -> Result<Vec<Option<f64>>, String> {
-    let robot = &profile.robot;
-    let samples: Vec<Sample> = poses
-        .iter()
-        .enumerate()
-        .map(|(j, p)| {
-            let readings = cable_lengths(robot, p)
-                .map_err(|e| e.to_string())?
-                .into_iter()
-                .zip(&robot.wires)
-                .map(|(s, w)| s + w.offset)
-                .collect();
-            Ok(Sample {
-                id: format!("p{}", j + 1),
-                readings,
-                tensions: None,
-                external: noise.external.map(|(sp, so)| ExternalPose {
-                    pose: *p,
-                    sigma_position: Some(sp),
-                    sigma_orientation: Some(so),
-                }),
-            })
-        })
-        .collect::<Result<_, String>>()?;
-    let sigma = noise.external.unwrap_or((0.01, 0.01));
-    let problem = Problem::new(profile, layout.clone(), samples, sigma, Loss::None);
-    let truth = Estimate {
-        robot: robot.clone(),
-        poses: poses.to_vec(),
-    };
-    cramer_rao(&problem, &truth).map_err(|e| format!("{e:?}"))
+/// The region the workspace views outline: the middle of the anchors' box (60 % of each
+/// side).
+pub fn pose_region(robot: &Robot) -> (Vector3<f64>, Vector3<f64>) {
+    let (lo, hi) = robot.anchor_bounds();
+    ((lo + hi) / 2.0, (hi - lo) * 0.3)
 }
 
 #[cfg(test)]

@@ -99,7 +99,7 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
     if let Some(e) = r.external {
         app.poses.external = e;
     }
-    app.replan();
+    fx.push(app.request_plan());
     let n = app.wire_count();
     let total = r.samples.len();
     app.poses.captured = r
@@ -120,10 +120,6 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
             }
         })
         .collect();
-    let planned = app.planned_count();
-    app.poses.index = (0..planned)
-        .find(|k| !app.poses.captured.iter().any(|c| c.planned == Some(*k)))
-        .unwrap_or(planned);
     let step = r.step.unwrap_or(Step::Reconfiguration);
     if step >= Step::Poses {
         // The rig was rigged when the session stopped; the operator sees the live tensions

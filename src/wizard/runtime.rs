@@ -213,6 +213,16 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
             )));
         }
         Effect::Push(profile) => backend.push(*profile, tx.clone()),
+        Effect::Plan(request) => {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                let result = super::plan::compute(&request).map(Box::new);
+                let _ = tx.send(Msg::Planned {
+                    job: request.job,
+                    result,
+                });
+            });
+        }
         Effect::Quit => {}
     }
 }

@@ -15,6 +15,8 @@ use crate::calib::stage::Options;
 use crate::calib::{Calibration, Loss, Problem, Sample, Stage};
 use crate::link::LinkEvent;
 use crate::link::protocol::{Faults, Message, NakCode};
+use crate::model::statics::{TensionSolver, platform_wrench};
+use crate::model::workspace::{Checker, default_clearance};
 use crate::model::{ForwardOptions, Pose, Robot, forward_kinematics, inverse_kinematics, jacobian};
 use crate::profile::Profile;
 
@@ -22,7 +24,7 @@ use super::app::{
     App, AttachPhase, Captured, Editing, ExternalSource, HoldSample, JOG_STEPS, Motion, Overlay,
     PLACEMENT_COLUMNS, Step, TextInput,
 };
-use super::plan::Change;
+use super::plan::{Change, Plan, PlanRequest};
 
 /// Everything that can happen to the wizard.
 #[derive(Debug)]
@@ -42,6 +44,11 @@ pub enum Msg {
     Pushed {
         lines: Vec<String>,
         ok: bool,
+    },
+    /// The pose plan of request `job`.
+    Planned {
+        job: u64,
+        result: Result<Box<Plan>, String>,
     },
 }
 
@@ -95,6 +102,8 @@ pub enum Effect {
     },
     /// Push the profile to the winch controllers and verify.
     Push(Box<Profile>),
+    /// Plan the poses on a worker thread; answer with [`Msg::Planned`].
+    Plan(Box<PlanRequest>),
     Quit,
 }
 
@@ -117,16 +126,41 @@ pub const SETTLE_SPEED: f64 = 0.002;
 pub const SETTLE_TENSION_SD: f64 = 5.0;
 /// Ramp of the commanded pose towards the jog target: m/s and rad/s.
 pub const JOG_SPEED: (f64, f64) = (0.15, 0.15);
-/// Smallest scaled singular value of the wire Jacobian a jog target may have.
-pub const MIN_CONDITION: f64 = 1e-3;
 /// Stay this far inside the anchors' box, m.
 pub const BOX_MARGIN: f64 = 0.05;
 
-/// The tension each wire is pretensioned to before jogging. Until the statics of the
-/// planning issue land this is a fixed share of the wire's range, at least its minimum.
-pub fn hold_tension(robot: &Robot, wire: usize) -> f64 {
-    let r = robot.wires[wire].tension;
-    (r.min + 0.025 * (r.max - r.min)).clamp(r.min, r.max)
+/// The tensions that hold the platform at `pose` on the nominal robot (the statics'
+/// distribution: closed form, else the QP), N per wire. Where no distribution inside the
+/// limits exists, a fixed share of each wire's range (the wizard still refuses to jog there).
+pub fn hold_tensions(robot: &Robot, pose: &Pose) -> Vec<f64> {
+    let solved = inverse_kinematics(robot, pose).ok().and_then(|k| {
+        let mut solver = TensionSolver::new(robot).ok()?;
+        solver
+            .solve(&jacobian(&k), &platform_wrench(robot, pose, None))
+            .ok()
+    });
+    match solved {
+        Some(d) => d
+            .tensions
+            .iter()
+            .zip(&robot.wires)
+            .map(|(t, w)| t.clamp(w.tension.min, w.tension.max))
+            .collect(),
+        None => robot
+            .wires
+            .iter()
+            .map(|w| w.tension.min + 0.025 * (w.tension.max - w.tension.min))
+            .collect(),
+    }
+}
+
+/// Where the wizard believes the platform is: the pose sensor, else forward kinematics of
+/// the readings on the nominal, else the commanded pose.
+pub fn believed_pose(app: &App) -> Pose {
+    app.pose_sensor
+        .map(|(_, p, _)| Pose::from_array(p))
+        .or(app.poses.fk_estimate)
+        .unwrap_or(app.poses.commanded)
 }
 
 /// Apply one message. Returns what the runtime should do, in order.
@@ -153,6 +187,11 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
             }
             Err(e) => app.export.error = Some(e),
         },
+        Msg::Planned { job, result } => {
+            if job == app.plan_job {
+                on_planned(app, result, &mut fx);
+            }
+        }
         Msg::Pushed { lines, ok } => {
             app.export.pushing = false;
             app.notice = Some(if ok {
@@ -426,7 +465,7 @@ fn commit_text(app: &mut App, input: TextInput, fx: &mut Vec<Effect>) {
                         "wizard.placement {} {} {v}",
                         app.nominal.robot.wires[wire].name, PLACEMENT_COLUMNS[column]
                     )));
-                    app.replan();
+                    fx.push(app.request_plan());
                 }
             }
             None => app.notice = Some(format!("`{}` is not a number", input.text)),
@@ -497,7 +536,7 @@ fn reconfig_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
             } else {
                 app.reconfig.changes.push(change);
             }
-            app.replan();
+            fx.push(app.request_plan());
             fx.push(Effect::Journal(reconfig_action(app)));
         }
         KeyCode::Char('l') => {
@@ -632,12 +671,12 @@ fn attach_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
                 ));
                 return;
             }
-            for wire in 0..n {
+            let tensions = hold_tensions(&app.nominal.robot, &believed_pose(app));
+            app.attach.hold = Some(tensions.clone());
+            for (wire, setpoint) in tensions.into_iter().enumerate() {
                 fx.push(Effect::Mode {
                     wire,
-                    mode: Message::Tension {
-                        setpoint: hold_tension(&app.nominal.robot, wire),
-                    },
+                    mode: Message::Tension { setpoint },
                 });
             }
             app.attach.pretensioned = true;
@@ -747,14 +786,11 @@ pub fn check_target(robot: &Robot, pose: &Pose) -> Result<(), String> {
             }
         }
     }
-    let k = inverse_kinematics(robot, pose).map_err(|e| e.to_string())?;
-    let j = jacobian(&k);
-    let sv = j.svd(false, false).singular_values;
-    let max = sv.iter().cloned().fold(0.0, f64::max);
-    let min = sv.iter().cloned().fold(f64::INFINITY, f64::min);
-    if !(max > 0.0 && min / max >= MIN_CONDITION) {
-        return Err("the pose is near a singularity".into());
-    }
+    // In the wrench-feasible workspace: tensions inside the limits hold the platform, and
+    // every cable is clear of its pulley.
+    let mut checker =
+        Checker::new(robot, 0.0, default_clearance(robot)).map_err(|e| e.to_string())?;
+    checker.check(robot, pose).map_err(|e| e.to_string())?;
     Ok(())
 }
 
@@ -827,14 +863,21 @@ fn begin_hold(app: &mut App, fx: &mut Vec<Effect>) {
     app.poses.motion = Motion::Settling;
     app.poses.hold_since = Some(app.now);
     app.poses.window.clear();
-    // Hold under tension control: the cables stay taut at the hold tensions, so the
-    // readings follow the true geometry rather than the nominal model's setpoints.
-    for wire in 0..app.wire_count() {
+    // Hold under tension control: the cables stay taut at the tensions that hold the
+    // platform there (the plan's, at a planned pose), so the readings follow the true
+    // geometry rather than the nominal model's setpoints.
+    let planned = app.plan.as_ref().ok().and_then(|p| {
+        p.poses
+            .iter()
+            .position(|q| q.difference(&app.poses.target).norm() < 1e-9)
+            .and_then(|k| p.tensions.get(k).cloned())
+    });
+    let tensions =
+        planned.unwrap_or_else(|| hold_tensions(&app.nominal.robot, &app.poses.commanded));
+    for (wire, setpoint) in tensions.into_iter().enumerate() {
         fx.push(Effect::Mode {
             wire,
-            mode: Message::Tension {
-                setpoint: hold_tension(&app.nominal.robot, wire),
-            },
+            mode: Message::Tension { setpoint },
         });
     }
 }
@@ -859,7 +902,11 @@ fn calib_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
 
 fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
     let Ok(plan) = &app.plan else {
-        app.calib.error = Some("no plan: go back to step 1".into());
+        app.calib.error = Some(match &app.plan {
+            Err(e) if e == super::app::PLANNING => "waiting for the pose plan".into(),
+            Err(e) => format!("no plan ({e}): go back to step 1"),
+            Ok(_) => String::new(),
+        });
         return;
     };
     let samples: Vec<Sample> = app
@@ -1298,6 +1345,26 @@ fn detect_attachment(app: &mut App, i: usize) {
             app.nominal.robot.wires[i].name,
             t - low
         ));
+    }
+}
+
+fn on_planned(app: &mut App, result: Result<Box<Plan>, String>, fx: &mut Vec<Effect>) {
+    app.plan = result.map(|p| *p);
+    let planned = app.planned_count();
+    // The next pose: the first planned one not captured or skipped.
+    app.poses.index = (0..planned)
+        .find(|k| {
+            !app.poses.captured.iter().any(|c| c.planned == Some(*k))
+                && !app.poses.skipped.contains(k)
+        })
+        .unwrap_or(planned);
+    // A resumed session waiting at the calibration starts it now.
+    if app.step == Step::Calibration
+        && !app.calib.running
+        && app.calib.result.is_none()
+        && app.plan.is_ok()
+    {
+        start_calibration(app, fx);
     }
 }
 

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use std::path::PathBuf;
+use std::sync::Mutex;
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use wirecal::calib::synth::{self, Noise};
@@ -13,6 +14,7 @@ use wirecal::link::sim::Scenario;
 use wirecal::model::{Pose, cable_lengths};
 use wirecal::rng::Rng;
 use wirecal::wizard::app::{AttachPhase, Captured};
+use wirecal::wizard::plan::{self, Plan, PlanRequest};
 use wirecal::wizard::update::{CalibMsg, Effect, Msg, update};
 use wirecal::wizard::{App, Session, Step};
 
@@ -33,7 +35,46 @@ pub fn session(color: bool) -> Session {
 }
 
 pub fn app() -> App {
-    App::new(session(true), scenario().nominal)
+    let mut a = App::new(session(true), scenario().nominal);
+    let fx = vec![a.request_plan()];
+    plan_now(&mut a, &fx);
+    a
+}
+
+/// Carry out any plan request among `fx` on this thread (plans are cached per process: the
+/// planner takes seconds in a debug build).
+pub fn plan_now(app: &mut App, fx: &[Effect]) {
+    type Planned = Result<Box<Plan>, String>;
+    static CACHE: Mutex<Vec<(PlanRequest, Planned)>> = Mutex::new(Vec::new());
+    for e in fx {
+        let Effect::Plan(req) = e else { continue };
+        let key = PlanRequest {
+            job: 0,
+            ..(**req).clone()
+        };
+        let cached = {
+            let cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+            cache
+                .iter()
+                .find(|(k, _)| *k == key)
+                .map(|(_, r)| r.clone())
+        };
+        let result = cached.unwrap_or_else(|| {
+            let r = plan::compute(&key).map(Box::new);
+            CACHE
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push((key.clone(), r.clone()));
+            r
+        });
+        update(
+            app,
+            Msg::Planned {
+                job: req.job,
+                result,
+            },
+        );
+    }
 }
 
 pub fn key(code: KeyCode) -> Msg {

@@ -8,7 +8,6 @@ use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
 
 use super::{Theme, bar, mm};
 use crate::wizard::app::{App, AttachPhase};
-use crate::wizard::update::hold_tension;
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let [table_area, help] =
@@ -28,7 +27,12 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             let w = &app.wires[i];
             let spec = &app.nominal.robot.wires[i];
             let tension = w.tension.unwrap_or(0.0);
-            let hold = hold_tension(&app.nominal.robot, i);
+            let hold = app
+                .attach
+                .hold
+                .as_ref()
+                .and_then(|h| h.get(i).copied())
+                .unwrap_or(50.0);
             let phase = match app.attach.phase[i] {
                 AttachPhase::Waiting => Span::styled("waiting", t.dim()),
                 AttachPhase::Impedance => Span::styled("impedance: pull + hook", t.warn()),
@@ -58,6 +62,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 Cell::from(w.mode.mnemonic()),
                 Cell::from(format!("{tension:7.1}")),
                 Cell::from(bar(tension / (2.0 * hold).max(1.0), gauge_w)),
+                Cell::from(format!("{hold:6.0}")),
                 Cell::from(paid),
                 Cell::from(Line::from(phase)),
                 Cell::from(Line::from(state)),
@@ -72,6 +77,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             Constraint::Length(5),
             Constraint::Length(8),
             Constraint::Length(gauge_w as u16),
+            Constraint::Length(6),
             Constraint::Length(9),
             Constraint::Length(23),
             Constraint::Length(6),
@@ -79,7 +85,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     )
     .header(
         Row::new(vec![
-            "wire", "mode", "N", "tension", "out mm", "phase", "state",
+            "wire", "mode", "N", "tension", "hold N", "out mm", "phase", "state",
         ])
         .style(t.title()),
     )
