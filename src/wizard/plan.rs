@@ -6,7 +6,8 @@ use nalgebra::Vector3;
 
 use crate::calib::Layout;
 use crate::calib::plan::{self as calib_plan, PlanOptions};
-use crate::model::{Pose, Robot};
+use crate::model::workspace::{GridOptions, sample_grid};
+use crate::model::Pose;
 use crate::profile::Profile;
 
 /// What the operator says changed in the reconfiguration.
@@ -87,6 +88,10 @@ pub struct Plan {
     pub predicted: Vec<Option<f64>>,
     /// Names of the free parameters, in layout order.
     pub names: Vec<String>,
+    /// Centres of the wrench-feasible cells of a coarse grid over the frame (unrotated
+    /// platform), for the placement views, and the feasible share of the grid.
+    pub workspace: Vec<Vector3<f64>>,
+    pub workspace_share: f64,
 }
 
 impl Plan {
@@ -122,6 +127,8 @@ pub const CANDIDATES: usize = 400;
 pub const TENSION_MARGIN: f64 = 50.0;
 /// Largest rotation of a planned pose, rad.
 pub const MAX_ANGLE: f64 = 0.2;
+/// Cells along the longest side of the grid the placement views show the workspace on.
+pub const WORKSPACE_CELLS: usize = 10;
 
 /// Plan a reconfiguration: the free parameters from the changes, the pose count, and the
 /// poses, chosen by the calibration planner (`calib::plan`: D-optimal on the Cramér–Rao
@@ -147,7 +154,17 @@ pub fn compute(req: &PlanRequest) -> Result<Plan, String> {
     let names = (0..layout.count)
         .map(|k| layout.name(&profile.robot, k))
         .collect();
+    let grid = sample_grid(
+        &profile.robot,
+        &GridOptions {
+            cells: WORKSPACE_CELLS,
+            ..GridOptions::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
     Ok(Plan {
+        workspace: grid.points(),
+        workspace_share: grid.share(),
         free,
         poses: plan.poses.iter().map(|p| p.pose).collect(),
         tensions: plan.poses.iter().map(|p| p.tensions.clone()).collect(),
@@ -155,13 +172,6 @@ pub fn compute(req: &PlanRequest) -> Result<Plan, String> {
         names,
         layout,
     })
-}
-
-/// The region the workspace views outline: the middle of the anchors' box (60 % of each
-/// side).
-pub fn pose_region(robot: &Robot) -> (Vector3<f64>, Vector3<f64>) {
-    let (lo, hi) = robot.anchor_bounds();
-    ((lo + hi) / 2.0, (hi - lo) * 0.3)
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@ use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Style};
 use ratatui::symbols::Marker;
 use ratatui::text::{Line, Span};
-use ratatui::widgets::canvas::{Canvas, Line as CLine, Points, Rectangle};
+use ratatui::widgets::canvas::{Canvas, Line as CLine, Points};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
 
 use super::Theme;
@@ -167,8 +167,19 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             .into_iter()
             .map(|w| Line::from(format!("! {w}"))),
     );
-    if problems.is_empty() {
-        problems.push(Line::from(Span::styled("geometry ok", t.ok())));
+    match &app.plan {
+        Ok(p) if p.workspace.is_empty() => problems.push(Line::from(Span::styled(
+            "✗ no wrench-feasible pose in the frame".to_owned(),
+            t.warn(),
+        ))),
+        Ok(p) => problems.push(Line::from(format!(
+            "feasible workspace: {:.0} % of the frame (grey)",
+            100.0 * p.workspace_share
+        ))),
+        Err(e) => problems.push(Line::from(format!("plan: {e}"))),
+    }
+    if problems.len() == 1 && geometry_warnings(&app.nominal).is_empty() {
+        problems.insert(0, Line::from(Span::styled("geometry ok", t.ok())));
     }
     if warn_w > 0 {
         frame.render_widget(
@@ -231,7 +242,11 @@ fn view(
                 .collect()
         })
         .unwrap_or_default();
-    let (rc, rh) = crate::wizard::plan::pose_region(robot);
+    let workspace: Vec<(f64, f64)> = app
+        .plan
+        .as_ref()
+        .map(|p| p.workspace.iter().map(|q| (q[a], q[b])).collect())
+        .unwrap_or_default();
     let canvas = Canvas::default()
         .block(
             Block::default()
@@ -242,11 +257,8 @@ fn view(
         .x_bounds([lo[a] - pad, hi[a] + pad])
         .y_bounds([lo[b] - pad, hi[b] + pad])
         .paint(move |ctx| {
-            ctx.draw(&Rectangle {
-                x: rc[a] - rh[a],
-                y: rc[b] - rh[b],
-                width: 2.0 * rh[a],
-                height: 2.0 * rh[b],
+            ctx.draw(&Points {
+                coords: &workspace,
                 color: grey,
             });
             for (&(x1, y1), &(x2, y2)) in anchors.iter().zip(&attach) {
