@@ -24,24 +24,24 @@ pub fn step_keys(step: Step, simulated: bool) -> Vec<(&'static str, &'static str
         Step::Placement => vec![("↑↓←→", "cell"), ("Enter", "edit"), ("Esc", "cancel edit")],
         Step::Attachment => {
             let mut k = vec![
-                ("↑↓", "wire"),
                 ("i", "impedance"),
-                ("Enter", "confirm attached"),
-                ("t", "pretension all"),
+                ("Enter", "confirm"),
+                ("t", "pretension"),
+                ("↑↓", "wire"),
             ];
             if simulated {
-                k.insert(2, ("p", "pull (sim)"));
-                k.insert(3, ("a", "hook on (sim)"));
+                k.insert(1, ("p", "pull(sim)"));
+                k.insert(2, ("a", "hook(sim)"));
             }
             k
         }
         Step::Poses => vec![
+            ("g", "next pose"),
+            ("Enter", "hold + capture"),
             ("←→↑↓", "jog x y"),
             ("PgUp/Dn", "jog z"),
             ("r", "rotate mode"),
             ("+/-", "step size"),
-            ("g", "go to next pose"),
-            ("Enter", "hold + capture"),
             ("e", "external source"),
             ("d", "redo last"),
             ("s", "skip pose"),

@@ -6,8 +6,8 @@ use nalgebra::Vector3;
 
 use crate::calib::Layout;
 use crate::calib::plan::{self as calib_plan, PlanOptions};
-use crate::model::workspace::{GridOptions, sample_grid};
 use crate::model::Pose;
+use crate::model::workspace::{GridOptions, sample_grid};
 use crate::profile::Profile;
 
 /// What the operator says changed in the reconfiguration.

@@ -1,5 +1,5 @@
-//! The wizard's runtime: the terminal (restored on exit, on panic and on Ctrl-C, which
-//! arrives as a key in raw mode), an input thread, and the loop that owns the [`App`]: it
+//! The wizard's runtime: the terminal (restored on exit, on panic, on Ctrl-C, which
+//! arrives as a key in raw mode, and on SIGTERM or SIGHUP), an input thread, and the loop that owns the [`App`]: it
 //! drains messages, calls `update`, carries out the effects and draws. Nothing in the loop
 //! blocks on IO: link commands are sent without waiting for their answers (those come back
 //! as link events), and the calibration, file writes and the push run on threads of their
@@ -27,6 +27,14 @@ use crate::profile::Profile;
 use super::app::App;
 use super::update::{CalibMsg, Effect, Msg, update};
 use super::view;
+
+/// Set by SIGTERM or SIGHUP: the loop stops and the terminal is restored.
+static SIGNALLED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    SIGNALLED.store(true, Ordering::Relaxed);
+}
 
 /// How often the clock ticks (jog setpoints, settling).
 pub const TICK: Duration = Duration::from_millis(50);
@@ -253,6 +261,15 @@ pub fn run(mut app: App, backend: &mut dyn Backend, initial: Vec<Effect>) -> io:
     }
     // ratatui::init enters raw mode and the alternate screen and installs a panic hook that
     // restores the terminal before the panic message is printed.
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        for sig in [libc::SIGTERM, libc::SIGHUP] {
+            libc::signal(
+                sig,
+                on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+            );
+        }
+    }
     let mut terminal = ratatui::init();
     let stop = Arc::new(AtomicBool::new(false));
     input_thread(tx.clone(), Arc::clone(&stop));
@@ -289,6 +306,10 @@ fn main_loop(
             for effect in update(app, m) {
                 execute(effect, backend, tx);
             }
+        }
+        if SIGNALLED.load(Ordering::Relaxed) {
+            backend.journal_action("wizard.quit signal");
+            return Ok(());
         }
         if app.quit {
             return Ok(());

@@ -181,13 +181,28 @@ fn notice_line(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
 }
 
 fn key_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
+    // As many of the step's keys as fit; `?` (always shown) lists the rest.
+    let room = usize::from(area.width).saturating_sub(12);
+    let mut used = 0;
     let mut spans = Vec::new();
-    for (k, what) in keys::step_keys(app.step, app.session.simulated) {
+    let keys = keys::step_keys(app.step, app.session.simulated);
+    let mut shown = 0;
+    for (k, what) in &keys {
+        let w = k.chars().count() + what.chars().count() + 2;
+        if used + w > room {
+            break;
+        }
+        used += w;
+        shown += 1;
         spans.push(Span::styled(format!(" {k}"), t.key()));
         spans.push(Span::raw(format!(" {what}")));
     }
     spans.push(Span::styled("  ?", t.key()));
-    spans.push(Span::raw(" help"));
+    spans.push(Span::raw(if shown < keys.len() {
+        " more keys"
+    } else {
+        " help"
+    }));
     frame.render_widget(Paragraph::new(Line::from(spans)), area);
 }
 
