@@ -72,6 +72,7 @@ impl Tmux {
         let start = Instant::now();
         while Command::new("tmux")
             .args(["-L", &self.socket, "has-session", "-t", &self.session])
+            .stderr(std::process::Stdio::null())
             .status()
             .is_ok_and(|s| s.success())
         {
@@ -167,11 +168,11 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     let profile = Profile::load(&written[0]).unwrap();
     assert_eq!(profile.label, "recommissioning");
     assert!(profile.calibration.is_some());
-    // The scenario moved three anchors by up to 22 cm and re-homed w6 by 35 cm. Readings
-    // carry 0.2 mm noise (averaged over a 1 s dwell at 50 Hz) and the pose sensor 0.5 mm /
-    // 1 mrad; at that noise the Cramér–Rao 1σ of these 12 poses is at most ≈ 4 mm (the
-    // profile's own 1σ assume 1 mm readings and are five times larger). 12 mm is 3σ of the
-    // worst parameter, while a miss of the moves (≥ 50 mm) fails at once.
+    // The scenario moved three anchors by 13 to 23 cm and re-homed w6 by 35 cm. The plan
+    // predicts at most 8 mm 1σ assuming the profile's default 1 mm reading noise; the
+    // scenario's readings carry 0.2 mm and each sample averages a 1 s dwell at 50 Hz, as it
+    // does the pose sensor's 0.5 mm / 1 mrad, so the 1σ here is well under a millimetre
+    // (runs land within 1 mm). 5 mm is many σ, yet a twentieth of the smallest move.
     let truth = wizard_util::scenario().truth;
     for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
         let da = (w.anchor - t.anchor).norm();
@@ -182,8 +183,8 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
             da * 1e3,
             doff * 1e3
         );
-        assert!(da < 0.012, "{}: anchor off by {da} m", w.name);
-        assert!(doff < 0.012, "{}: offset off by {doff} m", w.name);
+        assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
+        assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
     }
     // The journal holds every sample.
     let journals = std::fs::read_dir(out.join("sessions"))
