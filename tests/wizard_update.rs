@@ -160,6 +160,25 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
     send(&mut a, "field-b".chars().map(ch));
     send(&mut a, [key(KeyCode::Enter)]);
     assert_eq!(a.reconfig.label, "field-b");
+    // The starting profile: `p` cycles through the given one and the stored ones.
+    let mut stored = a.nominal.clone();
+    stored.label = "calibrated-2026".into();
+    stored.robot.wires[0].anchor.x += 0.1;
+    a.profiles
+        .push(("profiles/lab-8x4m/x-calibrated-2026.yaml".into(), stored));
+    let fx = send(&mut a, [ch('p')]);
+    assert_eq!(a.nominal.label, "calibrated-2026");
+    assert_eq!(
+        a.session.profile_source,
+        "profiles/lab-8x4m/x-calibrated-2026.yaml"
+    );
+    assert!(has(&fx, |e| matches!(e, Effect::Plan(_))));
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.profile "))
+    ));
+    send(&mut a, [ch('p')]);
+    assert_eq!(a.nominal.label, "nominal");
     // A label with a slash would escape the profile folder: refused.
     send(&mut a, [ch('l'), ch('/'), key(KeyCode::Enter)]);
     assert_eq!(a.reconfig.label, "field-b");

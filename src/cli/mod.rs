@@ -268,7 +268,8 @@ pub enum Command {
                       Keys in every step: Space EMERGENCY STOP (every winch at once); R then y \
                       clears it; Tab next step; Shift-Tab back; ? help; q quit (asks first while \
                       captured samples are not exported); Ctrl-C quit.\n\
-                      1: Up/Down choose, Enter or x tick, l edit the label.\n\
+                      1: Up/Down choose, Enter or x tick, l edit the label, p pick the starting \
+                      profile (the one given, or one of the robot's stored profiles).\n\
                       2: arrows move between cells, Enter edit, Esc cancel.\n\
                       3: Up/Down wire, i impedance, p pull and a hook on (simulated rig), Enter \
                       confirm the detected attachment, t pretension all.\n\

@@ -176,6 +176,16 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         color: std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty()),
     };
     let mut app = App::new(session, profile);
+    // The robot's stored profiles (newest first) are the other places to start from.
+    if let Ok(history) = crate::profile::store::history(args.out_dir, &app.nominal.robot_name) {
+        for entry in history.iter().rev() {
+            if let Ok(p) = Profile::load(Path::new(&entry.path))
+                && p.robot.wire_count() == app.wire_count()
+            {
+                app.profiles.push((entry.path.clone(), p));
+            }
+        }
+    }
     let initial = match restored {
         Some(r) => resume::restore(&mut app, r),
         None => vec![

@@ -312,6 +312,10 @@ pub struct App {
     pub step: Step,
     /// The profile as the operator has it now (placement edits land here).
     pub nominal: Profile,
+    /// Profiles to start from, with where they came from: the one given (or the sim's),
+    /// then the robot's stored profiles, newest first. Step 1's `p` picks.
+    pub profiles: Vec<(String, Profile)>,
+    pub profile_choice: usize,
     pub wires: Vec<WinchLive>,
     pub pose_sensor: Option<(f64, [f64; 6], [f64; 6])>,
     pub health: Vec<LinkHealth>,
@@ -337,6 +341,7 @@ pub struct App {
 impl App {
     pub fn new(session: Session, nominal: Profile) -> App {
         let n = nominal.robot.wire_count();
+        let session_source = session.profile_source.clone();
         let start = nominal.robot.workspace_centre();
         let reconfig = ReconfigState {
             cursor: 0,
@@ -386,6 +391,8 @@ impl App {
             calib: CalibState::default(),
             export: ExportState::default(),
             reconfig,
+            profiles: vec![(session_source.clone(), nominal.clone())],
+            profile_choice: 0,
             nominal,
             now: 0.0,
             notice: None,

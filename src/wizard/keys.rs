@@ -20,6 +20,7 @@ pub fn step_keys(step: Step, simulated: bool) -> Vec<(&'static str, &'static str
             ("↑↓", "choose"),
             ("Enter/x", "tick what changed"),
             ("l", "label"),
+            ("p", "starting profile"),
         ],
         Step::Placement => vec![("↑↓←→", "cell"), ("Enter", "edit"), ("Esc", "cancel edit")],
         Step::Attachment => {

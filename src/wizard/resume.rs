@@ -16,6 +16,8 @@ pub struct Restored {
     pub label: Option<String>,
     pub step: Option<Step>,
     pub external: Option<ExternalSource>,
+    /// The starting profile chosen, by its source name.
+    pub profile: Option<String>,
     /// Samples still standing (a later sample with the same id replaces an earlier one;
     /// discarded ones are gone).
     pub samples: Vec<Sample>,
@@ -38,6 +40,7 @@ pub fn read(contents: &JournalContents) -> Restored {
                         );
                     }
                     "wizard.label" if !rest.is_empty() => r.label = Some(rest.to_owned()),
+                    "wizard.profile" if !rest.is_empty() => r.profile = Some(rest.to_owned()),
                     "wizard.step" => {
                         if let Some(s) = rest
                             .trim()
@@ -99,7 +102,14 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
     if let Some(e) = r.external {
         app.poses.external = e;
     }
-    fx.push(app.request_plan());
+    match r
+        .profile
+        .and_then(|name| app.profiles.iter().position(|(n, _)| *n == name))
+    {
+        // choose_profile asks for the plan.
+        Some(k) => super::update::choose_profile(app, k, &mut fx),
+        None => fx.push(app.request_plan()),
+    }
     let n = app.wire_count();
     let total = r.samples.len();
     app.poses.captured = r

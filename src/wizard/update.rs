@@ -545,8 +545,24 @@ fn reconfig_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
                 text: app.reconfig.label.clone(),
             });
         }
+        KeyCode::Char('p') if app.profiles.len() > 1 => {
+            let k = (app.profile_choice + 1) % app.profiles.len();
+            choose_profile(app, k, fx);
+        }
         _ => {}
     }
+}
+
+/// Start from profile `k` of [`App::profiles`]: the placement, plan and diff follow it.
+pub fn choose_profile(app: &mut App, k: usize, fx: &mut Vec<Effect>) {
+    let Some((name, profile)) = app.profiles.get(k).cloned() else {
+        return;
+    };
+    app.profile_choice = k;
+    app.nominal = profile;
+    app.session.profile_source = name.clone();
+    fx.push(Effect::Journal(format!("wizard.profile {name}")));
+    fx.push(app.request_plan());
 }
 
 /// The journal line that records the reconfiguration choices (read back by `--resume`).

@@ -24,6 +24,22 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Line::from(vec![
             Span::styled("Profile ", t.dim()),
             Span::raw(app.session.profile_source.clone()),
+            Span::styled(
+                if app.profiles.len() > 1 {
+                    format!(
+                        "  (p: {} of {})",
+                        app.profile_choice + 1,
+                        app.profiles.len()
+                    )
+                } else {
+                    String::new()
+                },
+                t.dim(),
+            ),
+        ]),
+        Line::from(vec![
+            Span::styled("        ", t.dim()),
+            Span::raw(format!("label {}", app.nominal.label)),
         ]),
         Line::from(vec![
             Span::styled("Label   ", t.dim()),
