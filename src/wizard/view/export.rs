@@ -7,7 +7,6 @@ use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
 
 use super::{Theme, mm};
 use crate::wizard::app::App;
-use crate::wizard::update::exported_profile;
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let push_h = if app.export.pushed.is_some() { 5 } else { 3 };
@@ -34,11 +33,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Paragraph::new(head_line).block(Block::default().borders(Borders::ALL).title(" Profile ")),
         head,
     );
-    let new = exported_profile(app);
+    // The diff needs only the estimate (the profile itself is built when it is written).
+    let new = app.calib.result.as_ref().map(|c| &c.estimate.robot);
     let visible = diff.height.saturating_sub(3) as usize;
     let rows: Vec<Row> = match &new {
-        Some(p) => p
-            .robot
+        Some(robot) => robot
             .wires
             .iter()
             .zip(&app.nominal.robot.wires)
