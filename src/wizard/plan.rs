@@ -1,0 +1,195 @@
+//! What the reconfiguration implies: the free parameters, how many poses to hold, which
+//! poses, and the accuracy those poses predict (the Cramér–Rao bound at the nominal).
+//! [`compute`] is the one place the pose choice is made; it runs the calibration planner.
+
+use nalgebra::Vector3;
+
+use crate::calib::Layout;
+use crate::calib::plan::{self as calib_plan, PlanOptions};
+use crate::model::Pose;
+use crate::model::workspace::{GridOptions, sample_grid};
+use crate::profile::Profile;
+
+/// What the operator says changed in the reconfiguration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Change {
+    WinchesMoved,
+    NewPlatform,
+    PulleysReplaced,
+    EncodersRehomed,
+}
+
+impl Change {
+    pub const ALL: [Change; 4] = [
+        Change::WinchesMoved,
+        Change::NewPlatform,
+        Change::PulleysReplaced,
+        Change::EncodersRehomed,
+    ];
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Change::WinchesMoved => "winches moved",
+            Change::NewPlatform => "new platform or workpiece",
+            Change::PulleysReplaced => "pulleys replaced",
+            Change::EncodersRehomed => "encoders re-homed",
+        }
+    }
+
+    /// The parameter classes this change makes uncertain.
+    pub fn classes(self) -> &'static [&'static str] {
+        match self {
+            Change::WinchesMoved => &["anchors", "offsets"],
+            Change::NewPlatform => &["attachments"],
+            Change::PulleysReplaced => &["axes", "radii"],
+            Change::EncodersRehomed => &["offsets"],
+        }
+    }
+}
+
+/// The free-parameter spec (`Layout::parse` syntax) for a set of changes: the union of
+/// their classes, in a fixed order; `None` when nothing changed.
+pub fn free_spec(changes: &[Change]) -> Option<String> {
+    let order = ["anchors", "attachments", "axes", "radii", "offsets"];
+    let chosen: Vec<&str> = order
+        .into_iter()
+        .filter(|c| changes.iter().any(|ch| ch.classes().contains(c)))
+        .collect();
+    (!chosen.is_empty()).then(|| chosen.join(","))
+}
+
+/// How many poses to hold: enough that the readings give three equations per free
+/// parameter, and never fewer than 12.
+pub fn pose_count(free_parameters: usize, wires: usize) -> usize {
+    (3 * free_parameters).div_ceil(wires.max(1)).max(12)
+}
+
+/// What a plan is computed from (a plan runs on a worker thread: it takes a second).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanRequest {
+    pub job: u64,
+    pub profile: Profile,
+    pub changes: Vec<Change>,
+    /// 1σ of the external pose at every held pose (m, rad), if one will be taken.
+    pub pose_sigma: Option<(f64, f64)>,
+    /// Where the jog path starts.
+    pub start: Pose,
+}
+
+/// The pose plan of a reconfiguration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    pub free: String,
+    pub layout: Layout,
+    pub poses: Vec<Pose>,
+    /// The planner's tensions that hold the platform at each pose (nominal statics), N.
+    pub tensions: Vec<Vec<f64>>,
+    /// Predicted 1σ of each free parameter (`None`: not determined by these poses).
+    pub predicted: Vec<Option<f64>>,
+    /// Names of the free parameters, in layout order.
+    pub names: Vec<String>,
+    /// Centres of the wrench-feasible cells of a coarse grid over the frame (unrotated
+    /// platform), for the placement views, and the feasible share of the grid.
+    pub workspace: Vec<Vector3<f64>>,
+    pub workspace_share: f64,
+}
+
+impl Plan {
+    /// The worst predicted 1σ per parameter kind (`anchor`, `offset`, ...), with how many
+    /// of that kind the poses leave undetermined.
+    pub fn summary(&self) -> Vec<(String, Option<f64>, usize)> {
+        let mut out: Vec<(String, Option<f64>, usize)> = Vec::new();
+        for (name, s) in self.names.iter().zip(&self.predicted) {
+            let kind = name
+                .split_once('.')
+                .map(|(_, rest)| rest.split('.').next().unwrap_or(rest))
+                .unwrap_or(name)
+                .to_owned();
+            let entry = match out.iter_mut().find(|(k, _, _)| *k == kind) {
+                Some(e) => e,
+                None => {
+                    out.push((kind, None, 0));
+                    out.last_mut().expect("just pushed")
+                }
+            };
+            match s {
+                Some(v) => entry.1 = Some(entry.1.map_or(*v, |w: f64| w.max(*v))),
+                None => entry.2 += 1,
+            }
+        }
+        out
+    }
+}
+
+/// Candidate poses the planner draws from the wrench-feasible workspace.
+pub const CANDIDATES: usize = 400;
+/// Tension margin of the planned poses, N: room for the real rig to differ from the nominal.
+pub const TENSION_MARGIN: f64 = 50.0;
+/// Largest rotation of a planned pose, rad.
+pub const MAX_ANGLE: f64 = 0.2;
+/// Cells along the longest side of the grid the placement views show the workspace on.
+pub const WORKSPACE_CELLS: usize = 10;
+
+/// Plan a reconfiguration: the free parameters from the changes, the pose count, and the
+/// poses, chosen by the calibration planner (`calib::plan`: D-optimal on the Cramér–Rao
+/// bound over the wrench-feasible workspace, in jog order) with the 1σ they predict. This
+/// is the one place the wizard chooses poses. `Err` says why no plan can be made.
+pub fn compute(req: &PlanRequest) -> Result<Plan, String> {
+    let profile = &req.profile;
+    let free = free_spec(&req.changes).ok_or("say what changed: nothing is free")?;
+    let layout = Layout::parse(&free, &profile.robot)?;
+    let count = pose_count(layout.count, profile.robot.wire_count());
+    let options = PlanOptions {
+        poses: count,
+        candidates: CANDIDATES,
+        max_angle: MAX_ANGLE,
+        margin: TENSION_MARGIN,
+        clearance: None,
+        pose_sigma: req.pose_sigma,
+        start: Some(req.start),
+        seed: 1,
+        exchange_passes: 1,
+    };
+    let plan = calib_plan::plan(profile, &layout, &options).map_err(|e| e.to_string())?;
+    let names = (0..layout.count)
+        .map(|k| layout.name(&profile.robot, k))
+        .collect();
+    let grid = sample_grid(
+        &profile.robot,
+        &GridOptions {
+            cells: WORKSPACE_CELLS,
+            ..GridOptions::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(Plan {
+        workspace: grid.points(),
+        workspace_share: grid.share(),
+        free,
+        poses: plan.poses.iter().map(|p| p.pose).collect(),
+        tensions: plan.poses.iter().map(|p| p.tensions.clone()).collect(),
+        predicted: plan.sigma,
+        names,
+        layout,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn changes_map_to_free_classes() {
+        assert_eq!(free_spec(&[]), None);
+        assert_eq!(
+            free_spec(&[Change::EncodersRehomed, Change::WinchesMoved]).as_deref(),
+            Some("anchors,offsets")
+        );
+        assert_eq!(
+            free_spec(&[Change::PulleysReplaced, Change::NewPlatform]).as_deref(),
+            Some("attachments,axes,radii")
+        );
+        assert_eq!(pose_count(32, 8), 12);
+        assert_eq!(pose_count(80, 8), 30);
+    }
+}
