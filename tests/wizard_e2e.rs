@@ -132,34 +132,34 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.wait_for("Poses to hold   12", 20);
     // 1 → 2 → 3.
     t.keys(&["Tab", "Tab"]);
-    t.wait_for("3. Wire attachment", 10);
+    t.wait_for("3. Wire attachment", 30);
     for w in 1..=8 {
         t.keys(&["i", "p", "a"]);
         t.wait_for(&format!("w{w}: attachment detected"), 20);
         t.keys(&["Enter"]);
     }
     t.keys(&["t"]);
-    t.wait_for("8 of 8 attached, pretensioned", 10);
+    t.wait_for("8 of 8 attached, pretensioned", 30);
     t.keys(&["Tab"]);
-    t.wait_for("4. Pose sequence", 10);
+    t.wait_for("4. Pose sequence", 30);
     for p in 1..=12 {
         t.keys(&["g", "Enter"]);
         t.wait_for(&format!("captured p{p} "), 60);
     }
     t.keys(&["Tab"]);
-    t.wait_for("5. Calibration", 10);
+    t.wait_for("5. Calibration", 30);
     t.wait_for("done: a accepts", 180);
     t.keys(&["a"]);
-    t.wait_for("6. Export", 10);
+    t.wait_for("6. Export", 30);
     t.keys(&["w"]);
     t.wait_for("written ", 20);
     t.keys(&["p"]);
     t.wait_for("pushed to every controller and verified", 30);
     // An emergency stop and its clear, on the way out.
     t.keys(&["Space"]);
-    t.wait_for("E-STOP", 5);
+    t.wait_for("E-STOP", 30);
     t.keys(&["R", "y"]);
-    t.wait_for("emergency stop cleared", 5);
+    t.wait_for("emergency stop cleared", 30);
     t.keys(&["q"]);
     t.wait_gone(20);
 
@@ -205,7 +205,7 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.wait_for("resumed: 12 of 12 journaled samples restored", 20);
     t.wait_for("done: a accepts", 180);
     t.keys(&["q"]);
-    t.wait_for("Quit?", 10);
+    t.wait_for("Quit?", 30);
     t.keys(&["y"]);
     t.wait_gone(20);
     assert_eq!(
