@@ -84,6 +84,37 @@ fn clearing_the_estop_takes_two_deliberate_keys() {
     );
     assert!(a.estop.engaged);
     assert!(has(&fx, |e| matches!(e, Effect::Estop)));
+    // Cleared again: telemetry still in flight with the old latch does not re-engage it;
+    // only a new latch (the bit going 0 → 1) does.
+    let estop_frame = |faults| {
+        Msg::Link(wirecal::link::LinkEvent::Telemetry {
+            port: 0,
+            node: wirecal::link::protocol::Address(3),
+            seq: 1,
+            telemetry: wirecal::link::protocol::Telemetry {
+                time_us: 0,
+                length: 2.0,
+                speed: 0.0,
+                tension: Some(0.0),
+                mode: Mode::Idle,
+                faults,
+            },
+        })
+    };
+    send(&mut a, [ch('R'), ch('y')]);
+    assert!(!a.estop.engaged);
+    send(
+        &mut a,
+        [estop_frame(wirecal::link::protocol::Faults::ESTOP)],
+    );
+    assert!(!a.estop.engaged, "a stale latch re-engaged the stop");
+    send(&mut a, [estop_frame(wirecal::link::protocol::Faults(0))]);
+    let fx = send(
+        &mut a,
+        [estop_frame(wirecal::link::protocol::Faults::ESTOP)],
+    );
+    assert!(a.estop.engaged);
+    assert!(has(&fx, |e| matches!(e, Effect::Estop)));
 }
 
 #[test]

@@ -1268,9 +1268,16 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
             w.speed = telemetry.speed;
             w.tension = telemetry.tension;
             w.mode = telemetry.mode;
+            let previous = w.faults;
             w.faults = telemetry.faults;
             w.seen = Some(app.now);
-            if telemetry.faults.contains(Faults::ESTOP) && !app.estop.engaged {
+            // A controller that newly latched ESTOP (its own button, another host) stops the
+            // wizard too. Only the rising edge counts: telemetry still in flight after the
+            // operator cleared the stop carries the old latch and must not re-engage it.
+            if telemetry.faults.contains(Faults::ESTOP)
+                && !previous.contains(Faults::ESTOP)
+                && !app.estop.engaged
+            {
                 let name = app.nominal.robot.wires[i].name.clone();
                 engage_estop(app, fx, &format!("controller of {name} reports ESTOP"));
             }
