@@ -1,7 +1,8 @@
 //! End to end: the real binary inside tmux (send-keys / capture-pane), a whole
 //! commissioning on the built-in simulated rig, and the profile it writes checked against
-//! the scenario's truth. Then `--resume` on the session's journal. Skipped, saying so, when
-//! tmux is not installed.
+//! the scenario's truth. Then `--resume` on the session's journal. And the wizard over the
+//! serial backend against `wirecal sim --pty`. Skipped, saying so, when tmux is not
+//! installed.
 
 mod wizard_util;
 
@@ -213,5 +214,60 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
         1,
         "nothing overwritten"
     );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// The wizard over the real serial backend: `wirecal sim --pty` serves the rig on a
+/// pseudo-terminal, the wizard opens it with `--port`, streams telemetry and commands a
+/// winch into impedance mode.
+#[test]
+fn the_wizard_drives_a_rig_over_a_serial_port() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    use std::io::{BufRead, BufReader};
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut sim = Command::new(bin)
+        .args(["sim", "--pty", "--scenario"])
+        .arg(root.join("fixtures/sim/lab-moved.yaml"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the simulated rig");
+    let mut line = String::new();
+    BufReader::new(sim.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line.trim().to_owned();
+    assert!(port.starts_with("/dev/"), "{port}");
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-port-{}", std::process::id()));
+    std::fs::create_dir_all(&out).unwrap();
+    let t = Tmux {
+        socket: format!("wirecal-e2e-port-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    t.start(&format!(
+        "{bin} wizard --port {port} --profile {} --out-dir {}",
+        root.join("profiles/lab-8x4m.yaml").display(),
+        out.display()
+    ));
+    t.wait_for(&format!("serial {port}"), 20);
+    t.wait_for("watchdog ok", 20);
+    let screen = t.screen();
+    assert!(!screen.contains(" 0 fr/s"), "no telemetry:\n{screen}");
+    // Step 1 goes on once the pose plan is ready.
+    t.wait_for("Poses to hold   12", 60);
+    t.keys(&["Tab"]);
+    t.wait_for("2. Winch placement", 30);
+    t.keys(&["Tab"]);
+    t.wait_for("3. Wire attachment", 30);
+    t.keys(&["i"]);
+    t.wait_for("IMP", 20);
+    t.keys(&["q"]);
+    t.wait_gone(20);
+    let _ = sim.kill();
+    let _ = sim.wait();
     let _ = std::fs::remove_dir_all(&out);
 }
