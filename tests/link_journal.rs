@@ -221,3 +221,75 @@ fn a_recorded_session_replays_and_a_diverging_host_is_stopped_at_the_line() {
     std::thread::sleep(Duration::from_millis(1));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn paced_replay_hands_out_frames_no_earlier_than_recorded() {
+    use std::time::{Duration, Instant};
+    use wirecal::link::Transport;
+    use wirecal::link::protocol::{Address, Frame, Message, Mode, Telemetry};
+    let tlm = |seq: u16| {
+        Frame {
+            dst: Address(0),
+            src: Address(1),
+            seq,
+            body: Message::Telemetry(Telemetry {
+                time_us: 0,
+                length: 2.0,
+                speed: 0.0,
+                tension: Some(50.0),
+                mode: Mode::Idle,
+                faults: wirecal::link::protocol::Faults(0),
+            }),
+        }
+        .to_line()
+        .unwrap()
+    };
+    let rate = Frame {
+        dst: Address(255),
+        src: Address(0),
+        seq: 0,
+        body: Message::Rate { hz: 50 },
+    }
+    .to_line()
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("wirecal-paced-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("s.jsonl");
+    let line = |t: f64, kind: &str, frame: &str| {
+        format!(
+            "{{\"t\":{t},\"kind\":\"{kind}\",\"port\":0,\"line\":{}}}\n",
+            serde_json::to_string(frame.trim_end()).unwrap()
+        )
+    };
+    let text = [
+        line(0.0, "tx", &rate),
+        line(0.01, "rx", &tlm(1)),
+        line(0.6, "rx", &tlm(2)),
+    ]
+    .concat();
+    std::fs::write(&path, text).unwrap();
+    let mut t = ReplayTransport::from_journal(&path, 0).unwrap().paced();
+    let start = Instant::now();
+    t.write_all(rate.as_bytes()).unwrap();
+    let mut buf = [0u8; 4096];
+    let mut got = String::new();
+    while start.elapsed() < Duration::from_millis(200) {
+        let n = t.read(&mut buf, Duration::from_millis(5)).unwrap();
+        got.push_str(&String::from_utf8_lossy(&buf[..n]));
+    }
+    assert_eq!(
+        got.matches("TLM").count(),
+        1,
+        "only the first frame is due: {got}"
+    );
+    while start.elapsed() < Duration::from_secs(3) && got.matches("TLM").count() < 2 {
+        let n = t.read(&mut buf, Duration::from_millis(5)).unwrap();
+        got.push_str(&String::from_utf8_lossy(&buf[..n]));
+    }
+    assert_eq!(got.matches("TLM").count(), 2);
+    assert!(
+        start.elapsed() >= Duration::from_millis(590),
+        "the second came early"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

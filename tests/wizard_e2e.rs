@@ -271,3 +271,54 @@ fn the_wizard_drives_a_rig_over_a_serial_port() {
     let _ = sim.wait();
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `wizard --replay`: a short recorded session (the built-in sim) played back at its
+/// recorded pace, so the wizard shows the rig as it was.
+#[test]
+fn the_wizard_replays_a_recorded_session() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let live = Tmux {
+        socket: format!("wirecal-e2e-rec-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    live.start(&format!("{bin} wizard --out-dir {}", out.display()));
+    live.wait_for("watchdog ok", 30);
+    std::thread::sleep(Duration::from_secs(2));
+    live.keys(&["q"]);
+    live.wait_gone(20);
+    let journal: Vec<PathBuf> = std::fs::read_dir(out.join("sessions"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+        .collect();
+    assert_eq!(journal.len(), 1, "{journal:?}");
+    let replay = Tmux {
+        socket: format!("wirecal-e2e-replay-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    replay.start(&format!(
+        "{bin} wizard --replay {} --profile {} --out-dir {}",
+        journal[0].display(),
+        root.join("profiles/lab-8x4m.yaml").display(),
+        out.join("replayed").display()
+    ));
+    replay.wait_for("replay ", 20);
+    replay.wait_for("watchdog ok", 20);
+    std::thread::sleep(Duration::from_millis(1500));
+    let screen = replay.screen();
+    assert!(
+        !screen.contains(" 0 fr/s"),
+        "nothing played back:\n{screen}"
+    );
+    replay.keys(&["q"]);
+    replay.wait_gone(20);
+    let _ = std::fs::remove_dir_all(&out);
+}

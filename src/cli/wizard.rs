@@ -71,7 +71,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             .unwrap_or_default();
         if let Some(replay) = args.replay {
             let t = ReplayTransport::from_journal(replay, 0)
-                .map_err(|e| CliError::input(e.to_string()))?;
+                .map_err(|e| CliError::input(e.to_string()))?
+                .paced();
             (
                 vec![PortSpec::Transport(Box::new(t))],
                 None,

@@ -38,6 +38,8 @@ pub struct Divergence {
 #[derive(Debug, Clone)]
 struct Step {
     line: usize,
+    /// Seconds since the session started, as recorded.
+    t: f64,
     tx: bool,
     text: String,
     frame: Frame,
@@ -53,6 +55,10 @@ pub struct ReplayTransport {
     seq_map: HashMap<u16, u16>,
     outbox: Vec<u8>,
     divergence: Arc<Mutex<Option<Divergence>>>,
+    /// With pacing, received frames come out no earlier than they came in, counted from the
+    /// first read: the host's clock-driven logic (settling, dwell times) then sees the
+    /// session as it was. Without, as fast as the host reads.
+    paced_from: Option<Option<std::time::Instant>>,
 }
 
 impl ReplayTransport {
@@ -85,6 +91,7 @@ impl ReplayTransport {
             }
             steps.push(Step {
                 line,
+                t: record.t,
                 tx,
                 text,
                 frame,
@@ -97,7 +104,14 @@ impl ReplayTransport {
             seq_map: HashMap::new(),
             outbox: Vec::new(),
             divergence: Arc::new(Mutex::new(None)),
+            paced_from: None,
         })
+    }
+
+    /// Play received frames at the pace they were recorded (for a person watching).
+    pub fn paced(mut self) -> Self {
+        self.paced_from = Some(None);
+        self
     }
 
     /// Where the divergence, if any, is reported.
@@ -117,8 +131,23 @@ impl ReplayTransport {
     }
 
     /// Queue the received frames up to the next recorded host frame.
-    fn play_received(&mut self) {
-        while let Some(step) = self.steps.get(self.next).filter(|s| !s.tx) {
+    /// `all`: regardless of pacing (the host sent its next frame: it is ahead of the
+    /// recording, which catches up).
+    fn play_received(&mut self, all: bool) {
+        let due = match &mut self.paced_from {
+            _ if all => f64::INFINITY,
+            None => f64::INFINITY,
+            Some(start) => start
+                .get_or_insert_with(std::time::Instant::now)
+                .elapsed()
+                .as_secs_f64(),
+        };
+        let first = self.steps.first().map(|s| s.t).unwrap_or(0.0);
+        while let Some(step) = self
+            .steps
+            .get(self.next)
+            .filter(|s| !s.tx && s.t - first <= due)
+        {
             let mut frame = step.frame;
             let renumber = match frame.body {
                 Message::Telemetry(_) | Message::Pose(_) => self.is_poll_answer(&frame),
@@ -147,7 +176,7 @@ impl ReplayTransport {
             return Ok(());
         }
         let actual = frame.to_line().unwrap_or_default().trim_end().to_owned();
-        self.play_received();
+        self.play_received(true);
         let Some(step) = self.steps.get(self.next).cloned() else {
             return Err(self.diverge(Divergence {
                 line: 0,
@@ -183,7 +212,7 @@ impl Transport for ReplayTransport {
         {
             return Err(TransportError(d.to_string()));
         }
-        self.play_received();
+        self.play_received(false);
         if self.outbox.is_empty() {
             std::thread::sleep(timeout.min(Duration::from_millis(2)));
             return Ok(0);
@@ -208,7 +237,7 @@ impl Transport for ReplayTransport {
                 continue;
             }
             self.check_sent(frame)?;
-            self.play_received();
+            self.play_received(false);
         }
         Ok(())
     }
