@@ -575,6 +575,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
             pose: e.pose.to_array(),
             sigma_position: None,
             sigma_orientation: None,
+            rotation: None,
         }),
     };
     let contents = JournalContents {

@@ -8,6 +8,7 @@ mod export;
 mod kinematics;
 mod plan;
 mod profile;
+mod replay;
 mod sim;
 mod statics;
 mod wizard;
@@ -308,6 +309,57 @@ pub enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Replay a recorded commissioning session headless, or run a script of operator actions
+    #[command(
+        long_about = "Replay a recorded commissioning session headless: the wizard's state machine \
+                      fed from the session journal (its samples, and the operator's decisions \
+                      from the point the samples were complete: calibrate, accept, write). The \
+                      profile written into --out is the live session's byte for byte apart from \
+                      provenance.created (and provenance.previous, which names what the output \
+                      directory held). With --check PROFILE, compare the geometry per parameter \
+                      (anchor, attachment, axis, radius, offset of every wire) within \
+                      --tolerance (m or rad, default 1e-9) and exit 1 on a difference.\n\n\
+                      With --script SCRIPT --sim SCENARIO, drive a fresh session on the simulated \
+                      rig from a script of operator actions, one per line, `#` comments \
+                      (wirecal-script(5)): changes LIST, label NAME, next, attach all, goto pose \
+                      N, goto next, capture, capture all, external sensor|none, calibrate, accept, \
+                      export, push, estop, clear, wait SECONDS, fault corrupt RATE, fault silence \
+                      SECONDS, fault drop WIRE, fault return WIRE. The session is journaled \
+                      (without frames) to --journal, default OUT/session.jsonl, so that it can \
+                      be replayed.\n\n\
+                      Exit codes: 0 replayed (and the check passed), 1 a difference or a script \
+                      action that failed or timed out (naming its line), 2 bad input (a corrupt \
+                      journal, a script syntax error)."
+    )]
+    Replay {
+        /// Session journal to replay (JSON Lines, wirecal-session(5))
+        #[arg(value_name = "SESSION")]
+        session: Option<PathBuf>,
+        /// Script of operator actions to run instead (wirecal-script(5))
+        #[arg(long, value_name = "SCRIPT", requires = "sim")]
+        script: Option<PathBuf>,
+        /// Scenario of the simulated rig the script runs on (wirecal-sim/1)
+        #[arg(long, value_name = "SCENARIO")]
+        sim: Option<PathBuf>,
+        /// Where the profile goes (OUT/<robot>/)
+        #[arg(long, value_name = "DIR", default_value = "replay-out")]
+        out: PathBuf,
+        /// Where a script session is journaled (default OUT/session.jsonl)
+        #[arg(long, value_name = "PATH")]
+        journal: Option<PathBuf>,
+        /// Expected profile: exit 1 if a parameter differs by more than --tolerance
+        #[arg(long, value_name = "PROFILE")]
+        check: Option<PathBuf>,
+        /// Per-parameter tolerance for --check, m or rad
+        #[arg(long, default_value_t = 1e-9)]
+        tolerance: f64,
+        /// Telemetry rate of a script session, Hz
+        #[arg(long, default_value_t = 50)]
+        telemetry_hz: u16,
+        /// Print a JSON summary instead of text
+        #[arg(long)]
+        json: bool,
+    },
     /// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
     #[command(
         long_about = "Run a simulated rig: one winch controller per wire (addresses 1..n) and an \
@@ -605,6 +657,27 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
             resume: resume.as_deref(),
             out_dir,
             seed: *seed,
+        }),
+        Command::Replay {
+            session,
+            script,
+            sim,
+            out,
+            journal,
+            check,
+            tolerance,
+            telemetry_hz,
+            json,
+        } => replay::run(&replay::Args {
+            session: session.as_deref(),
+            script: script.as_deref(),
+            sim: sim.as_deref(),
+            out,
+            journal: journal.as_deref(),
+            check: check.as_deref(),
+            tolerance: *tolerance,
+            json: *json,
+            telemetry_hz: *telemetry_hz,
         }),
         Command::Profile { action } => profile::run(action),
         Command::Export {

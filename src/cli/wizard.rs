@@ -189,6 +189,16 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let initial = match restored {
         Some(r) => resume::restore(&mut app, r),
         None => vec![
+            crate::wizard::Effect::Journal(format!(
+                "{} {}",
+                crate::wizard::headless::JOURNAL_ACTION,
+                journal_path.display()
+            )),
+            crate::wizard::Effect::Journal(format!(
+                "{} {}",
+                crate::wizard::headless::NOMINAL_ACTION,
+                app.nominal.to_yaml()
+            )),
             app.request_plan(),
             crate::wizard::Effect::Journal(crate::wizard::update::reconfig_action(&app)),
         ],

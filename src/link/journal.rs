@@ -35,6 +35,54 @@ pub struct ExternalRecord {
     pub sigma_position: Option<f64>,
     #[serde(default)]
     pub sigma_orientation: Option<f64>,
+    /// The rotation matrix, row by row, exactly: the rotation vector in `pose` comes back
+    /// only to within rounding, and a replay must solve the same problem bit for bit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotation: Option<[f64; 9]>,
+}
+
+impl ExternalRecord {
+    /// The pose: the exact rotation matrix when it is journaled (and a rotation), else the
+    /// rotation vector.
+    pub fn to_pose(&self) -> Pose {
+        let from_vector = Pose::from_array(self.pose);
+        match self.rotation {
+            Some(m) if m.iter().all(|x| x.is_finite()) => {
+                let r = nalgebra::Matrix3::from_row_slice(&m);
+                let orthonormal = (r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-9
+                    && (r.determinant() - 1.0).abs() < 1e-9;
+                if orthonormal {
+                    Pose {
+                        position: from_vector.position,
+                        rotation: nalgebra::Rotation3::from_matrix_unchecked(r),
+                    }
+                } else {
+                    from_vector
+                }
+            }
+            _ => from_vector,
+        }
+    }
+
+    pub fn from_external(e: &ExternalPose) -> ExternalRecord {
+        let m = e.pose.rotation.matrix();
+        ExternalRecord {
+            pose: e.pose.to_array(),
+            sigma_position: e.sigma_position,
+            sigma_orientation: e.sigma_orientation,
+            rotation: Some([
+                m[(0, 0)],
+                m[(0, 1)],
+                m[(0, 2)],
+                m[(1, 0)],
+                m[(1, 1)],
+                m[(1, 2)],
+                m[(2, 0)],
+                m[(2, 1)],
+                m[(2, 2)],
+            ]),
+        }
+    }
 }
 
 /// What one journal line holds, besides its time.
@@ -89,6 +137,7 @@ pub struct Journal {
     path: PathBuf,
     file: BufWriter<File>,
     start: Instant,
+    frames: bool,
 }
 
 impl Journal {
@@ -107,6 +156,7 @@ impl Journal {
             path: path.to_owned(),
             file: BufWriter::new(file),
             start: Instant::now(),
+            frames: true,
         };
         let unix_time = SystemTime::now()
             .duration_since(UNIX_EPOCH)
@@ -118,6 +168,13 @@ impl Journal {
         })?;
         journal.sync()?;
         Ok(journal)
+    }
+
+    /// Record frames (the default) or not: a session meant only for `wirecal replay` needs
+    /// the actions and samples, and telemetry frames would be nearly all of its size.
+    pub fn record_frames(mut self, on: bool) -> Journal {
+        self.frames = on;
+        self
     }
 
     pub fn path(&self) -> &Path {
@@ -136,6 +193,9 @@ impl Journal {
         port: usize,
         line: &str,
     ) -> Result<(), JournalError> {
+        if !self.frames {
+            return Ok(());
+        }
         let line = line.trim_end_matches(['\n', '\r']).to_owned();
         self.append(match direction {
             Direction::Tx => Entry::Tx { port, line },
@@ -155,11 +215,7 @@ impl Journal {
             id: sample.id.clone(),
             readings: sample.readings.clone(),
             tensions: sample.tensions.clone(),
-            external: sample.external.as_ref().map(|e| ExternalRecord {
-                pose: e.pose.to_array(),
-                sigma_position: e.sigma_position,
-                sigma_orientation: e.sigma_orientation,
-            }),
+            external: sample.external.as_ref().map(ExternalRecord::from_external),
         })?;
         self.sync()
     }
@@ -266,7 +322,7 @@ pub fn samples_from_journal(path: &Path) -> Result<Vec<Sample>, JournalError> {
                 readings,
                 tensions,
                 external: external.map(|e| ExternalPose {
-                    pose: Pose::from_array(e.pose),
+                    pose: e.to_pose(),
                     sigma_position: e.sigma_position,
                     sigma_orientation: e.sigma_orientation,
                 }),

@@ -11,10 +11,12 @@
 //! - [`keys`]: every key, for the key bar and the help.
 
 pub mod app;
+pub mod headless;
 pub mod keys;
 pub mod plan;
 pub mod resume;
 pub mod runtime;
+pub mod script;
 pub mod update;
 pub mod view;
 

@@ -3,7 +3,6 @@
 
 use crate::calib::{ExternalPose, Sample};
 use crate::link::journal::{Entry, JournalContents};
-use crate::model::Pose;
 
 use super::app::{App, AttachPhase, Captured, ExternalSource, Step};
 use super::plan::Change;
@@ -77,7 +76,7 @@ pub fn read(contents: &JournalContents) -> Restored {
                     readings: readings.clone(),
                     tensions: tensions.clone(),
                     external: external.as_ref().map(|e| ExternalPose {
-                        pose: Pose::from_array(e.pose),
+                        pose: e.to_pose(),
                         sigma_position: e.sigma_position,
                         sigma_orientation: e.sigma_orientation,
                     }),

@@ -166,9 +166,22 @@ pub fn store_profile(
     dir: &Path,
     journal: Option<&Path>,
 ) -> Result<PathBuf, String> {
-    let session_sha256 = journal
+    store_profile_with(profile, dir, session_sha256(journal))
+}
+
+/// The SHA-256 of the session journal as it is on disk now.
+pub fn session_sha256(journal: Option<&Path>) -> Option<String> {
+    journal
         .and_then(|j| std::fs::read(j).ok())
-        .map(|bytes| crate::calib::output::sha256_hex(&bytes));
+        .map(|bytes| crate::calib::output::sha256_hex(&bytes))
+}
+
+/// [`store_profile`] with the journal's hash given (a replay reuses the live session's).
+pub fn store_profile_with(
+    profile: &Profile,
+    dir: &Path,
+    session_sha256: Option<String>,
+) -> Result<PathBuf, String> {
     crate::profile::store::store(profile, dir, SystemTime::now(), session_sha256)
         .map_err(|e| e.to_string())
 }
@@ -214,11 +227,14 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
             dir,
             journal,
         } => {
-            let _ = tx.send(Msg::Exported(store_profile(
-                &profile,
-                &dir,
-                journal.as_deref(),
-            )));
+            // The hash the profile records is journaled (after it was taken), so that
+            // `wirecal replay` writes the same provenance.
+            let sha = session_sha256(journal.as_deref());
+            let result = store_profile_with(&profile, &dir, sha.clone());
+            if let (Ok(_), Some(sha)) = (&result, sha) {
+                backend.journal_action(&format!("wizard.session-sha256 {sha}"));
+            }
+            let _ = tx.send(Msg::Exported(result));
         }
         Effect::Push(profile) => backend.push(*profile, tx.clone()),
         Effect::Plan(request) => {

@@ -963,10 +963,14 @@ fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         .iter()
         .map(|c| c.sample.id.clone())
         .collect();
+    // The measurement 1σ goes into the journal so that `wirecal replay` solves the same
+    // problem without the live pose sensor.
     fx.push(Effect::Journal(format!(
-        "wizard.calibrate free={} samples={}",
+        "wizard.calibrate free={} samples={} sigma={:e},{:e}",
         plan.free,
-        app.calib.sample_ids.len()
+        app.calib.sample_ids.len(),
+        sigma.0,
+        sigma.1
     )));
     fx.push(Effect::StartCalibration {
         job: app.calib.job,

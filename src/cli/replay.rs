@@ -1,0 +1,280 @@
+//! `replay`: a recorded session run again headless through the wizard's state machine
+//! (`wirecal replay SESSION`), or a script of operator actions run on a simulated rig
+//! (`wirecal replay --script SCRIPT --sim SCENARIO`).
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use serde::Serialize;
+
+use super::{CliError, Output, exit, load, to_json};
+use crate::link::journal::{Journal, read_journal};
+use crate::link::protocol::Message;
+use crate::link::sim::{Scenario, SimRig, SimServer};
+use crate::link::transport::pipe_pair;
+use crate::link::{Link, LinkConfig, PortSpec};
+use crate::profile::Profile;
+use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
+use crate::wizard::runtime::{Backend, LinkBackend};
+use crate::wizard::{App, Session, script};
+
+pub struct Args<'a> {
+    pub session: Option<&'a Path>,
+    pub script: Option<&'a Path>,
+    pub sim: Option<&'a Path>,
+    pub out: &'a Path,
+    pub journal: Option<&'a Path>,
+    pub check: Option<&'a Path>,
+    pub tolerance: f64,
+    pub json: bool,
+    pub telemetry_hz: u16,
+}
+
+fn failed(message: String) -> CliError {
+    CliError {
+        code: exit::FAILED,
+        message,
+    }
+}
+
+#[derive(Serialize)]
+struct StageSummary {
+    stage: String,
+    iterations: usize,
+    cost: Option<f64>,
+    rms: Vec<f64>,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    session: String,
+    samples_used: usize,
+    stages: Vec<StageSummary>,
+    profile: Option<String>,
+    live_profile: Option<String>,
+    /// `same`, `different`, `not found` or `none` (the session wrote none).
+    live_comparison: String,
+    check: Option<String>,
+    differences: Vec<Difference>,
+}
+
+pub fn run(args: &Args) -> Result<Output, CliError> {
+    if !(args.tolerance.is_finite() && args.tolerance >= 0.0) {
+        return Err(CliError::input("--tolerance: a number ≥ 0"));
+    }
+    match (args.session, args.script) {
+        (Some(_), Some(_)) => Err(CliError::input("give a SESSION or --script, not both")),
+        (None, None) => Err(CliError::input(
+            "give a SESSION journal to replay, or --script SCRIPT --sim SCENARIO",
+        )),
+        (Some(session), None) => replay(session, args),
+        (None, Some(s)) => run_script(s, args),
+    }
+}
+
+fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
+    let contents = read_journal(session).map_err(|e| CliError::input(e.to_string()))?;
+    let expected = args.check.map(load).transpose()?;
+    let r = replay_session(&contents, args.out.to_owned())
+        .map_err(|e| CliError::input(format!("{}: cannot replay: {e}", session.display())))?;
+    let mut text = String::new();
+    let cal = r.app.calib.result.as_ref();
+    let stages: Vec<StageSummary> = cal
+        .map(|c| {
+            c.report
+                .stages
+                .iter()
+                .map(|s| StageSummary {
+                    stage: s.stage.name().to_owned(),
+                    iterations: s.iterations.len(),
+                    cost: s.last().map(|i| i.cost),
+                    rms: s.last().map(|i| i.wire_rms.clone()).unwrap_or_default(),
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let samples_used = cal.map(|c| c.used.len()).unwrap_or(0);
+    text.push_str(&format!(
+        "replayed {}: {} samples used\n",
+        session.display(),
+        samples_used
+    ));
+    for s in &stages {
+        let rms = (s.rms.iter().map(|x| x * x).sum::<f64>() / s.rms.len().max(1) as f64).sqrt();
+        text.push_str(&format!(
+            "  {:<8} {:>3} iterations, rms {:.3} mm\n",
+            s.stage,
+            s.iterations,
+            rms * 1e3
+        ));
+    }
+    let mut code = exit::SUCCESS;
+    let written = match &r.written {
+        Some(p) => Some(Profile::load(p).map_err(|e| failed(e.to_string()))?),
+        None => None,
+    };
+    match &r.written {
+        Some(p) => text.push_str(&format!("profile: {}\n", p.display())),
+        None => text.push_str("profile: none (the session did not write one)\n"),
+    }
+    // The live session's profile, where the journal names it and it can be read.
+    let live_comparison = match (&r.recorded.exported, &written) {
+        (Some(live), Some(ours)) => match Profile::load(Path::new(live)) {
+            Ok(theirs) if comparable_yaml(&theirs) == comparable_yaml(ours) => {
+                text.push_str(&format!(
+                    "same as the live session's {live} (apart from provenance.created and .previous)\n"
+                ));
+                "same".to_owned()
+            }
+            Ok(_) => {
+                code = exit::FAILED;
+                text.push_str(&format!("DIFFERS from the live session's {live}\n"));
+                "different".to_owned()
+            }
+            Err(_) => {
+                text.push_str(&format!(
+                    "the live session's {live} is not here: not compared\n"
+                ));
+                "not found".to_owned()
+            }
+        },
+        _ => "none".to_owned(),
+    };
+    let mut differences = Vec::new();
+    let mut check = None;
+    if let (Some(expected), Some(path)) = (&expected, args.check) {
+        match &written {
+            None => {
+                code = exit::FAILED;
+                check = Some("no profile to check".to_owned());
+                text.push_str("check: the replay wrote no profile\n");
+            }
+            Some(ours) => {
+                differences = compare(expected, ours, args.tolerance);
+                if differences.is_empty() {
+                    text.push_str(&format!(
+                        "check {}: every parameter within {:e}\n",
+                        path.display(),
+                        args.tolerance
+                    ));
+                    check = Some("ok".into());
+                } else {
+                    code = exit::FAILED;
+                    text.push_str(&format!(
+                        "check {}: {} parameters differ by more than {:e}:\n",
+                        path.display(),
+                        differences.len(),
+                        args.tolerance
+                    ));
+                    for d in &differences {
+                        text.push_str(&format!(
+                            "  {:<20} expected {:.12} got {:.12} (Δ {:+.3e})\n",
+                            d.parameter,
+                            d.expected,
+                            d.actual,
+                            d.actual - d.expected
+                        ));
+                    }
+                    check = Some("different".into());
+                }
+            }
+        }
+    }
+    let stdout = if args.json {
+        to_json(&Summary {
+            session: session.display().to_string(),
+            samples_used,
+            stages,
+            profile: r.written.as_ref().map(|p| p.display().to_string()),
+            live_profile: r.recorded.exported.clone(),
+            live_comparison,
+            check,
+            differences,
+        })
+    } else {
+        text
+    };
+    Ok(Output {
+        stdout,
+        code,
+        note: (code != exit::SUCCESS).then(|| "the replay differs".to_owned()),
+    })
+}
+
+fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| CliError::input(format!("{}: {e}", path.display())))?;
+    let lines =
+        script::parse(&text).map_err(|e| CliError::input(format!("{}: {e}", path.display())))?;
+    let Some(sim) = args.sim else {
+        return Err(CliError::input(
+            "--script needs --sim SCENARIO (the simulated rig)",
+        ));
+    };
+    let scenario = Scenario::load(sim).map_err(|e| CliError::input(e.to_string()))?;
+    std::fs::create_dir_all(args.out)
+        .map_err(|e| CliError::input(format!("{}: {e}", args.out.display())))?;
+    let journal_path: PathBuf = args
+        .journal
+        .map(Path::to_owned)
+        .unwrap_or_else(|| args.out.join("session.jsonl"));
+    if journal_path.exists() {
+        return Err(CliError::input(format!(
+            "{} exists: a script session starts a new journal",
+            journal_path.display()
+        )));
+    }
+    // Frames are left out of the journal: a replay needs the actions and the samples.
+    let journal = Journal::open(&journal_path)
+        .map_err(|e| CliError::input(e.to_string()))?
+        .record_frames(false);
+    let (host_end, rig_end) = pipe_pair();
+    let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
+    let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
+    let link = Link::open(
+        vec![PortSpec::Transport(Box::new(host_end))],
+        LinkConfig::default(),
+        Some(journal),
+    )
+    .map_err(|e| CliError::input(e.to_string()))?;
+    let _ = link.broadcast(Message::Rate {
+        hz: args.telemetry_hz,
+    });
+    let session = Session {
+        backend: format!("script {} on sim {}", path.display(), sim.display()),
+        simulated: true,
+        profile_source: format!("{} (the scenario's)", scenario.nominal.robot_name),
+        out_dir: args.out.to_owned(),
+        journal: Some(journal_path.clone()),
+        color: false,
+    };
+    let mut app = App::new(session, scenario.nominal.clone());
+    let mut backend = LinkBackend {
+        link,
+        rig: Some(rig),
+        server: Some(server),
+    };
+    for a in crate::wizard::headless::session_start_actions(&journal_path, &app.nominal) {
+        backend.journal_action(&a);
+    }
+    let initial = vec![
+        app.request_plan(),
+        crate::wizard::Effect::Journal(crate::wizard::update::reconfig_action(&app)),
+    ];
+    let mut driver = Driver::new(app, backend);
+    driver.run_effects(initial);
+    let result = script::run(&mut driver, &lines);
+    driver.backend.journal_action("wizard.quit script");
+    let Driver { app, backend, .. } = driver;
+    let LinkBackend { link, server, .. } = backend;
+    drop(link);
+    if let Some(s) = server {
+        s.stop();
+    }
+    result.map_err(|e| failed(format!("{}: {e}", path.display())))?;
+    let mut stdout = format!("journal: {}\n", journal_path.display());
+    if let Some(p) = &app.export.written {
+        stdout.push_str(&format!("profile: {}\n", p.display()));
+    }
+    Ok(stdout.into())
+}

@@ -1,0 +1,393 @@
+//! The wizard without a terminal: the same [`update`] fed with keys, ticks and link
+//! events by a program instead of an operator. The calibration, the planner and the profile
+//! store run in the driver's thread, so a replay is deterministic. `wirecal replay` uses it
+//! to replay a recorded session ([`replay_session`]) and to run a script of operator
+//! actions ([`super::script`]).
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::time::{Duration, Instant};
+
+use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+
+use crate::calib::report::Event as CalibEvent;
+use crate::calib::{Sample, calibrate};
+use crate::link::LinkEvent;
+use crate::link::journal::{Entry, JournalContents};
+use crate::link::protocol::Message;
+use crate::profile::Profile;
+
+use super::app::{App, Session, Step};
+use super::runtime::{Backend, TICK, execute, store_profile_with};
+use super::update::{CalibMsg, Effect, Msg, update};
+
+/// A backend with no rig: a replay of journaled samples needs no link. Journal records are
+/// kept in memory.
+#[derive(Debug, Default)]
+pub struct NullBackend {
+    pub actions: Vec<String>,
+}
+
+impl Backend for NullBackend {
+    fn estop(&mut self) {}
+    fn clear_faults(&mut self) {}
+    fn set_mode(&mut self, _: usize, _: Message) {}
+    fn positions(&mut self, _: &[f64]) {}
+    fn sim_pull(&mut self, _: usize, _: f64) {}
+    fn sim_attach(&mut self, _: usize) {}
+    fn journal_action(&mut self, text: &str) {
+        self.actions.push(text.to_owned());
+    }
+    fn journal_sample(&mut self, _: &Sample) -> Result<(), String> {
+        Ok(())
+    }
+    fn push(&mut self, _: Profile, reply: Sender<Msg>) {
+        let _ = reply.send(Msg::Pushed {
+            lines: vec!["no link in a replay".into()],
+            ok: false,
+        });
+    }
+    fn drain(&mut self, _: &mut Vec<LinkEvent>) {}
+}
+
+/// Drives an [`App`] through [`update`], carrying out its effects.
+pub struct Driver<B: Backend> {
+    pub app: App,
+    pub backend: B,
+    tx: Sender<Msg>,
+    rx: Receiver<Msg>,
+    start: Instant,
+    last_tick: Instant,
+    /// `Some`: profiles are written with this journal hash (a replay reuses the live
+    /// session's) instead of hashing the journal.
+    pub session_sha256: Option<Option<String>>,
+    events: Vec<LinkEvent>,
+}
+
+impl<B: Backend> Driver<B> {
+    pub fn new(app: App, backend: B) -> Self {
+        let (tx, rx) = mpsc::channel();
+        Driver {
+            app,
+            backend,
+            tx,
+            rx,
+            start: Instant::now(),
+            last_tick: Instant::now(),
+            session_sha256: None,
+            events: Vec::new(),
+        }
+    }
+
+    /// Carry out effects (and everything they lead to that runs in this thread).
+    pub fn run_effects(&mut self, fx: Vec<Effect>) {
+        let mut queue = VecDeque::new();
+        for e in fx {
+            self.execute(e, &mut queue);
+        }
+        self.pump(queue);
+    }
+
+    /// Apply one message and everything that follows from it in this thread.
+    pub fn send(&mut self, msg: Msg) {
+        self.pump(VecDeque::from([msg]));
+    }
+
+    fn pump(&mut self, mut queue: VecDeque<Msg>) {
+        while let Some(m) = queue.pop_front() {
+            for e in update(&mut self.app, m) {
+                self.execute(e, &mut queue);
+            }
+        }
+    }
+
+    fn execute(&mut self, effect: Effect, queue: &mut VecDeque<Msg>) {
+        match effect {
+            Effect::StartCalibration {
+                job,
+                problem,
+                options,
+            } => {
+                let mut events = Vec::new();
+                let result = calibrate(*problem, Vec::new(), &options, &mut |e| {
+                    events.push(match e {
+                        CalibEvent::StageStarted(s) => CalibMsg::StageStarted(s),
+                        CalibEvent::Iteration(s, it) => CalibMsg::Iteration(s, it.clone()),
+                        CalibEvent::StageFinished(r) => CalibMsg::StageFinished(r.clone()),
+                    })
+                });
+                events.push(CalibMsg::Done(
+                    result.map(Box::new).map_err(|e| e.to_string()),
+                ));
+                queue.extend(events.into_iter().map(|event| Msg::Calib { job, event }));
+            }
+            Effect::Plan(request) => queue.push_back(Msg::Planned {
+                job: request.job,
+                result: super::plan::compute(&request).map(Box::new),
+            }),
+            Effect::WriteProfile {
+                profile,
+                dir,
+                journal,
+            } => match &self.session_sha256 {
+                Some(sha) => queue.push_back(Msg::Exported(store_profile_with(
+                    &profile,
+                    &dir,
+                    sha.clone(),
+                ))),
+                None => {
+                    let (tx, rx) = mpsc::channel();
+                    execute(
+                        Effect::WriteProfile {
+                            profile,
+                            dir,
+                            journal,
+                        },
+                        &mut self.backend,
+                        &tx,
+                    );
+                    queue.extend(rx.try_iter());
+                }
+            },
+            other => execute(other, &mut self.backend, &self.tx),
+        }
+    }
+
+    /// Press a key.
+    pub fn key(&mut self, code: KeyCode) {
+        self.send(Msg::Key(KeyEvent::new(code, KeyModifiers::NONE)));
+    }
+
+    /// Wizard time, s.
+    pub fn now(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Feed what arrived (link events, worker answers) and the clock.
+    pub fn poll(&mut self) {
+        let msgs: Vec<Msg> = self.rx.try_iter().collect();
+        for m in msgs {
+            self.send(m);
+        }
+        let mut events = std::mem::take(&mut self.events);
+        self.backend.drain(&mut events);
+        for e in events.drain(..) {
+            self.send(Msg::Link(e));
+        }
+        self.events = events;
+        if self.last_tick.elapsed() >= TICK {
+            self.last_tick = Instant::now();
+            let now = self.now();
+            self.send(Msg::Tick(now));
+        }
+    }
+
+    /// Run until `done` holds (true) or `timeout` seconds passed (false).
+    pub fn wait_until(&mut self, timeout: f64, done: impl Fn(&App) -> bool) -> bool {
+        let start = Instant::now();
+        loop {
+            self.poll();
+            if done(&self.app) {
+                return true;
+            }
+            if start.elapsed().as_secs_f64() > timeout {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// Journal action verbs the runtime writes for `wirecal replay`.
+pub const NOMINAL_ACTION: &str = "wizard.nominal-profile";
+pub const JOURNAL_ACTION: &str = "wizard.journal";
+
+/// The actions that make a journal replayable on its own: where it is (the profile's
+/// provenance names it) and the nominal profile the session started from.
+pub fn session_start_actions(journal: &std::path::Path, nominal: &Profile) -> Vec<String> {
+    vec![
+        format!("{JOURNAL_ACTION} {}", journal.display()),
+        format!("{NOMINAL_ACTION} {}", nominal.to_yaml()),
+    ]
+}
+
+/// What a journal says `wirecal replay` needs besides its samples.
+#[derive(Debug, Default)]
+pub struct Recorded {
+    pub nominal: Option<String>,
+    pub journal: Option<String>,
+    /// The measurement 1σ of the last calibration run.
+    pub sigma: Option<(f64, f64)>,
+    pub calibrated: bool,
+    pub accepted: bool,
+    /// The profile the live session wrote.
+    pub exported: Option<String>,
+    pub session_sha256: Option<String>,
+}
+
+pub fn recorded(contents: &JournalContents) -> Recorded {
+    let mut r = Recorded::default();
+    for (_, record) in &contents.records {
+        let Entry::Action { text } = &record.entry else {
+            continue;
+        };
+        let (verb, rest) = text.split_once(' ').unwrap_or((text.as_str(), ""));
+        match verb {
+            NOMINAL_ACTION if r.nominal.is_none() => r.nominal = Some(rest.to_owned()),
+            JOURNAL_ACTION if r.journal.is_none() => r.journal = Some(rest.to_owned()),
+            "wizard.calibrate" => {
+                r.sigma = rest
+                    .split_whitespace()
+                    .find_map(|w| w.strip_prefix("sigma="))
+                    .and_then(|s| s.split_once(','))
+                    .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)));
+                r.calibrated = false;
+                r.accepted = false;
+            }
+            "wizard.calibrated" => r.calibrated = true,
+            "wizard.accepted" => r.accepted = true,
+            "wizard.session-sha256" => r.session_sha256 = Some(rest.to_owned()),
+            "wizard.exported" => r.exported = Some(rest.to_owned()),
+            _ => {}
+        }
+    }
+    r
+}
+
+/// The result of replaying a session.
+#[derive(Debug)]
+pub struct Replayed {
+    pub app: App,
+    pub recorded: Recorded,
+    /// The profile written, when the live session accepted its calibration.
+    pub written: Option<PathBuf>,
+}
+
+/// Replay a recorded session: its state back as `--resume` restores it, then the
+/// operator's decisions from the point its samples were complete (calibrate with the same
+/// free parameters and measurement 1σ, accept, write) through [`update`].
+pub fn replay_session(contents: &JournalContents, out_dir: PathBuf) -> Result<Replayed, String> {
+    let rec = recorded(contents);
+    let Some(nominal) = &rec.nominal else {
+        return Err(format!(
+            "the journal does not record its nominal profile (no `{NOMINAL_ACTION}` action): \
+             it was not written by a wirecal that can replay it"
+        ));
+    };
+    let nominal = Profile::parse(nominal, "the journal's nominal profile")
+        .map_err(|e| format!("the journal's nominal profile: {e}"))?;
+    let Some(sigma) = rec.sigma else {
+        return Err(
+            "the session never ran a calibration (no `wizard.calibrate ... sigma=`)".into(),
+        );
+    };
+    let session = Session {
+        backend: "replay".into(),
+        simulated: false,
+        profile_source: "the journal's".into(),
+        out_dir,
+        journal: rec.journal.as_ref().map(PathBuf::from),
+        color: false,
+    };
+    let mut app = App::new(session, nominal);
+    // The calibration weighs external poses by the sensor's 1σ, as the live session did.
+    let centre = app.nominal.robot.workspace_centre().to_array();
+    app.pose_sensor = Some((
+        0.0,
+        centre,
+        [sigma.0, sigma.0, sigma.0, sigma.1, sigma.1, sigma.1],
+    ));
+    let mut restored = super::resume::read(contents);
+    // The starting profile is the journaled nominal.
+    restored.profile = None;
+    restored.step = Some(Step::Calibration);
+    let fx = super::resume::restore(&mut app, restored);
+    let mut driver = Driver::new(app, NullBackend::default());
+    driver.session_sha256 = Some(rec.session_sha256.clone());
+    driver.run_effects(fx);
+    if let Some(e) = &driver.app.calib.error {
+        return Err(format!("calibration: {e}"));
+    }
+    if driver.app.calib.result.is_none() {
+        return Err(match &driver.app.plan {
+            Err(e) => format!("no plan: {e}"),
+            Ok(_) => "the calibration did not finish".into(),
+        });
+    }
+    let mut written = None;
+    if rec.accepted {
+        driver.key(KeyCode::Char('a'));
+        if driver.app.step != Step::Export {
+            return Err("the replayed calibration could not be accepted".into());
+        }
+        if rec.exported.is_some() {
+            driver.key(KeyCode::Char('w'));
+            if let Some(e) = &driver.app.export.error {
+                return Err(format!("writing the profile: {e}"));
+            }
+            written = driver.app.export.written.clone();
+        }
+    }
+    Ok(Replayed {
+        app: driver.app,
+        recorded: rec,
+        written,
+    })
+}
+
+/// A profile's YAML with its creation time and its predecessor in the store (which depends
+/// on what the output directory held) blanked, for comparing a replay with the original.
+pub fn comparable_yaml(profile: &Profile) -> String {
+    let mut p = profile.clone();
+    if let Some(v) = &mut p.provenance {
+        v.created = String::new();
+        v.previous = None;
+    }
+    p.to_yaml()
+}
+
+/// One parameter that differs by more than the tolerance.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Difference {
+    pub parameter: String,
+    pub expected: f64,
+    pub actual: f64,
+}
+
+/// Compare the geometry per parameter (anchor, attachment, axis, radius, offset per wire):
+/// the ones that differ by more than `tolerance` (m or rad; the axis as a unit vector).
+pub fn compare(expected: &Profile, actual: &Profile, tolerance: f64) -> Vec<Difference> {
+    let mut out = Vec::new();
+    if expected.robot.wire_count() != actual.robot.wire_count() {
+        out.push(Difference {
+            parameter: "wire count".into(),
+            expected: expected.robot.wire_count() as f64,
+            actual: actual.robot.wire_count() as f64,
+        });
+        return out;
+    }
+    for (e, a) in expected.robot.wires.iter().zip(&actual.robot.wires) {
+        let mut check = |what: &str, x: f64, y: f64| {
+            if !((x - y).abs() <= tolerance) {
+                out.push(Difference {
+                    parameter: format!("{}.{what}", e.name),
+                    expected: x,
+                    actual: y,
+                });
+            }
+        };
+        for (k, c) in ["x", "y", "z"].iter().enumerate() {
+            check(&format!("anchor.{c}"), e.anchor[k], a.anchor[k]);
+        }
+        for (k, c) in ["x", "y", "z"].iter().enumerate() {
+            check(&format!("attachment.{c}"), e.attachment[k], a.attachment[k]);
+        }
+        for (k, c) in ["x", "y", "z"].iter().enumerate() {
+            check(&format!("axis.{c}"), e.axis[k], a.axis[k]);
+        }
+        check("radius", e.radius, a.radius);
+        check("offset", e.offset, a.offset);
+    }
+    out
+}
