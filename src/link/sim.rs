@@ -378,6 +378,11 @@ pub struct SimRig {
     /// What the rig sent, frame by frame, with the node that sent it (`None`: line noise).
     out: Vec<(Option<Address>, Vec<u8>)>,
     injection: Injection,
+    /// Per winch: until this sim time it sends nothing (a node dropped off the bus).
+    winch_silent_until: Vec<f64>,
+    /// Until this sim time the pose sensor reports this offset on top of the truth (a
+    /// disturbed tracker: an outlier pose).
+    sensor_bias: Option<(f64, [f64; 6])>,
 }
 
 impl SimRig {
@@ -468,6 +473,8 @@ impl SimRig {
             decoders: Vec::new(),
             out: Vec::new(),
             injection: Injection::default(),
+            winch_silent_until: Vec::new(),
+            sensor_bias: None,
         }
     }
 
@@ -602,6 +609,29 @@ impl SimRig {
         if seconds.is_finite() && seconds > 0.0 {
             self.injection.silent_until = self.time + seconds;
         }
+    }
+
+    /// Winch `wire` sends nothing for `seconds` (it dropped off the bus and comes back).
+    pub fn silence_winch(&mut self, wire: usize, seconds: f64) {
+        if wire < self.winches.len() && seconds.is_finite() && seconds > 0.0 {
+            if self.winch_silent_until.len() < self.winches.len() {
+                self.winch_silent_until.resize(self.winches.len(), 0.0);
+            }
+            self.winch_silent_until[wire] = self.time + seconds;
+        }
+    }
+
+    /// For `seconds`, the pose sensor reports the true pose plus `offset` (x y z m, rotation
+    /// vector rad): an outlier pose for whatever is captured meanwhile.
+    pub fn bias_sensor(&mut self, offset: [f64; 6], seconds: f64) {
+        if seconds.is_finite() && seconds > 0.0 && offset.iter().all(|v| v.is_finite()) {
+            self.sensor_bias = Some((self.time + seconds, offset));
+        }
+    }
+
+    /// The pose sensor reports the truth again.
+    pub fn clear_sensor_bias(&mut self) {
+        self.sensor_bias = None;
     }
 
     /// Raise fault bits on winch `wire`, as its firmware would. Drive, encoder and brake
@@ -756,6 +786,13 @@ impl SimRig {
     fn pose_reading(&mut self) -> Option<PoseReading> {
         let s = self.sensor.as_ref()?.spec;
         let mut pose = self.pose.to_array();
+        if let Some((until, offset)) = self.sensor_bias
+            && self.time < until
+        {
+            for (v, o) in pose.iter_mut().zip(offset) {
+                *v += o;
+            }
+        }
         for (k, v) in pose.iter_mut().enumerate() {
             let sigma = if k < 3 {
                 s.sigma_position
@@ -787,6 +824,13 @@ impl SimRig {
 
     fn send(&mut self, frame: &Frame) {
         if self.time < self.injection.silent_until {
+            return;
+        }
+        if let Some(until) = usize::from(frame.src.0)
+            .checked_sub(1)
+            .and_then(|w| self.winch_silent_until.get(w))
+            && self.time < *until
+        {
             return;
         }
         let mut bytes = Vec::with_capacity(80);

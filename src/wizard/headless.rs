@@ -369,7 +369,9 @@ pub fn compare(expected: &Profile, actual: &Profile, tolerance: f64) -> Vec<Diff
     }
     for (e, a) in expected.robot.wires.iter().zip(&actual.robot.wires) {
         let mut check = |what: &str, x: f64, y: f64| {
-            if !((x - y).abs() <= tolerance) {
+            // NaN on either side counts as a difference.
+            let within = (x - y).abs() <= tolerance;
+            if !within {
                 out.push(Difference {
                     parameter: format!("{}.{what}", e.name),
                     expected: x,

@@ -35,9 +35,8 @@ pub enum Action {
     Wait(f64),
     FaultCorrupt(f64),
     FaultSilence(f64),
-    FaultDrop(usize),
-    FaultReturn(usize),
-    FaultOutlier,
+    FaultDropout(usize, f64),
+    FaultOutlier(f64),
 }
 
 /// A script line: its 1-based number and action.
@@ -107,9 +106,8 @@ pub fn parse(text: &str) -> Result<Vec<Line>, String> {
                 Action::FaultCorrupt(r)
             }
             ["fault", "silence", s] => Action::FaultSilence(number(Some(s))?),
-            ["fault", "drop", w] => Action::FaultDrop(index(Some(w))?),
-            ["fault", "return", w] => Action::FaultReturn(index(Some(w))?),
-            ["fault", "outlier"] => Action::FaultOutlier,
+            ["fault", "dropout", w, s] => Action::FaultDropout(index(Some(w))?, number(Some(s))?),
+            ["fault", "outlier", m] => Action::FaultOutlier(number(Some(m))?),
             _ => return Err(bad("unknown action (see wirecal-script(5))")),
         };
         out.push((n, action));
@@ -158,12 +156,26 @@ fn rig(d: &ScriptDriver, n: usize, f: impl FnOnce(&mut SimRig)) -> Result<(), St
 
 fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
     let before = d.app.poses.captured.len();
+    // The jog there takes its time on a large robot.
+    let (lin, ang) = {
+        let diff = d.app.poses.commanded.difference(&d.app.poses.target);
+        (
+            diff.fixed_rows::<3>(0).norm(),
+            diff.fixed_rows::<3>(3).norm(),
+        )
+    };
+    let timeout =
+        CAPTURE + 2.0 * (lin / super::update::JOG_SPEED.0).max(ang / super::update::JOG_SPEED.1);
     d.key(KeyCode::Enter);
-    wait(d, n, "the capture", CAPTURE, |a| {
+    wait(d, n, "the capture", timeout, |a| {
         a.poses.captured.len() > before
             || (a.poses.motion == Motion::Idle && !a.poses.capture_armed && a.estop.engaged)
     })?;
     if d.app.poses.captured.len() > before {
+        // An outlier (`fault outlier`) lasts for one capture.
+        if d.backend.rig.is_some() {
+            rig(d, n, SimRig::clear_sensor_bias)?;
+        }
         Ok(())
     } else {
         Err(format!(
@@ -351,8 +363,12 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
         }
         Action::FaultCorrupt(rate) => rig(d, n, |r| r.set_corruption(*rate)),
         Action::FaultSilence(s) => rig(d, n, |r| r.go_silent(*s)),
-        Action::FaultDrop(w) => rig(d, n, |r| r.detach(w - 1)),
-        Action::FaultReturn(w) => rig(d, n, |r| r.attach(w - 1)),
-        Action::FaultOutlier => rig(d, n, |r| r.pull(0, 0.05)),
+        Action::FaultDropout(w, s) => {
+            if *w > d.app.wire_count() {
+                return Err(format!("script line {n}: no wire {w}"));
+            }
+            rig(d, n, |r| r.silence_winch(w - 1, *s))
+        }
+        Action::FaultOutlier(m) => rig(d, n, |r| r.bias_sensor([*m, 0.0, 0.0, 0.0, 0.0, 0.0], 1e9)),
     }
 }

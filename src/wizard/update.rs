@@ -122,8 +122,11 @@ pub const SIM_PULL: f64 = 0.3;
 pub const DWELL: f64 = 1.0;
 /// … with every winch slower than this, m/s …
 pub const SETTLE_SPEED: f64 = 0.002;
-/// … and every tension's standard deviation below this, N.
+/// … and every tension's standard deviation below this, N, or below
+/// [`SETTLE_TENSION_SHARE`] of the wire's maximum tension where that is more (a 3 t crane's
+/// load cells are noisier than a lab winch's).
 pub const SETTLE_TENSION_SD: f64 = 5.0;
+pub const SETTLE_TENSION_SHARE: f64 = 0.005;
 /// Ramp of the commanded pose towards the jog target: m/s and rad/s.
 pub const JOG_SPEED: (f64, f64) = (0.15, 0.15);
 /// Stay this far inside the anchors' box, m.
@@ -1138,10 +1141,12 @@ fn settle(app: &mut App, fx: &mut Vec<Effect>) {
         let m = mean(f);
         (window.iter().map(|s| (f(s) - m).powi(2)).sum::<f64>() / k).sqrt()
     };
-    let tension_sd = (0..n)
-        .map(|i| sd(&|s: &HoldSample| s.tensions[i]))
-        .fold(0.0, f64::max);
-    if tension_sd > SETTLE_TENSION_SD {
+    let unsettled = (0..n).any(|i| {
+        let limit =
+            SETTLE_TENSION_SD.max(SETTLE_TENSION_SHARE * app.nominal.robot.wires[i].tension.max);
+        sd(&|s: &HoldSample| s.tensions[i]) > limit
+    });
+    if unsettled {
         return;
     }
     let readings: Vec<f64> = (0..n)
