@@ -195,6 +195,8 @@ fn a_corrupt_journal_is_bad_input() {
 /// (minutes: the script sessions run on the simulated rig in real time). The agricultural
 /// robot's script (`fixtures/sessions/agri.script` on `fixtures/sim/agri-moved.yaml`) is
 /// not recorded yet: jogging its 100 m workspace at the wizard's 0.15 m/s takes too long.
+/// Neither is the crane's (`crane-new-workpiece.script`): its plan holds 12 poses, but
+/// without external poses the wizard wants 21 samples for its 21 free parameters.
 #[test]
 #[ignore]
 fn regenerate() {
