@@ -558,3 +558,26 @@ fn a_pose_forward_kinematics_cannot_place_is_excluded_with_the_reason() {
     assert_eq!(cal.used.len(), 39);
     assert!(cal.report.table().contains("excluded sample p7"));
 }
+
+#[test]
+fn fixed_anchors_stay_put_when_external_poses_exist() {
+    // Attachments free, anchors held at nominal, a tracker: the loop stage must not shift
+    // the world frame onto the tracker (that would move the fixed anchors).
+    let truth = shipped_profile("lab-8x4m");
+    let samples = lab_samples(&truth, 40, TRACKER, 21);
+    let mut nominal = truth.clone();
+    for w in &mut nominal.robot.wires {
+        w.attachment += Vector3::new(0.01, -0.01, 0.005);
+    }
+    let cal = run(
+        &nominal,
+        "attachments",
+        samples,
+        &[Stage::Explicit, Stage::Loop, Stage::Joint],
+    )
+    .unwrap();
+    for (w, n) in cal.estimate.robot.wires.iter().zip(&nominal.robot.wires) {
+        assert_eq!(w.anchor, n.anchor, "{} anchor moved", w.name);
+        assert_eq!(w.axis, n.axis, "{} axis moved", w.name);
+    }
+}

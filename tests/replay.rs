@@ -10,7 +10,7 @@ use std::process::{Command, Output};
 use wirecal::profile::Profile;
 use wirecal::wizard::headless::comparable_yaml;
 
-const SESSIONS: [&str; 2] = ["lab-moved", "faults"];
+const SESSIONS: [&str; 3] = ["lab-moved", "faults", "crane-new-workpiece"];
 
 fn wirecal(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_wirecal"))
@@ -85,6 +85,11 @@ fn lab_moved_replays() {
 #[test]
 fn faults_replays() {
     replays_to_its_expected_profile(SESSIONS[1]);
+}
+
+#[test]
+fn crane_new_workpiece_replays() {
+    replays_to_its_expected_profile(SESSIONS[2]);
 }
 
 #[test]
@@ -200,7 +205,11 @@ fn a_corrupt_journal_is_bad_input() {
 #[test]
 #[ignore]
 fn regenerate() {
-    for (name, sim) in [("lab-moved", "lab-moved"), ("faults", "lab-moved")] {
+    for (name, sim) in [
+        ("lab-moved", "lab-moved"),
+        ("faults", "lab-moved"),
+        ("crane-new-workpiece", "crane-new-workpiece"),
+    ] {
         let out = scratch(&format!("regen-{name}"));
         let _ = std::fs::remove_file(session(name));
         let o = wirecal(&[

@@ -694,8 +694,20 @@ fn loop_stage(
             failed.join(", ")
         ));
     }
+    // The frame is the external poses' to fix only when it is free: with every anchor free.
+    // Anchors held at nominal fix it themselves, and moving them would change them.
+    let anchors_free = problem
+        .layout
+        .free
+        .iter()
+        .all(|f| (0..3).all(|l| f.contains(&l)));
     let rotations = gauge_rotations(problem, &est.robot);
-    if let Some(t) = align_to_external(problem, est, &rotations) {
+    let alignment = if anchors_free {
+        align_to_external(problem, est, &rotations)
+    } else {
+        None
+    };
+    if let Some(t) = alignment {
         problem::transform_world(est, &t);
         report.notes.push(match rotations.len() {
             3 => "world frame aligned to the external pose measurements".into(),

@@ -59,9 +59,18 @@ pub fn free_spec(changes: &[Change]) -> Option<String> {
 }
 
 /// How many poses to hold: enough that the readings give three equations per free
-/// parameter, and never fewer than 12.
-pub fn pose_count(free_parameters: usize, wires: usize) -> usize {
-    (3 * free_parameters).div_ceil(wires.max(1)).max(12)
+/// parameter, and never fewer than 12. Without an external pose each pose spends six of its
+/// readings on placing the platform, so only `wires − 6` count (the same rule as the
+/// minimum the capture step asks for, [`App::minimum_samples`]).
+///
+/// [`App::minimum_samples`]: super::app::App::minimum_samples
+pub fn pose_count(free_parameters: usize, wires: usize, external: bool) -> usize {
+    let per_pose = if external {
+        wires
+    } else {
+        wires.saturating_sub(6)
+    };
+    (3 * free_parameters).div_ceil(per_pose.max(1)).max(12)
 }
 
 /// What a plan is computed from (a plan runs on a worker thread: it takes a second).
@@ -138,7 +147,11 @@ pub fn compute(req: &PlanRequest) -> Result<Plan, String> {
     let profile = &req.profile;
     let free = free_spec(&req.changes).ok_or("say what changed: nothing is free")?;
     let layout = Layout::parse(&free, &profile.robot)?;
-    let count = pose_count(layout.count, profile.robot.wire_count());
+    let count = pose_count(
+        layout.count,
+        profile.robot.wire_count(),
+        req.pose_sigma.is_some(),
+    );
     let options = PlanOptions {
         poses: count,
         candidates: CANDIDATES,
@@ -189,7 +202,10 @@ mod tests {
             free_spec(&[Change::PulleysReplaced, Change::NewPlatform]).as_deref(),
             Some("attachments,axes,radii")
         );
-        assert_eq!(pose_count(32, 8), 12);
-        assert_eq!(pose_count(80, 8), 30);
+        assert_eq!(pose_count(32, 8, true), 12);
+        assert_eq!(pose_count(80, 8, true), 30);
+        // The crane's 7 wires without a pose sensor: one equation per pose for 21
+        // attachment coordinates.
+        assert_eq!(pose_count(21, 7, false), 63);
     }
 }
