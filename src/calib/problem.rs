@@ -188,7 +188,7 @@ pub type AtSample = (usize, KinematicsError);
 pub type Residuals = Vec<Vec<f64>>;
 
 /// Reading residuals `model − reading` in metres at an estimate, per sample and wire.
-pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Vec<Vec<f64>>, AtSample> {
+pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Residuals, AtSample> {
     problem
         .samples
         .iter()

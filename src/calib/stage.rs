@@ -506,7 +506,7 @@ fn params_cost(
     problem: &Problem,
     est: &Estimate,
     include: &[bool],
-) -> Result<(f64, Vec<Vec<f64>>), CalibError> {
+) -> Result<(f64, problem::Residuals), CalibError> {
     let res = problem::residuals(problem, est).map_err(|e| kin_error(problem, e))?;
     let mut total = 0.0;
     for (j, r) in res.iter().enumerate() {
