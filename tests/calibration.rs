@@ -581,3 +581,69 @@ fn fixed_anchors_stay_put_when_external_poses_exist() {
         assert_eq!(w.axis, n.axis, "{} axis moved", w.name);
     }
 }
+
+/// One external pose 5 cm off (the tracker lost its target): the robust loss alone still
+/// lets it move anchors by millimetres; it is named, set aside with its readings kept, and
+/// the estimate is as good as without it. Plain least squares keeps every measurement.
+#[test]
+fn a_gross_external_outlier_is_set_aside_and_named() {
+    let truth = shipped_profile("lab-8x4m");
+    let nominal = moved(&truth, 0.05, 3);
+    let clean = lab_samples(&truth, 16, TRACKER, 11);
+    let mut bad = clean.clone();
+    bad[5].external.as_mut().unwrap().pose.position.x += 0.05;
+    let fit = |samples: Vec<Sample>, loss: Loss| {
+        let layout = Layout::parse("anchors", &nominal.robot).unwrap();
+        let problem = Problem::new(&nominal, layout, samples, (1e-4, 2e-4), loss);
+        calibrate(problem, Vec::new(), &Options::default(), &mut |_| {}).unwrap()
+    };
+    let worst = |cal: &wirecal::calib::Calibration| {
+        cal.estimate
+            .robot
+            .wires
+            .iter()
+            .zip(&truth.robot.wires)
+            .map(|(e, t)| (e.anchor - t.anchor).norm())
+            .fold(0.0, f64::max)
+    };
+    let reference = fit(clean.clone(), Loss::Huber(Loss::HUBER_SCALE));
+    assert!(reference.report.outliers.is_empty());
+    let robust = fit(bad.clone(), Loss::Huber(Loss::HUBER_SCALE));
+    let ids: Vec<&str> = robust
+        .report
+        .outliers
+        .iter()
+        .map(|o| o.id.as_str())
+        .collect();
+    assert_eq!(ids, ["p5"]);
+    // The reason gives the size of the error: 5 cm.
+    let reason = &robust.report.outliers[0].reason;
+    let mm: f64 = reason
+        .split(" mm")
+        .next()
+        .and_then(|s| s.rsplit('(').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{reason}"));
+    assert!((mm - 50.0).abs() < 1.0, "{reason}");
+    assert_eq!(robust.used.len(), 16, "its readings stay in");
+    assert!(
+        worst(&robust) < 1.25 * worst(&reference),
+        "{} vs {}",
+        worst(&robust),
+        worst(&reference)
+    );
+    let last = robust.report.stages.last().unwrap();
+    assert!(
+        last.notes.iter().any(|n| n.contains("p5")),
+        "{:?}",
+        last.notes
+    );
+    let plain = fit(bad, Loss::None);
+    assert!(plain.report.outliers.is_empty());
+    assert!(
+        worst(&plain) > 3.0 * worst(&reference),
+        "{} vs {}",
+        worst(&plain),
+        worst(&reference)
+    );
+}

@@ -10,7 +10,7 @@ use std::process::{Command, Output};
 use wirecal::profile::Profile;
 use wirecal::wizard::headless::comparable_yaml;
 
-const SESSIONS: [&str; 3] = ["lab-moved", "faults", "crane-new-workpiece"];
+const SESSIONS: [&str; 4] = ["lab-moved", "faults", "crane-new-workpiece", "agri"];
 
 fn wirecal(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_wirecal"))
@@ -90,6 +90,129 @@ fn faults_replays() {
 #[test]
 fn crane_new_workpiece_replays() {
     replays_to_its_expected_profile(SESSIONS[2]);
+}
+
+#[test]
+fn agri_replays() {
+    replays_to_its_expected_profile(SESSIONS[3]);
+    // Pillars moved by up to 2 m on a 100 m robot: every anchor back within 5 mm.
+    let p = Profile::load(Path::new(&expected("agri"))).unwrap();
+    let truth = wirecal::link::sim::Scenario::load(Path::new("fixtures/sim/agri-moved.yaml"))
+        .unwrap()
+        .truth;
+    for (w, t) in p.robot.wires.iter().zip(&truth.wires) {
+        let e = (w.anchor - t.anchor).norm();
+        assert!(e < 5e-3, "{}: {e}", w.name);
+    }
+}
+
+/// The faults session's journal shows each fault and what the wizard made of it, and the
+/// replay deals with the outlier the same way: the noise on the line is counted, w3's drop
+/// out and return are noted (no capture while it was silent), and the pose captured while
+/// the tracker was 5 cm off has its external pose set aside by the calibration.
+#[test]
+fn the_faults_session_records_what_each_fault_did() {
+    use wirecal::link::journal::{Entry, read_journal};
+    let contents = read_journal(Path::new(&session("faults"))).unwrap();
+    let script = std::fs::read_to_string("fixtures/sessions/faults.script").unwrap();
+    let line_of = |needle: &str| {
+        script
+            .lines()
+            .position(|l| l.starts_with(needle))
+            .map(|k| format!("script.line {}", k + 1))
+            .unwrap()
+    };
+    // (time, action text or `sample <id>`), in journal order.
+    let events: Vec<(f64, String)> = contents
+        .records
+        .iter()
+        .filter_map(|(_, r)| match &r.entry {
+            Entry::Action { text } => Some((r.t, text.clone())),
+            Entry::Sample { id, .. } => Some((r.t, format!("sample {id}"))),
+            _ => None,
+        })
+        .collect();
+    let index = |pred: &dyn Fn(&str) -> bool| {
+        events
+            .iter()
+            .position(|(_, e)| pred(e))
+            .unwrap_or_else(|| panic!("{events:#?}"))
+    };
+    // Checksum noise: bad frames are counted and journaled.
+    let bad: Vec<u64> = events
+        .iter()
+        .filter_map(|(_, e)| e.strip_prefix("wizard.bad-frames port=0 total="))
+        .map(|rest| rest.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        bad.len() >= 3 && bad.windows(2).all(|w| w[0] < w[1]),
+        "{bad:?}"
+    );
+    // The drop-out: silent after the fault line, back about 2 s later, no sample between.
+    let fault = index(&|e| e == line_of("fault dropout"));
+    let silent = index(&|e| e == "wizard.wire-silent w3");
+    let back = index(&|e| e.starts_with("wizard.wire-back w3 after="));
+    assert!(fault < silent && silent < back, "{fault} {silent} {back}");
+    let gap = events[back].0 - events[silent].0;
+    assert!((1.0..3.0).contains(&gap), "w3 silent for {gap} s");
+    assert!(
+        !events[silent..back]
+            .iter()
+            .any(|(_, e)| e.starts_with("sample ")),
+        "captured while w3 was silent"
+    );
+    // The outlier: the sample captured on the line after `fault outlier`.
+    let marked = index(&|e| e == line_of("fault outlier"));
+    let outlier = events[marked..]
+        .iter()
+        .find_map(|(_, e)| e.strip_prefix("sample "))
+        .unwrap()
+        .to_owned();
+    let calibrated = events
+        .iter()
+        .rev()
+        .find(|(_, e)| e.starts_with("wizard.calibrated"))
+        .unwrap();
+    assert_eq!(
+        calibrated.1,
+        format!("wizard.calibrated outliers={outlier}")
+    );
+    assert!(
+        events
+            .iter()
+            .any(|(_, e)| e.starts_with("wizard.calibrate ")
+                && e.ends_with(" stages=pose,loop,joint")),
+        "the script's stage choice is journaled"
+    );
+    // The replay sets the same pose aside and runs the stages the session ran.
+    let out = scratch("faults-json");
+    let o = wirecal(&[
+        "replay",
+        &session("faults"),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let stages: Vec<&str> = v["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(stages, ["pose", "loop", "joint", "joint"]);
+    assert_eq!(v["outliers"][0]["sample"], outlier.as_str());
+    assert_eq!(v["outliers"].as_array().unwrap().len(), 1);
+    // Set aside, the fault costs little: every anchor within 3 mm of the simulated truth.
+    let p = Profile::load(&written(&out)[0]).unwrap();
+    let truth = wirecal::link::sim::Scenario::load(Path::new("fixtures/sim/lab-moved.yaml"))
+        .unwrap()
+        .truth;
+    for (w, t) in p.robot.wires.iter().zip(&truth.wires) {
+        let e = (w.anchor - t.anchor).norm();
+        assert!(e < 3e-3, "{}: {e}", w.name);
+    }
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -197,19 +320,24 @@ fn a_corrupt_journal_is_bad_input() {
 }
 
 /// Regenerate the fixtures: `cargo test --release --test replay -- --ignored regenerate`
-/// (minutes: the script sessions run on the simulated rig in real time). The agricultural
-/// robot's script (`fixtures/sessions/agri.script` on `fixtures/sim/agri-moved.yaml`) is
-/// not recorded yet: jogging its 100 m workspace at the wizard's 0.15 m/s takes too long.
-/// Neither is the crane's (`crane-new-workpiece.script`): its plan holds 12 poses, but
-/// without external poses the wizard wants 21 samples for its 21 free parameters.
+/// (minutes: the script sessions run on the simulated rig in real time; the agricultural
+/// robot's about four). `WIRECAL_REGENERATE=faults,agri` regenerates only those.
 #[test]
 #[ignore]
 fn regenerate() {
+    let only = std::env::var("WIRECAL_REGENERATE").ok();
     for (name, sim) in [
         ("lab-moved", "lab-moved"),
         ("faults", "lab-moved"),
         ("crane-new-workpiece", "crane-new-workpiece"),
+        ("agri", "agri-moved"),
     ] {
+        if only
+            .as_ref()
+            .is_some_and(|o| !o.split(',').any(|n| n.trim() == name))
+        {
+            continue;
+        }
         let out = scratch(&format!("regen-{name}"));
         let _ = std::fs::remove_file(session(name));
         let o = wirecal(&[

@@ -674,3 +674,180 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
     ));
     let _ = Pose::identity();
 }
+
+fn journaled(fx: &[Effect]) -> Vec<String> {
+    fx.iter()
+        .filter_map(|e| match e {
+            Effect::Journal(t) => Some(t.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn the_operator_chooses_the_stages_and_the_journal_says_which_ran() {
+    use wirecal::calib::Stage;
+    let mut a = app_on_poses();
+    let samples = true_samples(&a, 12);
+    capture_all(&mut a, samples);
+    let fx = send(&mut a, [key(KeyCode::Tab)]);
+    let lines = journaled(&fx);
+    assert!(
+        lines.iter().any(|l| l.starts_with("wizard.calibrate ")
+            && l.ends_with(" stages=explicit,pose,loop,joint")),
+        "{lines:?}"
+    );
+    run_calibration(&mut a, &fx);
+    // 1 and 2 drop the explicit and pose stages; the order stays the paper's.
+    let fx = send(&mut a, [ch('1'), ch('2')]);
+    assert_eq!(a.calib.stages, Some(vec![Stage::Loop, Stage::Joint]));
+    assert!(journaled(&fx).contains(&"wizard.stages loop,joint".to_owned()));
+    send(&mut a, [ch('1')]);
+    assert_eq!(
+        a.calib.stages,
+        Some(vec![Stage::Explicit, Stage::Loop, Stage::Joint])
+    );
+    let fx = send(&mut a, [ch('1'), ch('r')]);
+    let Some(Effect::StartCalibration { options, .. }) = fx
+        .iter()
+        .find(|e| matches!(e, Effect::StartCalibration { .. }))
+    else {
+        panic!("{fx:?}")
+    };
+    assert_eq!(options.stages, vec![Stage::Loop, Stage::Joint]);
+    assert!(
+        journaled(&fx)
+            .iter()
+            .any(|l| l.ends_with(" stages=loop,joint"))
+    );
+    run_calibration(&mut a, &fx);
+    let ran: Vec<Stage> = a.calib.finished.iter().map(|r| r.stage).collect();
+    assert_eq!(ran, vec![Stage::Loop, Stage::Joint]);
+    // Not every stage may go.
+    send(&mut a, [ch('3'), ch('4')]);
+    assert_eq!(a.calib.stages, Some(vec![Stage::Joint]));
+    assert!(a.notice.as_deref().unwrap().contains("at least one stage"));
+    // The explicit stage without any external pose is refused before it starts.
+    let mut b = app_on_poses();
+    let mut samples = true_samples(&b, 24);
+    for s in &mut samples {
+        s.external = None;
+    }
+    capture_all(&mut b, samples);
+    let fx = send(&mut b, [key(KeyCode::Tab)]);
+    assert!(
+        journaled(&fx)
+            .iter()
+            .any(|l| l.ends_with(" stages=loop,joint"))
+    );
+    run_calibration(&mut b, &fx);
+    let fx = send(&mut b, [ch('1'), ch('r')]);
+    assert!(!has(&fx, |e| matches!(e, Effect::StartCalibration { .. })));
+    assert!(
+        b.calib.error.as_deref().unwrap().contains("external poses"),
+        "{:?}",
+        b.calib.error
+    );
+}
+
+#[test]
+fn a_silent_winch_holds_the_capture_and_is_journaled() {
+    let mut a = app_on_poses();
+    let plan_pose = a.plan.as_ref().unwrap().poses[0];
+    let mut t = 0.2;
+    send(&mut a, [ch('g'), key(KeyCode::Enter)]);
+    while a.poses.motion == Motion::Jogging {
+        t += 0.05;
+        rig_at(&mut a, &plan_pose, 50.0, Mode::Tension);
+        send(&mut a, [Msg::Tick(t)]);
+        assert!(t < 60.0);
+    }
+    // Every winch but w3 reports; w3 falls silent.
+    let mut fx = Vec::new();
+    let silent_from = t;
+    let truth = scenario().truth;
+    let lengths = wirecal::model::cable_lengths(&truth, &plan_pose).unwrap();
+    while t < silent_from + 3.0 * DWELL {
+        t += 0.05;
+        for (i, l) in lengths.iter().enumerate().filter(|(i, _)| *i != 2) {
+            update(
+                &mut a,
+                telemetry(i, l + truth.wires[i].offset, 0.0, 50.0, Mode::Tension),
+            );
+        }
+        update(&mut a, pose_reading(&plan_pose));
+        fx.extend(send(&mut a, [Msg::Tick(t)]));
+    }
+    assert!(a.wires[2].silent);
+    assert!(a.poses.captured.is_empty(), "captured with a stale reading");
+    let lines = journaled(&fx);
+    assert_eq!(
+        lines
+            .iter()
+            .filter(|l| *l == "wizard.wire-silent w3")
+            .count(),
+        1,
+        "{lines:?}"
+    );
+    // It comes back: the capture goes on.
+    let mut fx = send(
+        &mut a,
+        [telemetry(
+            2,
+            lengths[2] + truth.wires[2].offset,
+            0.0,
+            50.0,
+            Mode::Tension,
+        )],
+    );
+    while a.poses.captured.is_empty() {
+        t += 0.05;
+        rig_at(&mut a, &plan_pose, 50.0, Mode::Tension);
+        fx.extend(send(&mut a, [Msg::Tick(t)]));
+        assert!(t < silent_from + 20.0, "never captured");
+    }
+    assert!(!a.wires[2].silent);
+    let lines = journaled(&fx);
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("wizard.wire-back w3 after=")),
+        "{lines:?}"
+    );
+}
+
+#[test]
+fn bad_frames_are_journaled_as_they_grow_but_not_on_every_report() {
+    use wirecal::link::protocol::LinkCounters;
+    use wirecal::link::{LinkEvent, LinkHealth};
+    let mut a = app();
+    let health = |bad: u64| {
+        Msg::Link(LinkEvent::Health(LinkHealth {
+            port: 0,
+            counters: LinkCounters {
+                frames_ok: 1000,
+                checksum_errors: bad,
+                ..LinkCounters::default()
+            },
+            frames_per_second: 250.0,
+            watchdog_fired: Vec::new(),
+            connected: true,
+        }))
+    };
+    let mut lines = Vec::new();
+    for k in 0..20u64 {
+        // One report a second; the count grows by 3 each time from the third on.
+        lines.extend(journaled(&send(
+            &mut a,
+            [Msg::Tick(k as f64), health(k.saturating_sub(2) * 3)],
+        )));
+    }
+    let bad: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.starts_with("wizard.bad-frames"))
+        .collect();
+    // Seconds 3, 8, 13, 18.
+    assert_eq!(bad.len(), 4, "{bad:?}");
+    assert!(bad[0].contains("port=0 total=3 checksum=3"), "{}", bad[0]);
+    assert!(bad[3].contains("total=48"), "{}", bad[3]);
+}

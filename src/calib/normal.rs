@@ -45,8 +45,8 @@ pub fn pose_block(
     }
     if with_pose_prior && let Some(pp) = &lin.pose_priors[j] {
         for d in 0..6 {
-            h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
-            g[d] += pp.inv_sigma[d] * pp.z[d];
+            h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
+            g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
         }
     }
     (h, g)

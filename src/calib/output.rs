@@ -50,6 +50,7 @@ pub fn calibrated_profile(
             .report
             .excluded
             .iter()
+            .chain(&cal.report.outliers)
             .map(|e| format!("{}: {}", e.id, e.reason))
             .collect(),
         wirecal_version: env!("CARGO_PKG_VERSION").to_owned(),

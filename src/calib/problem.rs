@@ -169,6 +169,16 @@ pub struct PosePrior {
     /// `1/σ` per component: the derivative of `z` with respect to the pose increment (the
     /// log map's Jacobian is the identity to first order in the pose error).
     pub inv_sigma: Vector6<f64>,
+    /// Robust weight `ρ'(z²)` per component: the loss applies to external poses as it does
+    /// to readings, so one pose the tracker got wrong cannot drag the estimate.
+    pub weight: Vector6<f64>,
+}
+
+impl PosePrior {
+    /// This prior's part of the robust cost.
+    pub fn cost(&self, loss: &Loss) -> f64 {
+        self.z.iter().map(|&z| loss.cost(z)).sum()
+    }
 }
 
 /// Residuals and derivatives of the whole problem at an estimate.
@@ -214,9 +224,11 @@ pub fn pose_prior(problem: &Problem, j: usize, pose: &Pose) -> Option<PosePrior>
         let dp = pose.position - y.position;
         let dor = rotation_vector(&(pose.rotation * y.rotation.inverse()));
         let inv = Vector6::new(1.0 / sp, 1.0 / sp, 1.0 / sp, 1.0 / so, 1.0 / so, 1.0 / so);
+        let z = Vector6::new(dp.x, dp.y, dp.z, dor.x, dor.y, dor.z).component_mul(&inv);
         PosePrior {
-            z: Vector6::new(dp.x, dp.y, dp.z, dor.x, dor.y, dor.z).component_mul(&inv),
+            z,
             inv_sigma: inv,
+            weight: z.map(|v| problem.loss.weight(v)),
         }
     })
 }
@@ -275,8 +287,8 @@ pub fn linearise(problem: &Problem, est: &Estimate) -> Result<Linearisation, AtS
     })
 }
 
-/// The objective: robust cost of the readings plus the squared whitened pose and parameter
-/// priors (`χ²`-like: about the number of residuals at a good optimum).
+/// The objective: robust cost of the readings and external poses plus the squared whitened
+/// parameter priors (`χ²`-like: about the number of residuals at a good optimum).
 pub fn cost(problem: &Problem, est: &Estimate, with_pose_priors: bool) -> Result<f64, AtSample> {
     evaluate(problem, est, with_pose_priors).map(|(c, _)| c)
 }
@@ -297,7 +309,7 @@ pub fn evaluate(
     if with_pose_priors {
         for (j, p) in est.poses.iter().enumerate() {
             if let Some(pp) = pose_prior(problem, j, p) {
-                total += pp.z.norm_squared();
+                total += pp.cost(&problem.loss);
             }
         }
     }

@@ -83,6 +83,9 @@ pub struct CalibrationReport {
     pub stages: Vec<StageReport>,
     pub identifiability: Identifiability,
     pub excluded: Vec<Excluded>,
+    /// Samples whose external pose was a gross error and was set aside (their readings were
+    /// used).
+    pub outliers: Vec<Excluded>,
 }
 
 /// The live events a calibration emits while it runs.
@@ -108,6 +111,9 @@ impl CalibrationReport {
         );
         for e in &self.excluded {
             let _ = writeln!(out, "excluded sample {}: {}", e.id, e.reason);
+        }
+        for e in &self.outliers {
+            let _ = writeln!(out, "outlier {}: {}", e.id, e.reason);
         }
         let _ = writeln!(
             out,

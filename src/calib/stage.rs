@@ -146,7 +146,7 @@ pub fn calibrate(
     if problem.samples.is_empty() {
         return Err(CalibError::NoSamples);
     }
-    let gauge = gauge(&problem)?;
+    let mut gauge = gauge(&problem)?;
     check_counts(&problem)?;
     let mut est = Estimate {
         robot: problem.nominal.clone(),
@@ -169,38 +169,44 @@ pub fn calibrate(
 
     let mut reports = Vec::new();
     for &stage in &options.stages {
-        observe(Event::StageStarted(stage));
-        let mut report = StageReport {
-            stage,
-            iterations: Vec::new(),
-            converged: false,
-            parameters: Vec::new(),
-            samples_used: problem.samples.len(),
-            notes: Vec::new(),
-        };
-        let mut emit = |it: IterationReport, report: &mut StageReport| {
-            observe(Event::Iteration(stage, &it));
-            report.iterations.push(it);
-        };
-        match stage {
-            Stage::Explicit => explicit(&problem, &mut est, options, &mut report, &mut emit)?,
-            Stage::Pose => pose_stage(&problem, &mut est, options, &mut report, &mut emit)?,
-            Stage::Loop => loop_stage(&problem, &mut est, options, &mut report, &mut emit)?,
-            Stage::Joint => joint(
-                &problem,
-                &mut est,
-                options,
-                &mut report,
-                &mut emit,
-                &mut cache,
-            )?,
-        }
-        let sigma = information(&problem, &est, &mut cache)
-            .map_err(|e| kin_error(&problem, e))?
-            .sigma();
-        report.parameters = parameter_table(&problem, &est, &sigma);
-        observe(Event::StageFinished(&report));
+        let report = run_stage(&problem, &mut est, stage, options, &mut cache, observe)?;
         reports.push(report);
+    }
+    // Gross errors among the external poses (a tracker that lost its target for a moment):
+    // the robust loss bounds their pull but does not remove it, and with a few dozen poses
+    // one of them still moves anchors by millimetres. Set such poses aside, keep their
+    // readings, and run the last stage again.
+    let mut outliers = Vec::new();
+    if problem.loss != problem::Loss::None
+        && let Some(&last) = options.stages.last()
+        && matches!(last, Stage::Pose | Stage::Joint)
+    {
+        let found = gross_external_outliers(&problem, &est);
+        let mut trial = problem.clone();
+        for (j, _) in &found {
+            trial.samples[*j].external = None;
+        }
+        if !found.is_empty() && self::gauge(&trial).is_ok() && check_counts(&trial).is_ok() {
+            for (j, reason) in found {
+                outliers.push(Excluded {
+                    id: problem.samples[j].id.clone(),
+                    reason,
+                });
+            }
+            gauge = self::gauge(&trial)?;
+            problem = trial;
+            cache = None;
+            let mut report = run_stage(&problem, &mut est, last, options, &mut cache, observe)?;
+            report.notes.push(format!(
+                "run again without the external poses of {}",
+                outliers
+                    .iter()
+                    .map(|o| o.id.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+            reports.push(report);
+        }
     }
     let (identifiability, sigma) = {
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
@@ -220,11 +226,143 @@ pub fn calibrate(
             stages: reports,
             identifiability,
             excluded,
+            outliers,
         },
         used: problem.samples.iter().map(|s| s.id.clone()).collect(),
         estimate: est,
         sigma,
     })
+}
+
+/// Run one stage from `est` and report it.
+fn run_stage(
+    problem: &Problem,
+    est: &mut Estimate,
+    stage: Stage,
+    options: &Options,
+    cache: &mut Option<Information>,
+    observe: &mut dyn FnMut(Event),
+) -> Result<StageReport, CalibError> {
+    observe(Event::StageStarted(stage));
+    let mut report = StageReport {
+        stage,
+        iterations: Vec::new(),
+        converged: false,
+        parameters: Vec::new(),
+        samples_used: problem.samples.len(),
+        notes: Vec::new(),
+    };
+    let mut emit = |it: IterationReport, report: &mut StageReport| {
+        observe(Event::Iteration(stage, &it));
+        report.iterations.push(it);
+    };
+    match stage {
+        Stage::Explicit => explicit(problem, est, options, &mut report, &mut emit)?,
+        Stage::Pose => pose_stage(problem, est, options, &mut report, &mut emit)?,
+        Stage::Loop => loop_stage(problem, est, options, &mut report, &mut emit)?,
+        Stage::Joint => joint(problem, est, options, &mut report, &mut emit, cache)?,
+    }
+    let sigma = information(problem, est, cache)
+        .map_err(|e| kin_error(problem, e))?
+        .sigma();
+    report.parameters = parameter_table(problem, est, &sigma);
+    observe(Event::StageFinished(&report));
+    Ok(report)
+}
+
+/// An external pose whose distance from where the sample's own readings put the platform is
+/// this many σ (Mahalanobis, both uncertainties) is a gross error, not noise: a χ² with six
+/// degrees of freedom exceeds 7² about once in 10⁸ draws.
+pub const GROSS_OUTLIER: f64 = 7.0;
+
+/// Samples whose external pose is a gross error at `est`, with the reason. The test is per
+/// sample against its readings alone, not against the fitted pose: with an accurate tracker
+/// the joint fit follows the tracker and lets the readings take the blame.
+fn gross_external_outliers(problem: &Problem, est: &Estimate) -> Vec<(usize, String)> {
+    let mut out = Vec::new();
+    for (j, start) in est.poses.iter().enumerate() {
+        let Some((y, sp, so)) = problem.external_sigma(j) else {
+            continue;
+        };
+        let Some((pose, info, worst_reading)) = readings_pose(problem, &est.robot, j, start) else {
+            continue;
+        };
+        // Readings that disagree among themselves (a slipped cable, a bad encoder count) put
+        // the platform nowhere in particular: then the tracker is not to blame.
+        if worst_reading > GROSS_OUTLIER {
+            continue;
+        }
+        let dp = pose.position - y.position;
+        let dr = crate::model::pose::rotation_vector(&(pose.rotation * y.rotation.inverse()));
+        let e = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
+        let Some(cov) = info.try_inverse() else {
+            continue;
+        };
+        let total = cov
+            + nalgebra::Matrix6::from_diagonal(&Vector6::new(
+                sp * sp,
+                sp * sp,
+                sp * sp,
+                so * so,
+                so * so,
+                so * so,
+            ));
+        let Some(d2) = total.cholesky().map(|c| e.dot(&c.solve(&e))) else {
+            continue;
+        };
+        let d = d2.max(0.0).sqrt();
+        if d > GROSS_OUTLIER {
+            out.push((
+                j,
+                format!(
+                    "external pose set aside (its readings kept): {d:.0}σ from where its readings put the platform ({:.1} mm, {:.1} mrad)",
+                    dp.norm() * 1e3,
+                    dr.norm() * 1e3
+                ),
+            ));
+        }
+    }
+    out
+}
+
+/// The pose sample `j`'s readings alone put the platform in (Gauss–Newton from `start`,
+/// parameters held), its information matrix and the largest whitened reading residual
+/// left there; `None` where that fails.
+fn readings_pose(
+    problem: &Problem,
+    robot: &crate::model::Robot,
+    j: usize,
+    start: &Pose,
+) -> Option<(Pose, nalgebra::Matrix6<f64>, f64)> {
+    let readings = &problem.samples[j].readings;
+    let mut pose = *start;
+    for _ in 0..20 {
+        let mut h = nalgebra::Matrix6::<f64>::zeros();
+        let mut g = Vector6::zeros();
+        for (i, w) in robot.wires.iter().enumerate() {
+            let k = crate::model::wire_kinematics(w, &pose).ok()?;
+            let inv = 1.0 / problem.length_sigma[i];
+            let z = (k.state.length + w.offset - readings[i]) * inv;
+            let row = k.jacobian_row() * inv;
+            h += row * row.transpose();
+            g += row * z;
+        }
+        let step = -h.cholesky()?.solve(&g);
+        pose = pose.perturbed(&step);
+        if step.norm() < 1e-12 {
+            break;
+        }
+    }
+    let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let mut worst = 0.0f64;
+    for (i, w) in robot.wires.iter().enumerate() {
+        let k = crate::model::wire_kinematics(w, &pose).ok()?;
+        let inv = 1.0 / problem.length_sigma[i];
+        let row = k.jacobian_row() * inv;
+        h += row * row.transpose();
+        worst = worst.max(((k.state.length + w.offset - readings[i]) * inv).abs());
+    }
+    Some((pose, h, worst))
 }
 
 fn kin_error(problem: &Problem, (j, error): problem::AtSample) -> CalibError {
@@ -294,8 +432,8 @@ fn pose_step(
     }
     if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
         for d in 0..6 {
-            h[(d, d)] += pp.inv_sigma[d] * pp.inv_sigma[d];
-            g[d] += pp.inv_sigma[d] * pp.z[d];
+            h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
+            g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
         }
     }
     Ok(h.cholesky().map(|c| -c.solve(&g)))
@@ -531,7 +669,7 @@ fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
         .iter()
         .enumerate()
         .filter_map(|(j, p)| problem::pose_prior(problem, j, p))
-        .map(|pp| pp.z.norm_squared())
+        .map(|pp| pp.cost(&problem.loss))
         .sum()
 }
 

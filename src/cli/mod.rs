@@ -279,7 +279,8 @@ pub enum Command {
                       4: arrows jog x/y, PgUp/PgDn z, r rotate mode, +/- step size, g go to the \
                       next planned pose, Enter hold and capture, e external pose source (sensor, \
                       typed, none), d redo the last sample, s skip a pose.\n\
-                      5: a accept, r run again, Up/Down scroll.\n\
+                      5: a accept, r run again, 1-4 choose the stages (explicit, pose, loop, \
+                      joint), Up/Down scroll.\n\
                       6: w write the profile, p push to the controllers.\n\n\
                       Works down to 80x24; NO_COLOR turns colours off."
     )]
@@ -322,9 +323,10 @@ pub enum Command {
                       With --script SCRIPT --sim SCENARIO, drive a fresh session on the simulated \
                       rig from a script of operator actions, one per line, `#` comments \
                       (wirecal-script(5)): changes LIST, label NAME, next, attach all, goto pose \
-                      N, goto next, capture, capture all, external sensor|none, calibrate, accept, \
-                      export, push, estop, clear, wait SECONDS, fault corrupt RATE, fault silence \
-                      SECONDS, fault drop WIRE, fault return WIRE. The session is journaled \
+                      N, goto next, capture, capture all, external sensor|none, calibrate \
+                      [stages=LIST], accept, export, push, estop, clear, wait SECONDS, fault \
+                      corrupt RATE, fault silence SECONDS, fault dropout WIRE SECONDS, fault \
+                      outlier METRES. The session is journaled \
                       (without frames) to --journal, default OUT/session.jsonl, so that it can \
                       be replayed.\n\n\
                       Exit codes: 0 replayed (and the check passed), 1 a difference or a script \

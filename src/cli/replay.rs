@@ -46,10 +46,19 @@ struct StageSummary {
 }
 
 #[derive(Serialize)]
+struct SetAside {
+    sample: String,
+    reason: String,
+}
+
+#[derive(Serialize)]
 struct Summary {
     session: String,
     samples_used: usize,
     stages: Vec<StageSummary>,
+    /// Samples left out, and samples whose external pose was set aside as a gross error.
+    excluded: Vec<SetAside>,
+    outliers: Vec<SetAside>,
     profile: Option<String>,
     live_profile: Option<String>,
     /// `same`, `different`, `not found` or `none` (the session wrote none).
@@ -99,6 +108,26 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
         session.display(),
         samples_used
     ));
+    let set_aside = |list: &[crate::calib::samples::Excluded]| -> Vec<SetAside> {
+        list.iter()
+            .map(|e| SetAside {
+                sample: e.id.clone(),
+                reason: e.reason.clone(),
+            })
+            .collect()
+    };
+    let excluded = cal
+        .map(|c| set_aside(&c.report.excluded))
+        .unwrap_or_default();
+    let outliers = cal
+        .map(|c| set_aside(&c.report.outliers))
+        .unwrap_or_default();
+    for e in &excluded {
+        text.push_str(&format!("  excluded {}: {}\n", e.sample, e.reason));
+    }
+    for e in &outliers {
+        text.push_str(&format!("  outlier {}: {}\n", e.sample, e.reason));
+    }
     for s in &stages {
         let rms = (s.rms.iter().map(|x| x * x).sum::<f64>() / s.rms.len().max(1) as f64).sqrt();
         text.push_str(&format!(
@@ -185,6 +214,8 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
             session: session.display().to_string(),
             samples_used,
             stages,
+            excluded,
+            outliers,
             profile: r.written.as_ref().map(|p| p.display().to_string()),
             live_profile: r.recorded.exported.clone(),
             live_comparison,

@@ -25,6 +25,8 @@
 //! pose_sensor:                             # optional
 //!   address: 100
 //!   sigma: [0.0005, 0.001]                 # m and rad, 1σ of the reported pose
+//! winches:                                 # optional
+//!   speed_max: 0.5                         # m/s, every winch's speed.max (default 0.5)
 //! ```
 //!
 //! # Physics (quasi-static, deliberately simple)
@@ -92,6 +94,15 @@ struct ScenarioFile {
     truth: TruthFile,
     #[serde(default)]
     pose_sensor: Option<SensorFile>,
+    #[serde(default)]
+    winches: WinchesFile,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WinchesFile {
+    #[serde(default)]
+    speed_max: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -149,6 +160,8 @@ pub struct Scenario {
     pub length_noise: f64,
     pub tension_noise: f64,
     pub pose_sensor: Option<PoseSensorSpec>,
+    /// Every winch's `speed.max` at power-on, m/s.
+    pub winch_speed_max: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -200,6 +213,7 @@ impl Scenario {
             length_noise: 0.0,
             tension_noise: 0.0,
             pose_sensor: None,
+            winch_speed_max: SPEED_MAX,
         }
     }
 
@@ -284,6 +298,10 @@ impl Scenario {
         if names.len() > 250 {
             return Err("more than 250 wires do not fit the address space".into());
         }
+        let winch_speed_max = file.winches.speed_max.unwrap_or(SPEED_MAX);
+        if !(winch_speed_max.is_finite() && winch_speed_max > 0.0) {
+            return Err("winches.speed_max: must be a positive number of m/s".into());
+        }
         Ok(Scenario {
             nominal,
             truth,
@@ -293,6 +311,7 @@ impl Scenario {
             length_noise: file.noise.length,
             tension_noise: file.noise.tension,
             pose_sensor,
+            winch_speed_max,
         })
     }
 }
@@ -404,7 +423,7 @@ impl SimRig {
                 for (k, v) in [
                     (keys::ENCODER_OFFSET, w.offset),
                     (keys::DRUM_RADIUS, DRUM_RADIUS),
-                    (keys::SPEED_MAX, SPEED_MAX),
+                    (keys::SPEED_MAX, scenario.winch_speed_max),
                     (keys::TENSION_MIN, w.tension.min),
                     (keys::TENSION_MAX, w.tension.max),
                     (

@@ -93,7 +93,13 @@ pub struct WinchLive {
     pub faults: Faults,
     /// Wizard time of the last telemetry, s (`None`: never heard).
     pub seen: Option<f64>,
+    /// Heard before, but nothing for longer than [`SILENT_AFTER`]: its reading is stale, so
+    /// nothing is captured until it is back.
+    pub silent: bool,
 }
+
+/// A winch that streamed telemetry and then sent nothing for this long is silent, s.
+pub const SILENT_AFTER: f64 = 0.5;
 
 impl Default for WinchLive {
     fn default() -> Self {
@@ -104,6 +110,7 @@ impl Default for WinchLive {
             mode: Mode::Idle,
             faults: Faults::NONE,
             seen: None,
+            silent: false,
         }
     }
 }
@@ -282,6 +289,19 @@ pub struct CalibState {
     /// Sample ids in the order they went to the solver.
     pub sample_ids: Vec<String>,
     pub scroll: usize,
+    /// The stages the operator chose (`1`–`4` toggle them); `None`: the automatic choice
+    /// ([`auto_stages`]).
+    pub stages: Option<Vec<Stage>>,
+}
+
+/// The stages run unless the operator chooses: all four when external poses were captured;
+/// without them the explicit and pose stages have nothing to start from.
+pub fn auto_stages(external: bool) -> Vec<Stage> {
+    if external {
+        Stage::ALL.to_vec()
+    } else {
+        vec![Stage::Loop, Stage::Joint]
+    }
 }
 
 #[derive(Debug, Default, Clone, PartialEq)]
@@ -319,6 +339,8 @@ pub struct App {
     pub wires: Vec<WinchLive>,
     pub pose_sensor: Option<(f64, [f64; 6], [f64; 6])>,
     pub health: Vec<LinkHealth>,
+    /// Bad frames per port as last written to the journal, and when.
+    pub bad_frames_journaled: Vec<(usize, u64, f64)>,
     pub estop: Estop,
     pub overlay: Overlay,
     pub input: Option<TextInput>,
@@ -354,6 +376,7 @@ impl App {
             wires: vec![WinchLive::default(); n],
             pose_sensor: None,
             health: Vec::new(),
+            bad_frames_journaled: Vec::new(),
             estop: Estop::default(),
             overlay: Overlay::None,
             input: None,

@@ -47,7 +47,12 @@ pub fn step_keys(step: Step, simulated: bool) -> Vec<(&'static str, &'static str
             ("d", "redo last"),
             ("s", "skip pose"),
         ],
-        Step::Calibration => vec![("a", "accept"), ("r", "run again"), ("↑↓", "scroll")],
+        Step::Calibration => vec![
+            ("a", "accept"),
+            ("r", "run again"),
+            ("1-4", "stages"),
+            ("↑↓", "scroll"),
+        ],
         Step::Export => vec![("w", "write profile"), ("p", "push to controllers")],
     }
 }

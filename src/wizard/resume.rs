@@ -1,7 +1,7 @@
 //! `--resume JOURNAL`: rebuild the wizard's state from a session journal, so that a session
 //! that stopped (or crashed) goes on where it was. Pure: it reads the journal's records.
 
-use crate::calib::{ExternalPose, Sample};
+use crate::calib::{ExternalPose, Sample, Stage};
 use crate::link::journal::{Entry, JournalContents};
 
 use super::app::{App, AttachPhase, Captured, ExternalSource, Step};
@@ -20,6 +20,9 @@ pub struct Restored {
     /// Samples still standing (a later sample with the same id replaces an earlier one;
     /// discarded ones are gone).
     pub samples: Vec<Sample>,
+    /// The calibration stages chosen (`wizard.stages`) or last run (`wizard.calibrate …
+    /// stages=`): a replay runs the same ones.
+    pub stages: Option<Vec<Stage>>,
 }
 
 pub fn read(contents: &JournalContents) -> Restored {
@@ -61,6 +64,15 @@ pub fn read(contents: &JournalContents) -> Restored {
                         .find(|e| e.label() == rest);
                     }
                     "wizard.discard" => r.samples.retain(|s| s.id != rest),
+                    "wizard.stages" => r.stages = Stage::parse_list(rest).ok(),
+                    "wizard.calibrate" => {
+                        if let Some(list) = rest
+                            .split_whitespace()
+                            .find_map(|w| w.strip_prefix("stages="))
+                        {
+                            r.stages = Stage::parse_list(list).ok();
+                        }
+                    }
                     _ => {}
                 }
             }
@@ -100,6 +112,9 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
     }
     if let Some(e) = r.external {
         app.poses.external = e;
+    }
+    if r.stages.is_some() {
+        app.calib.stages = r.stages;
     }
     match r
         .profile

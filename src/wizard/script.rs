@@ -8,11 +8,20 @@ use crossterm::event::KeyCode;
 
 use crate::link::sim::SimRig;
 
-use super::app::{App, AttachPhase, ExternalSource, Motion, Step};
+use super::app::{App, AttachPhase, ExternalSource, Motion, Step, auto_stages};
 use super::headless::Driver;
 use super::plan::Change;
 use super::runtime::{Backend, LinkBackend};
-use super::update::change_key;
+use super::update::{change_key, stage_list};
+use crate::calib::Stage;
+
+/// Stages in the order they run.
+fn canonical(stages: &[Stage]) -> Vec<Stage> {
+    Stage::ALL
+        .into_iter()
+        .filter(|s| stages.contains(s))
+        .collect()
+}
 
 /// One parsed action.
 #[derive(Debug, Clone, PartialEq)]
@@ -26,7 +35,8 @@ pub enum Action {
     Capture,
     CaptureAll,
     External(ExternalSource),
-    Calibrate,
+    /// Calibrate, with the stages chosen (`None`: the wizard's choice).
+    Calibrate(Option<Vec<Stage>>),
     Accept,
     Export,
     Push,
@@ -91,7 +101,27 @@ pub fn parse(text: &str) -> Result<Vec<Line>, String> {
             ["capture", "all"] => Action::CaptureAll,
             ["external", "sensor"] => Action::External(ExternalSource::Sensor),
             ["external", "none"] => Action::External(ExternalSource::None),
-            ["calibrate"] => Action::Calibrate,
+            ["calibrate"] => Action::Calibrate(None),
+            ["calibrate", option] => {
+                let list = option
+                    .strip_prefix("stages=")
+                    .ok_or_else(|| bad("expected `calibrate` or `calibrate stages=…`"))?;
+                let stages = Stage::parse_list(list).map_err(|e| bad(&e))?;
+                let mut seen = Vec::new();
+                for st in &stages {
+                    if seen.contains(st) {
+                        return Err(bad(&format!("stage `{}` given twice", st.name())));
+                    }
+                    seen.push(*st);
+                }
+                if stages != canonical(&stages) {
+                    return Err(bad(&format!(
+                        "stages run in the order explicit, pose, loop, joint: write `stages={}`",
+                        stage_list(&canonical(&stages))
+                    )));
+                }
+                Action::Calibrate(Some(stages))
+            }
             ["accept"] => Action::Accept,
             ["export"] => Action::Export,
             ["push"] => Action::Push,
@@ -164,8 +194,8 @@ fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
             diff.fixed_rows::<3>(3).norm(),
         )
     };
-    let timeout =
-        CAPTURE + 2.0 * (lin / super::update::JOG_SPEED.0).max(ang / super::update::JOG_SPEED.1);
+    let speed = super::update::jog_speed(&d.app.nominal.robot);
+    let timeout = CAPTURE + 2.0 * (lin / speed.0).max(ang / speed.1);
     d.key(KeyCode::Enter);
     wait(d, n, "the capture", timeout, |a| {
         a.poses.captured.len() > before
@@ -309,17 +339,64 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
             }
             Ok(())
         }
-        Action::Calibrate => {
-            match d.app.step {
-                Step::Poses => d.key(KeyCode::Tab),
-                Step::Calibration if !d.app.calib.running => d.key(KeyCode::Char('r')),
-                _ => {}
-            }
-            wait(d, n, "the calibration", CALIBRATE, |a| {
+        Action::Calibrate(stages) => {
+            let done = |a: &App| {
                 a.step == Step::Calibration
                     && !a.calib.running
                     && (a.calib.result.is_some() || a.calib.error.is_some())
-            })?;
+            };
+            match d.app.step {
+                Step::Poses => {
+                    // Entering the step runs the calibration with the current choice.
+                    d.key(KeyCode::Tab);
+                    wait(d, n, "the calibration", CALIBRATE, done)?;
+                }
+                Step::Calibration => {}
+                _ => step_is(d, Step::Poses)?,
+            }
+            if let Some(wanted) = stages {
+                // Toggle the stages as the operator would (keys 1–4), then run again.
+                for (k, st) in Stage::ALL.iter().enumerate() {
+                    let chosen = d.app.calib.stages.clone().unwrap_or_else(|| {
+                        auto_stages(
+                            d.app
+                                .poses
+                                .captured
+                                .iter()
+                                .any(|c| c.sample.external.is_some()),
+                        )
+                    });
+                    if chosen.contains(st) != wanted.contains(st) {
+                        d.key(KeyCode::Char(char::from(b'1' + k as u8)));
+                    }
+                }
+                if d.app.calib.stages.as_ref() != Some(wanted) {
+                    return Err(format!(
+                        "script line {n}: the wizard did not take stages={}{}",
+                        stage_list(wanted),
+                        d.app
+                            .notice
+                            .as_ref()
+                            .map(|m| format!(" (the wizard says: {m})"))
+                            .unwrap_or_default()
+                    ));
+                }
+            }
+            let ran_with = |a: &App| a.calib.result.as_ref().map(|r| r.report.stages.clone());
+            let current = ran_with(&d.app).map(|st| {
+                let mut names: Vec<Stage> = st.iter().map(|r| r.stage).collect();
+                names.dedup();
+                names
+            });
+            let rerun = match (stages, current) {
+                (Some(w), Some(c)) => *w != c,
+                (Some(_), None) => true,
+                (None, _) => d.app.step == Step::Calibration && d.app.calib.result.is_none(),
+            };
+            if rerun || d.app.calib.error.is_some() {
+                d.key(KeyCode::Char('r'));
+                wait(d, n, "the calibration", CALIBRATE, done)?;
+            }
             match &d.app.calib.error {
                 Some(e) => Err(format!("script line {n}: calibration failed: {e}")),
                 None => Ok(()),
@@ -370,5 +447,45 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
             rig(d, n, |r| r.silence_winch(w - 1, *s))
         }
         Action::FaultOutlier(m) => rig(d, n, |r| r.bias_sensor([*m, 0.0, 0.0, 0.0, 0.0, 0.0], 1e9)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actions_parse_with_their_line_numbers() {
+        let script = "# a demo\nchanges winches,encoders\nlabel field-2\n\nnext\nattach all\n\
+                      external sensor\ngoto pose 3\ncapture   # the third\ncapture all\n\
+                      fault dropout 3 2.5\ncalibrate\ncalibrate stages=loop,joint\naccept\nexport\n";
+        let lines = parse(script).unwrap();
+        let numbers: Vec<usize> = lines.iter().map(|(n, _)| *n).collect();
+        assert_eq!(numbers, [2, 3, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]);
+        assert_eq!(lines[5].1, Action::GotoPose(3));
+        assert_eq!(lines[8].1, Action::FaultDropout(3, 2.5));
+        assert_eq!(lines[9].1, Action::Calibrate(None));
+        assert_eq!(
+            lines[10].1,
+            Action::Calibrate(Some(vec![Stage::Loop, Stage::Joint]))
+        );
+    }
+
+    #[test]
+    fn a_bad_stage_list_is_refused_naming_the_line() {
+        for (text, why) in [
+            ("calibrate stages=loop,fast", "unknown stage `fast`"),
+            ("calibrate stages=joint,loop", "write `stages=loop,joint`"),
+            ("calibrate stages=loop,loop", "`loop` given twice"),
+            ("calibrate stages=", "no stages given"),
+            (
+                "calibrate quickly",
+                "expected `calibrate` or `calibrate stages=…`",
+            ),
+        ] {
+            let e = parse(&format!("next\n{text}\n")).unwrap_err();
+            assert!(e.starts_with("script line 2: "), "{e}");
+            assert!(e.contains(why), "{text}: {e}");
+        }
     }
 }

@@ -13,8 +13,8 @@ use crate::calib::report::{IterationReport, StageReport};
 use crate::calib::samples::{ExternalPose, write_csv};
 use crate::calib::stage::Options;
 use crate::calib::{Calibration, Loss, Problem, Sample, Stage};
-use crate::link::LinkEvent;
 use crate::link::protocol::{Faults, Message, NakCode};
+use crate::link::{LinkEvent, LinkHealth};
 use crate::model::statics::{TensionSolver, platform_wrench};
 use crate::model::workspace::{Checker, default_clearance};
 use crate::model::{ForwardOptions, Pose, Robot, forward_kinematics, inverse_kinematics, jacobian};
@@ -22,7 +22,7 @@ use crate::profile::Profile;
 
 use super::app::{
     App, AttachPhase, Captured, Editing, ExternalSource, HoldSample, JOG_STEPS, Motion, Overlay,
-    PLACEMENT_COLUMNS, Step, TextInput,
+    PLACEMENT_COLUMNS, SILENT_AFTER, Step, TextInput, auto_stages,
 };
 use super::plan::{Change, Plan, PlanRequest};
 
@@ -127,8 +127,30 @@ pub const SETTLE_SPEED: f64 = 0.002;
 /// load cells are noisier than a lab winch's).
 pub const SETTLE_TENSION_SD: f64 = 5.0;
 pub const SETTLE_TENSION_SHARE: f64 = 0.005;
-/// Ramp of the commanded pose towards the jog target: m/s and rad/s.
+/// Ramp of the commanded pose towards the jog target on a lab-sized robot: m/s and rad/s.
 pub const JOG_SPEED: (f64, f64) = (0.15, 0.15);
+/// On a larger robot the linear ramp crosses the anchors' widest extent in about this
+/// long, s: a field robot 100 m across is not jogged at lab pace …
+pub const JOG_CROSSING: f64 = 60.0;
+/// … but never faster than this, m/s.
+pub const JOG_SPEED_MAX: f64 = 2.0;
+
+/// The jog ramp for `robot`: m/s and rad/s.
+pub fn jog_speed(robot: &crate::model::Robot) -> (f64, f64) {
+    let mut lo = nalgebra::Vector3::repeat(f64::INFINITY);
+    let mut hi = nalgebra::Vector3::repeat(f64::NEG_INFINITY);
+    for w in &robot.wires {
+        lo = lo.inf(&w.anchor);
+        hi = hi.sup(&w.anchor);
+    }
+    let span = (hi - lo).max();
+    let linear = if span.is_finite() {
+        (span / JOG_CROSSING).clamp(JOG_SPEED.0, JOG_SPEED_MAX)
+    } else {
+        JOG_SPEED.0
+    };
+    (linear, JOG_SPEED.1)
+}
 /// Stay this far inside the anchors' box, m.
 pub const BOX_MARGIN: f64 = 0.05;
 
@@ -913,10 +935,55 @@ fn calib_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
             }
         }
         KeyCode::Char('r') if !app.calib.running => start_calibration(app, fx),
+        KeyCode::Char(c @ '1'..='4') => {
+            let stage = Stage::ALL[usize::from(c as u8 - b'1')];
+            let external = app
+                .poses
+                .captured
+                .iter()
+                .any(|c| c.sample.external.is_some());
+            let mut chosen = app
+                .calib
+                .stages
+                .clone()
+                .unwrap_or_else(|| auto_stages(external));
+            if chosen.contains(&stage) {
+                chosen.retain(|s| *s != stage);
+            } else {
+                chosen.push(stage);
+            }
+            if chosen.is_empty() {
+                app.notice = Some("at least one stage must run".into());
+                return;
+            }
+            // Stages run in the paper's order whatever order they were picked in.
+            let chosen: Vec<Stage> = Stage::ALL
+                .into_iter()
+                .filter(|s| chosen.contains(s))
+                .collect();
+            app.notice = Some(format!(
+                "stages {}: r runs the calibration again",
+                stage_list(&chosen)
+            ));
+            fx.push(Effect::Journal(format!(
+                "wizard.stages {}",
+                stage_list(&chosen)
+            )));
+            app.calib.stages = Some(chosen);
+        }
         KeyCode::Down => app.calib.scroll = app.calib.scroll.saturating_add(1),
         KeyCode::Up => app.calib.scroll = app.calib.scroll.saturating_sub(1),
         _ => {}
     }
+}
+
+/// `explicit,pose,loop,joint`.
+pub fn stage_list(stages: &[Stage]) -> String {
+    stages
+        .iter()
+        .map(|s| s.name())
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
@@ -946,11 +1013,23 @@ fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         sigma,
         Loss::Huber(Loss::HUBER_SCALE),
     );
-    let stages = if external {
-        Stage::ALL.to_vec()
-    } else {
-        vec![Stage::Loop, Stage::Joint]
-    };
+    let stages = app
+        .calib
+        .stages
+        .clone()
+        .unwrap_or_else(|| auto_stages(external));
+    if !external
+        && stages
+            .iter()
+            .any(|s| matches!(s, Stage::Explicit | Stage::Pose))
+    {
+        app.calib.error = Some(
+            "the explicit and pose stages start from external poses and none was captured: \
+             press 1 and 2 to drop them"
+                .into(),
+        );
+        return;
+    }
     app.calib.job += 1;
     app.calib.running = true;
     app.calib.stage = None;
@@ -969,11 +1048,12 @@ fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
     // The measurement 1σ goes into the journal so that `wirecal replay` solves the same
     // problem without the live pose sensor.
     fx.push(Effect::Journal(format!(
-        "wizard.calibrate free={} samples={} sigma={:e},{:e}",
+        "wizard.calibrate free={} samples={} sigma={:e},{:e} stages={}",
         plan.free,
         app.calib.sample_ids.len(),
         sigma.0,
-        sigma.1
+        sigma.1,
+        stage_list(&stages)
     )));
     fx.push(Effect::StartCalibration {
         job: app.calib.job,
@@ -1055,6 +1135,21 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
     let dt = (now - app.now).clamp(0.0, 0.5);
     app.now = now;
     update_fk(app);
+    for i in 0..app.wire_count() {
+        let w = &mut app.wires[i];
+        if let Some(t) = w.seen
+            && !w.silent
+            && now - t > SILENT_AFTER
+        {
+            w.silent = true;
+            let name = app.nominal.robot.wires[i].name.clone();
+            fx.push(Effect::Journal(format!("wizard.wire-silent {name}")));
+            app.notice = Some(format!(
+                "{name}: no telemetry for {:.1} s (nothing is captured until it is back)",
+                now - t
+            ));
+        }
+    }
     if app.estop.engaged || app.step != Step::Poses {
         return;
     }
@@ -1062,8 +1157,9 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
         Motion::Jogging => {
             let d = app.poses.commanded.difference(&app.poses.target);
             let (lin, ang) = (d.fixed_rows::<3>(0).norm(), d.fixed_rows::<3>(3).norm());
-            let scale = ((JOG_SPEED.0 * dt) / lin.max(1e-12))
-                .min((JOG_SPEED.1 * dt) / ang.max(1e-12))
+            let speed = jog_speed(&app.nominal.robot);
+            let scale = ((speed.0 * dt) / lin.max(1e-12))
+                .min((speed.1 * dt) / ang.max(1e-12))
                 .min(1.0);
             let reached = scale >= 1.0 || (lin < 1e-6 && ang < 1e-6);
             app.poses.commanded = if reached {
@@ -1117,7 +1213,8 @@ fn settle(app: &mut App, fx: &mut Vec<Effect>) {
         tensions: app.wires.iter().map(|w| w.tension.unwrap_or(0.0)).collect(),
         speed: app.wires.iter().map(|w| w.speed.abs()).fold(0.0, f64::max),
     };
-    let moving = snapshot.speed > SETTLE_SPEED;
+    // A silent winch's reading is the last it sent, not where the cable is now.
+    let moving = snapshot.speed > SETTLE_SPEED || app.wires.iter().any(|w| w.silent);
     let n = app.wire_count();
     let window = &mut app.poses.window;
     if moving {
@@ -1273,6 +1370,16 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
             let Some(w) = app.wires.get_mut(i) else {
                 return;
             };
+            if w.silent {
+                w.silent = false;
+                let gap = w.seen.map(|t| app.now - t).unwrap_or(0.0);
+                let name = app.nominal.robot.wires[i].name.clone();
+                fx.push(Effect::Journal(format!(
+                    "wizard.wire-back {name} after={gap:.1}s"
+                )));
+                app.notice = Some(format!("{name} is back after {gap:.1} s"));
+            }
+            let w = &mut app.wires[i];
             w.reading = telemetry.length;
             w.speed = telemetry.speed;
             w.tension = telemetry.tension;
@@ -1306,13 +1413,16 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
                 app.poses.poses_seen.pop_front();
             }
         }
-        LinkEvent::Health(h) => match app.health.iter_mut().find(|x| x.port == h.port) {
-            Some(slot) => *slot = h,
-            None => {
-                app.health.push(h);
-                app.health.sort_by_key(|h| h.port);
+        LinkEvent::Health(h) => {
+            journal_bad_frames(app, &h, fx);
+            match app.health.iter_mut().find(|x| x.port == h.port) {
+                Some(slot) => *slot = h,
+                None => {
+                    app.health.push(h);
+                    app.health.sort_by_key(|h| h.port);
+                }
             }
-        },
+        }
         LinkEvent::Faults { node, faults, .. } => {
             if !faults.is_empty() {
                 app.notice = Some(format!("node {node}: faults {:#06x}", faults.0));
@@ -1344,6 +1454,31 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
         LinkEvent::Unmatched { .. } | LinkEvent::BadFrame { .. } => {}
     }
 }
+
+/// Bad frames are journaled as they grow, at most every [`BAD_FRAMES_EVERY`] seconds per
+/// port: a session's record shows how noisy its line was without a line per frame.
+fn journal_bad_frames(app: &mut App, h: &LinkHealth, fx: &mut Vec<Effect>) {
+    let c = &h.counters;
+    let bad = c.checksum_errors + c.malformed + c.too_long;
+    let slot = match app.bad_frames_journaled.iter().position(|x| x.0 == h.port) {
+        Some(k) => k,
+        None => {
+            app.bad_frames_journaled
+                .push((h.port, 0, f64::NEG_INFINITY));
+            app.bad_frames_journaled.len() - 1
+        }
+    };
+    let (_, journaled, at) = app.bad_frames_journaled[slot];
+    if bad > journaled && app.now - at >= BAD_FRAMES_EVERY {
+        fx.push(Effect::Journal(format!(
+            "wizard.bad-frames port={} total={bad} checksum={} malformed={} too-long={} ok={}",
+            h.port, c.checksum_errors, c.malformed, c.too_long, c.frames_ok
+        )));
+        app.bad_frames_journaled[slot] = (h.port, bad, app.now);
+    }
+}
+
+const BAD_FRAMES_EVERY: f64 = 5.0;
 
 fn nak_words(code: NakCode) -> &'static str {
     match code {
@@ -1417,7 +1552,20 @@ fn on_calib(app: &mut App, job: u64, event: CalibMsg, fx: &mut Vec<Effect>) {
             app.calib.running = false;
             match result {
                 Ok(cal) => {
-                    fx.push(Effect::Journal("wizard.calibrated".into()));
+                    let ids = |list: &[crate::calib::samples::Excluded]| {
+                        list.iter()
+                            .map(|e| e.id.as_str())
+                            .collect::<Vec<_>>()
+                            .join(",")
+                    };
+                    let mut line = String::from("wizard.calibrated");
+                    if !cal.report.outliers.is_empty() {
+                        line += &format!(" outliers={}", ids(&cal.report.outliers));
+                    }
+                    if !cal.report.excluded.is_empty() {
+                        line += &format!(" excluded={}", ids(&cal.report.excluded));
+                    }
+                    fx.push(Effect::Journal(line));
                     app.calib.result = Some(cal);
                 }
                 Err(e) => app.calib.error = Some(e),

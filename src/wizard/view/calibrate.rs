@@ -8,7 +8,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Sparkline, Table};
 
 use super::{Theme, bar, mm};
-use crate::wizard::app::App;
+use crate::wizard::app::{App, auto_stages};
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let c = &app.calib;
@@ -35,6 +35,16 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         (_, false, _) if c.result.is_some() => Span::styled(" done: a accepts ", t.ok()),
         _ => Span::raw(" not run "),
     };
+    let external = app
+        .poses
+        .captured
+        .iter()
+        .any(|c| c.sample.external.is_some());
+    let stages = c.stages.clone().unwrap_or_else(|| auto_stages(external));
+    let stages = Span::raw(format!(
+        "stages {} (1-4) ",
+        crate::wizard::update::stage_list(&stages)
+    ));
     // Per-wire residuals.
     let bar_w = if wide { 16 } else { 6 };
     let visible = wires_area.height.saturating_sub(3) as usize;
@@ -73,7 +83,8 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         .block(
             Block::default()
                 .borders(Borders::ALL)
-                .title(Line::from(vec![Span::raw(" Wires "), status])),
+                .title(Line::from(vec![Span::raw(" Wires "), status]))
+                .title_bottom(Line::from(vec![Span::raw(" "), stages])),
         ),
         wires_area,
     );
@@ -92,7 +103,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             let id = c.sample_ids.get(k).map(String::as_str).unwrap_or("?");
             let v = it.pose_max[k];
             let text = format!("{id:<5} {:>7} mm", mm(v));
-            pose_lines.push(if v > 3.0 * median && v > 1e-4 {
+            let set_aside = c
+                .result
+                .as_ref()
+                .is_some_and(|r| r.report.outliers.iter().any(|o| o.id == id));
+            pose_lines.push(if set_aside {
+                Line::from(Span::styled(format!("{text} ext. set aside"), t.warn()))
+            } else if v > 3.0 * median && v > 1e-4 {
                 Line::from(Span::styled(format!("{text} outlier"), t.warn()))
             } else {
                 Line::from(text)
@@ -196,6 +213,12 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 id.condition_number
             )));
             lines.push(Line::from(format!("gauge: {}", r.report.gauge)));
+            for o in &r.report.outliers {
+                lines.push(Line::from(Span::styled(
+                    format!("! {}: {}", o.id, o.reason),
+                    t.warn(),
+                )));
+            }
             for w in &id.weak {
                 lines.push(Line::from(Span::styled(
                     format!("! {}", w.message),
