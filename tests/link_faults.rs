@@ -140,6 +140,52 @@ fn a_vanished_port_is_reported_and_reopened_when_it_comes_back() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The wizard starts before the adapter is plugged in: with `wait_for_ports` the missing
+/// port is reported lost at once (with the reason), opened when it appears, and the
+/// telemetry rate broadcast before it existed is sent again, so the controllers — which
+/// never heard it — start streaming. Without it a missing port is an error.
+#[test]
+fn a_port_missing_at_the_start_is_waited_for_when_asked() {
+    let dir = tempdir("missing");
+    let link_path = dir.join("ttyWINCH");
+    let strict = Link::open(
+        vec![PortSpec::Serial(SerialConfig::new(&link_path, 230_400))],
+        LinkConfig::default(),
+        None,
+    );
+    assert!(matches!(strict, Err(LinkError::Port(_))));
+    let link = connect(
+        &link_path,
+        LinkConfig {
+            wait_for_ports: true,
+            ..LinkConfig::default()
+        },
+    );
+    let reason = wait_for(&link, |e| match e {
+        LinkEvent::PortLost { port: 0, reason } => Some(reason.clone()),
+        _ => None,
+    })
+    .expect("reported lost");
+    assert!(!reason.is_empty());
+    link.broadcast(Message::Rate { hz: 20 }).unwrap();
+    // Plug it in.
+    let (_server, guard) = serve(SimRig::new(&lab()));
+    std::os::unix::fs::symlink(guard.path(), &link_path).unwrap();
+    assert!(
+        wait_for(&link, |e| matches!(
+            e,
+            LinkEvent::PortReconnected { port: 0 }
+        )
+        .then_some(()))
+        .is_some()
+    );
+    assert!(
+        telemetry_until(&link, 1, |_| true).is_some(),
+        "the rate was not sent again"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_fault_bit_raised_by_a_controller_is_an_event_until_cleared() {
     let (server, guard) = serve(SimRig::new(&lab()));

@@ -336,3 +336,37 @@ fn bad_requests_say_which_and_why() {
     .unwrap_err();
     assert!(e.to_string().contains("at least one pose"), "{e}");
 }
+
+/// The crane's workspace is not connected: with the platform tilted it also holds in a thin
+/// layer near the top hook, which no straight way from the lower region reaches. Every
+/// planned pose can be jogged to straight from the plan's start.
+#[test]
+fn every_planned_pose_is_reachable_from_the_start() {
+    use wirecal::model::workspace::{Checker, default_clearance};
+    let profile = shipped_profile("crane-7");
+    let layout = Layout::parse("attachments", &profile.robot).unwrap();
+    let opts = PlanOptions {
+        poses: 12,
+        candidates: 400,
+        pose_sigma: Some((0.002, 0.002)),
+        seed: 3,
+        // The wizard's: the tension margin is what keeps the way clear between the points
+        // the planner checks.
+        margin: 50.0,
+        ..PlanOptions::default()
+    };
+    let p = plan::plan(&profile, &layout, &opts).unwrap();
+    let robot = &profile.robot;
+    let mut checker = Checker::new(robot, 0.0, default_clearance(robot)).unwrap();
+    for planned in &p.poses {
+        // Finer than the planner's own check, without its margin, as the wizard checks.
+        checker
+            .check_way(robot, &p.start, &planned.pose, (0.01, 0.005), 2000)
+            .unwrap_or_else(|(s, e)| {
+                panic!("{}: leaves the workspace {s:.2} along: {e}", planned.id)
+            });
+    }
+    // The candidates themselves: none up in the disconnected layer.
+    let (cands, _) = draw_candidates(&profile, &layout, &opts).unwrap();
+    assert!(cands.iter().all(|c| c.pose.position.z < 6.0));
+}

@@ -630,6 +630,18 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
                 },
             ),
             record(1.0, sample_entry(0)),
+            record(
+                1.0,
+                Entry::Action {
+                    text: "wizard.captured p1 spread=2e-4 fk-rms=3.5e-3".into(),
+                },
+            ),
+            record(
+                1.5,
+                Entry::Action {
+                    text: "wizard.stages loop,joint".into(),
+                },
+            ),
             record(2.0, sample_entry(1)),
             record(
                 2.5,
@@ -666,6 +678,17 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
         .map(|c| c.sample.id.as_str())
         .collect();
     assert_eq!(ids, ["p1", "p3"]);
+    // The dwell statistics come back where the journal has them.
+    assert_eq!(a.poses.captured[0].reading_spread, 2e-4);
+    assert_eq!(a.poses.captured[0].fk_rms, 3.5e-3);
+    assert!(a.poses.captured[1].reading_spread.is_nan());
+    assert_eq!(
+        a.calib.stages,
+        Some(vec![
+            wirecal::calib::Stage::Loop,
+            wirecal::calib::Stage::Joint
+        ])
+    );
     assert_eq!(a.poses.index, 1, "p2 was discarded: it is next");
     assert!(a.attach.pretensioned);
     assert!(has(
@@ -850,4 +873,127 @@ fn bad_frames_are_journaled_as_they_grow_but_not_on_every_report() {
     assert_eq!(bad.len(), 4, "{bad:?}");
     assert!(bad[0].contains("port=0 total=3 checksum=3"), "{}", bad[0]);
     assert!(bad[3].contains("total=48"), "{}", bad[3]);
+}
+
+/// The jog ramps along a straight line in pose space and the wrench-feasible workspace is
+/// not convex: a way that leaves it is found and named, and the wizard goes round by a
+/// pose that is clear instead of taking it.
+#[test]
+fn a_jog_whose_way_leaves_the_workspace_goes_round() {
+    use wirecal::wizard::update::{check_path, check_target};
+    let robot = scenario().nominal.robot;
+    let (lo, hi) = robot.anchor_bounds();
+    let mut rng = wirecal::rng::Rng::new(5);
+    let random_pose = |rng: &mut wirecal::rng::Rng| {
+        Pose::from_array([
+            rng.uniform(lo.x, hi.x),
+            rng.uniform(lo.y, hi.y),
+            rng.uniform(lo.z, hi.z),
+            rng.uniform(-0.6, 0.6),
+            rng.uniform(-0.6, 0.6),
+            rng.uniform(-0.6, 0.6),
+        ])
+    };
+    let mut blocked = Vec::new();
+    let mut fine = 0;
+    for _ in 0..40_000 {
+        let a = random_pose(&mut rng);
+        let b = random_pose(&mut rng);
+        if check_target(&robot, &a).is_err() || check_target(&robot, &b).is_err() {
+            continue;
+        }
+        match check_path(&robot, &a, &b) {
+            Ok(()) => fine += 1,
+            Err(e) => blocked.push((a, b, e)),
+        }
+        if blocked.len() == 20 {
+            break;
+        }
+    }
+    assert!(fine > 0, "every way refused");
+    eprintln!(
+        "{} of {} straight ways between random feasible poses leave the workspace",
+        blocked.len(),
+        blocked.len() + fine
+    );
+    let (a, b, e) = blocked
+        .first()
+        .cloned()
+        .expect("no pair of feasible poses with an infeasible way between");
+    assert!(e.contains("the way there leaves the workspace"), "{e}");
+    // The share it names is a pose that is indeed outside.
+    let share: f64 = e
+        .split(" % along")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{e}"));
+    let d = a.difference(&b);
+    let outside = (-1..=1).any(|k| {
+        let p = a.perturbed(&(d * ((share + k as f64) / 100.0)));
+        check_target(&robot, &p).is_err()
+    });
+    assert!(outside, "{e}: but the pose there is inside");
+    // The wizard goes round instead, where a clear via pose exists; every pose it commands
+    // on the way is inside.
+    let mut went_round = 0;
+    for (from, to, _) in &blocked {
+        let mut app = app_on_poses();
+        app.poses.base = Some((app.wires.iter().map(|w| w.reading).collect(), *from));
+        app.poses.commanded = *from;
+        app.poses.target = *from;
+        let index = app.poses.index;
+        app.plan.as_mut().unwrap().poses[index] = *to;
+        send(&mut app, [ch('g'), key(KeyCode::Enter)]);
+        if app.poses.motion != Motion::Jogging {
+            assert!(
+                app.notice
+                    .as_deref()
+                    .is_some_and(|n| n.starts_with("refused")),
+                "{:?}",
+                app.notice
+            );
+            continue;
+        }
+        assert_eq!(app.poses.then, Some(*to));
+        assert!(app.notice.as_deref().unwrap().contains("going round"));
+        let mut t = 1.0;
+        let mut via_reached = false;
+        while app.poses.motion == Motion::Jogging {
+            t += 0.05;
+            send(&mut app, [Msg::Tick(t)]);
+            check_target(&robot, &app.poses.commanded).unwrap_or_else(|e| panic!("at {t} s: {e}"));
+            via_reached |= app.poses.then.is_none();
+            assert!(t < 300.0);
+        }
+        assert!(via_reached);
+        assert_eq!(
+            app.poses.motion,
+            Motion::Settling,
+            "held at the real target"
+        );
+        assert!(app.poses.commanded.difference(to).norm() < 1e-9);
+        went_round += 1;
+    }
+    assert!(
+        went_round > 0,
+        "no way round any of {} blocked ways",
+        blocked.len()
+    );
+    let to = blocked[0].1;
+    // A target that cannot be reached at all is still refused, with the reason.
+    let mut app = app_on_poses();
+    let index = app.poses.index;
+    let mut outside = to;
+    outside.position.z = 100.0;
+    app.plan.as_mut().unwrap().poses[index] = outside;
+    send(&mut app, [ch('g')]);
+    assert_eq!(app.poses.motion, Motion::Idle);
+    assert!(
+        app.notice
+            .as_deref()
+            .is_some_and(|n| n.starts_with("refused")),
+        "{:?}",
+        app.notice
+    );
 }

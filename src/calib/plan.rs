@@ -28,7 +28,7 @@ use super::params::{self, Class, Layout};
 use super::stage::sigma_from_information;
 use crate::fsutil;
 use crate::model::workspace::{
-    Checker, WorkspaceError, default_clearance, nothing_feasible_message,
+    Checker, WorkspaceError, default_clearance, nothing_feasible_message, way_step,
 };
 use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
 use crate::profile::Profile;
@@ -238,8 +238,11 @@ fn pseudo_inverse_psd(m: &DMatrix<f64>) -> DMatrix<f64> {
 }
 
 /// Draw feasible candidate poses: positions uniform in the anchors' bounding box, rotations
-/// up to `max_angle` about random axes, kept when the workspace checker accepts them.
-/// Returns the candidates and how many poses were drawn.
+/// up to `max_angle` about random axes, kept when the workspace checker accepts them and the
+/// straight way from the start pose to them stays in the workspace (the workspace need not
+/// be connected, let alone convex: a pose the platform cannot be jogged to is no use, and
+/// from one reachable this way every other is, by the start). Returns the candidates and
+/// how many poses were drawn.
 pub fn draw_candidates(
     profile: &Profile,
     layout: &Layout,
@@ -254,6 +257,11 @@ pub fn draw_candidates(
     let length_sigma = length_sigmas(profile);
     let (lo, hi) = robot.anchor_bounds();
     let mut rng = Rng::new(options.seed);
+    let start = options.start.unwrap_or_else(|| robot.workspace_centre());
+    // A start outside the workspace (the platform resting on the ground) cannot be checked
+    // from; the wizard then goes round or refuses.
+    let check_ways = checker.check(robot, &start).is_ok();
+    let way_step = way_step(robot, WAY_STEP_SHARE, WAY_STEP_RAD);
     let target = options.candidates.max(options.poses);
     let mut out = Vec::with_capacity(target);
     let budget = 50 * target.max(1);
@@ -273,6 +281,13 @@ pub fn draw_candidates(
         let Ok(d) = checker.check(robot, &pose) else {
             continue;
         };
+        if check_ways
+            && checker
+                .check_way(robot, &start, &pose, way_step, WAY_CHECKS_MAX)
+                .is_err()
+        {
+            continue;
+        }
         let Ok(factor) =
             information_factor(robot, layout, &length_sigma, options.pose_sigma, &pose)
         else {
@@ -286,6 +301,14 @@ pub fn draw_candidates(
     }
     Ok((out, drawn))
 }
+
+/// Spacing of the points checked on the way from the start to a candidate: this share of
+/// the robot's widest extent, and this angle (rad); at most this many points. Finer than
+/// the wizard's check of each jog: a narrow infeasible gap between two points checked is
+/// what the planner's tension margin has to cover.
+const WAY_STEP_SHARE: f64 = 0.005;
+const WAY_STEP_RAD: f64 = 0.025;
+const WAY_CHECKS_MAX: usize = 400;
 
 fn length_sigmas(profile: &Profile) -> Vec<f64> {
     (0..profile.robot.wire_count())

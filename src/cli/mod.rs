@@ -128,7 +128,9 @@ pub enum Command {
     /// Plan calibration poses: N feasible poses that minimise the predicted uncertainty
     #[command(
         long_about = "Plan calibration poses: choose N poses from the wrench-feasible workspace \
-                      (with a tension margin) that minimise the predicted uncertainty (the \
+                      (with a tension margin; only poses whose straight way from the start pose \
+                      stays in it, so that each can be jogged to) that minimise the predicted \
+                      uncertainty (the \
                       Cramér–Rao bound, D-optimal) of the free parameters, order them into a short \
                       jog path from the start pose, and report the predicted 1σ per parameter \
                       class. The plan file (format wirecal-plan/1, see wirecal-plan(5)) is what \
@@ -291,7 +293,8 @@ pub enum Command {
         /// Run on a simulated rig from this scenario file (wirecal-sim/1)
         #[arg(long, value_name = "SCENARIO")]
         sim: Option<PathBuf>,
-        /// Serial ports of the rig's nodes (one per node, or one shared bus)
+        /// Serial ports of the rig's nodes (one per node, or one shared bus); one not there
+        /// yet is waited for
         #[arg(long = "port", value_name = "DEV", num_args = 1..)]
         ports: Vec<PathBuf>,
         /// Baud rate of the serial ports

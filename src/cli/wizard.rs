@@ -164,8 +164,14 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         None => None,
     };
     let journal = Journal::open(&journal_path).map_err(|e| CliError::input(e.to_string()))?;
-    let link = Link::open(ports, LinkConfig::default(), Some(journal))
-        .map_err(|e| CliError::input(e.to_string()))?;
+    // A serial adapter plugged in after the start is waited for: the wizard shows the port
+    // as lost until it appears.
+    let config = LinkConfig {
+        wait_for_ports: true,
+        ..LinkConfig::default()
+    };
+    let link =
+        Link::open(ports, config, Some(journal)).map_err(|e| CliError::input(e.to_string()))?;
     // Telemetry at 50 Hz from every node (winches and the pose sensor).
     let _ = link.broadcast(Message::Rate { hz: 50 });
     let session = Session {

@@ -45,6 +45,10 @@ pub struct LinkConfig {
     pub reconnect_interval: Duration,
     /// How often each port reports its [`LinkHealth`].
     pub health_interval: Duration,
+    /// A serial port that cannot be opened at the start is waited for (reported lost, then
+    /// reopened like one that vanished) instead of an error: the wizard starts before the
+    /// adapter is plugged in; an export must not.
+    pub wait_for_ports: bool,
 }
 
 impl Default for LinkConfig {
@@ -55,6 +59,7 @@ impl Default for LinkConfig {
             heartbeat: Some(Duration::from_millis(50)),
             reconnect_interval: Duration::from_millis(200),
             health_interval: Duration::from_secs(1),
+            wait_for_ports: false,
         }
     }
 }
@@ -180,6 +185,9 @@ struct Shared {
     journal: Option<Mutex<Journal>>,
     heartbeat: AtomicBool,
     stop: AtomicBool,
+    /// The last telemetry rate broadcast: sent again on a port that comes back, whose
+    /// controllers may have been power-cycled with it.
+    stream_rate: Mutex<Option<u16>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -196,7 +204,7 @@ pub struct Link {
 
 impl Link {
     /// Open every port and start the workers. A serial port that cannot be opened now is an
-    /// error; one that vanishes later is reopened.
+    /// error (unless [`LinkConfig::wait_for_ports`]); one that vanishes later is reopened.
     pub fn open(
         ports: Vec<PortSpec>,
         config: LinkConfig,
@@ -205,11 +213,12 @@ impl Link {
         let mut opened = Vec::with_capacity(ports.len());
         for spec in ports {
             match spec {
-                PortSpec::Serial(cfg) => {
-                    let t = SerialTransport::open(&cfg).map_err(|e| LinkError::Port(e.0))?;
-                    opened.push((Box::new(t) as Box<dyn Transport>, Some(cfg)));
-                }
-                PortSpec::Transport(t) => opened.push((t, None)),
+                PortSpec::Serial(cfg) => match SerialTransport::open(&cfg) {
+                    Ok(t) => opened.push((Ok(Box::new(t) as Box<dyn Transport>), Some(cfg))),
+                    Err(e) if config.wait_for_ports => opened.push((Err(e), Some(cfg))),
+                    Err(e) => return Err(LinkError::Port(e.0)),
+                },
+                PortSpec::Transport(t) => opened.push((Ok(t), None)),
             }
         }
         let (events_tx, events) = mpsc::channel();
@@ -230,13 +239,22 @@ impl Link {
             journal: journal.map(Mutex::new),
             heartbeat: AtomicBool::new(config.heartbeat.is_some()),
             stop: AtomicBool::new(false),
+            stream_rate: Mutex::new(None),
         });
         let mut threads = Vec::new();
         for (port, ((transport, reopen), commands)) in opened.into_iter().zip(port_rxs).enumerate()
         {
             let shared = Arc::clone(&shared);
             threads.push(std::thread::spawn(move || {
-                Worker::new(port, transport, reopen, commands, shared).run();
+                let (transport, missing) = match transport {
+                    Ok(t) => (Some(t), None),
+                    Err(e) => (None, Some(e)),
+                };
+                let mut worker = Worker::new(port, transport, reopen, commands, shared);
+                if let Some(e) = missing {
+                    worker.lost(e);
+                }
+                worker.run();
             }));
         }
         {
@@ -382,6 +400,9 @@ impl LinkHandle {
 
     /// Send a broadcast (never answered).
     pub fn broadcast(&self, body: Message) -> Result<(), LinkError> {
+        if let Message::Rate { hz } = body {
+            *lock(&self.shared.stream_rate) = Some(hz);
+        }
         self.submit(Address::BROADCAST, body, None).map(|_| ())
     }
 
@@ -537,14 +558,14 @@ struct Worker {
 impl Worker {
     fn new(
         port: usize,
-        transport: Box<dyn Transport>,
+        transport: Option<Box<dyn Transport>>,
         reopen: Option<SerialConfig>,
         commands: Receiver<PortCommand>,
         shared: Arc<Shared>,
     ) -> Worker {
         Worker {
             port,
-            transport: Some(transport),
+            transport,
             reopen,
             commands,
             shared,
@@ -624,6 +645,28 @@ impl Worker {
                 self.take(result);
             }
             self.emit(LinkEvent::PortReconnected { port: self.port });
+            self.resend_rate();
+        }
+    }
+
+    /// Ask the controllers on a port that came back to stream at the link's rate again.
+    fn resend_rate(&mut self) {
+        let Some(hz) = *lock(&self.shared.stream_rate) else {
+            return;
+        };
+        let seq = self.shared.seq.fetch_add(1, Ordering::Relaxed);
+        let mut bytes = Vec::with_capacity(32);
+        if Frame::request(Address::BROADCAST, seq, Message::Rate { hz })
+            .encode(&mut bytes)
+            .is_err()
+        {
+            return;
+        }
+        if let Some(t) = &mut self.transport {
+            match t.write_all(&bytes) {
+                Ok(()) => self.journal(Direction::Tx, &String::from_utf8_lossy(&bytes)),
+                Err(e) => self.lost(e),
+            }
         }
     }
 

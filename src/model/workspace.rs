@@ -144,6 +144,46 @@ impl Checker {
     }
 }
 
+impl Checker {
+    /// Whether the straight way from `from` to `to` (the geodesic a jog ramps along) stays
+    /// in the workspace, checked every `step` (m, rad) along it (at most `max_points`
+    /// points), ends excluded: else the share of the way where it leaves, and why.
+    pub fn check_way(
+        &mut self,
+        robot: &Robot,
+        from: &Pose,
+        to: &Pose,
+        step: (f64, f64),
+        max_points: usize,
+    ) -> Result<(), (f64, Rejection)> {
+        let d = from.difference(to);
+        let points = (d.fixed_rows::<3>(0).norm() / step.0.max(f64::MIN_POSITIVE))
+            .max(d.fixed_rows::<3>(3).norm() / step.1.max(f64::MIN_POSITIVE));
+        let steps = (points.ceil().min(usize::MAX as f64) as usize).clamp(1, max_points.max(1));
+        for k in 1..steps {
+            let s = k as f64 / steps as f64;
+            if let Err(e) = self.check(robot, &from.perturbed(&(d * s))) {
+                return Err((s, e));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The spacing of the points [`Checker::check_way`] checks on a robot: a share of the
+/// anchors' widest extent (tensions change over distances that scale with the robot), and
+/// `rad` in rotation.
+pub fn way_step(robot: &Robot, share: f64, rad: f64) -> (f64, f64) {
+    let (lo, hi) = robot.anchor_bounds();
+    let span = (hi - lo).max();
+    let m = if span.is_finite() && span > 0.0 {
+        share * span
+    } else {
+        share
+    };
+    (m, rad)
+}
+
 /// The default pulley clearance: 2 % of the anchors' bounding-box diagonal.
 pub fn default_clearance(robot: &Robot) -> f64 {
     let (lo, hi) = robot.anchor_bounds();

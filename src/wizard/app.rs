@@ -246,8 +246,11 @@ pub struct PoseState {
     /// The next planned pose.
     pub index: usize,
     pub skipped: Vec<usize>,
-    /// Where the operator wants the platform.
+    /// Where the jog is going now.
     pub target: Pose,
+    /// Where it goes on to once `target` is reached: `target` is then a via point, taken
+    /// because the straight way leaves the workspace.
+    pub then: Option<Pose>,
     /// What is commanded now (ramps towards the target).
     pub commanded: Pose,
     /// The readings and the pose they were taken at when jogging began: setpoints are these
@@ -398,6 +401,7 @@ impl App {
                 target: start,
                 commanded: start,
                 base: None,
+                then: None,
                 speed_step: 1,
                 rotate: false,
                 motion: Motion::Idle,

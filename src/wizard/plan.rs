@@ -90,6 +90,9 @@ pub struct PlanRequest {
 pub struct Plan {
     pub free: String,
     pub layout: Layout,
+    /// Where the planner started the jog path; every planned pose's straight way from it
+    /// is clear.
+    pub start: Pose,
     pub poses: Vec<Pose>,
     /// The planner's tensions that hold the platform at each pose (nominal statics), N.
     pub tensions: Vec<Vec<f64>>,
@@ -179,6 +182,7 @@ pub fn compute(req: &PlanRequest) -> Result<Plan, String> {
         workspace: grid.points(),
         workspace_share: grid.share(),
         free,
+        start: plan.start,
         poses: plan.poses.iter().map(|p| p.pose).collect(),
         tensions: plan.poses.iter().map(|p| p.tensions.clone()).collect(),
         predicted: plan.sigma,

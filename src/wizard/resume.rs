@@ -23,6 +23,8 @@ pub struct Restored {
     /// The calibration stages chosen (`wizard.stages`) or last run (`wizard.calibrate …
     /// stages=`): a replay runs the same ones.
     pub stages: Option<Vec<Stage>>,
+    /// Per sample id: the readings' spread over the dwell and the FK residual, m.
+    pub quality: Vec<(String, f64, f64)>,
 }
 
 pub fn read(contents: &JournalContents) -> Restored {
@@ -65,6 +67,21 @@ pub fn read(contents: &JournalContents) -> Restored {
                     }
                     "wizard.discard" => r.samples.retain(|s| s.id != rest),
                     "wizard.stages" => r.stages = Stage::parse_list(rest).ok(),
+                    "wizard.captured" => {
+                        let mut words = rest.split_whitespace();
+                        let id = words.next().unwrap_or("").to_owned();
+                        let mut value = |key: &str| {
+                            words
+                                .next()
+                                .and_then(|w| w.strip_prefix(key))
+                                .and_then(|v| v.parse::<f64>().ok())
+                                .unwrap_or(f64::NAN)
+                        };
+                        let spread = value("spread=");
+                        let fk = value("fk-rms=");
+                        r.quality.retain(|q| q.0 != id);
+                        r.quality.push((id, spread, fk));
+                    }
                     "wizard.calibrate" => {
                         if let Some(list) = rest
                             .split_whitespace()
@@ -126,6 +143,7 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
     }
     let n = app.wire_count();
     let total = r.samples.len();
+    let quality = r.quality;
     app.poses.captured = r
         .samples
         .into_iter()
@@ -136,11 +154,16 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
                 .strip_prefix('p')
                 .and_then(|k| k.parse::<usize>().ok())
                 .and_then(|k| k.checked_sub(1));
+            let (reading_spread, fk_rms) = quality
+                .iter()
+                .find(|q| q.0 == sample.id)
+                .map(|q| (q.1, q.2))
+                .unwrap_or((f64::NAN, f64::NAN));
             Captured {
                 sample,
                 planned,
-                reading_spread: 0.0,
-                fk_rms: 0.0,
+                reading_spread,
+                fk_rms,
             }
         })
         .collect();

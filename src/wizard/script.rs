@@ -214,6 +214,18 @@ fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
     }
 }
 
+/// Jog to the next planned pose (g); an error with the wizard's reason if it refuses.
+fn go(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
+    d.app.notice = None;
+    d.key(KeyCode::Char('g'));
+    match &d.app.notice {
+        Some(m) if d.app.poses.motion != Motion::Jogging && m.starts_with("refused") => {
+            Err(format!("script line {n}: the wizard {m}"))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Run a parsed script on a driver.
 pub fn run(d: &mut ScriptDriver, script: &[Line]) -> Result<(), String> {
     // The first plan and the rig's first telemetry.
@@ -314,8 +326,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                 }
                 d.app.poses.index = k - 1;
             }
-            d.key(KeyCode::Char('g'));
-            Ok(())
+            go(d, n)
         }
         Action::Capture => {
             step_is(d, Step::Poses)?;
@@ -324,7 +335,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
         Action::CaptureAll => {
             step_is(d, Step::Poses)?;
             while d.app.poses.index < d.app.planned_count() {
-                d.key(KeyCode::Char('g'));
+                go(d, n)?;
                 capture(d, n)?;
             }
             Ok(())

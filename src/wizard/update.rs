@@ -16,7 +16,7 @@ use crate::calib::{Calibration, Loss, Problem, Sample, Stage};
 use crate::link::protocol::{Faults, Message, NakCode};
 use crate::link::{LinkEvent, LinkHealth};
 use crate::model::statics::{TensionSolver, platform_wrench};
-use crate::model::workspace::{Checker, default_clearance};
+use crate::model::workspace::{Checker, default_clearance, way_step};
 use crate::model::{ForwardOptions, Pose, Robot, forward_kinematics, inverse_kinematics, jacobian};
 use crate::profile::Profile;
 
@@ -342,6 +342,7 @@ pub fn engage_estop(app: &mut App, fx: &mut Vec<Effect>, why: &str) {
     app.estop.clear_armed = false;
     app.poses.motion = Motion::Idle;
     app.poses.capture_armed = false;
+    app.poses.then = None;
     app.poses.base = None;
     app.poses.window.clear();
     app.attach.pretensioned = false;
@@ -416,6 +417,7 @@ pub fn enter_step(app: &mut App, step: Step, fx: &mut Vec<Effect>) {
         if app.poses.motion == Motion::Jogging {
             app.poses.target = app.poses.commanded;
         }
+        app.poses.then = None;
     }
     app.step = step;
     app.notice = None;
@@ -815,6 +817,12 @@ fn next_planned(app: &App) -> Option<Pose> {
 
 /// Why a jog target cannot be taken, if it cannot.
 pub fn check_target(robot: &Robot, pose: &Pose) -> Result<(), String> {
+    let mut checker =
+        Checker::new(robot, 0.0, default_clearance(robot)).map_err(|e| e.to_string())?;
+    check_pose(robot, &mut checker, pose)
+}
+
+fn check_pose(robot: &Robot, checker: &mut Checker, pose: &Pose) -> Result<(), String> {
     let (lo, hi) = robot.anchor_bounds();
     for w in &robot.wires {
         let b = pose.transform_point(&w.attachment);
@@ -829,10 +837,46 @@ pub fn check_target(robot: &Robot, pose: &Pose) -> Result<(), String> {
     }
     // In the wrench-feasible workspace: tensions inside the limits hold the platform, and
     // every cable is clear of its pulley.
+    checker
+        .check(robot, pose)
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+}
+
+/// Spacing of the points checked along a jog (a share of the robot's widest extent, and
+/// rad), and at most this many: the ramp follows a straight line in pose space, and the
+/// workspace is not convex, so a target that is fine can still be reached only through
+/// poses that are not.
+const PATH_STEP_SHARE: f64 = 0.01;
+const PATH_STEP_RAD: f64 = 0.05;
+const PATH_CHECKS_MAX: usize = 200;
+
+/// Why the jog from `from` to `to` (the ramp's straight line) cannot be taken, if it cannot:
+/// the target, then the poses along the way.
+pub fn check_path(robot: &Robot, from: &Pose, to: &Pose) -> Result<(), String> {
     let mut checker =
         Checker::new(robot, 0.0, default_clearance(robot)).map_err(|e| e.to_string())?;
-    checker.check(robot, pose).map_err(|e| e.to_string())?;
-    Ok(())
+    check_pose(robot, &mut checker, to)?;
+    // The start is where the platform is: if it is outside already, moving back in is fine.
+    if check_pose(robot, &mut checker, from).is_err() {
+        return Ok(());
+    }
+    // Along the way the checker keeps the platform inside the frame too; the wizard's extra
+    // box margin is for the ends, where the platform stops.
+    checker
+        .check_way(
+            robot,
+            from,
+            to,
+            way_step(robot, PATH_STEP_SHARE, PATH_STEP_RAD),
+            PATH_CHECKS_MAX,
+        )
+        .map_err(|(s, e)| {
+            format!(
+                "the way there leaves the workspace {:.0} % along ({e}): jog around it by hand",
+                s * 100.0
+            )
+        })
 }
 
 fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
@@ -843,9 +887,41 @@ fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
         app.notice = Some("type the external pose first (Esc cancels)".into());
         return;
     }
-    if let Err(e) = check_target(&app.nominal.robot, &target) {
-        app.notice = Some(format!("refused: {e}"));
-        return;
+    let start = jog_start(app);
+    let mut then = None;
+    let mut first = target;
+    if let Err(e) = check_path(&app.nominal.robot, &start, &target) {
+        // The plan's poses were each found clear from its start: by the start, every one
+        // can be reached.
+        let mut known: Vec<Pose> = app
+            .plan
+            .as_ref()
+            .map(|p| {
+                let mut v = vec![p.start];
+                v.extend_from_slice(&p.poses);
+                v
+            })
+            .unwrap_or_default();
+        known.extend(
+            app.poses
+                .captured
+                .iter()
+                .filter_map(|c| c.sample.external.as_ref().map(|e| e.pose)),
+        );
+        match via_pose(&app.nominal.robot, &start, &target, &known) {
+            Some(via) if check_target(&app.nominal.robot, &target).is_ok() => {
+                first = via;
+                then = Some(target);
+                app.notice = Some(
+                    "the straight way leaves the workspace: going round by a pose that is clear"
+                        .into(),
+                );
+            }
+            _ => {
+                app.notice = Some(format!("refused: {e}"));
+                return;
+            }
+        }
     }
     if let Some((i, t)) = app
         .wires
@@ -861,11 +937,65 @@ fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
         return;
     }
     ensure_base(app);
-    app.poses.target = target;
+    app.poses.target = first;
+    app.poses.then = then;
     app.poses.motion = Motion::Jogging;
     app.poses.capture_armed = false;
     app.poses.hold_since = None;
     let _ = fx;
+}
+
+/// A pose to go round by when the straight way from `from` to `to` leaves the workspace:
+/// turn in place then move, move then turn, by the workspace centre, or by one of `known`
+/// (poses already found clear: the plan's, the captured ones), shortest detour first; the
+/// first whose two legs are clear.
+fn via_pose(robot: &Robot, from: &Pose, to: &Pose, known: &[Pose]) -> Option<Pose> {
+    let centre = robot.workspace_centre();
+    let mut candidates = vec![
+        Pose {
+            position: from.position,
+            rotation: to.rotation,
+        },
+        Pose {
+            position: to.position,
+            rotation: from.rotation,
+        },
+        Pose {
+            position: centre.position,
+            rotation: from.rotation,
+        },
+        Pose {
+            position: centre.position,
+            rotation: to.rotation,
+        },
+        centre,
+    ];
+    candidates.extend_from_slice(known);
+    let lever = crate::calib::plan::platform_lever(robot);
+    let detour = |via: &Pose| {
+        crate::calib::plan::jog_distance(from, via, lever)
+            + crate::calib::plan::jog_distance(via, to, lever)
+    };
+    candidates.sort_by(|a, b| detour(a).total_cmp(&detour(b)));
+    candidates
+        .into_iter()
+        .take(VIA_CANDIDATES)
+        .find(|via| check_path(robot, from, via).is_ok() && check_path(robot, via, to).is_ok())
+}
+
+/// The most via poses tried for one jog (each costs two path checks).
+const VIA_CANDIDATES: usize = 40;
+
+/// Where the next jog starts: the commanded pose while jogging has a reference, else where
+/// the platform is (the sensor's pose, else forward kinematics).
+fn jog_start(app: &App) -> Pose {
+    if app.poses.base.is_some() {
+        return app.poses.commanded;
+    }
+    app.pose_sensor
+        .map(|(_, p, _)| Pose::from_array(p))
+        .or(app.poses.fk_estimate)
+        .unwrap_or(app.poses.commanded)
 }
 
 /// The reference for position setpoints, taken once when jogging begins.
@@ -873,11 +1003,7 @@ fn ensure_base(app: &mut App) {
     if app.poses.base.is_some() {
         return;
     }
-    let pose = app
-        .pose_sensor
-        .map(|(_, p, _)| Pose::from_array(p))
-        .or(app.poses.fk_estimate)
-        .unwrap_or(app.poses.commanded);
+    let pose = jog_start(app);
     let readings = app.wires.iter().map(|w| w.reading).collect();
     app.poses.base = Some((readings, pose));
     app.poses.commanded = pose;
@@ -1167,6 +1293,17 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
             } else {
                 app.poses.commanded.perturbed(&(d * scale))
             };
+            // A via point reached: on to the real target.
+            let reached = match (reached, app.poses.then.take()) {
+                (true, Some(next)) => {
+                    app.poses.target = next;
+                    false
+                }
+                (r, then) => {
+                    app.poses.then = then;
+                    r
+                }
+            };
             if let Some(base) = &app.poses.base
                 && let Some(sp) = setpoints(&app.nominal.robot, base, &app.poses.commanded)
             {
@@ -1340,6 +1477,11 @@ fn settle(app: &mut App, fx: &mut Vec<Effect>) {
 
 fn store_capture(app: &mut App, c: Captured, fx: &mut Vec<Effect>) {
     fx.push(Effect::JournalSample(c.sample.clone()));
+    // The dwell's statistics, for the pose table of a resumed session.
+    fx.push(Effect::Journal(format!(
+        "wizard.captured {} spread={:e} fk-rms={:e}",
+        c.sample.id, c.reading_spread, c.fk_rms
+    )));
     if let Some(k) = c.planned {
         app.poses.index = k + 1;
         app.poses.captured.retain(|o| o.planned != Some(k));

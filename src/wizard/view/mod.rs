@@ -366,6 +366,12 @@ pub fn bar(share: f64, width: usize) -> String {
 }
 
 /// Metres as millimetres with one decimal.
+/// Metres as millimetres; `—` for a value not known (a sample restored from an older
+/// journal has no dwell statistics).
 pub fn mm(v: f64) -> String {
-    format!("{:.1}", v * 1000.0)
+    if v.is_nan() {
+        "—".into()
+    } else {
+        format!("{:.1}", v * 1000.0)
+    }
 }
