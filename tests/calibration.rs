@@ -647,3 +647,40 @@ fn a_gross_external_outlier_is_set_aside_and_named() {
         worst(&reference)
     );
 }
+
+/// The fit says how the residuals compare with the assumed noise, and so how far the
+/// reported ±1σ can be trusted: readings ten times better than `length_sigma` make them
+/// conservative, readings five times worse optimistic.
+#[test]
+fn the_fit_says_whether_the_sigmas_are_conservative_or_optimistic() {
+    let truth = shipped_profile("lab-8x4m");
+    let nominal = moved(&truth, 0.05, 3);
+    // The external poses' residuals are at their assumed 1σ in every case, which pulls the
+    // ratio of the good readings towards 1 (measured: 0.143, 1.021, 5.082).
+    for (reading, range, word) in [
+        (1e-4, 0.1..0.3, "conservative"),
+        (1e-3, 0.8..1.2, "consistent"),
+        (5e-3, 4.0..6.0, "optimistic"),
+    ] {
+        let noise = Noise {
+            reading,
+            external: Some((1e-4, 2e-4)),
+        };
+        let samples = lab_samples(&truth, 30, noise, 7);
+        let layout = Layout::parse("anchors", &nominal.robot).unwrap();
+        let problem = Problem::new(&nominal, layout, samples, (1e-4, 2e-4), Loss::None);
+        let cal = calibrate(problem, Vec::new(), &Options::default(), &mut |_| {}).unwrap();
+        let fit = cal.report.fit.expect("a fit after the joint stage");
+        eprintln!(
+            "readings {reading} m, length_sigma 1e-3 m: fit ratio {:.3}",
+            fit.ratio()
+        );
+        assert!(
+            range.contains(&fit.ratio()),
+            "noise {reading}: ratio {}",
+            fit.ratio()
+        );
+        assert!(fit.verdict().contains(word), "{}", fit.verdict());
+        assert!(cal.report.table().contains("fit: χ²"));
+    }
+}

@@ -57,6 +57,8 @@ struct Trial {
     /// Every free parameter's error and reported σ.
     errors: Vec<f64>,
     sigmas: Vec<f64>,
+    /// The fit's `√(χ²/dof)`.
+    fit: f64,
 }
 
 fn anchor_indices(layout: &Layout) -> Vec<usize> {
@@ -106,6 +108,11 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
         anchor_errors: anchor_indices(&layout).iter().map(|&k| errors[k]).collect(),
         sigmas: cal.sigma.iter().map(|s| s.expect("σ")).collect(),
         errors,
+        fit: cal
+            .report
+            .fit
+            .expect("a joint stage reports its fit")
+            .ratio(),
     }
 }
 
@@ -173,6 +180,10 @@ fn joint_stage_reaches_the_cramer_rao_bound_with_honest_sigmas() {
         "observed spread / reported σ: mean {mean:.3}, worst single parameter off by {worst:.3}"
     );
     assert!((mean - 1.0).abs() <= 0.15, "mean spread/σ = {mean}");
+    // With the noise as assumed the fit says so: √(χ²/dof) about 1.
+    let fit = trials.iter().map(|t| t.fit).sum::<f64>() / trials.len() as f64;
+    eprintln!("fit √(χ²/dof): mean {fit:.3}");
+    assert!((fit - 1.0).abs() <= 0.1, "fit ratio {fit}");
 }
 
 #[test]

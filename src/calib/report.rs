@@ -86,6 +86,42 @@ pub struct CalibrationReport {
     /// Samples whose external pose was a gross error and was set aside (their readings were
     /// used).
     pub outliers: Vec<Excluded>,
+    /// How the final residuals compare with the noise assumed (after a joint stage).
+    pub fit: Option<Fit>,
+}
+
+/// Goodness of fit: the whitened residuals' sum of squares (readings, external poses,
+/// priors) against its degrees of freedom. About 1 when the assumed 1σ (`length_sigma`, the
+/// pose sensor's σ) is right and the model complete; the reported ±1σ are only as honest as
+/// that.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Fit {
+    pub chi2: f64,
+    pub dof: usize,
+}
+
+impl Fit {
+    /// The residuals' size against the assumed noise: `√(χ²/dof)`.
+    pub fn ratio(&self) -> f64 {
+        (self.chi2 / self.dof.max(1) as f64).sqrt()
+    }
+
+    /// What the fit says about the reported uncertainties, in words.
+    pub fn verdict(&self) -> String {
+        let r = self.ratio();
+        if r < 0.5 {
+            format!(
+                "residuals {r:.2}× the assumed noise: the readings are better than length_sigma says, so the ±1σ are conservative (up to {:.0}× too large)",
+                1.0 / r.max(1e-12)
+            )
+        } else if r <= 2.0 {
+            format!("residuals {r:.2}× the assumed noise: consistent, the ±1σ hold")
+        } else {
+            format!(
+                "residuals {r:.1}× the assumed noise: the model misses something (or length_sigma is too small), so the ±1σ are optimistic"
+            )
+        }
+    }
 }
 
 /// The live events a calibration emits while it runs.
@@ -114,6 +150,15 @@ impl CalibrationReport {
         }
         for e in &self.outliers {
             let _ = writeln!(out, "outlier {}: {}", e.id, e.reason);
+        }
+        if let Some(f) = &self.fit {
+            let _ = writeln!(
+                out,
+                "fit: χ² {:.4e} over {} degrees of freedom; {}",
+                f.chi2,
+                f.dof,
+                f.verdict()
+            );
         }
         let _ = writeln!(
             out,

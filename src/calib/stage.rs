@@ -10,7 +10,7 @@ use super::normal::{back_substitute, parameter_system, pseudo_inverse, reduce, s
 use super::params::{self, Class};
 use super::problem::{self, Estimate, Problem};
 use super::report::{
-    CalibrationReport, Event, Gauge, IterationReport, ParameterEstimate, StageReport,
+    CalibrationReport, Event, Fit, Gauge, IterationReport, ParameterEstimate, StageReport,
 };
 use super::samples::Excluded;
 use crate::model::{ForwardOptions, KinematicsError, Pose, forward_kinematics};
@@ -208,6 +208,11 @@ pub fn calibrate(
             reports.push(report);
         }
     }
+    let fit = if options.stages.last() == Some(&Stage::Joint) {
+        fit_statistic(&problem, &est)
+    } else {
+        None
+    };
     let (identifiability, sigma) = {
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
         (identify::analyse(&problem, &est, &info.red.s), info.sigma())
@@ -227,11 +232,43 @@ pub fn calibrate(
             identifiability,
             excluded,
             outliers,
+            fit,
         },
         used: problem.samples.iter().map(|s| s.id.clone()).collect(),
         estimate: est,
         sigma,
     })
+}
+
+/// χ² of the whitened residuals at `est` (readings, external poses, parameter priors) and
+/// its degrees of freedom; `None` when nothing is left over.
+fn fit_statistic(problem: &Problem, est: &Estimate) -> Option<Fit> {
+    let res = problem::residuals(problem, est).ok()?;
+    let mut chi2 = 0.0;
+    for r in &res {
+        for (i, v) in r.iter().enumerate() {
+            chi2 += (v / problem.length_sigma[i]).powi(2);
+        }
+    }
+    let mut external = 0;
+    for (j, p) in est.poses.iter().enumerate() {
+        if let Some(pp) = problem::pose_prior(problem, j, p) {
+            chi2 += pp.z.norm_squared();
+            external += 1;
+        }
+    }
+    let dev = problem.deviation(&est.robot);
+    let mut priors = 0;
+    for (s, d) in problem.priors.iter().zip(&dev) {
+        if let Some(s) = s {
+            chi2 += (d / s).powi(2);
+            priors += 1;
+        }
+    }
+    let equations = problem.wires() * problem.samples.len() + 6 * external + priors;
+    let unknowns = problem.layout.count + 6 * problem.samples.len();
+    let dof = equations.checked_sub(unknowns).filter(|d| *d > 0)?;
+    chi2.is_finite().then_some(Fit { chi2, dof })
 }
 
 /// Run one stage from `est` and report it.

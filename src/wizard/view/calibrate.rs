@@ -213,6 +213,14 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 id.condition_number
             )));
             lines.push(Line::from(format!("gauge: {}", r.report.gauge)));
+            if let Some(f) = &r.report.fit {
+                let r = f.ratio();
+                let style = if r > 2.0 { t.warn() } else { Style::default() };
+                lines.push(Line::from(Span::styled(
+                    format!("fit: {}", f.verdict()),
+                    style,
+                )));
+            }
             for o in &r.report.outliers {
                 lines.push(Line::from(Span::styled(
                     format!("! {}: {}", o.id, o.reason),
