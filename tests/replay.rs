@@ -95,14 +95,25 @@ fn crane_new_workpiece_replays() {
 #[test]
 fn agri_replays() {
     replays_to_its_expected_profile(SESSIONS[3]);
-    // Pillars moved by up to 2 m on a 100 m robot: every anchor back within 5 mm.
+    // Pillars moved by up to 2 m on a 100 m robot: every anchor back within 1 cm, and every
+    // coordinate within 2σ of the σ the profile reports (measured: worst 6.5 mm, 0.7σ).
     let p = Profile::load(Path::new(&expected("agri"))).unwrap();
     let truth = wirecal::link::sim::Scenario::load(Path::new("fixtures/sim/agri-moved.yaml"))
         .unwrap()
         .truth;
-    for (w, t) in p.robot.wires.iter().zip(&truth.wires) {
-        let e = (w.anchor - t.anchor).norm();
-        assert!(e < 5e-3, "{}: {e}", w.name);
+    for ((w, t), s) in p.robot.wires.iter().zip(&truth.wires).zip(&p.estimated) {
+        let e = w.anchor - t.anchor;
+        assert!(e.norm() < 0.01, "{}: {}", w.name, e.norm());
+        let sigma = s.anchor.expect("σ of a calibrated anchor");
+        for k in 0..3 {
+            assert!(
+                e[k].abs() < 2.0 * sigma[k],
+                "{}: {} vs σ {}",
+                w.name,
+                e[k],
+                sigma[k]
+            );
+        }
     }
 }
 

@@ -32,7 +32,16 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         (_, _, Some(e)) => Span::styled(format!(" failed: {e} "), t.warn()),
         (Some(s), true, _) => Span::styled(format!(" running: {} ", s.name()), t.warn()),
         (_, true, _) => Span::styled(" starting ", t.warn()),
-        (_, false, _) if c.result.is_some() => Span::styled(" done: a accepts ", t.ok()),
+        (_, false, _) if c.result.is_some() => {
+            // The fit in a word, for screens too narrow for the identifiability panel.
+            let fit = c
+                .result
+                .as_ref()
+                .and_then(|r| r.report.fit)
+                .map(|f| format!(" (fit {:.2}×)", f.ratio()))
+                .unwrap_or_default();
+            Span::styled(format!(" done{fit}: a accepts "), t.ok())
+        }
         _ => Span::raw(" not run "),
     };
     let external = app
