@@ -684,3 +684,30 @@ fn the_fit_says_whether_the_sigmas_are_conservative_or_optimistic() {
         assert!(cal.report.table().contains("fit: χ²"));
     }
 }
+
+/// A tracker whose frame is registered 2 cm off disagrees with every pose: that is not a set
+/// of outliers to drop but a systematic error to report, and nothing is set aside.
+#[test]
+fn a_systematic_tracker_offset_is_reported_not_set_aside() {
+    let truth = shipped_profile("lab-8x4m");
+    let mut samples = lab_samples(&truth, 16, TRACKER, 13);
+    for s in &mut samples {
+        s.external.as_mut().unwrap().pose.position.x += 0.02;
+    }
+    let layout = Layout::parse("offsets", &truth.robot).unwrap();
+    let problem = Problem::new(
+        &truth,
+        layout,
+        samples,
+        (1e-4, 2e-4),
+        Loss::Huber(Loss::HUBER_SCALE),
+    );
+    let cal = calibrate(problem, Vec::new(), &Options::default(), &mut |_| {}).unwrap();
+    assert!(cal.report.outliers.is_empty(), "{:?}", cal.report.outliers);
+    let notes: Vec<&String> = cal.report.stages.iter().flat_map(|s| &s.notes).collect();
+    assert!(
+        notes.iter().any(|n| n.contains("systematic disagreement")),
+        "{notes:?}"
+    );
+    assert!(cal.report.table().contains("systematic disagreement"));
+}

@@ -149,7 +149,7 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     }
     t.keys(&["Tab"]);
     t.wait_for("5. Calibration", 30);
-    t.wait_for("done: a accepts", 180);
+    t.wait_for("a accepts", 180);
     t.keys(&["a"]);
     t.wait_for("6. Export", 30);
     t.keys(&["w"]);
@@ -204,7 +204,7 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
         out.join("stderr").display()
     ));
     t.wait_for("resumed: 12 of 12 journaled samples restored", 20);
-    t.wait_for("done: a accepts", 180);
+    t.wait_for("a accepts", 180);
     t.keys(&["q"]);
     t.wait_for("Quit?", 30);
     t.keys(&["y"]);

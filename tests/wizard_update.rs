@@ -690,6 +690,27 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
         ])
     );
     assert_eq!(a.poses.index, 1, "p2 was discarded: it is next");
+    // The stages a calibration ran automatically are not an operator's choice: a resumed
+    // session chooses again (a replay runs them, see `ran_stages`).
+    let auto = JournalContents {
+        records: vec![record(
+            0.0,
+            Entry::Action {
+                text: "wizard.calibrate free=anchors samples=12 sigma=5e-4,1e-3 stages=loop,joint"
+                    .into(),
+            },
+        )],
+        truncated_last_line: false,
+    };
+    let r = resume::read(&auto);
+    assert_eq!(r.stages, None);
+    assert_eq!(
+        r.ran_stages,
+        Some(vec![
+            wirecal::calib::Stage::Loop,
+            wirecal::calib::Stage::Joint
+        ])
+    );
     assert!(a.attach.pretensioned);
     assert!(has(
         &fx,
@@ -767,10 +788,18 @@ fn the_operator_chooses_the_stages_and_the_journal_says_which_ran() {
     let fx = send(&mut b, [ch('1'), ch('r')]);
     assert!(!has(&fx, |e| matches!(e, Effect::StartCalibration { .. })));
     assert!(
-        b.calib.error.as_deref().unwrap().contains("external poses"),
+        b.calib
+            .error
+            .as_deref()
+            .unwrap()
+            .contains("explicit start from external poses and none was captured: 1 drops explicit"),
         "{:?}",
         b.calib.error
     );
+    // The earlier run's result is gone: nothing to accept in its place.
+    assert!(b.calib.result.is_none());
+    send(&mut b, [ch('a')]);
+    assert_eq!(b.step, Step::Calibration);
 }
 
 #[test]
@@ -980,6 +1009,31 @@ fn a_jog_whose_way_leaves_the_workspace_goes_round() {
         "no way round any of {} blocked ways",
         blocked.len()
     );
+    // A nudge during a detour moves the real target, not the via pose.
+    for (from, to, _) in &blocked {
+        let mut app = app_on_poses();
+        app.poses.base = Some((app.wires.iter().map(|w| w.reading).collect(), *from));
+        app.poses.commanded = *from;
+        app.poses.target = *from;
+        let index = app.poses.index;
+        app.plan.as_mut().unwrap().poses[index] = *to;
+        send(&mut app, [ch('g')]);
+        if app.poses.then.is_none() {
+            continue;
+        }
+        send(&mut app, [key(KeyCode::Right)]);
+        let goal = app.poses.then.unwrap_or(app.poses.target);
+        let (dt, _) = wirecal::wizard::app::JOG_STEPS[app.poses.speed_step];
+        let expected = to.perturbed(&nalgebra::Vector6::new(dt, 0.0, 0.0, 0.0, 0.0, 0.0));
+        if app.poses.motion == Motion::Jogging {
+            assert!(
+                goal.difference(&expected).norm() < 1e-12,
+                "{:?}",
+                app.notice
+            );
+        }
+        break;
+    }
     let to = blocked[0].1;
     // A target that cannot be reached at all is still refused, with the reason.
     let mut app = app_on_poses();

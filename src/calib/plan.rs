@@ -257,10 +257,17 @@ pub fn draw_candidates(
     let length_sigma = length_sigmas(profile);
     let (lo, hi) = robot.anchor_bounds();
     let mut rng = Rng::new(options.seed);
-    let start = options.start.unwrap_or_else(|| robot.workspace_centre());
-    // A start outside the workspace (the platform resting on the ground) cannot be checked
-    // from; the wizard then goes round or refuses.
-    let check_ways = checker.check(robot, &start).is_ok();
+    // The ways are checked from the start, or, where the platform starts outside the
+    // workspace (resting on the ground before pretension), from the workspace centre; the
+    // wizard goes round by either.
+    let start = [
+        options.start.unwrap_or_else(|| robot.workspace_centre()),
+        robot.workspace_centre(),
+    ]
+    .into_iter()
+    .find(|p| checker.check(robot, p).is_ok());
+    let check_ways = start.is_some();
+    let start = start.unwrap_or_else(|| robot.workspace_centre());
     let way_step = way_step(robot, WAY_STEP_SHARE, WAY_STEP_RAD);
     let target = options.candidates.max(options.poses);
     let mut out = Vec::with_capacity(target);

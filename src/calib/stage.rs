@@ -181,31 +181,79 @@ pub fn calibrate(
         && let Some(&last) = options.stages.last()
         && matches!(last, Stage::Pose | Stage::Joint)
     {
-        let found = gross_external_outliers(&problem, &est);
+        let (found, median) = gross_external_outliers(&problem, &est);
+        let external = problem
+            .samples
+            .iter()
+            .filter(|s| s.external.is_some())
+            .count();
         let mut trial = problem.clone();
         for (j, _) in &found {
             trial.samples[*j].external = None;
         }
-        if !found.is_empty() && self::gauge(&trial).is_ok() && check_counts(&trial).is_ok() {
-            for (j, reason) in found {
-                outliers.push(Excluded {
-                    id: problem.samples[j].id.clone(),
-                    reason,
-                });
+        // Many at once is not a tracker hiccup but a disagreement between tracker and model
+        // (a frame registered off, a wrong nominal): setting them aside would quietly drop
+        // the tracker.
+        let refusal = if found.is_empty() {
+            None
+        } else if found.len() > MAX_OUTLIERS.max(external / 5) || median > SYSTEMATIC_MEDIAN {
+            Some(format!(
+                "{} of {external} external poses are more than {GROSS_OUTLIER}σ from their readings \
+                 and the median is {median:.1}σ: a systematic disagreement between tracker and \
+                 model, not outliers; none set aside",
+                found.len()
+            ))
+        } else if self::gauge(&trial).is_err() || check_counts(&trial).is_err() {
+            Some(format!(
+                "{} external poses look like gross errors, but without them the frame or the pose count is not enough; kept",
+                found.len()
+            ))
+        } else {
+            let observable = information(&trial, &est, &mut None)
+                .map(|info| {
+                    let sigma = info.sigma();
+                    identify::surely_observable(&info.red.s, &sigma)
+                        || identify::analyse(&trial, &est, &info.red.s)
+                            .unobservable()
+                            .next()
+                            .is_none()
+                })
+                .unwrap_or(false);
+            (!observable).then(|| {
+                format!(
+                    "{} external poses look like gross errors, but without them a parameter is not determined; kept",
+                    found.len()
+                )
+            })
+        };
+        match refusal {
+            Some(note) => {
+                if let Some(r) = reports.last_mut() {
+                    r.notes.push(note);
+                }
             }
-            gauge = self::gauge(&trial)?;
-            problem = trial;
-            cache = None;
-            let mut report = run_stage(&problem, &mut est, last, options, &mut cache, observe)?;
-            report.notes.push(format!(
-                "run again without the external poses of {}",
-                outliers
-                    .iter()
-                    .map(|o| o.id.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ));
-            reports.push(report);
+            None if !found.is_empty() => {
+                for (j, reason) in found {
+                    outliers.push(Excluded {
+                        id: problem.samples[j].id.clone(),
+                        reason,
+                    });
+                }
+                gauge = self::gauge(&trial)?;
+                problem = trial;
+                cache = None;
+                let mut report = run_stage(&problem, &mut est, last, options, &mut cache, observe)?;
+                report.notes.push(format!(
+                    "run again without the external poses of {}",
+                    outliers
+                        .iter()
+                        .map(|o| o.id.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+                reports.push(report);
+            }
+            None => {}
         }
     }
     let fit = if options.stages.last() == Some(&Stage::Joint) {
@@ -312,11 +360,20 @@ fn run_stage(
 /// degrees of freedom exceeds 7² about once in 10⁸ draws.
 pub const GROSS_OUTLIER: f64 = 7.0;
 
-/// Samples whose external pose is a gross error at `est`, with the reason. The test is per
+/// At most this many external poses (or a fifth of them, if more) are set aside as gross
+/// errors; more is a systematic disagreement.
+pub const MAX_OUTLIERS: usize = 2;
+/// … and none when the typical external pose is this far from its readings (σ; the median
+/// of a χ with six degrees of freedom is 2.35).
+pub const SYSTEMATIC_MEDIAN: f64 = 4.0;
+
+/// Samples whose external pose is a gross error at `est`, with the reason, and the median
+/// distance over all (about 2.35 for a χ with six degrees of freedom). The test is per
 /// sample against its readings alone, not against the fitted pose: with an accurate tracker
 /// the joint fit follows the tracker and lets the readings take the blame.
-fn gross_external_outliers(problem: &Problem, est: &Estimate) -> Vec<(usize, String)> {
+fn gross_external_outliers(problem: &Problem, est: &Estimate) -> (Vec<(usize, String)>, f64) {
     let mut out = Vec::new();
+    let mut distances = Vec::new();
     for (j, start) in est.poses.iter().enumerate() {
         let Some((y, sp, so)) = problem.external_sigma(j) else {
             continue;
@@ -348,6 +405,7 @@ fn gross_external_outliers(problem: &Problem, est: &Estimate) -> Vec<(usize, Str
             continue;
         };
         let d = d2.max(0.0).sqrt();
+        distances.push(d);
         if d > GROSS_OUTLIER {
             out.push((
                 j,
@@ -359,7 +417,9 @@ fn gross_external_outliers(problem: &Problem, est: &Estimate) -> Vec<(usize, Str
             ));
         }
     }
-    out
+    distances.sort_by(f64::total_cmp);
+    let median = distances.get(distances.len() / 2).copied().unwrap_or(0.0);
+    (out, median)
 }
 
 /// The pose sample `j`'s readings alone put the platform in (Gauss–Newton from `start`,

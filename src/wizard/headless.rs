@@ -299,6 +299,8 @@ pub fn replay_session(contents: &JournalContents, out_dir: PathBuf) -> Result<Re
         [sigma.0, sigma.0, sigma.0, sigma.1, sigma.1, sigma.1],
     ));
     let mut restored = super::resume::read(contents);
+    // The stages the live session ran, whether the operator chose them or not.
+    restored.stages = restored.ran_stages.clone().or(restored.stages);
     // The starting profile is the journaled nominal.
     restored.profile = None;
     restored.step = Some(Step::Calibration);

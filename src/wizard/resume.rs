@@ -20,9 +20,12 @@ pub struct Restored {
     /// Samples still standing (a later sample with the same id replaces an earlier one;
     /// discarded ones are gone).
     pub samples: Vec<Sample>,
-    /// The calibration stages chosen (`wizard.stages`) or last run (`wizard.calibrate …
-    /// stages=`): a replay runs the same ones.
+    /// The calibration stages the operator chose (`wizard.stages`): a resumed session keeps
+    /// the choice (and an automatic one stays automatic).
     pub stages: Option<Vec<Stage>>,
+    /// The stages the last calibration ran (`wizard.calibrate … stages=`): a replay runs
+    /// the same ones.
+    pub ran_stages: Option<Vec<Stage>>,
     /// Per sample id: the readings' spread over the dwell and the FK residual, m.
     pub quality: Vec<(String, f64, f64)>,
 }
@@ -87,7 +90,7 @@ pub fn read(contents: &JournalContents) -> Restored {
                             .split_whitespace()
                             .find_map(|w| w.strip_prefix("stages="))
                         {
-                            r.stages = Stage::parse_list(list).ok();
+                            r.ran_stages = Stage::parse_list(list).ok();
                         }
                     }
                     _ => {}

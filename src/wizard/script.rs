@@ -188,10 +188,21 @@ fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
     let before = d.app.poses.captured.len();
     // The jog there takes its time on a large robot.
     let (lin, ang) = {
-        let diff = d.app.poses.commanded.difference(&d.app.poses.target);
+        let legs = [
+            d.app.poses.commanded.difference(&d.app.poses.target),
+            d.app
+                .poses
+                .then
+                .map(|t| d.app.poses.target.difference(&t))
+                .unwrap_or_default(),
+        ];
         (
-            diff.fixed_rows::<3>(0).norm(),
-            diff.fixed_rows::<3>(3).norm(),
+            legs.iter()
+                .map(|l| l.fixed_rows::<3>(0).norm())
+                .sum::<f64>(),
+            legs.iter()
+                .map(|l| l.fixed_rows::<3>(3).norm())
+                .sum::<f64>(),
         )
     };
     let speed = super::update::jog_speed(&d.app.nominal.robot);
@@ -365,20 +376,26 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                 Step::Calibration => {}
                 _ => step_is(d, Step::Poses)?,
             }
+            // A run in progress finishes first: 'r' is ignored while one runs.
+            wait(d, n, "the calibration", CALIBRATE, |a| !a.calib.running)?;
             if let Some(wanted) = stages {
-                // Toggle the stages as the operator would (keys 1–4), then run again.
-                for (k, st) in Stage::ALL.iter().enumerate() {
-                    let chosen = d.app.calib.stages.clone().unwrap_or_else(|| {
-                        auto_stages(
-                            d.app
-                                .poses
-                                .captured
-                                .iter()
-                                .any(|c| c.sample.external.is_some()),
-                        )
-                    });
-                    if chosen.contains(st) != wanted.contains(st) {
-                        d.key(KeyCode::Char(char::from(b'1' + k as u8)));
+                // Toggle the stages as the operator would (keys 1–4), then run again: the
+                // wanted ones on first, so that the choice never passes through empty.
+                for adding in [true, false] {
+                    for (k, st) in Stage::ALL.iter().enumerate() {
+                        let chosen = d.app.calib.stages.clone().unwrap_or_else(|| {
+                            auto_stages(
+                                d.app
+                                    .poses
+                                    .captured
+                                    .iter()
+                                    .any(|c| c.sample.external.is_some()),
+                            )
+                        });
+                        let want = wanted.contains(st);
+                        if chosen.contains(st) != want && want == adding {
+                            d.key(KeyCode::Char(char::from(b'1' + k as u8)));
+                        }
                     }
                 }
                 if d.app.calib.stages.as_ref() != Some(wanted) {

@@ -748,7 +748,8 @@ fn poses_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
         } else {
             delta[k] = sign * dt;
         }
-        let target = app.poses.target.perturbed(&delta);
+        // During a detour the operator nudges the real target, not the via pose.
+        let target = app.poses.then.unwrap_or(app.poses.target).perturbed(&delta);
         jog_to(app, target, fx);
         return;
     }
@@ -857,8 +858,9 @@ pub fn check_path(robot: &Robot, from: &Pose, to: &Pose) -> Result<(), String> {
     let mut checker =
         Checker::new(robot, 0.0, default_clearance(robot)).map_err(|e| e.to_string())?;
     check_pose(robot, &mut checker, to)?;
-    // The start is where the platform is: if it is outside already, moving back in is fine.
-    if check_pose(robot, &mut checker, from).is_err() {
+    // The start is where the platform is: if it is outside the workspace already, moving
+    // back in is fine (the wizard's box margin is for where the platform stops).
+    if checker.check(robot, from).is_err() {
         return Ok(());
     }
     // Along the way the checker keeps the platform inside the frame too; the wizard's extra
@@ -890,6 +892,10 @@ fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
     let start = jog_start(app);
     let mut then = None;
     let mut first = target;
+    if let Err(e) = check_target(&app.nominal.robot, &target) {
+        app.notice = Some(format!("refused: {e}"));
+        return;
+    }
     if let Err(e) = check_path(&app.nominal.robot, &start, &target) {
         // The plan's poses were each found clear from its start: by the start, every one
         // can be reached.
@@ -909,7 +915,7 @@ fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
                 .filter_map(|c| c.sample.external.as_ref().map(|e| e.pose)),
         );
         match via_pose(&app.nominal.robot, &start, &target, &known) {
-            Some(via) if check_target(&app.nominal.robot, &target).is_ok() => {
+            Some(via) => {
                 first = via;
                 then = Some(target);
                 app.notice = Some(
@@ -977,9 +983,13 @@ fn via_pose(robot: &Robot, from: &Pose, to: &Pose, known: &[Pose]) -> Option<Pos
             + crate::calib::plan::jog_distance(via, to, lever)
     };
     candidates.sort_by(|a, b| detour(a).total_cmp(&detour(b)));
+    candidates.truncate(VIA_CANDIDATES);
+    // The plan's start (first of `known`), or the centre where the start was outside, is
+    // the via the planner cleared the way to every planned pose from: always tried.
+    candidates.extend(known.first().copied());
+    candidates.push(centre);
     candidates
         .into_iter()
-        .take(VIA_CANDIDATES)
         .find(|via| check_path(robot, from, via).is_ok() && check_path(robot, via, to).is_ok())
 }
 
@@ -1144,16 +1154,26 @@ fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         .stages
         .clone()
         .unwrap_or_else(|| auto_stages(external));
-    if !external
-        && stages
+    let needing: Vec<Stage> = stages
+        .iter()
+        .copied()
+        .filter(|s| matches!(s, Stage::Explicit | Stage::Pose))
+        .collect();
+    if !external && !needing.is_empty() {
+        let keys: Vec<String> = needing
             .iter()
-            .any(|s| matches!(s, Stage::Explicit | Stage::Pose))
-    {
-        app.calib.error = Some(
-            "the explicit and pose stages start from external poses and none was captured: \
-             press 1 and 2 to drop them"
-                .into(),
-        );
+            .map(|s| {
+                let k = Stage::ALL.iter().position(|x| x == s).unwrap_or(0) + 1;
+                format!("{k} drops {}", s.name())
+            })
+            .collect();
+        app.calib.error = Some(format!(
+            "{} start from external poses and none was captured: {}",
+            stage_list(&needing),
+            keys.join(", ")
+        ));
+        // Nothing from an earlier run may be accepted in its place.
+        app.calib.result = None;
         return;
     }
     app.calib.job += 1;
@@ -1259,13 +1279,16 @@ pub fn exported_profile(app: &App) -> Option<Profile> {
 
 fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
     let dt = (now - app.now).clamp(0.0, 0.5);
+    // Telemetry is stamped with the last tick's time: silence is measured up to that tick,
+    // so a loop that stalled (frames queued meanwhile) does not make every winch silent.
+    let previous = app.now;
     app.now = now;
     update_fk(app);
     for i in 0..app.wire_count() {
         let w = &mut app.wires[i];
         if let Some(t) = w.seen
             && !w.silent
-            && now - t > SILENT_AFTER
+            && previous - t > SILENT_AFTER
         {
             w.silent = true;
             let name = app.nominal.robot.wires[i].name.clone();
