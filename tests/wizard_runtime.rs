@@ -150,3 +150,15 @@ fn stored_profiles_are_never_overwritten() {
     assert_eq!(std::fs::read(&first).unwrap(), before);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_winches_tell_their_speed_limit() {
+    let mut b = rig();
+    let (tx, rx) = mpsc::channel();
+    execute(Effect::QueryWinchLimits(8), &mut b, &tx);
+    let Ok(Msg::WinchLimits(limits)) = rx.recv_timeout(Duration::from_secs(20)) else {
+        panic!("no answer to the limits query");
+    };
+    // The simulated winches' default speed.max.
+    assert_eq!(limits, vec![Some(0.5); 8]);
+}

@@ -1051,3 +1051,39 @@ fn a_jog_whose_way_leaves_the_workspace_goes_round() {
         app.notice
     );
 }
+
+/// The jog ramp stays within what the winches can follow: the slowest winch's `speed.max`
+/// halves into the ramp's limit; the limits are asked again when a port comes back; a read
+/// that times out is not the operator's business.
+#[test]
+fn the_jog_ramp_follows_the_slowest_winch() {
+    use wirecal::link::LinkEvent;
+    use wirecal::link::protocol::{Address, Frame, Token};
+    use wirecal::wizard::update::{JOG_SPEED, jog_speed};
+    let mut a = app();
+    assert_eq!(jog_speed(&a.nominal.robot, a.winch_speed_max), JOG_SPEED);
+    let mut limits = vec![Some(0.5); 8];
+    limits[3] = Some(0.2);
+    limits[5] = None;
+    send(&mut a, [Msg::WinchLimits(limits)]);
+    assert_eq!(a.winch_speed_max, Some(0.2));
+    let (linear, angular) = jog_speed(&a.nominal.robot, a.winch_speed_max);
+    assert!((linear - 0.1).abs() < 1e-12, "{linear}");
+    assert_eq!(angular, JOG_SPEED.1);
+    let fx = send(&mut a, [Msg::Link(LinkEvent::PortReconnected { port: 0 })]);
+    assert!(has(&fx, |e| matches!(e, Effect::QueryWinchLimits(8))));
+    a.notice = None;
+    send(
+        &mut a,
+        [Msg::Link(LinkEvent::Timeout {
+            request: Frame::request(
+                Address(1),
+                7,
+                Message::Get {
+                    key: Token::new("speed.max").unwrap(),
+                },
+            ),
+        })],
+    );
+    assert_eq!(a.notice, None);
+}

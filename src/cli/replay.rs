@@ -291,6 +291,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let initial = vec![
         app.request_plan(),
         crate::wizard::Effect::Journal(crate::wizard::update::reconfig_action(&app)),
+        crate::wizard::Effect::QueryWinchLimits(app.wire_count()),
     ];
     let mut driver = Driver::new(app, backend);
     driver.run_effects(initial);

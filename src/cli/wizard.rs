@@ -193,7 +193,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             }
         }
     }
-    let initial = match restored {
+    let mut initial = match restored {
         Some(r) => resume::restore(&mut app, r),
         None => vec![
             crate::wizard::Effect::Journal(format!(
@@ -210,6 +210,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             crate::wizard::Effect::Journal(crate::wizard::update::reconfig_action(&app)),
         ],
     };
+    // The jog ramp stays within what the winches can follow (a replayed rig answers only
+    // what it was asked when it was recorded).
+    if args.replay.is_none() {
+        initial.push(crate::wizard::Effect::QueryWinchLimits(app.wire_count()));
+    }
     let mut backend = LinkBackend { link, rig, server };
     let app = crate::wizard::runtime::run(app, &mut backend, initial)
         .map_err(|e| failed(format!("terminal: {e}")))?;

@@ -344,6 +344,8 @@ pub struct App {
     pub health: Vec<LinkHealth>,
     /// Bad frames per port as last written to the journal, and when.
     pub bad_frames_journaled: Vec<(usize, u64, f64)>,
+    /// The slowest winch's `speed.max` (m/s), once the controllers said.
+    pub winch_speed_max: Option<f64>,
     pub estop: Estop,
     pub overlay: Overlay,
     pub input: Option<TextInput>,
@@ -380,6 +382,7 @@ impl App {
             pose_sensor: None,
             health: Vec::new(),
             bad_frames_journaled: Vec::new(),
+            winch_speed_max: None,
             estop: Estop::default(),
             overlay: Overlay::None,
             input: None,

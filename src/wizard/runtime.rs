@@ -56,6 +56,9 @@ pub trait Backend {
     fn push(&mut self, profile: Profile, reply: Sender<Msg>);
     /// Link events that arrived since the last call.
     fn drain(&mut self, out: &mut Vec<LinkEvent>);
+    /// Ask `wires` winches their `speed.max` on a thread; answer with [`Msg::WinchLimits`].
+    /// Without controllers to ask there is no answer.
+    fn query_limits(&mut self, _wires: usize, _reply: Sender<Msg>) {}
 }
 
 /// The link to a rig (real, simulated or replayed), and the simulated rig when there is one.
@@ -111,6 +114,19 @@ impl Backend for LinkBackend {
         let handle = self.link.handle();
         std::thread::spawn(move || {
             let _ = reply.send(push(&handle, &profile));
+        });
+    }
+    fn query_limits(&mut self, wires: usize, reply: Sender<Msg>) {
+        let handle = self.link.handle();
+        std::thread::spawn(move || {
+            let limits = (0..wires)
+                .map(|w| {
+                    handle
+                        .get(address(w), crate::link::protocol::keys::SPEED_MAX)
+                        .ok()
+                })
+                .collect();
+            let _ = reply.send(Msg::WinchLimits(limits));
         });
     }
     fn drain(&mut self, out: &mut Vec<LinkEvent>) {
@@ -206,6 +222,7 @@ fn start_calibration(job: u64, problem: Problem, options: Options, tx: Sender<Ms
 pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
     match effect {
         Effect::Estop => backend.estop(),
+        Effect::QueryWinchLimits(wires) => backend.query_limits(wires, tx.clone()),
         Effect::ClearFaults => backend.clear_faults(),
         Effect::Mode { wire, mode } => backend.set_mode(wire, mode),
         Effect::Positions(sp) => backend.positions(&sp),

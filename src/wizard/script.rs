@@ -205,7 +205,7 @@ fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
                 .sum::<f64>(),
         )
     };
-    let speed = super::update::jog_speed(&d.app.nominal.robot);
+    let speed = super::update::jog_speed(&d.app.nominal.robot, d.app.winch_speed_max);
     let timeout = CAPTURE + 2.0 * (lin / speed.0).max(ang / speed.1);
     d.key(KeyCode::Enter);
     wait(d, n, "the capture", timeout, |a| {

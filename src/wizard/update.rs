@@ -45,6 +45,8 @@ pub enum Msg {
         lines: Vec<String>,
         ok: bool,
     },
+    /// Each winch's `speed.max` (m/s), as far as it answered.
+    WinchLimits(Vec<Option<f64>>),
     /// The pose plan of request `job`.
     Planned {
         job: u64,
@@ -66,6 +68,8 @@ pub enum CalibMsg {
 pub enum Effect {
     /// Stop every winch at once.
     Estop,
+    /// Ask the `n` winches their speed limit; answered with [`Msg::WinchLimits`].
+    QueryWinchLimits(usize),
     /// Clear every latched fault on every winch.
     ClearFaults,
     /// Command a mode (one of the mode messages) on wire `wire` (0-based).
@@ -135,8 +139,14 @@ pub const JOG_CROSSING: f64 = 60.0;
 /// … but never faster than this, m/s.
 pub const JOG_SPEED_MAX: f64 = 2.0;
 
-/// The jog ramp for `robot`: m/s and rad/s.
-pub fn jog_speed(robot: &crate::model::Robot) -> (f64, f64) {
+/// The share of the slowest winch's `speed.max` the linear ramp may use: a cable's rate is
+/// at most the platform's speed plus its turn times the attachment radius, and winches that
+/// saturate lag by different amounts, pulling the platform off the way that was checked.
+pub const JOG_WINCH_SHARE: f64 = 0.5;
+
+/// The jog ramp for `robot` whose slowest winch does `winch_speed_max` m/s (if known): m/s
+/// and rad/s.
+pub fn jog_speed(robot: &crate::model::Robot, winch_speed_max: Option<f64>) -> (f64, f64) {
     let mut lo = nalgebra::Vector3::repeat(f64::INFINITY);
     let mut hi = nalgebra::Vector3::repeat(f64::NEG_INFINITY);
     for w in &robot.wires {
@@ -148,6 +158,10 @@ pub fn jog_speed(robot: &crate::model::Robot) -> (f64, f64) {
         (span / JOG_CROSSING).clamp(JOG_SPEED.0, JOG_SPEED_MAX)
     } else {
         JOG_SPEED.0
+    };
+    let linear = match winch_speed_max {
+        Some(v) => linear.min(JOG_WINCH_SHARE * v),
+        None => linear,
     };
     (linear, JOG_SPEED.1)
 }
@@ -212,6 +226,13 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
             }
             Err(e) => app.export.error = Some(e),
         },
+        Msg::WinchLimits(limits) => {
+            app.winch_speed_max = limits
+                .into_iter()
+                .flatten()
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .reduce(f64::min);
+        }
         Msg::Planned { job, result } => {
             if job == app.plan_job {
                 on_planned(app, result, &mut fx);
@@ -1306,7 +1327,7 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
         Motion::Jogging => {
             let d = app.poses.commanded.difference(&app.poses.target);
             let (lin, ang) = (d.fixed_rows::<3>(0).norm(), d.fixed_rows::<3>(3).norm());
-            let speed = jog_speed(&app.nominal.robot);
+            let speed = jog_speed(&app.nominal.robot, app.winch_speed_max);
             let scale = ((speed.0 * dt) / lin.max(1e-12))
                 .min((speed.1 * dt) / ang.max(1e-12))
                 .min(1.0);
@@ -1593,6 +1614,8 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
                 app.notice = Some(format!("node {node}: faults {:#06x}", faults.0));
             }
         }
+        // Parameter reads (the speed limits, the push's plan) report their own failures.
+        LinkEvent::Timeout { request } if matches!(request.body, Message::Get { .. }) => {}
         LinkEvent::Timeout { request } => {
             app.notice = Some(format!(
                 "node {} did not answer {}",
@@ -1615,6 +1638,8 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
         }
         LinkEvent::PortReconnected { port } => {
             app.notice = Some(format!("port {port} is back"));
+            // The controllers may have been power-cycled with other limits.
+            fx.push(Effect::QueryWinchLimits(app.wire_count()));
         }
         LinkEvent::Unmatched { .. } | LinkEvent::BadFrame { .. } => {}
     }
