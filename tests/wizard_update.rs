@@ -904,6 +904,17 @@ fn bad_frames_are_journaled_as_they_grow_but_not_on_every_report() {
     assert!(bad[3].contains("total=48"), "{}", bad[3]);
 }
 
+/// An app on the poses step with the platform at `from` and `to` the next planned pose.
+fn jogging_from(from: &Pose, to: &Pose) -> wirecal::wizard::App {
+    let mut app = app_on_poses();
+    app.poses.base = Some((app.wires.iter().map(|w| w.reading).collect(), *from));
+    app.poses.commanded = *from;
+    app.poses.target = *from;
+    let index = app.poses.index;
+    app.plan.as_mut().unwrap().poses[index] = *to;
+    app
+}
+
 /// The jog ramps along a straight line in pose space and the wrench-feasible workspace is
 /// not convex: a way that leaves it is found and named, and the wizard goes round by a
 /// pose that is clear instead of taking it.
@@ -967,12 +978,7 @@ fn a_jog_whose_way_leaves_the_workspace_goes_round() {
     // on the way is inside.
     let mut went_round = 0;
     for (from, to, _) in &blocked {
-        let mut app = app_on_poses();
-        app.poses.base = Some((app.wires.iter().map(|w| w.reading).collect(), *from));
-        app.poses.commanded = *from;
-        app.poses.target = *from;
-        let index = app.poses.index;
-        app.plan.as_mut().unwrap().poses[index] = *to;
+        let mut app = jogging_from(from, to);
         send(&mut app, [ch('g'), key(KeyCode::Enter)]);
         if app.poses.motion != Motion::Jogging {
             assert!(
@@ -1010,30 +1016,31 @@ fn a_jog_whose_way_leaves_the_workspace_goes_round() {
         blocked.len()
     );
     // A nudge during a detour moves the real target, not the via pose.
+    let mut nudged = false;
     for (from, to, _) in &blocked {
-        let mut app = app_on_poses();
-        app.poses.base = Some((app.wires.iter().map(|w| w.reading).collect(), *from));
-        app.poses.commanded = *from;
-        app.poses.target = *from;
-        let index = app.poses.index;
-        app.plan.as_mut().unwrap().poses[index] = *to;
+        let mut app = jogging_from(from, to);
         send(&mut app, [ch('g')]);
         if app.poses.then.is_none() {
             continue;
         }
         send(&mut app, [key(KeyCode::Right)]);
+        if app.poses.motion != Motion::Jogging {
+            // The nudged target is out of reach: refused, with the reason.
+            assert!(app.notice.as_deref().unwrap().starts_with("refused"));
+            continue;
+        }
         let goal = app.poses.then.unwrap_or(app.poses.target);
         let (dt, _) = wirecal::wizard::app::JOG_STEPS[app.poses.speed_step];
         let expected = to.perturbed(&nalgebra::Vector6::new(dt, 0.0, 0.0, 0.0, 0.0, 0.0));
-        if app.poses.motion == Motion::Jogging {
-            assert!(
-                goal.difference(&expected).norm() < 1e-12,
-                "{:?}",
-                app.notice
-            );
-        }
+        assert!(
+            goal.difference(&expected).norm() < 1e-12,
+            "{:?}",
+            app.notice
+        );
+        nudged = true;
         break;
     }
+    assert!(nudged, "no detour took a nudge");
     let to = blocked[0].1;
     // A target that cannot be reached at all is still refused, with the reason.
     let mut app = app_on_poses();

@@ -298,23 +298,18 @@ fn fit_statistic(problem: &Problem, est: &Estimate) -> Option<Fit> {
             chi2 += (v / problem.length_sigma[i]).powi(2);
         }
     }
-    let mut external = 0;
     for (j, p) in est.poses.iter().enumerate() {
         if let Some(pp) = problem::pose_prior(problem, j, p) {
             chi2 += pp.z.norm_squared();
-            external += 1;
         }
     }
     let dev = problem.deviation(&est.robot);
-    let mut priors = 0;
     for (s, d) in problem.priors.iter().zip(&dev) {
         if let Some(s) = s {
             chi2 += (d / s).powi(2);
-            priors += 1;
         }
     }
-    let equations = problem.wires() * problem.samples.len() + 6 * external + priors;
-    let unknowns = problem.layout.count + 6 * problem.samples.len();
+    let (equations, unknowns) = equation_count(problem);
     let dof = equations.checked_sub(unknowns).filter(|d| *d > 0)?;
     chi2.is_finite().then_some(Fit { chi2, dof })
 }
@@ -432,33 +427,32 @@ fn readings_pose(
     start: &Pose,
 ) -> Option<(Pose, nalgebra::Matrix6<f64>, f64)> {
     let readings = &problem.samples[j].readings;
-    let mut pose = *start;
-    for _ in 0..20 {
+    // Normal matrix, gradient and largest whitened residual of the readings at `pose`.
+    let normal = |pose: &Pose| -> Option<(nalgebra::Matrix6<f64>, Vector6<f64>, f64)> {
         let mut h = nalgebra::Matrix6::<f64>::zeros();
         let mut g = Vector6::zeros();
+        let mut worst = 0.0f64;
         for (i, w) in robot.wires.iter().enumerate() {
-            let k = crate::model::wire_kinematics(w, &pose).ok()?;
+            let k = crate::model::wire_kinematics(w, pose).ok()?;
             let inv = 1.0 / problem.length_sigma[i];
             let z = (k.state.length + w.offset - readings[i]) * inv;
             let row = k.jacobian_row() * inv;
             h += row * row.transpose();
             g += row * z;
+            worst = worst.max(z.abs());
         }
+        Some((h, g, worst))
+    };
+    let mut pose = *start;
+    for _ in 0..20 {
+        let (h, g, _) = normal(&pose)?;
         let step = -h.cholesky()?.solve(&g);
         pose = pose.perturbed(&step);
         if step.norm() < 1e-12 {
             break;
         }
     }
-    let mut h = nalgebra::Matrix6::<f64>::zeros();
-    let mut worst = 0.0f64;
-    for (i, w) in robot.wires.iter().enumerate() {
-        let k = crate::model::wire_kinematics(w, &pose).ok()?;
-        let inv = 1.0 / problem.length_sigma[i];
-        let row = k.jacobian_row() * inv;
-        h += row * row.transpose();
-        worst = worst.max(((k.state.length + w.offset - readings[i]) * inv).abs());
-    }
+    let (h, _, worst) = normal(&pose)?;
     Some((pose, h, worst))
 }
 
@@ -590,6 +584,21 @@ fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
     Err(CalibError::NoGauge)
 }
 
+/// Equations (readings, external poses, priors) and unknowns (parameters, six per pose).
+fn equation_count(problem: &Problem) -> (usize, usize) {
+    let external = problem
+        .samples
+        .iter()
+        .filter(|s| s.external.is_some())
+        .count();
+    let priors = problem.priors.iter().filter(|p| p.is_some()).count();
+    let poses = problem.samples.len();
+    (
+        problem.wires() * poses + 6 * external + priors,
+        problem.layout.count + 6 * poses,
+    )
+}
+
 fn check_counts(problem: &Problem) -> Result<(), CalibError> {
     let n = problem.wires();
     let poses = problem.samples.len();
@@ -600,8 +609,7 @@ fn check_counts(problem: &Problem) -> Result<(), CalibError> {
         .count();
     let priors = problem.priors.iter().filter(|p| p.is_some()).count();
     let params = problem.layout.count;
-    let equations = n * poses + 6 * external + priors;
-    let unknowns = params + 6 * poses;
+    let (equations, unknowns) = equation_count(problem);
     if equations < unknowns {
         let per_pose = if external > 0 { n } else { n.saturating_sub(6) };
         let hint = if per_pose == 0 {

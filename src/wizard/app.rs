@@ -434,6 +434,15 @@ impl App {
         self.nominal.robot.wire_count()
     }
 
+    /// The captured samples, in capture order.
+    pub fn captured_samples(&self) -> Vec<Sample> {
+        self.poses
+            .captured
+            .iter()
+            .map(|c| c.sample.clone())
+            .collect()
+    }
+
     /// Ask for a new pose plan after the changes or the profile changed: the plan is
     /// computed on a worker thread and comes back as `Msg::Planned`; until then the old one
     /// is void.

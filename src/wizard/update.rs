@@ -839,9 +839,12 @@ fn next_planned(app: &App) -> Option<Pose> {
 
 /// Why a jog target cannot be taken, if it cannot.
 pub fn check_target(robot: &Robot, pose: &Pose) -> Result<(), String> {
-    let mut checker =
-        Checker::new(robot, 0.0, default_clearance(robot)).map_err(|e| e.to_string())?;
-    check_pose(robot, &mut checker, pose)
+    check_pose(robot, &mut jog_checker(robot)?, pose)
+}
+
+/// The checker jogs are judged by: no tension margin, the default pulley clearance.
+fn jog_checker(robot: &Robot) -> Result<Checker, String> {
+    Checker::new(robot, 0.0, default_clearance(robot)).map_err(|e| e.to_string())
 }
 
 fn check_pose(robot: &Robot, checker: &mut Checker, pose: &Pose) -> Result<(), String> {
@@ -876,9 +879,13 @@ const PATH_CHECKS_MAX: usize = 200;
 /// Why the jog from `from` to `to` (the ramp's straight line) cannot be taken, if it cannot:
 /// the target, then the poses along the way.
 pub fn check_path(robot: &Robot, from: &Pose, to: &Pose) -> Result<(), String> {
-    let mut checker =
-        Checker::new(robot, 0.0, default_clearance(robot)).map_err(|e| e.to_string())?;
+    let mut checker = jog_checker(robot)?;
     check_pose(robot, &mut checker, to)?;
+    way_clear(robot, &mut checker, from, to)
+}
+
+/// Whether the way from `from` to `to` is clear, the ends aside.
+fn way_clear(robot: &Robot, checker: &mut Checker, from: &Pose, to: &Pose) -> Result<(), String> {
     // The start is where the platform is: if it is outside the workspace already, moving
     // back in is fine (the wizard's box margin is for where the platform stops).
     if checker.check(robot, from).is_err() {
@@ -913,11 +920,22 @@ fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
     let start = jog_start(app);
     let mut then = None;
     let mut first = target;
-    if let Err(e) = check_target(&app.nominal.robot, &target) {
-        app.notice = Some(format!("refused: {e}"));
-        return;
-    }
-    if let Err(e) = check_path(&app.nominal.robot, &start, &target) {
+    let robot = &app.nominal.robot;
+    // One checker (one tension solver) for the target, the way and any detour.
+    let checked = jog_checker(robot).and_then(|mut checker| {
+        check_pose(robot, &mut checker, &target)?;
+        Ok(way_clear(robot, &mut checker, &start, &target)
+            .err()
+            .map(|e| (checker, e)))
+    });
+    let blocked = match checked {
+        Err(e) => {
+            app.notice = Some(format!("refused: {e}"));
+            return;
+        }
+        Ok(blocked) => blocked,
+    };
+    if let Some((mut checker, e)) = blocked {
         // The plan's poses were each found clear from its start: by the start, every one
         // can be reached.
         let mut known: Vec<Pose> = app
@@ -935,7 +953,7 @@ fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
                 .iter()
                 .filter_map(|c| c.sample.external.as_ref().map(|e| e.pose)),
         );
-        match via_pose(&app.nominal.robot, &start, &target, &known) {
+        match via_pose(&app.nominal.robot, &mut checker, &start, &target, &known) {
             Some(via) => {
                 first = via;
                 then = Some(target);
@@ -976,7 +994,13 @@ fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
 /// turn in place then move, move then turn, by the workspace centre, or by one of `known`
 /// (poses already found clear: the plan's, the captured ones), shortest detour first; the
 /// first whose two legs are clear.
-fn via_pose(robot: &Robot, from: &Pose, to: &Pose, known: &[Pose]) -> Option<Pose> {
+fn via_pose(
+    robot: &Robot,
+    checker: &mut Checker,
+    from: &Pose,
+    to: &Pose,
+    known: &[Pose],
+) -> Option<Pose> {
     let centre = robot.workspace_centre();
     let mut candidates = vec![
         Pose {
@@ -1009,9 +1033,12 @@ fn via_pose(robot: &Robot, from: &Pose, to: &Pose, known: &[Pose]) -> Option<Pos
     // the via the planner cleared the way to every planned pose from: always tried.
     candidates.extend(known.first().copied());
     candidates.push(centre);
-    candidates
-        .into_iter()
-        .find(|via| check_path(robot, from, via).is_ok() && check_path(robot, via, to).is_ok())
+    // The target itself was checked already.
+    candidates.into_iter().find(|via| {
+        check_pose(robot, checker, via).is_ok()
+            && way_clear(robot, checker, via, to).is_ok()
+            && way_clear(robot, checker, from, via).is_ok()
+    })
 }
 
 /// The most via poses tried for one jog (each costs two path checks).
@@ -1152,12 +1179,7 @@ fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         });
         return;
     };
-    let samples: Vec<Sample> = app
-        .poses
-        .captured
-        .iter()
-        .map(|c| c.sample.clone())
-        .collect();
+    let samples = app.captured_samples();
     let external = samples.iter().any(|s| s.external.is_some());
     let sigma = app
         .pose_sensor
@@ -1269,12 +1291,7 @@ fn export_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
 pub fn exported_profile(app: &App) -> Option<Profile> {
     let cal = app.calib.result.as_ref()?;
     let plan = app.plan.as_ref().ok()?;
-    let samples: Vec<Sample> = app
-        .poses
-        .captured
-        .iter()
-        .map(|c| c.sample.clone())
-        .collect();
+    let samples = app.captured_samples();
     let csv = write_csv(&samples, app.wire_count());
     let provenance = Provenance {
         samples: app
