@@ -309,8 +309,8 @@ fn fit_statistic(problem: &Problem, est: &Estimate) -> Option<Fit> {
             chi2 += (d / s).powi(2);
         }
     }
-    let (equations, unknowns) = equation_count(problem);
-    let dof = equations.checked_sub(unknowns).filter(|d| *d > 0)?;
+    let c = equation_count(problem);
+    let dof = c.equations.checked_sub(c.unknowns).filter(|d| *d > 0)?;
     chi2.is_finite().then_some(Fit { chi2, dof })
 }
 
@@ -584,23 +584,21 @@ fn gauge(problem: &Problem) -> Result<Gauge, CalibError> {
     Err(CalibError::NoGauge)
 }
 
-/// Equations (readings, external poses, priors) and unknowns (parameters, six per pose).
-fn equation_count(problem: &Problem) -> (usize, usize) {
-    let external = problem
-        .samples
-        .iter()
-        .filter(|s| s.external.is_some())
-        .count();
-    let priors = problem.priors.iter().filter(|p| p.is_some()).count();
-    let poses = problem.samples.len();
-    (
-        problem.wires() * poses + 6 * external + priors,
-        problem.layout.count + 6 * poses,
-    )
+/// What a problem's equations and unknowns are made of.
+struct Counts {
+    wires: usize,
+    poses: usize,
+    external: usize,
+    priors: usize,
+    params: usize,
+    /// Readings, six per external pose, and the priors.
+    equations: usize,
+    /// The parameters and six per pose.
+    unknowns: usize,
 }
 
-fn check_counts(problem: &Problem) -> Result<(), CalibError> {
-    let n = problem.wires();
+fn equation_count(problem: &Problem) -> Counts {
+    let wires = problem.wires();
     let poses = problem.samples.len();
     let external = problem
         .samples
@@ -609,7 +607,27 @@ fn check_counts(problem: &Problem) -> Result<(), CalibError> {
         .count();
     let priors = problem.priors.iter().filter(|p| p.is_some()).count();
     let params = problem.layout.count;
-    let (equations, unknowns) = equation_count(problem);
+    Counts {
+        wires,
+        poses,
+        external,
+        priors,
+        params,
+        equations: wires * poses + 6 * external + priors,
+        unknowns: params + 6 * poses,
+    }
+}
+
+fn check_counts(problem: &Problem) -> Result<(), CalibError> {
+    let Counts {
+        wires: n,
+        poses,
+        external,
+        priors,
+        params,
+        equations,
+        unknowns,
+    } = equation_count(problem);
     if equations < unknowns {
         let per_pose = if external > 0 { n } else { n.saturating_sub(6) };
         let hint = if per_pose == 0 {
