@@ -87,7 +87,7 @@ fn app() -> App {
     app.calib.finished.push(StageReport {
         stage: Stage::Loop,
         iterations: vec![it.clone()],
-        converged: true,
+        termination: wirecal::calib::Termination::Converged,
         parameters: (0..32 * 4)
             .map(|k| ParameterEstimate {
                 name: format!("w{}.anchor.x", k / 4 + 1),

@@ -203,7 +203,7 @@ fn self_calibration_without_external_poses_needs_a_gauge() {
     )
     .unwrap();
     assert_eq!(cal.report.gauge, Gauge::AnchorPriors);
-    assert!(cal.report.stages.iter().all(|s| s.converged));
+    assert!(cal.report.stages.iter().all(|s| s.converged()));
     // Anchors held at nominal fix it too; then only the re-homed encoders are calibrated.
     let mut homed = truth.clone();
     homed.robot.wires.iter_mut().for_each(|w| w.offset += 0.005);

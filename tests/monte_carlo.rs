@@ -98,7 +98,7 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
     };
     let cal = calibrate(problem.clone(), Vec::new(), &options, &mut |_| {}).unwrap();
     assert!(
-        cal.report.stages[0].converged,
+        cal.report.stages[0].converged(),
         "seed {seed}: joint stage did not converge"
     );
     let est_dev = problem.deviation(&cal.estimate.robot);

@@ -171,10 +171,9 @@ fn monte_carlo_calibration_confirms_the_plan() {
                 w.offset += 0.01 * rng.normal();
             }
             let problem = problem_at(&nominal, poses, &mut rng, &truth);
-            let options = Options {
-                stages: vec![Stage::Joint],
-                max_iterations: 50,
-            };
+            let options = Options::default()
+                .stages(vec![Stage::Joint])
+                .max_iterations(50);
             let cal = calibrate(problem, Vec::new(), &options, &mut |_| {}).unwrap();
             for (w, tw) in cal.estimate.robot.wires.iter().zip(&truth.robot.wires) {
                 let e = w.anchor - tw.anchor;

@@ -79,10 +79,9 @@ fn anchor_error(truth: &Profile, samples: Vec<Sample>) -> f64 {
     }
     let layout = Layout::parse("anchors", &nominal.robot).unwrap();
     let problem = Problem::new(&nominal, layout, samples, (1e-4, 1e-4), Loss::None);
-    let options = Options {
-        stages: vec![Stage::Joint],
-        max_iterations: 50,
-    };
+    let options = Options::default()
+        .stages(vec![Stage::Joint])
+        .max_iterations(50);
     let cal = calibrate(problem, Vec::new(), &options, &mut |_| {}).unwrap();
     let sq: f64 = cal
         .estimate

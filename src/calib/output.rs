@@ -2,7 +2,7 @@
 //! `calibration:` provenance section.
 
 use super::params::Layout;
-use super::stage::Calibration;
+use super::solver::Solution as Calibration;
 use crate::profile::{CalibrationRecord, EstimatedSigma, Profile, StageResiduals};
 
 /// Where the samples came from, for the provenance record.

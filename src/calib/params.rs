@@ -96,6 +96,10 @@ pub struct Layout {
 }
 
 impl Layout {
+    /// The free parameters when nothing says otherwise: the anchors (winches moved), the
+    /// most common reconfiguration.
+    pub const DEFAULT_SPEC: &'static str = "anchors";
+
     /// Parse `anchors,offsets` or `anchors:w1,w2,offsets` — a class applies to every wire
     /// unless followed by `:` and wire names (which run until the next class name).
     pub fn parse(spec: &str, robot: &Robot) -> Result<Layout, String> {

@@ -24,8 +24,8 @@ use std::path::Path;
 use nalgebra::{DMatrix, Vector3};
 use serde::Deserialize;
 
+use super::covariance::sigma_from_information;
 use super::params::{self, Class, Layout};
-use super::stage::sigma_from_information;
 use crate::fsutil;
 use crate::model::workspace::{
     Checker, WorkspaceError, default_clearance, nothing_feasible_message, way_step,

@@ -4,7 +4,7 @@
 use nalgebra::{Vector3, Vector6};
 
 use super::params::{self, LOCAL, Layout};
-use super::samples::Sample;
+use super::samples::{Excluded, Sample, SampleSet};
 use crate::model::pose::rotation_vector;
 use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
 use crate::profile::Profile;
@@ -23,6 +23,9 @@ pub enum Loss {
 
 impl Loss {
     pub const HUBER_SCALE: f64 = 2.0;
+    /// The one default every caller uses: robust, so a single bad capture cannot drag the
+    /// estimate, and identical to plain least squares on clean data.
+    pub const DEFAULT: Loss = Loss::Huber(Self::HUBER_SCALE);
     pub const CAUCHY_SCALE: f64 = 2.0;
 
     pub fn parse(text: &str) -> Result<Loss, String> {
@@ -76,42 +79,160 @@ impl Loss {
     }
 }
 
+/// The 1σ of an external pose measurement where a sample does not give its own: position
+/// (m) and orientation (rad).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PoseSigma {
+    pub position: f64,
+    pub orientation: f64,
+}
+
+impl PoseSigma {
+    /// The one default every caller uses (CLI, wizard, replay, planner): a pose sensor good to
+    /// about a millimetre and two milliradians.
+    pub const DEFAULT: PoseSigma = PoseSigma {
+        position: 0.001,
+        orientation: 0.002,
+    };
+
+    /// Both must be positive and finite.
+    pub fn new(position: f64, orientation: f64) -> Result<PoseSigma, String> {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        if ok(position) && ok(orientation) {
+            Ok(PoseSigma {
+                position,
+                orientation,
+            })
+        } else {
+            Err(format!(
+                "give two positive numbers \"position_m,orientation_rad\" (got {position}, {orientation})"
+            ))
+        }
+    }
+}
+
+impl Default for PoseSigma {
+    fn default() -> Self {
+        PoseSigma::DEFAULT
+    }
+}
+
 /// Everything fixed about a calibration run: the model, the data and the noise levels.
+/// Built by [`Problem::builder`], the one place where samples are screened and corrected and
+/// where the defaults live, so that every caller solves the same problem for the same data.
 #[derive(Debug, Clone)]
 pub struct Problem {
     pub nominal: Robot,
     pub layout: Layout,
     pub samples: Vec<Sample>,
+    /// Samples screened out before the solve, with the reason.
+    pub excluded: Vec<Excluded>,
     /// 1σ of each wire's readings, m.
     pub length_sigma: Vec<f64>,
-    /// Default 1σ of external poses (m, rad) where a sample does not give its own.
-    pub pose_sigma: (f64, f64),
+    /// Default 1σ of external poses where a sample does not give its own.
+    pub pose_sigma: PoseSigma,
     /// Prior 1σ of each free parameter (survey), if any.
     pub priors: Vec<Option<f64>>,
     pub bounds: Vec<(Option<f64>, Option<f64>)>,
     pub loss: Loss,
 }
 
-impl Problem {
-    pub fn new(
-        profile: &Profile,
-        layout: Layout,
-        samples: Vec<Sample>,
-        pose_sigma: (f64, f64),
-        loss: Loss,
-    ) -> Problem {
-        let length_sigma = (0..profile.robot.wire_count())
+/// Sets up a [`Problem`] from a nominal profile: `Problem::builder(&profile).samples(s)
+/// .free(layout).pose_sigma(σ).loss(loss).build()`.
+#[derive(Debug, Clone)]
+pub struct ProblemBuilder<'a> {
+    profile: &'a Profile,
+    samples: Vec<Sample>,
+    excluded: Vec<Excluded>,
+    layout: Option<Layout>,
+    pose_sigma: PoseSigma,
+    loss: Loss,
+}
+
+impl<'a> ProblemBuilder<'a> {
+    /// Samples as captured (a journal, the wizard): screened at [`build`](Self::build).
+    pub fn samples(mut self, samples: Vec<Sample>) -> Self {
+        self.samples = samples;
+        self
+    }
+
+    /// Samples already screened by their reader (CSV), with what it excluded; screened again
+    /// at [`build`](Self::build), which changes nothing for them.
+    pub fn sample_set(mut self, set: SampleSet) -> Self {
+        self.samples = set.samples;
+        self.excluded = set.excluded;
+        self
+    }
+
+    /// The free parameters (default: [`Layout::DEFAULT_SPEC`]).
+    pub fn free(mut self, layout: Layout) -> Self {
+        self.layout = Some(layout);
+        self
+    }
+
+    /// 1σ of external poses that do not carry their own (default [`PoseSigma::DEFAULT`]).
+    pub fn pose_sigma(mut self, sigma: PoseSigma) -> Self {
+        self.pose_sigma = sigma;
+        self
+    }
+
+    /// The robust loss (default [`Loss::DEFAULT`]).
+    pub fn loss(mut self, loss: Loss) -> Self {
+        self.loss = loss;
+        self
+    }
+
+    /// Screen the samples (a redo replaces the earlier capture, non-finite readings are
+    /// excluded, a wrong reading count is an error), map readings taken under tension on
+    /// elastic cables to geometric lengths, and take the noise levels, priors and bounds from
+    /// the profile.
+    pub fn build(self) -> Result<Problem, super::CalibError> {
+        let profile = self.profile;
+        let wires = profile.robot.wire_count();
+        let mut set =
+            super::samples::screen(self.samples, wires).map_err(super::CalibError::Samples)?;
+        // What the reader excluded first, in its order; a later capture of the same id
+        // (screened in) supersedes an earlier exclusion.
+        let mut excluded: Vec<Excluded> = self
+            .excluded
+            .into_iter()
+            .filter(|e| !set.samples.iter().any(|s| s.id == e.id))
+            .collect();
+        excluded.append(&mut set.excluded);
+        // Readings taken under tension on elastic cables: map them to geometric lengths.
+        super::stretch::correct_samples(&profile.robot, &mut set.samples);
+        let layout = match self.layout {
+            Some(l) => l,
+            None => Layout::parse(Layout::DEFAULT_SPEC, &profile.robot)
+                .map_err(super::CalibError::Samples)?,
+        };
+        let length_sigma = (0..wires)
             .map(|i| profile.wire_uncertainty(i).length_sigma())
             .collect();
-        Problem {
+        Ok(Problem {
             nominal: profile.robot.clone(),
             priors: params::priors(profile, &layout),
             bounds: params::bounds(profile, &layout),
             layout,
-            samples,
+            samples: set.samples,
+            excluded,
             length_sigma,
-            pose_sigma,
-            loss,
+            pose_sigma: self.pose_sigma,
+            loss: self.loss,
+        })
+    }
+}
+
+impl Problem {
+    /// Start setting up a calibration of `profile` (the nominal geometry).
+    pub fn builder(profile: &Profile) -> ProblemBuilder<'_> {
+        ProblemBuilder {
+            profile,
+            samples: Vec::new(),
+            excluded: Vec::new(),
+            layout: None,
+            pose_sigma: PoseSigma::DEFAULT,
+            loss: Loss::DEFAULT,
         }
     }
 
@@ -124,8 +245,8 @@ impl Problem {
         self.samples[j].external.as_ref().map(|e| {
             (
                 e.pose,
-                e.sigma_position.unwrap_or(self.pose_sigma.0),
-                e.sigma_orientation.unwrap_or(self.pose_sigma.1),
+                e.sigma_position.unwrap_or(self.pose_sigma.position),
+                e.sigma_orientation.unwrap_or(self.pose_sigma.orientation),
             )
         })
     }

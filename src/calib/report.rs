@@ -36,11 +36,31 @@ pub struct ParameterEstimate {
     pub sigma: Option<f64>,
 }
 
+/// Why a stage stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Termination {
+    /// The cost change or the step fell below its tolerance.
+    Converged,
+    /// No step lowered the cost any further: the minimum, to within rounding.
+    NoImprovement,
+    /// The iteration limit came first.
+    MaxIterations,
+    /// Nothing for the stage to work on (explicit: no external pose to hold).
+    Skipped,
+}
+
+impl Termination {
+    pub fn converged(self) -> bool {
+        matches!(self, Termination::Converged | Termination::NoImprovement)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StageReport {
     pub stage: Stage,
     pub iterations: Vec<IterationReport>,
-    pub converged: bool,
+    pub termination: Termination,
     pub parameters: Vec<ParameterEstimate>,
     /// Samples the stage used.
     pub samples_used: usize,
@@ -50,6 +70,10 @@ pub struct StageReport {
 impl StageReport {
     pub fn last(&self) -> Option<&IterationReport> {
         self.iterations.last()
+    }
+
+    pub fn converged(&self) -> bool {
+        self.termination.converged()
     }
 }
 
@@ -74,8 +98,10 @@ impl std::fmt::Display for Gauge {
     }
 }
 
+/// What a solve did: per stage its iterations, termination and parameters; the gauge, the
+/// samples left out, the identifiability and the fit. Plain data for tables and JSON.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct CalibrationReport {
+pub struct Summary {
     pub wires: Vec<String>,
     pub free: String,
     pub loss: String,
@@ -136,9 +162,33 @@ fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
 
-impl CalibrationReport {
+impl Summary {
+    /// One line: the stages and how each ended, the final RMS residual, the fit.
+    pub fn brief_report(&self) -> String {
+        let stages: Vec<String> = self
+            .stages
+            .iter()
+            .map(|s| {
+                let how = match s.termination {
+                    Termination::Converged | Termination::NoImprovement => "converged",
+                    Termination::MaxIterations => "not converged",
+                    Termination::Skipped => "skipped",
+                };
+                format!("{} {how} ({} it.)", s.stage.name(), s.iterations.len())
+            })
+            .collect();
+        let mut out = stages.join(", ");
+        if let Some(it) = self.stages.last().and_then(StageReport::last) {
+            let _ = write!(out, "; rms {:.3e} m", rms(&it.wire_rms));
+        }
+        if let Some(f) = &self.fit {
+            let _ = write!(out, "; fit {:.2}×", f.ratio());
+        }
+        out
+    }
+
     /// The stage-by-stage residual table and the final parameter table, for a terminal.
-    pub fn table(&self) -> String {
+    pub fn full_report(&self) -> String {
         let mut out = String::new();
         let _ = writeln!(
             out,
@@ -186,10 +236,10 @@ impl CalibrationReport {
                 out,
                 "{:<9} {} after {} iterations, {} samples{}",
                 s.stage.name(),
-                if s.converged {
-                    "converged"
-                } else {
-                    "stopped (not converged)"
+                match s.termination {
+                    Termination::Converged | Termination::NoImprovement => "converged",
+                    Termination::MaxIterations => "stopped (not converged)",
+                    Termination::Skipped => "skipped",
                 },
                 s.iterations.len(),
                 s.samples_used,

@@ -5,8 +5,8 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::{CliError, Output, exit, load, parse_numbers, to_json};
+use crate::calib::Summary as CalibrationReport;
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
-use crate::calib::report::CalibrationReport;
 use crate::calib::samples::{read_csv, screen};
 use crate::calib::stage::{CalibError, Options};
 use crate::calib::{Layout, Loss, Problem, Stage, calibrate};
@@ -70,6 +70,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let options = Options {
         stages,
         max_iterations: args.max_iterations,
+        ..Options::default()
     };
     let cal = calibrate(problem, set.excluded, &options, &mut |_| {}).map_err(|e| match e {
         CalibError::TooFewPoses { .. } | CalibError::NoGauge | CalibError::NoSamples => {
@@ -113,7 +114,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         .report
         .stages
         .iter()
-        .filter(|s| !s.converged && s.samples_used > 0)
+        .filter(|s| s.termination == crate::calib::Termination::MaxIterations)
         .map(|s| s.stage.name())
         .collect();
     let note = (!unconverged.is_empty()).then(|| {

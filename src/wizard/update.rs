@@ -1249,7 +1249,7 @@ fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         problem: Box::new(problem),
         options: Options {
             stages,
-            max_iterations: 50,
+            ..Options::default()
         },
     });
 }

@@ -1,0 +1,121 @@
+//! The information matrix at an estimate (kept between the identifiability check, the joint
+//! iterations and the end-of-stage 1σ), the parameters' 1σ from it, the Cramér–Rao bound,
+//! and the goodness of fit.
+
+use nalgebra::DMatrix;
+
+use super::counts::equation_count;
+use super::normal::{pseudo_inverse, reduce};
+use super::problem::{self, Estimate, Problem};
+use super::report::Fit;
+
+/// χ² of the whitened residuals at `est` (readings, external poses, parameter priors) and
+/// its degrees of freedom; `None` when nothing is left over.
+pub(crate) fn fit_statistic(problem: &Problem, est: &Estimate) -> Option<Fit> {
+    let res = problem::residuals(problem, est).ok()?;
+    let mut chi2 = 0.0;
+    for r in &res {
+        for (i, v) in r.iter().enumerate() {
+            chi2 += (v / problem.length_sigma[i]).powi(2);
+        }
+    }
+    for (j, p) in est.poses.iter().enumerate() {
+        if let Some(pp) = problem::pose_prior(problem, j, p) {
+            chi2 += pp.z.norm_squared();
+        }
+    }
+    let dev = problem.deviation(&est.robot);
+    for (s, d) in problem.priors.iter().zip(&dev) {
+        if let Some(s) = s {
+            chi2 += (d / s).powi(2);
+        }
+    }
+    let c = equation_count(problem);
+    let dof = c.equations.checked_sub(c.unknowns).filter(|d| *d > 0)?;
+    chi2.is_finite().then_some(Fit { chi2, dof })
+}
+
+/// The linearisation and reduced system at one estimate, kept so that the identifiability
+/// check, the joint iterations and the end-of-stage covariance do not rebuild it.
+pub struct Information {
+    at: Estimate,
+    pub(crate) lin: problem::Linearisation,
+    pub(crate) red: super::normal::Reduced,
+    sigma: Option<Vec<Option<f64>>>,
+}
+
+impl Information {
+    /// 1σ of the free parameters at this estimate (computed once).
+    pub(crate) fn sigma(&mut self) -> Vec<Option<f64>> {
+        self.sigma
+            .get_or_insert_with(|| sigma_from_information(&self.red.s))
+            .clone()
+    }
+}
+
+pub(crate) fn information<'a>(
+    problem: &Problem,
+    est: &Estimate,
+    cache: &'a mut Option<Information>,
+) -> Result<&'a mut Information, problem::AtSample> {
+    let fresh = cache.as_ref().is_some_and(|c| c.at == *est);
+    if !fresh {
+        let lin = problem::linearise(problem, est)?;
+        let red = reduce(problem, &lin, 0.0, true);
+        *cache = Some(Information {
+            at: est.clone(),
+            lin,
+            red,
+            sigma: None,
+        });
+    }
+    // Just filled if it was not fresh.
+    Ok(cache.as_mut().expect("information cache filled above"))
+}
+
+/// 1σ of every free parameter from the inverse of the reduced information matrix; `None`
+/// for a parameter that lies in a direction the data and priors do not determine.
+pub fn covariance_sigma(
+    problem: &Problem,
+    est: &Estimate,
+) -> Result<Vec<Option<f64>>, problem::AtSample> {
+    let mut cache = None;
+    let info = information(problem, est, &mut cache)?;
+    Ok(sigma_from_information(&info.red.s))
+}
+
+pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
+    let p = s.nrows();
+    if let Some(c) = s.clone().cholesky() {
+        // (S⁻¹)_kk is the squared norm of column k of L⁻¹: no need for the whole inverse.
+        if let Some(l_inv) = c.l().solve_lower_triangular(&DMatrix::identity(p, p)) {
+            return (0..p)
+                .map(|k| Some(l_inv.column(k).norm_squared().sqrt()))
+                .collect();
+        }
+    }
+    // Singular: report σ only for parameters outside the null space.
+    let eig = s.clone().symmetric_eigen();
+    let max = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let inv = pseudo_inverse(s);
+    (0..p)
+        .map(|k| {
+            let in_null = eig.eigenvalues.iter().enumerate().any(|(e, &l)| {
+                l <= super::normal::RANK_TOLERANCE * max && eig.eigenvectors[(k, e)].abs() > 1e-6
+            });
+            (!in_null).then(|| inv[(k, k)].max(0.0).sqrt())
+        })
+        .collect()
+}
+
+/// The Cramér–Rao bound: the smallest 1σ any unbiased estimator can reach for each free
+/// parameter with these poses and noise levels (poses are nuisance parameters, external
+/// measurements and priors included).
+pub fn cramer_rao(
+    problem: &Problem,
+    truth: &Estimate,
+) -> Result<Vec<Option<f64>>, problem::AtSample> {
+    let mut p = problem.clone();
+    p.loss = super::problem::Loss::None;
+    covariance_sigma(&p, truth)
+}

@@ -1,0 +1,131 @@
+//! Placing a pose from its readings with the parameters held: forward kinematics from the
+//! nominal, Gauss–Newton steps from a nearby pose, and the readings-only pose the outlier
+//! test compares a tracker with.
+
+use nalgebra::Vector6;
+
+use super::problem::{self, Problem};
+use crate::model::{ForwardOptions, KinematicsError, Pose, Robot, forward_kinematics};
+
+/// The pose sample `j`'s readings alone put the platform in (Gauss–Newton from `start`,
+/// parameters held), its information matrix and the largest whitened reading residual
+/// left there; `None` where that fails.
+pub(crate) fn readings_pose(
+    problem: &Problem,
+    robot: &Robot,
+    j: usize,
+    start: &Pose,
+) -> Option<(Pose, nalgebra::Matrix6<f64>, f64)> {
+    let readings = &problem.samples[j].readings;
+    // Normal matrix, gradient and largest whitened residual of the readings at `pose`.
+    let normal = |pose: &Pose| -> Option<(nalgebra::Matrix6<f64>, Vector6<f64>, f64)> {
+        let mut h = nalgebra::Matrix6::<f64>::zeros();
+        let mut g = Vector6::zeros();
+        let mut worst = 0.0f64;
+        for (i, w) in robot.wires.iter().enumerate() {
+            let k = crate::model::wire_kinematics(w, pose).ok()?;
+            let inv = 1.0 / problem.length_sigma[i];
+            let z = (k.state.length + w.offset - readings[i]) * inv;
+            let row = k.jacobian_row() * inv;
+            h += row * row.transpose();
+            g += row * z;
+            worst = worst.max(z.abs());
+        }
+        Some((h, g, worst))
+    };
+    let mut pose = *start;
+    for _ in 0..20 {
+        let (h, g, _) = normal(&pose)?;
+        let step = -h.cholesky()?.solve(&g);
+        pose = pose.perturbed(&step);
+        if step.norm() < 1e-12 {
+            break;
+        }
+    }
+    let (h, _, worst) = normal(&pose)?;
+    Some((pose, h, worst))
+}
+
+/// Forward kinematics of sample `j` on `robot`: the pose its readings put the platform in.
+pub(crate) fn fk_pose(
+    problem: &Problem,
+    robot: &Robot,
+    j: usize,
+    start: Option<&Pose>,
+) -> Result<Pose, String> {
+    let lengths: Vec<f64> = problem.samples[j]
+        .readings
+        .iter()
+        .zip(&robot.wires)
+        .map(|(m, w)| m - w.offset)
+        .collect();
+    // A geometry that is off by survey-sized errors leaves residuals of centimetres; readings
+    // that leave more than this share of the cable length match no pose at all.
+    let mean = lengths.iter().sum::<f64>() / lengths.len().max(1) as f64;
+    let sigma = problem.length_sigma.iter().cloned().fold(0.0, f64::max);
+    let plausible = (IMPLAUSIBLE_SHARE * mean).max(20.0 * sigma);
+    match forward_kinematics(robot, &lengths, start, &ForwardOptions::default()) {
+        Ok(sol) if sol.converged && sol.rms_residual() <= plausible => Ok(sol.pose),
+        Ok(sol) if sol.converged => Err(format!(
+            "forward kinematics cannot place this pose: the readings match no pose (RMS residual {:.3} m)",
+            sol.rms_residual()
+        )),
+        Ok(sol) => Err(format!(
+            "forward kinematics cannot place this pose (no convergence, RMS residual {:.3e} m)",
+            sol.rms_residual()
+        )),
+        Err(e) => Err(format!("forward kinematics cannot place this pose: {e}")),
+    }
+}
+
+/// Readings whose best pose leaves an RMS residual above this share of the mean cable length
+/// belong to no pose of the robot.
+const IMPLAUSIBLE_SHARE: f64 = 0.05;
+
+/// One Gauss–Newton step on one pose, parameters held: the readings (robustly weighted)
+/// and, with `with_prior`, the sample's external pose as a prior. `Ok(None)` when the
+/// normal matrix is singular.
+pub(crate) fn pose_step(
+    problem: &Problem,
+    robot: &Robot,
+    j: usize,
+    pose: &Pose,
+    with_prior: bool,
+) -> Result<Option<Vector6<f64>>, KinematicsError> {
+    let readings = &problem.samples[j].readings;
+    let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let mut g = Vector6::zeros();
+    for (i, w) in robot.wires.iter().enumerate() {
+        let k = crate::model::wire_kinematics(w, pose)?;
+        let inv = 1.0 / problem.length_sigma[i];
+        let z = (k.state.length + w.offset - readings[i]) * inv;
+        let row = k.jacobian_row() * inv;
+        let weight = problem.loss.weight(z);
+        h += row * row.transpose() * weight;
+        g += row * (weight * z);
+    }
+    if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
+        for d in 0..6 {
+            h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
+            g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
+        }
+    }
+    Ok(h.cholesky().map(|c| -c.solve(&g)))
+}
+
+/// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
+/// parameter step the last pose is within the quadratic basin, so this needs two or three
+/// steps and no safeguards. `None` when it does not settle (the caller falls back to the
+/// damped solver).
+pub(crate) fn place_pose(problem: &Problem, robot: &Robot, j: usize, start: &Pose) -> Option<Pose> {
+    let mut pose = *start;
+    for _ in 0..8 {
+        let step = pose_step(problem, robot, j, &pose, false).ok()??;
+        pose = pose.perturbed(&step);
+        // Quadratic convergence: the error after a step this small is far below rounding.
+        if step.norm() < 1e-9 * (1.0 + pose.position.norm()) {
+            return Some(pose);
+        }
+    }
+    None
+}

@@ -1,0 +1,340 @@
+//! The solver: its options (stages, iterations, tolerances, damping, outlier handling), the
+//! driver that runs the stages in order and re-runs the last one without gross external
+//! outliers, and what it returns ([`Solution`]: estimate, 1σ, [`Summary`]). The split
+//! follows Ceres' Problem / Solver::Options / Summary.
+
+use super::counts::check_counts;
+use super::covariance::{fit_statistic, information};
+use super::error::{CalibError, kin_error};
+use super::gauge::gauge;
+use super::identify;
+use super::outliers::{self, Verdict};
+use super::pose_fit::fk_pose;
+use super::problem::{Estimate, Problem};
+use super::report::{Event, Summary};
+use super::samples::Excluded;
+use super::stage::Stage;
+use super::stages::run_stage;
+
+/// When a stage stops.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerances {
+    /// Relative cost change below which a stage has converged.
+    pub cost: f64,
+    /// Parameter step (m, rad) below which a stage has converged.
+    pub step: f64,
+    /// A cost this small means residuals at rounding level (about 1e-11 m against a 1 mm σ
+    /// for a few hundred readings): exact data has been fitted exactly.
+    pub rounding_cost: f64,
+    /// The joint stage stops when an iteration lowers the whitened cost (a χ²) by less than
+    /// this: the estimate then moves by a few hundredths of its 1σ at most.
+    pub joint_chi2: f64,
+    /// Algorithm 2 alternates until one round improves the objective by less than this
+    /// share: block-wise alternation converges only linearly, the later stages do the rest.
+    pub pose_stall: f64,
+}
+
+impl Default for Tolerances {
+    fn default() -> Self {
+        Tolerances {
+            cost: 1e-10,
+            step: 1e-11,
+            rounding_cost: 1e-16,
+            joint_chi2: 1e-3,
+            pose_stall: 1e-2,
+        }
+    }
+}
+
+/// Levenberg–Marquardt damping of the joint stage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Damping {
+    /// λ₀, relative to the reduced system's diagonal.
+    pub initial: f64,
+    /// Damped solves tried per iteration before the stage gives up improving.
+    pub tries: usize,
+}
+
+impl Default for Damping {
+    fn default() -> Self {
+        Damping {
+            initial: 1e-9,
+            tries: 40,
+        }
+    }
+}
+
+/// Gross errors among the external poses (a tracker that lost its target for a moment).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutlierOptions {
+    /// Set such poses aside and run the last stage again (only with a robust loss).
+    pub set_aside: bool,
+    /// An external pose this many σ (Mahalanobis, both uncertainties) from where its own
+    /// readings put the platform is a gross error, not noise: a χ² with six degrees of
+    /// freedom exceeds 7² about once in 10⁸ draws.
+    pub gross: f64,
+    /// At most this many (or a fifth of the external poses, if more) are set aside; more is
+    /// a systematic disagreement between tracker and model.
+    pub max: usize,
+    /// … and none when the median distance is this far (σ; the median of a χ with six
+    /// degrees of freedom is 2.35).
+    pub systematic_median: f64,
+}
+
+impl Default for OutlierOptions {
+    fn default() -> Self {
+        OutlierOptions {
+            set_aside: true,
+            gross: 7.0,
+            max: 2,
+            systematic_median: 4.0,
+        }
+    }
+}
+
+/// How to solve: the one set of defaults every caller (CLI, wizard, replay, scripts) uses,
+/// changed field by field with the builder methods.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    pub stages: Vec<Stage>,
+    /// Iterations per stage.
+    pub max_iterations: usize,
+    pub tolerances: Tolerances,
+    pub damping: Damping,
+    pub outliers: OutlierOptions,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            stages: Stage::ALL.to_vec(),
+            max_iterations: 50,
+            tolerances: Tolerances::default(),
+            damping: Damping::default(),
+            outliers: OutlierOptions::default(),
+        }
+    }
+}
+
+impl Options {
+    pub fn stages(mut self, stages: Vec<Stage>) -> Self {
+        self.stages = stages;
+        self
+    }
+
+    pub fn max_iterations(mut self, n: usize) -> Self {
+        self.max_iterations = n;
+        self
+    }
+
+    pub fn tolerances(mut self, t: Tolerances) -> Self {
+        self.tolerances = t;
+        self
+    }
+
+    pub fn damping(mut self, d: Damping) -> Self {
+        self.damping = d;
+        self
+    }
+
+    pub fn outliers(mut self, o: OutlierOptions) -> Self {
+        self.outliers = o;
+        self
+    }
+
+    /// Options that cannot give a meaningful result are refused, not run: no stage, no
+    /// iteration (that would return the nominal as a calibration), a tolerance that is not
+    /// a non-negative number.
+    pub fn validate(&self) -> Result<(), CalibError> {
+        let bad = |what: &str| Err(CalibError::Options(what.to_owned()));
+        if self.stages.is_empty() {
+            return bad("no stages given");
+        }
+        if self.max_iterations == 0 {
+            return bad("the iteration limit must be at least 1");
+        }
+        let t = &self.tolerances;
+        let d = &self.damping;
+        let o = &self.outliers;
+        let tolerances = [t.cost, t.step, t.rounding_cost, t.joint_chi2, t.pose_stall];
+        if tolerances.iter().any(|v| !v.is_finite() || *v < 0.0) {
+            return bad("tolerances must be non-negative numbers");
+        }
+        if !(d.initial.is_finite() && d.initial > 0.0) || d.tries == 0 {
+            return bad("the damping must start positive and be tried at least once");
+        }
+        if !(o.gross.is_finite() && o.gross > 0.0 && o.systematic_median.is_finite()) {
+            return bad("outlier thresholds must be positive numbers");
+        }
+        Ok(())
+    }
+}
+
+/// What a solve returns.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    pub estimate: Estimate,
+    /// Final 1σ of every free parameter, in layout order.
+    pub sigma: Vec<Option<f64>>,
+    pub report: Summary,
+    /// The samples used, in estimate order (the poses in `estimate` belong to these).
+    pub used: Vec<String>,
+}
+
+/// Runs calibrations with one set of [`Options`].
+#[derive(Debug, Clone)]
+pub struct Solver {
+    options: Options,
+}
+
+impl Solver {
+    /// A solver with validated options.
+    pub fn new(options: Options) -> Result<Solver, CalibError> {
+        options.validate()?;
+        Ok(Solver { options })
+    }
+
+    pub fn options(&self) -> &Options {
+        &self.options
+    }
+
+    /// Calibrate `problem` in the options' stages, reporting every iteration to `observe`.
+    pub fn solve(
+        &self,
+        problem: &Problem,
+        observe: &mut dyn FnMut(Event),
+    ) -> Result<Solution, CalibError> {
+        drive(problem.clone(), &self.options, observe)
+    }
+}
+
+/// [`Solver::solve`] in one call.
+pub fn solve(
+    problem: &Problem,
+    options: &Options,
+    observe: &mut dyn FnMut(Event),
+) -> Result<Solution, CalibError> {
+    Solver::new(options.clone())?.solve(problem, observe)
+}
+
+fn drive(
+    mut problem: Problem,
+    options: &Options,
+    observe: &mut dyn FnMut(Event),
+) -> Result<Solution, CalibError> {
+    let mut excluded = std::mem::take(&mut problem.excluded);
+    // Starting poses: the external measurement, or forward kinematics on the nominal robot.
+    let mut poses = Vec::new();
+    let mut keep = Vec::new();
+    for (j, s) in problem.samples.iter().enumerate() {
+        if let Some(e) = &s.external {
+            poses.push(e.pose);
+            keep.push(j);
+            continue;
+        }
+        match fk_pose(&problem, &problem.nominal, j, None) {
+            Ok(p) => {
+                poses.push(p);
+                keep.push(j);
+            }
+            Err(reason) => excluded.push(Excluded {
+                id: s.id.clone(),
+                reason,
+            }),
+        }
+    }
+    problem.samples = keep.iter().map(|&j| problem.samples[j].clone()).collect();
+    if problem.samples.is_empty() {
+        return Err(CalibError::NoSamples);
+    }
+    let mut gauge = gauge(&problem)?;
+    check_counts(&problem)?;
+    let mut est = Estimate {
+        robot: problem.nominal.clone(),
+        poses,
+    };
+    let mut cache = None;
+    // Refuse to produce a garbage estimate: name what cannot be determined before we start.
+    {
+        let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
+        let sigma = info.sigma();
+        if !identify::surely_observable(&info.red.s, &sigma) {
+            let initial = identify::analyse(&problem, &est, &info.red.s);
+            let unobservable: Vec<&str> =
+                initial.unobservable().map(|w| w.message.as_str()).collect();
+            if !unobservable.is_empty() {
+                return Err(CalibError::Unobservable(unobservable.join("; ")));
+            }
+        }
+    }
+
+    let mut reports = Vec::new();
+    for &stage in &options.stages {
+        let report = run_stage(&problem, &mut est, stage, options, &mut cache, observe)?;
+        reports.push(report);
+    }
+    // Gross errors among the external poses: the robust loss bounds their pull but does not
+    // remove it, and with a few dozen poses one of them still moves anchors by millimetres.
+    // Set such poses aside, keep their readings, and run the last stage again.
+    let mut outliers = Vec::new();
+    if options.outliers.set_aside
+        && problem.loss != super::Loss::None
+        && let Some(&last) = options.stages.last()
+        && matches!(last, Stage::Pose | Stage::Joint)
+    {
+        match outliers::judge(&problem, &est, &options.outliers) {
+            Verdict::None => {}
+            Verdict::Kept(note) => {
+                if let Some(r) = reports.last_mut() {
+                    r.notes.push(note);
+                }
+            }
+            Verdict::SetAside { trial, found } => {
+                outliers = found;
+                gauge = super::gauge::gauge(&trial)?;
+                problem = *trial;
+                cache = None;
+                let mut report = run_stage(&problem, &mut est, last, options, &mut cache, observe)?;
+                report.notes.push(format!(
+                    "run again without the external poses of {}",
+                    outliers
+                        .iter()
+                        .map(|o| o.id.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+                reports.push(report);
+            }
+        }
+    }
+    let fit = if options.stages.last() == Some(&Stage::Joint) {
+        fit_statistic(&problem, &est)
+    } else {
+        None
+    };
+    let (identifiability, sigma) = {
+        let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
+        (identify::analyse(&problem, &est, &info.red.s), info.sigma())
+    };
+    Ok(Solution {
+        report: Summary {
+            wires: problem
+                .nominal
+                .wires
+                .iter()
+                .map(|w| w.name.clone())
+                .collect(),
+            free: problem.layout.spec.clone(),
+            loss: problem.loss.name().into(),
+            gauge,
+            stages: reports,
+            identifiability,
+            excluded,
+            outliers,
+            fit,
+        },
+        used: problem.samples.iter().map(|s| s.id.clone()).collect(),
+        estimate: est,
+        sigma,
+    })
+}

@@ -1,0 +1,63 @@
+//! Algorithm 1 (the paper's explicit calibration): poses held at their external
+//! measurements, iterated linear regression of the parameters.
+
+use super::{StageRun, params_cost};
+use crate::calib::error::{CalibError, kin_error};
+use crate::calib::normal::{parameter_system, solve_psd};
+use crate::calib::params;
+use crate::calib::problem::{self, Estimate};
+use crate::calib::report::Termination;
+
+/// The poses are held at their external measurements and the parameters are fitted by
+/// iterated linear regression on the reading residuals through the sensitivity model.
+/// Samples without an external pose take no part.
+pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibError> {
+    let problem = run.problem;
+    let with_external: Vec<bool> = problem
+        .samples
+        .iter()
+        .map(|s| s.external.is_some())
+        .collect();
+    if !with_external.iter().any(|&e| e) {
+        run.report.samples_used = 0;
+        run.report.termination = Termination::Skipped;
+        run.report
+            .notes
+            .push("skipped: no sample has an external pose measurement to hold".into());
+        return Ok(());
+    }
+    for (j, s) in problem.samples.iter().enumerate() {
+        if let Some(e) = &s.external {
+            est.poses[j] = e.pose;
+        }
+    }
+    run.report.samples_used = with_external.iter().filter(|&&e| e).count();
+    if run.report.samples_used < problem.samples.len() {
+        run.report.notes.push(format!(
+            "{} samples without an external pose left out",
+            problem.samples.len() - run.report.samples_used
+        ));
+    }
+    let mut cost = params_cost(problem, est, &with_external)?.0;
+    for iteration in 1..=run.options.max_iterations {
+        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let (h, b) = parameter_system(problem, &lin, |j| with_external[j]);
+        let (step, singular) = solve_psd(&h, &(-b));
+        if singular && iteration == 1 {
+            run.report
+                .notes
+                .push("regression matrix singular: minimum-norm steps".into());
+        }
+        let mut trial = est.clone();
+        params::apply(&mut trial.robot, &problem.layout, step.as_slice());
+        let (new_cost, res) = params_cost(problem, &trial, &with_external)?;
+        let step_norm = step.norm();
+        *est = trial;
+        let done = run.converged(cost, new_cost, step_norm);
+        cost = new_cost;
+        if run.iterated(iteration, new_cost, step_norm, &res, done) {
+            break;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,96 @@
+//! The joint estimator: one weighted, robust nonlinear least-squares problem over the free
+//! parameters and all poses (DESIGN.md §4).
+
+use super::StageRun;
+use crate::calib::bounded::{StepBounds, bounded_step};
+use crate::calib::covariance::{Information, information};
+use crate::calib::error::{CalibError, kin_error};
+use crate::calib::normal::{back_substitute, solve_psd};
+use crate::calib::params;
+use crate::calib::problem::{self, Estimate};
+
+/// The joint estimator: Levenberg–Marquardt over all free parameters and all poses at once,
+/// pose blocks eliminated by Schur complement, robust loss by reweighting, bounds by a QP.
+///
+/// The damping acts on the reduced system only: the pose blocks are always well
+/// conditioned (six or more wires per pose), so each pose step is the exact minimiser for
+/// its parameter step, and a rejected step costs a Cholesky factorisation rather than a new
+/// elimination. The damping follows the gain ratio (Nielsen's rule).
+pub(super) fn run(
+    run: &mut StageRun,
+    est: &mut Estimate,
+    cache: &mut Option<Information>,
+) -> Result<(), CalibError> {
+    let problem = run.problem;
+    let options = run.options;
+    let mut cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
+    let mut lambda = options.damping.initial;
+    let mut nu = 2.0;
+    let mut qp_steps = 0;
+    for iteration in 1..=options.max_iterations {
+        let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
+        let (lin, red) = (&info.lin, &info.red);
+        let dev = problem.deviation(&est.robot);
+        let bounds = StepBounds::from_deviation(&problem.bounds, &dev);
+        let mut accepted = None;
+        for _ in 0..options.damping.tries {
+            let mut damped = red.s.clone();
+            for k in 0..damped.nrows() {
+                damped[(k, k)] += lambda * red.s[(k, k)].max(1e-9);
+            }
+            let (mut step, _) = solve_psd(&damped, &(-&red.b));
+            if !bounds.is_empty() && !bounds.satisfied_by(&step) {
+                match bounded_step(&damped, &red.b, &bounds) {
+                    Some(s) => step = s,
+                    None => bounds.clip(&mut step),
+                }
+                qp_steps += 1;
+            }
+            let pose_steps = back_substitute(problem, lin, red, &step);
+            let mut trial = est.clone();
+            params::apply(&mut trial.robot, &problem.layout, step.as_slice());
+            for (p, d) in trial.poses.iter_mut().zip(&pose_steps) {
+                *p = p.perturbed(d);
+            }
+            // The Gauss–Newton model's decrease of the cost Σz² for this step.
+            let predicted = -2.0 * red.b.dot(&step) - (&red.s * &step).dot(&step);
+            match problem::evaluate(problem, &trial, true) {
+                Ok((c, res)) if c < cost || (c == cost && predicted <= 0.0) => {
+                    let rho = if predicted > 0.0 {
+                        (cost - c) / predicted
+                    } else {
+                        1.0
+                    };
+                    lambda *= (1.0 / 3.0f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                    lambda = lambda.max(1e-15);
+                    nu = 2.0;
+                    accepted = Some((trial, c, step.norm(), res));
+                    break;
+                }
+                _ => {
+                    lambda *= nu;
+                    nu *= 2.0;
+                }
+            }
+        }
+        let Some((next, new_cost, step_norm, res)) = accepted else {
+            run.no_improvement();
+            break;
+        };
+        *est = next;
+        let t = &options.tolerances;
+        let done = step_norm < t.step
+            || cost - new_cost <= t.joint_chi2.max(1e-12 * cost)
+            || run.exact(new_cost);
+        cost = new_cost;
+        if run.iterated(iteration, new_cost, step_norm, &res, done) {
+            break;
+        }
+    }
+    if qp_steps > 0 {
+        run.report
+            .notes
+            .push(format!("{qp_steps} steps held inside the bounds (QP)"));
+    }
+    Ok(())
+}

@@ -1,0 +1,114 @@
+//! Algorithm 3 (the paper's self-calibration): the kinematic loop closures between the
+//! wires, poses from forward kinematics; external poses only fix a free world frame.
+
+use super::StageRun;
+use crate::calib::error::{CalibError, kin_error};
+use crate::calib::gauge::{align_to_external, gauge, gauge_basis, gauge_rotations, project_out};
+use crate::calib::normal::{reduce, solve_psd};
+use crate::calib::params;
+use crate::calib::pose_fit::{fk_pose, place_pose};
+use crate::calib::problem::{self, Estimate};
+use crate::calib::report::Gauge;
+
+/// Self-calibration through the kinematic loop closures. The poses come from
+/// forward kinematics with the current parameters, so the only information left in the
+/// readings is what no pose can explain — the closure of the loops anchor → cable → platform
+/// → cable → anchor between the wires (the paper's n(n−1)/2 pairwise closures per pose are
+/// combinations of it). Parameters are fitted to it with the poses eliminated; external
+/// measurements only fix the world frame afterwards.
+pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibError> {
+    let problem = run.problem;
+    let mut failed: Vec<String> = Vec::new();
+    let place = |est: &mut Estimate, failed: &mut Vec<String>| {
+        for j in 0..problem.samples.len() {
+            let placed = place_pose(problem, &est.robot, j, &est.poses[j])
+                .or_else(|| fk_pose(problem, &est.robot, j, Some(&est.poses[j])).ok());
+            match placed.ok_or_else(|| "forward kinematics cannot place this pose".to_owned()) {
+                Ok(p) => est.poses[j] = p,
+                Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
+            }
+        }
+    };
+    place(est, &mut failed);
+    let mut cost = problem::cost(problem, est, false).map_err(|e| kin_error(problem, e))?;
+    let free_gauge = matches!(gauge(problem), Ok(Gauge::ExternalPoses { .. }));
+    for iteration in 1..=run.options.max_iterations {
+        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let red = reduce(problem, &lin, 0.0, false);
+        // Along the gauge directions the loop closures carry no information at all: keep the
+        // steps out of them, and let the external poses fix the frame at the end.
+        // The basis follows the current anchors: a stale one would cut off real directions.
+        let basis = if free_gauge {
+            gauge_basis(problem, &est.robot)
+        } else {
+            None
+        };
+        let (h, r) = project_out(&red.s, &(-&red.b), basis.as_ref());
+        let (step, _) = solve_psd(&h, &r);
+        // Halve the step until the loop closures improve (the linearisation can overshoot
+        // far from the truth).
+        let mut scale = 1.0;
+        let mut accepted = None;
+        for _ in 0..20 {
+            let mut trial = est.clone();
+            params::apply(
+                &mut trial.robot,
+                &problem.layout,
+                (&step * scale).as_slice(),
+            );
+            let mut trial_failed = Vec::new();
+            place(&mut trial, &mut trial_failed);
+            if let Ok((c, res)) = problem::evaluate(problem, &trial, false)
+                && c <= cost
+            {
+                accepted = Some((trial, c, res));
+                break;
+            }
+            scale *= 0.5;
+        }
+        let step_norm = step.norm() * scale;
+        let Some((next, new_cost, res)) = accepted else {
+            run.no_improvement();
+            run.report
+                .notes
+                .push("no further improvement of the loop closures".into());
+            break;
+        };
+        *est = next;
+        let done = run.converged(cost, new_cost, step_norm);
+        cost = new_cost;
+        if run.iterated(iteration, new_cost, step_norm, &res, done) {
+            break;
+        }
+    }
+    if !failed.is_empty() {
+        failed.sort();
+        failed.dedup();
+        run.report.notes.push(format!(
+            "forward kinematics failed for {}",
+            failed.join(", ")
+        ));
+    }
+    // The frame is the external poses' to fix only when it is free: with every anchor free.
+    // Anchors held at nominal fix it themselves, and moving them would change them.
+    let anchors_free = problem
+        .layout
+        .free
+        .iter()
+        .all(|f| (0..3).all(|l| f.contains(&l)));
+    let rotations = gauge_rotations(problem, &est.robot);
+    let alignment = if anchors_free {
+        align_to_external(problem, est, &rotations)
+    } else {
+        None
+    };
+    if let Some(t) = alignment {
+        problem::transform_world(est, &t);
+        run.report.notes.push(match rotations.len() {
+            3 => "world frame aligned to the external pose measurements".into(),
+            1 => "world frame shifted and turned about the common pulley axis onto the external pose measurements (its tilt is fixed by the pulley axes)".into(),
+            _ => "world frame shifted onto the external pose measurements (its orientation is fixed by the pulley axes)".into(),
+        });
+    }
+    Ok(())
+}

@@ -1,0 +1,195 @@
+//! The four stages, one file each, and what they share: the per-iteration tail (report the
+//! iteration, test convergence, stop), the cost of the readings and the parameter table.
+
+mod explicit;
+mod joint;
+mod loops;
+mod pose;
+
+use super::covariance::{Information, information};
+use super::error::{CalibError, kin_error};
+use super::problem::{self, Estimate, Problem};
+use super::report::{Event, IterationReport, ParameterEstimate, StageReport, Termination};
+use super::solver::Options;
+use super::stage::Stage;
+
+/// Run one stage from `est` and report it.
+pub(crate) fn run_stage(
+    problem: &Problem,
+    est: &mut Estimate,
+    stage: Stage,
+    options: &Options,
+    cache: &mut Option<Information>,
+    observe: &mut dyn FnMut(Event),
+) -> Result<StageReport, CalibError> {
+    observe(Event::StageStarted(stage));
+    let mut run = StageRun {
+        problem,
+        options,
+        report: StageReport {
+            stage,
+            iterations: Vec::new(),
+            termination: Termination::MaxIterations,
+            parameters: Vec::new(),
+            samples_used: problem.samples.len(),
+            notes: Vec::new(),
+        },
+        observe,
+    };
+    match stage {
+        Stage::Explicit => explicit::run(&mut run, est)?,
+        Stage::Pose => pose::run(&mut run, est)?,
+        Stage::Loop => loops::run(&mut run, est)?,
+        Stage::Joint => joint::run(&mut run, est, cache)?,
+    }
+    let StageRun {
+        mut report,
+        observe,
+        ..
+    } = run;
+    let sigma = information(problem, est, cache)
+        .map_err(|e| kin_error(problem, e))?
+        .sigma();
+    report.parameters = parameter_table(problem, est, &sigma);
+    observe(Event::StageFinished(&report));
+    Ok(report)
+}
+
+/// One stage as it runs: the problem, the options, the report being filled and the observer.
+pub(crate) struct StageRun<'a> {
+    pub problem: &'a Problem,
+    pub options: &'a Options,
+    pub report: StageReport,
+    observe: &'a mut dyn FnMut(Event),
+}
+
+impl StageRun<'_> {
+    /// The tail every iteration shares: report it (to the observer and the report) and,
+    /// when `done`, mark the stage converged. Returns `done`: the caller stops.
+    pub fn iterated(
+        &mut self,
+        iteration: usize,
+        cost: f64,
+        step_norm: f64,
+        res: &[Vec<f64>],
+        done: bool,
+    ) -> bool {
+        let it = report_from_residuals(self.problem, res, iteration, cost, step_norm);
+        (self.observe)(Event::Iteration(self.report.stage, &it));
+        self.report.iterations.push(it);
+        if done {
+            self.report.termination = Termination::Converged;
+        }
+        done
+    }
+
+    /// The common convergence rule: a tiny step, a tiny relative cost change, or a cost at
+    /// rounding level.
+    pub fn converged(&self, before: f64, after: f64, step: f64) -> bool {
+        let t = &self.options.tolerances;
+        step < t.step || (before - after).abs() <= t.cost * before.max(1e-300) || self.exact(after)
+    }
+
+    /// A cost at rounding level: exact data fitted exactly, nothing is left to gain.
+    pub fn exact(&self, cost: f64) -> bool {
+        cost <= self.options.tolerances.rounding_cost
+    }
+
+    /// No step lowers the cost any further.
+    pub fn no_improvement(&mut self) {
+        self.report.termination = Termination::NoImprovement;
+    }
+}
+
+/// Residual statistics for one iteration row, from the reading residuals (m).
+fn report_from_residuals(
+    problem: &Problem,
+    res: &[Vec<f64>],
+    iteration: usize,
+    cost: f64,
+    step_norm: f64,
+) -> IterationReport {
+    let n = problem.wires();
+    let mut wire_rms = vec![0.0; n];
+    let mut wire_max = vec![0.0f64; n];
+    let mut pose_max = Vec::with_capacity(res.len());
+    for r in res {
+        let mut worst = 0.0f64;
+        for (i, v) in r.iter().enumerate() {
+            wire_rms[i] += v * v;
+            wire_max[i] = wire_max[i].max(v.abs());
+            worst = worst.max(v.abs());
+        }
+        pose_max.push(worst);
+    }
+    for v in &mut wire_rms {
+        *v = (*v / res.len().max(1) as f64).sqrt();
+    }
+    IterationReport {
+        iteration,
+        cost,
+        wire_rms,
+        wire_max,
+        pose_max,
+        step_norm,
+    }
+}
+
+/// Cost of the readings of the selected samples plus parameter priors, poses as they are,
+/// and the reading residuals (m) of all samples.
+pub(crate) fn params_cost(
+    problem: &Problem,
+    est: &Estimate,
+    include: &[bool],
+) -> Result<(f64, problem::Residuals), CalibError> {
+    let res = problem::residuals(problem, est).map_err(|e| kin_error(problem, e))?;
+    let mut total = 0.0;
+    for (j, r) in res.iter().enumerate() {
+        if include[j] {
+            for (i, v) in r.iter().enumerate() {
+                total += problem.loss.cost(v / problem.length_sigma[i]);
+            }
+        }
+    }
+    let dev = problem.deviation(&est.robot);
+    for (s, d) in problem.priors.iter().zip(&dev) {
+        if let Some(s) = s {
+            total += (d / s).powi(2);
+        }
+    }
+    Ok((total, res))
+}
+
+fn parameter_table(
+    problem: &Problem,
+    est: &Estimate,
+    sigma: &[Option<f64>],
+) -> Vec<ParameterEstimate> {
+    let dev = problem.deviation(&est.robot);
+    problem
+        .layout
+        .entries()
+        .iter()
+        .enumerate()
+        .map(|(k, &(w, l))| {
+            let nominal = nominal_value(&problem.nominal.wires[w], l);
+            ParameterEstimate {
+                name: problem.layout.name(&est.robot, k),
+                nominal,
+                estimate: nominal + dev[k],
+                sigma: sigma[k],
+            }
+        })
+        .collect()
+}
+
+/// The nominal value of a local parameter (tilts are 0 at nominal).
+fn nominal_value(w: &crate::model::Wire, local: usize) -> f64 {
+    match local {
+        0..3 => w.anchor[local],
+        3..6 => w.attachment[local - 3],
+        6 | 7 => 0.0,
+        8 => w.radius,
+        _ => w.offset,
+    }
+}
