@@ -5,12 +5,12 @@ mod common;
 
 use common::{repo_path, shipped_profile};
 use nalgebra::Vector3;
+use wirecal::calib::Options;
 use wirecal::calib::bounded::{StepBounds, bounded_step};
 use wirecal::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use wirecal::calib::samples::{read_csv, write_csv};
-use wirecal::calib::stage::Options;
 use wirecal::calib::synth::{self, Noise};
-use wirecal::calib::{CalibError, Gauge, Layout, Loss, Problem, Sample, Stage, calibrate};
+use wirecal::calib::{CalibError, Gauge, Layout, Loss, PoseSigma, Problem, Sample, Stage, solve};
 use wirecal::model::Pose;
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
@@ -41,19 +41,27 @@ fn moved(truth: &Profile, by: f64, seed: u64) -> Profile {
     n
 }
 
+/// The problem with a tracker of 0.1 mm / 0.2 mrad.
+fn tracked(profile: &Profile, layout: Layout, samples: Vec<Sample>, loss: Loss) -> Problem {
+    Problem::builder(profile)
+        .samples(samples)
+        .free(layout)
+        .pose_sigma(PoseSigma::new(1e-4, 2e-4).unwrap())
+        .loss(loss)
+        .build()
+        .unwrap()
+}
+
 fn run(
     profile: &Profile,
     free: &str,
     samples: Vec<Sample>,
     stages: &[Stage],
-) -> Result<wirecal::calib::Calibration, CalibError> {
+) -> Result<wirecal::calib::Solution, CalibError> {
     let layout = Layout::parse(free, &profile.robot).unwrap();
-    let problem = Problem::new(profile, layout, samples, (1e-4, 2e-4), Loss::None);
-    let options = Options {
-        stages: stages.to_vec(),
-        ..Options::default()
-    };
-    calibrate(problem, Vec::new(), &options, &mut |_| {})
+    let problem = tracked(profile, layout, samples, Loss::None);
+    let options = Options::default().stages(stages.to_vec());
+    solve(&problem, &options, &mut |_| {})
 }
 
 const TRACKER: Noise = Noise {
@@ -594,10 +602,10 @@ fn a_gross_external_outlier_is_set_aside_and_named() {
     bad[5].external.as_mut().unwrap().pose.position.x += 0.05;
     let fit = |samples: Vec<Sample>, loss: Loss| {
         let layout = Layout::parse("anchors", &nominal.robot).unwrap();
-        let problem = Problem::new(&nominal, layout, samples, (1e-4, 2e-4), loss);
-        calibrate(problem, Vec::new(), &Options::default(), &mut |_| {}).unwrap()
+        let problem = tracked(&nominal, layout, samples, loss);
+        solve(&problem, &Options::default(), &mut |_| {}).unwrap()
     };
-    let worst = |cal: &wirecal::calib::Calibration| {
+    let worst = |cal: &wirecal::calib::Solution| {
         cal.estimate
             .robot
             .wires
@@ -668,8 +676,8 @@ fn the_fit_says_whether_the_sigmas_are_conservative_or_optimistic() {
         };
         let samples = lab_samples(&truth, 30, noise, 7);
         let layout = Layout::parse("anchors", &nominal.robot).unwrap();
-        let problem = Problem::new(&nominal, layout, samples, (1e-4, 2e-4), Loss::None);
-        let cal = calibrate(problem, Vec::new(), &Options::default(), &mut |_| {}).unwrap();
+        let problem = tracked(&nominal, layout, samples, Loss::None);
+        let cal = solve(&problem, &Options::default(), &mut |_| {}).unwrap();
         let fit = cal.report.fit.expect("a fit after the joint stage");
         eprintln!(
             "readings {reading} m, length_sigma 1e-3 m: fit ratio {:.3}",
@@ -695,14 +703,8 @@ fn a_systematic_tracker_offset_is_reported_not_set_aside() {
         s.external.as_mut().unwrap().pose.position.x += 0.02;
     }
     let layout = Layout::parse("offsets", &truth.robot).unwrap();
-    let problem = Problem::new(
-        &truth,
-        layout,
-        samples,
-        (1e-4, 2e-4),
-        Loss::Huber(Loss::HUBER_SCALE),
-    );
-    let cal = calibrate(problem, Vec::new(), &Options::default(), &mut |_| {}).unwrap();
+    let problem = tracked(&truth, layout, samples, Loss::Huber(Loss::HUBER_SCALE));
+    let cal = solve(&problem, &Options::default(), &mut |_| {}).unwrap();
     assert!(cal.report.outliers.is_empty(), "{:?}", cal.report.outliers);
     let notes: Vec<&String> = cal.report.stages.iter().flat_map(|s| &s.notes).collect();
     assert!(

@@ -7,9 +7,9 @@ mod common;
 
 use common::shipped_profile;
 use nalgebra::Vector3;
-use wirecal::calib::stage::Options;
+use wirecal::calib::Options;
 use wirecal::calib::synth::{self, Noise};
-use wirecal::calib::{Estimate, Layout, Loss, Problem, Stage, calibrate, cramer_rao};
+use wirecal::calib::{Estimate, Layout, Loss, PoseSigma, Problem, Stage, cramer_rao, solve};
 use wirecal::model::{Pose, Robot};
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
@@ -91,12 +91,15 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
     }
     let nominal = nominal(truth, &mut rng);
     let layout = Layout::parse(FREE, &nominal.robot).unwrap();
-    let problem = Problem::new(&nominal, layout.clone(), samples, TRACKER, loss);
-    let options = Options {
-        stages: vec![Stage::Joint],
-        ..Options::default()
-    };
-    let cal = calibrate(problem.clone(), Vec::new(), &options, &mut |_| {}).unwrap();
+    let problem = Problem::builder(&nominal)
+        .samples(samples)
+        .free(layout.clone())
+        .pose_sigma(PoseSigma::new(TRACKER.0, TRACKER.1).unwrap())
+        .loss(loss)
+        .build()
+        .unwrap();
+    let options = Options::default().stages(vec![Stage::Joint]);
+    let cal = solve(&problem, &options, &mut |_| {}).unwrap();
     assert!(
         cal.report.stages[0].converged(),
         "seed {seed}: joint stage did not converge"
@@ -135,7 +138,13 @@ fn crb_anchor_rms(truth: &Profile, poses: &[Pose]) -> f64 {
         .map(|(j, p)| synth::sample(&truth.robot, &format!("p{j}"), p, &noise, &mut rng).unwrap())
         .collect();
     let layout = Layout::parse(FREE, &truth.robot).unwrap();
-    let problem = Problem::new(truth, layout.clone(), samples, TRACKER, Loss::None);
+    let problem = Problem::builder(truth)
+        .samples(samples)
+        .free(layout.clone())
+        .pose_sigma(PoseSigma::new(TRACKER.0, TRACKER.1).unwrap())
+        .loss(Loss::None)
+        .build()
+        .unwrap();
     let at_truth = Estimate {
         robot: truth.robot.clone(),
         poses: poses.to_vec(),

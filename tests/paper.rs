@@ -6,9 +6,9 @@ mod common;
 
 use common::shipped_profile;
 use nalgebra::Vector3;
-use wirecal::calib::stage::Options;
+use wirecal::calib::Options;
 use wirecal::calib::synth::{self, Noise};
-use wirecal::calib::{Layout, Loss, Problem, Stage, calibrate};
+use wirecal::calib::{Layout, Loss, PoseSigma, Problem, Stage, solve};
 use wirecal::model::Robot;
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
@@ -78,20 +78,17 @@ fn anchor_error(truth: &Robot, est: &Robot) -> f64 {
         .sqrt()
 }
 
-fn run(s: &Scenario, stages: &[Stage], pose_sigma: (f64, f64)) -> wirecal::calib::Calibration {
+fn run(s: &Scenario, stages: &[Stage], pose_sigma: (f64, f64)) -> wirecal::calib::Solution {
     let layout = Layout::parse("anchors", &s.nominal.robot).unwrap();
-    let problem = Problem::new(
-        &s.nominal,
-        layout,
-        s.samples.clone(),
-        pose_sigma,
-        Loss::None,
-    );
-    let options = Options {
-        stages: stages.to_vec(),
-        ..Options::default()
-    };
-    calibrate(problem, Vec::new(), &options, &mut |_| {}).unwrap()
+    let problem = Problem::builder(&s.nominal)
+        .samples(s.samples.clone())
+        .free(layout)
+        .pose_sigma(PoseSigma::new(pose_sigma.0, pose_sigma.1).unwrap())
+        .loss(Loss::None)
+        .build()
+        .unwrap();
+    let options = Options::default().stages(stages.to_vec());
+    solve(&problem, &options, &mut |_| {}).unwrap()
 }
 
 #[test]

@@ -6,13 +6,13 @@ mod common;
 
 use common::shipped_profile;
 use nalgebra::{DMatrix, Vector3};
+use wirecal::calib::Options;
 use wirecal::calib::plan::{
     self, Candidate, PlanError, PlanFile, PlanOptions, draw_candidates, jog_distance, order_path,
     predicted_sigma, prior_information, select_d_optimal,
 };
-use wirecal::calib::stage::Options;
 use wirecal::calib::synth::{self, Noise};
-use wirecal::calib::{Estimate, Layout, Loss, Problem, Stage, calibrate, cramer_rao};
+use wirecal::calib::{Estimate, Layout, Loss, PoseSigma, Problem, Stage, cramer_rao, solve};
 use wirecal::model::{Pose, TensionRange};
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
@@ -69,7 +69,13 @@ fn problem_at(profile: &Profile, poses: &[Pose], rng: &mut Rng, truth: &Profile)
         .map(|(j, p)| synth::sample(&truth.robot, &format!("p{j}"), p, &noise, rng).unwrap())
         .collect();
     let layout = Layout::parse(FREE, &profile.robot).unwrap();
-    Problem::new(profile, layout, samples, POSE_SIGMA, Loss::None)
+    Problem::builder(profile)
+        .samples(samples)
+        .free(layout)
+        .pose_sigma(PoseSigma::new(POSE_SIGMA.0, POSE_SIGMA.1).unwrap())
+        .loss(Loss::None)
+        .build()
+        .unwrap()
 }
 
 #[test]
@@ -174,7 +180,7 @@ fn monte_carlo_calibration_confirms_the_plan() {
             let options = Options::default()
                 .stages(vec![Stage::Joint])
                 .max_iterations(50);
-            let cal = calibrate(problem, Vec::new(), &options, &mut |_| {}).unwrap();
+            let cal = solve(&problem, &options, &mut |_| {}).unwrap();
             for (w, tw) in cal.estimate.robot.wires.iter().zip(&truth.robot.wires) {
                 let e = w.anchor - tw.anchor;
                 errors[d].extend([e.x, e.y, e.z]);

@@ -5,10 +5,10 @@ mod common;
 
 use common::shipped_profile;
 use nalgebra::Vector3;
-use wirecal::calib::stage::Options;
+use wirecal::calib::Options;
 use wirecal::calib::stretch::{correct_samples, geometric_reading};
 use wirecal::calib::synth;
-use wirecal::calib::{ExternalPose, Layout, Loss, Problem, Sample, Stage, calibrate};
+use wirecal::calib::{ExternalPose, Layout, Loss, PoseSigma, Problem, Sample, Stage, solve};
 use wirecal::model::statics::{TensionSolver, platform_wrench};
 use wirecal::model::{Pose, inverse_kinematics, jacobian};
 use wirecal::profile::Profile;
@@ -70,19 +70,28 @@ fn samples(truth: &Profile) -> Vec<Sample> {
         .collect()
 }
 
-fn anchor_error(truth: &Profile, samples: Vec<Sample>) -> f64 {
+/// Calibrate from `samples` with a nominal that knows the cables' `ea` or not; the problem
+/// builder corrects the readings for stretch exactly when it does.
+fn anchor_error(truth: &Profile, samples: Vec<Sample>, ea_known: bool) -> f64 {
     // The nominal guess: truth with anchors moved by 2 cm.
     let mut nominal = truth.clone();
     let mut rng = Rng::new(4);
     for w in &mut nominal.robot.wires {
         w.anchor += Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
+        if !ea_known {
+            w.stiffness = None;
+        }
     }
     let layout = Layout::parse("anchors", &nominal.robot).unwrap();
-    let problem = Problem::new(&nominal, layout, samples, (1e-4, 1e-4), Loss::None);
-    let options = Options::default()
-        .stages(vec![Stage::Joint])
-        .max_iterations(50);
-    let cal = calibrate(problem, Vec::new(), &options, &mut |_| {}).unwrap();
+    let problem = Problem::builder(&nominal)
+        .samples(samples)
+        .free(layout)
+        .pose_sigma(PoseSigma::new(1e-4, 1e-4).unwrap())
+        .loss(Loss::None)
+        .build()
+        .unwrap();
+    let options = Options::default().stages(vec![Stage::Joint]);
+    let cal = solve(&problem, &options, &mut |_| {}).unwrap();
     let sq: f64 = cal
         .estimate
         .robot
@@ -98,12 +107,11 @@ fn anchor_error(truth: &Profile, samples: Vec<Sample>) -> f64 {
 fn ignoring_stretch_biases_the_anchors_and_the_correction_removes_it() {
     let truth = truth();
     let raw = samples(&truth);
-    let biased = anchor_error(&truth, raw.clone());
-    let mut corrected = raw;
-    let n = corrected.len();
+    let n = raw.len();
     assert!(n >= 20, "only {n} holdable poses");
-    assert_eq!(correct_samples(&truth.robot, &mut corrected), n);
-    let fixed = anchor_error(&truth, corrected);
+    assert_eq!(correct_samples(&truth.robot, &mut raw.clone()), n);
+    let biased = anchor_error(&truth, raw.clone(), false);
+    let fixed = anchor_error(&truth, raw, true);
     eprintln!("anchor error rms: ignoring stretch {biased:.3e} m, corrected {fixed:.3e} m");
     assert!(
         biased > 1e-3,

@@ -62,22 +62,11 @@ pub fn bounded_step(
     bounds: &StepBounds,
 ) -> Option<DVector<f64>> {
     let n = h.nrows();
-    // P: the upper triangle in compressed-column form.
-    let mut colptr = Vec::with_capacity(n + 1);
-    let mut rowval = Vec::new();
-    let mut nzval = Vec::new();
-    colptr.push(0);
-    for c in 0..n {
-        for r in 0..=c {
-            let v = 0.5 * (h[(r, c)] + h[(c, r)]);
-            if v != 0.0 {
-                rowval.push(r);
-                nzval.push(v);
-            }
-        }
-        colptr.push(rowval.len());
-    }
-    let p = CscMatrix::new(n, n, colptr, rowval, nzval);
+    // P: the symmetric part of H, upper triangle.
+    let symmetric: Vec<Vec<f64>> = (0..n)
+        .map(|r| (0..n).map(|c| 0.5 * (h[(r, c)] + h[(c, r)])).collect())
+        .collect();
+    let p = CscMatrix::from(&symmetric).to_triu();
     // A δ + s = c, s ≥ 0: one row per finite bound (δ_k ≤ u as +δ_k, δ_k ≥ l as −δ_k).
     let mut rows: Vec<(usize, f64, f64)> = Vec::new(); // (variable, sign, rhs)
     for k in 0..n {
@@ -89,21 +78,13 @@ pub fn bounded_step(
         }
     }
     let m = rows.len();
-    let mut acol = vec![Vec::new(); n];
-    for (r, &(k, sign, _)) in rows.iter().enumerate() {
-        acol[k].push((r, sign));
-    }
-    let mut colptr = vec![0];
-    let mut rowval = Vec::new();
-    let mut nzval = Vec::new();
-    for col in &acol {
-        for &(r, v) in col {
-            rowval.push(r);
-            nzval.push(v);
-        }
-        colptr.push(rowval.len());
-    }
-    let a = CscMatrix::new(m, n, colptr, rowval, nzval);
+    let a = CscMatrix::new_from_triplets(
+        m,
+        n,
+        (0..m).collect(),
+        rows.iter().map(|r| r.0).collect(),
+        rows.iter().map(|r| r.1).collect(),
+    );
     let rhs: Vec<f64> = rows.iter().map(|r| r.2).collect();
     let q: Vec<f64> = b.iter().copied().collect();
     let settings = DefaultSettingsBuilder::default()
