@@ -713,3 +713,136 @@ fn a_systematic_tracker_offset_is_reported_not_set_aside() {
     );
     assert!(cal.report.table().contains("systematic disagreement"));
 }
+
+/// Readings no geometry near the nominal can explain are refused with the sample and wire,
+/// not calibrated: one reading of 1e308 (today: NaN anchors written, exit 0), one of
+/// 1000 m (an anchor moved by 1e8 m), another robot's readings (×25), all zero, negative.
+#[test]
+fn garbage_readings_are_refused_naming_the_sample_and_wire() {
+    let truth = shipped_profile("lab-8x4m");
+    let nominal = moved(&truth, 0.05, 3);
+    let clean = lab_samples(&truth, 16, TRACKER, 11);
+    type Spoil = fn(&mut [Sample]);
+    let cases: [(&str, Spoil, &str); 5] = [
+        ("1e308", |s| s[4].readings[2] = 1e308, "sample p4 w3 reads"),
+        (
+            "1000 m",
+            |s| s[7].readings[0] = 1000.0,
+            "sample p7 w1 reads",
+        ),
+        (
+            "another robot (×25)",
+            |s| {
+                s.iter_mut()
+                    .for_each(|s| s.readings.iter_mut().for_each(|m| *m *= 25.0))
+            },
+            "sample p0 w1 reads",
+        ),
+        (
+            "all zero",
+            |s| s.iter_mut().for_each(|s| s.readings.fill(0.0)),
+            "reads 0.0000 m",
+        ),
+        (
+            "negative",
+            |s| s[2].readings.fill(-5.0),
+            "sample p2 w1 reads -5.0000 m",
+        ),
+    ];
+    for (what, spoil, named) in cases {
+        for loss in [Loss::None, Loss::Huber(Loss::HUBER_SCALE)] {
+            let mut samples = clean.clone();
+            spoil(&mut samples);
+            let layout = Layout::parse("anchors", &nominal.robot).unwrap();
+            let problem = tracked(&nominal, layout, samples, loss);
+            match solve(&problem, &Options::default(), &mut |_| {}) {
+                Err(e @ CalibError::Implausible(_)) => {
+                    let text = e.to_string();
+                    assert!(text.contains(named), "{what}: {text}");
+                }
+                Err(e) => panic!("{what}: refused for the wrong reason: {e}"),
+                Ok(cal) => panic!(
+                    "{what} ({}): calibrated anyway; w1 anchor {:?}",
+                    loss.name(),
+                    cal.estimate.robot.wires[0].anchor
+                ),
+            }
+        }
+    }
+    // A single plausible outlier (5 cm) stays the robust loss's to handle.
+    let mut samples = clean.clone();
+    samples[5].readings[3] += 0.05;
+    let layout = Layout::parse("anchors", &nominal.robot).unwrap();
+    let problem = tracked(&nominal, layout, samples, Loss::Huber(Loss::HUBER_SCALE));
+    let cal = solve(&problem, &Options::default(), &mut |_| {}).unwrap();
+    let worst = cal
+        .estimate
+        .robot
+        .wires
+        .iter()
+        .zip(&truth.robot.wires)
+        .map(|(a, b)| (a.anchor - b.anchor).norm())
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 1e-2,
+        "one 5 cm outlier under Huber: worst anchor {worst}"
+    );
+}
+
+/// A fit many times worse than the noise (readings scattered by 10 cm where the profile
+/// says 1 mm) is refused with the worst readings named.
+#[test]
+fn a_fit_many_times_worse_than_the_noise_is_refused() {
+    let truth = shipped_profile("lab-8x4m");
+    let noise = Noise {
+        reading: 0.1,
+        external: TRACKER.external,
+    };
+    let samples = lab_samples(&truth, 16, noise, 11);
+    let layout = Layout::parse("anchors", &truth.robot).unwrap();
+    let problem = tracked(&truth, layout, samples, Loss::None);
+    match solve(&problem, &Options::default(), &mut |_| {}) {
+        Err(e @ CalibError::PoorFit { .. }) => {
+            let text = e.to_string();
+            assert!(
+                text.contains("× the assumed noise") && text.contains("sample p"),
+                "{text}"
+            );
+        }
+        Err(e) => panic!("refused for another reason: {e}"),
+        Ok(cal) => panic!("calibrated anyway: fit {:?}", cal.report.fit),
+    }
+}
+
+/// Options that cannot give a calibration are refused before anything runs: no iteration
+/// would return the nominal as the result.
+#[test]
+fn options_without_iterations_or_stages_are_refused() {
+    for options in [
+        Options::default().max_iterations(0),
+        Options::default().stages(Vec::new()),
+    ] {
+        assert!(matches!(
+            wirecal::calib::Solver::new(options),
+            Err(CalibError::Options(_))
+        ));
+    }
+}
+
+/// Nothing that is not a number is ever written into a profile.
+#[test]
+fn a_profile_with_a_non_finite_value_is_never_written() {
+    let mut p = shipped_profile("lab-8x4m");
+    p.robot.wires[2].anchor.x = f64::NAN;
+    let dir = std::env::temp_dir().join(format!("wirecal-nan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("nan.yaml");
+    let e = p.save(&out).unwrap_err().to_string();
+    assert!(e.contains("refusing to write"), "{e}");
+    assert!(!out.exists());
+    let e = wirecal::profile::store::store(&p, &dir, std::time::SystemTime::now(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("refusing to write"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

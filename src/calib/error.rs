@@ -30,6 +30,17 @@ pub enum CalibError {
     NoGauge,
     #[error("the samples do not determine the free parameters: {0}")]
     Unobservable(String),
+    /// Readings that no geometry near the nominal can explain.
+    #[error("readings that no geometry near the nominal can explain: {0}")]
+    Implausible(String),
+    /// The estimate left the robot's scale or is not a number.
+    #[error("the calibration diverged: {0}")]
+    Diverged(String),
+    /// The residuals are many times the assumed noise.
+    #[error(
+        "the residuals are {ratio:.0}× the assumed noise: the data do not describe this robot (wrong profile, wrong wire order, or readings off); largest: {worst}"
+    )]
+    PoorFit { ratio: f64, worst: String },
     #[error("sample {sample}: {error}")]
     Kinematics {
         sample: String,

@@ -22,6 +22,7 @@ mod pose_fit;
 pub mod problem;
 pub mod report;
 pub mod samples;
+mod sanity;
 pub mod solver;
 pub mod stage;
 mod stages;

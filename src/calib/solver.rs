@@ -13,6 +13,7 @@ use super::pose_fit::fk_pose;
 use super::problem::{Estimate, Problem};
 use super::report::{Event, Summary};
 use super::samples::Excluded;
+use super::sanity;
 use super::stage::Stage;
 use super::stages::run_stage;
 
@@ -247,12 +248,14 @@ fn drive(
     if problem.samples.is_empty() {
         return Err(CalibError::NoSamples);
     }
+    sanity::implausible_readings(&problem, &poses)?;
     let mut gauge = gauge(&problem)?;
     check_counts(&problem)?;
     let mut est = Estimate {
         robot: problem.nominal.clone(),
         poses,
     };
+    let start = est.clone();
     let mut cache = None;
     // Refuse to produce a garbage estimate: name what cannot be determined before we start.
     {
@@ -316,6 +319,7 @@ fn drive(
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
         (identify::analyse(&problem, &est, &info.red.s), info.sigma())
     };
+    sanity::check_solution(&problem, &start, &est, &sigma, fit.as_ref())?;
     Ok(Solution {
         report: Summary {
             wires: problem

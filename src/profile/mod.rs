@@ -284,9 +284,24 @@ impl Profile {
         emit::profile(self)
     }
 
-    /// Write the profile atomically: a temporary file beside `path`, then a rename.
+    /// The YAML text, provided it loads again as this profile would: nothing that is not a
+    /// number (or otherwise invalid) is ever written. `path` names it in the refusal.
+    pub fn to_checked_yaml(&self, path: &Path) -> Result<String, ProfileError> {
+        let text = self.to_yaml();
+        match Profile::parse(&text, &path.display().to_string()) {
+            Ok(_) => Ok(text),
+            Err(e) => Err(ProfileError::Invalid(format!(
+                "refusing to write a profile that would not load again: {e}"
+            ))),
+        }
+    }
+
+    /// Write the profile atomically: a temporary file beside `path`, then a rename. A
+    /// profile that would not load again (a value that is not a number, say) is refused
+    /// before anything is written.
     pub fn save(&self, path: &Path) -> Result<(), ProfileError> {
-        fsutil::write_atomic(path, self.to_yaml().as_bytes()).map_err(|source| ProfileError::Io {
+        let text = self.to_checked_yaml(path)?;
+        fsutil::write_atomic(path, text.as_bytes()).map_err(|source| ProfileError::Io {
             path: path.to_owned(),
             source,
         })

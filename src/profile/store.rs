@@ -97,7 +97,8 @@ pub fn store(
         session_sha256,
         wirecal_version: env!("CARGO_PKG_VERSION").to_owned(),
     });
-    crate::fsutil::write_new(&path, stored.to_yaml().as_bytes()).map_err(|source| {
+    let text = stored.to_checked_yaml(&path)?;
+    crate::fsutil::write_new(&path, text.as_bytes()).map_err(|source| {
         if source.kind() == std::io::ErrorKind::AlreadyExists {
             StoreError::Exists(path.clone())
         } else {
