@@ -269,3 +269,142 @@ fn usage_errors_exit_2_and_help_is_complete() {
     let o = wirecal(&["--help"]);
     assert!(stdout(&o).contains("Exit codes"));
 }
+
+/// Each command line exits 2 with the text given on stderr.
+fn assert_usage_errors(cases: &[(Vec<&str>, &str)]) {
+    for (args, expected) in cases {
+        let o = wirecal(args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        assert!(stderr(&o).contains(expected), "{args:?}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn malformed_values_are_reported_by_flag_before_any_file_is_read() {
+    // The profile does not exist: clap's value parsers report the value first, naming its
+    // flag, with the usage exit code.
+    let p = "no-such-profile.yaml";
+    let calibrate = |extra: &[&'static str]| -> Vec<&'static str> {
+        let mut v = vec!["calibrate", "--profile", p, "--samples", "no.csv"];
+        v.extend_from_slice(extra);
+        v
+    };
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["ik", "--profile", p, "--pose", "1 2 3"],
+            "'--pose <POSE>': expected 6 numbers \"x y z rx ry rz\", got 3",
+        ),
+        (
+            vec![
+                "ik",
+                "--profile",
+                p,
+                "--pose",
+                "0,0,1,0,0,0",
+                "--tensions",
+                "1 x",
+            ],
+            "'--tensions <TENSIONS>': value 2 `x` is not a finite number",
+        ),
+        (
+            vec![
+                "tension",
+                "--profile",
+                p,
+                "--pose",
+                "0 0 1 0 0 0",
+                "--wrench",
+                "1 2",
+            ],
+            "'--wrench <WRENCH>': expected 6 numbers",
+        ),
+        (
+            vec!["workspace", "--profile", p, "--orientation", "1 2"],
+            "'--orientation <ORIENTATION>': expected 3 numbers \"rx ry rz\"",
+        ),
+        (
+            vec!["fk", "--profile", p, "--lengths", "1", "--start", "0 0 1"],
+            "'--start <START>'",
+        ),
+        (
+            vec![
+                "plan",
+                "--profile",
+                p,
+                "--poses",
+                "8",
+                "--pose-sigma",
+                "0.01",
+            ],
+            "'--pose-sigma <POSE_SIGMA>': give two positive numbers",
+        ),
+        (
+            calibrate(&["--out", "x.yaml", "--stages", "explicit,bogus"]),
+            "'--stages <STAGES>': unknown stage `bogus`",
+        ),
+        (
+            calibrate(&["--out", "x.yaml", "--loss", "hubre"]),
+            "[possible values: none, huber, cauchy]",
+        ),
+        (
+            calibrate(&["--out", "x.yaml", "--pose-sigma", "0.01,-1"]),
+            "'--pose-sigma <POSE_SIGMA>'",
+        ),
+        (
+            vec!["replay", "s.jsonl", "--tolerance", "nan"],
+            "'--tolerance <TOLERANCE>': a number ≥ 0",
+        ),
+    ];
+    assert_usage_errors(&cases);
+}
+
+#[test]
+fn backends_and_destinations_are_one_of_a_group() {
+    let p = "no-such-profile.yaml";
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["calibrate", "--profile", p, "--samples", "no.csv"],
+            "<--out <OUT>|--store <DIR>>",
+        ),
+        (
+            vec![
+                "calibrate",
+                "--profile",
+                p,
+                "--samples",
+                "s",
+                "--out",
+                "a",
+                "--store",
+                "b",
+            ],
+            "'--out <OUT>' cannot be used with '--store <DIR>'",
+        ),
+        (
+            vec!["wizard", "--sim", "a.yaml", "--replay", "b.jsonl"],
+            "'--sim <SCENARIO>' cannot be used with '--replay <SESSION>'",
+        ),
+        (
+            vec!["wizard", "--port", "/dev/null", "--sim", "a.yaml"],
+            "cannot be used with",
+        ),
+        (vec!["export", p], "<--port <DEV>|--sim <SCENARIO>>"),
+        (
+            vec!["export", p, "--port", "/dev/null", "--sim", "a.yaml"],
+            "'--port <DEV>' cannot be used with '--sim <SCENARIO>'",
+        ),
+        (vec!["replay"], "<SESSION|--script <SCRIPT>>"),
+        (
+            vec!["replay", "s.jsonl", "--script", "a", "--sim", "b"],
+            "cannot be used with '--script <SCRIPT>'",
+        ),
+    ];
+    assert_usage_errors(&cases);
+}
+
+#[test]
+fn completions_offer_the_loss_names() {
+    let o = wirecal(&["completions", "bash"]);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(stdout(&o).contains("none huber cauchy"), "{}", stdout(&o));
+}

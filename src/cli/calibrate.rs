@@ -1,28 +1,75 @@
 //! `calibrate`: identify the geometry from held poses and write the calibrated profile.
 
-use std::path::Path;
+use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{CliError, Output, exit, load, parse_numbers, to_json};
+use super::value::{self, Stages};
+use super::{CliError, Output, exit, load, to_json};
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::report::CalibrationReport;
 use crate::calib::samples::{read_csv, screen};
 use crate::calib::stage::{CalibError, Options};
-use crate::calib::{Layout, Loss, Problem, Stage, calibrate};
+use crate::calib::{Layout, Loss, Problem, calibrate};
 
-pub struct Args<'a> {
-    pub profile: &'a Path,
-    pub samples: &'a Path,
-    pub stages: &'a str,
-    pub free: &'a str,
-    pub loss: &'a str,
-    pub pose_sigma: &'a str,
+/// Calibrate the robot's geometry from held poses and write the calibrated profile
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Calibrate the robot's geometry from held poses (cable readings, optional \
+                  tensions and external pose measurements) and write the calibrated profile: \
+                  estimates in the nominal's keys, their 1σ under `sigma:`, and a \
+                  `calibration:` section with the stages run, residuals, gauge and the \
+                  samples file's SHA-256.\n\n\
+                  Stages: explicit (the paper's Algorithm 1: poses held at their external \
+                  measurements), pose (Algorithm 2: per-pose corrections alternating with \
+                  parameter re-fits), loop (Algorithm 3: self-calibration through the loop \
+                  closures, poses from forward kinematics), joint (all parameters and poses \
+                  at once, robust, bounded, with honest uncertainties).\n\n\
+                  The samples file is CSV: a header row `pose,x,y,z,rx,ry,rz,s1,…,sN` \
+                  (optionally `t1,…,tN` and `sigma_p,sigma_o`), then one row per held pose; \
+                  leave x…rz empty where there is no external pose. See wirecal-samples(5).\n\n\
+                  Elastic cables: where the profile gives a wire's axial stiffness `ea` and \
+                  a sample carries tensions, its readings are first mapped to geometric \
+                  lengths, m + (m − offset)·T/EA (the encoder counts unstretched cable).",
+    group(clap::ArgGroup::new("destination").required(true).args(["out", "store"]))
+)]
+pub struct Args {
+    /// Nominal robot profile: the starting guess, with optional *_sigma priors
+    #[arg(long)]
+    pub profile: PathBuf,
+    /// Samples: a CSV file (see wirecal-samples(5)) or a session journal
+    /// (wirecal-session(5)), whose captured samples are used
+    #[arg(long)]
+    pub samples: PathBuf,
+    /// Stages to run, in order
+    #[arg(long, default_value = "explicit,pose,loop,joint", value_parser = value::stages)]
+    pub stages: Stages,
+    /// Free parameters by class (anchors, attachments, axes, radii, offsets), optionally
+    /// per wire: "anchors:w1,w2,offsets"
+    #[arg(long, default_value = "anchors")]
+    pub free: String,
+    /// Robust loss on the readings: none, huber or cauchy
+    #[arg(long, default_value = "none", value_parser = value::loss(), hide_possible_values = true)]
+    pub loss: Loss,
+    /// Default 1σ of external poses, "position_m,orientation_rad", where a row gives none
+    #[arg(long, default_value = "0.01,0.001", allow_hyphen_values = true, value_parser = value::pose_sigma)]
+    pub pose_sigma: (f64, f64),
+    /// Most iterations per stage
+    #[arg(long, default_value_t = 50)]
     pub max_iterations: usize,
-    pub label: Option<&'a str>,
+    /// Label of the calibrated profile (default: calibrated)
+    #[arg(long)]
+    pub label: Option<String>,
+    /// Print the reports as JSON instead of tables
+    #[arg(long)]
     pub json: bool,
-    pub out: Option<&'a Path>,
-    pub store: Option<&'a Path>,
+    /// Where to write the calibrated profile
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Instead of --out: keep it in the profile store under this directory, as
+    /// <robot>/<UTC time>-<label>.yaml, never overwriting (see `wirecal profile`)
+    #[arg(long, value_name = "DIR")]
+    pub store: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -32,22 +79,13 @@ struct Json<'a> {
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
-    let nominal = load(args.profile)?;
-    let stages =
-        Stage::parse_list(args.stages).map_err(|e| CliError::input(format!("--stages: {e}")))?;
-    let layout = Layout::parse(args.free, &nominal.robot)
+    let nominal = load(&args.profile)?;
+    let Stages(stages) = args.stages.clone();
+    // The wire names in --free come from the profile: checked here, not by clap.
+    let layout = Layout::parse(&args.free, &nominal.robot)
         .map_err(|e| CliError::input(format!("--free: {e}")))?;
-    let loss = Loss::parse(args.loss).map_err(|e| CliError::input(format!("--loss: {e}")))?;
-    let sigma = parse_numbers(args.pose_sigma, "--pose-sigma")?;
-    let pose_sigma = match sigma.as_slice() {
-        [p, o] if *p > 0.0 && *o > 0.0 => (*p, *o),
-        _ => {
-            return Err(CliError::input(
-                "--pose-sigma: give two positive numbers \"position_m,orientation_rad\"",
-            ));
-        }
-    };
-    let bytes = std::fs::read(args.samples)
+    let (loss, pose_sigma) = (args.loss, args.pose_sigma);
+    let bytes = std::fs::read(&args.samples)
         .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
     let text = String::from_utf8(bytes.clone())
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
@@ -55,13 +93,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // A session journal (JSON Lines) or a CSV file.
     let from_journal = text.trim_start().starts_with('{');
     let set = if from_journal {
-        let samples = crate::link::samples_from_journal(args.samples)
-            .map_err(|e| CliError::input(e.to_string()))?;
+        let samples = crate::link::samples_from_journal(&args.samples).map_err(CliError::input)?;
         screen(samples, wires)
             .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?
     } else {
-        read_csv(&text, &args.samples.display().to_string(), wires)
-            .map_err(|e| CliError::input(e.to_string()))?
+        read_csv(&text, &args.samples.display().to_string(), wires).map_err(CliError::input)?
     };
     let mut samples = set.samples;
     // Readings taken under tension on elastic cables: map them to geometric lengths first.
@@ -73,32 +109,28 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     };
     let cal = calibrate(problem, set.excluded, &options, &mut |_| {}).map_err(|e| match e {
         CalibError::TooFewPoses { .. } | CalibError::NoGauge | CalibError::NoSamples => {
-            CliError::input(e.to_string())
+            CliError::input(e)
         }
-        _ => CliError {
-            code: exit::FAILED,
-            message: format!("calibration failed: {e}"),
-        },
+        _ => CliError::failed(format!("calibration failed: {e}")),
     })?;
     let provenance = Provenance {
         samples: args.samples.display().to_string(),
         samples_sha256: sha256_hex(&bytes),
     };
-    let label = args.label.unwrap_or("calibrated");
+    let label = args.label.as_deref().unwrap_or("calibrated");
     let profile = calibrated_profile(&nominal, &layout, &cal, &provenance, label);
-    let written = match (args.out, args.store) {
+    let written = match (&args.out, &args.store) {
         (Some(out), _) => {
-            profile
-                .save(out)
-                .map_err(|e| CliError::input(e.to_string()))?;
+            profile.save(out).map_err(CliError::input)?;
             out.to_owned()
         }
         (None, Some(root)) => {
             // A journal is the session the profile came from.
             let session = from_journal.then(|| provenance.samples_sha256.clone());
             crate::profile::store::store(&profile, root, std::time::SystemTime::now(), session)
-                .map_err(|e| CliError::input(e.to_string()))?
+                .map_err(CliError::input)?
         }
+        // clap requires one of them; kept for callers that build `Args` by hand.
         (None, None) => return Err(CliError::input("give --out FILE or --store DIR")),
     };
     let stdout = if args.json {

@@ -1,7 +1,7 @@
 //! `export`: write a profile into the winch controllers.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::Serialize;
 
@@ -11,6 +11,37 @@ use crate::link::{
     Link, LinkConfig, PortSpec, Scenario, SerialConfig, SimRig, SimServer, pipe_pair,
 };
 
+/// Write a profile into the winch controllers: SET what differs, SAVE, read back, verify
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Write a profile into the winch controllers. Each controller \
+    (wire i of the profile at address i+1) keeps its wire's encoder offset, pulley anchor, \
+    axis and radius, attachment and tension limits. wirecal reads what every controller \
+    holds, writes what differs, saves it, reads it back and verifies. --dry-run only shows \
+    what would change. A failure part-way says which controllers hold the new values and \
+    which the old; running the command again finishes the job.",
+    group(clap::ArgGroup::new("rig").required(true).args(["ports", "sim"]))
+)]
+pub struct Args {
+    /// The profile to export
+    pub profile: PathBuf,
+    /// Serial port(s) of the controllers
+    #[arg(long = "port", value_name = "DEV")]
+    pub ports: Vec<PathBuf>,
+    /// Baud rate of the serial ports
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// Export to a simulated rig instead (a scenario file, see `wirecal sim`)
+    #[arg(long, value_name = "SCENARIO")]
+    pub sim: Option<PathBuf>,
+    /// Show what would change; write nothing
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Print JSON instead of a table
+    #[arg(long)]
+    pub json: bool,
+}
+
 #[derive(Serialize)]
 struct Json<'a> {
     plan: &'a [WinchPlan],
@@ -18,40 +49,34 @@ struct Json<'a> {
     outcome: Option<&'a Outcome>,
 }
 
-pub(super) fn run(
-    profile: &Path,
-    ports: &[PathBuf],
-    baud: u32,
-    sim: Option<&Path>,
-    dry_run: bool,
-    json: bool,
-) -> Result<Output, CliError> {
-    let profile = load(profile)?;
+pub fn run(args: &Args) -> Result<Output, CliError> {
+    let dry_run = args.dry_run;
+    let profile = load(&args.profile)?;
     // The simulated rig lives as long as this command.
     let mut _server = None;
-    let specs = match sim {
+    let specs = match &args.sim {
         Some(path) => {
-            let scenario = Scenario::load(path).map_err(|e| CliError::input(e.to_string()))?;
+            let scenario = Scenario::load(path).map_err(CliError::input)?;
             let (host, rig) = pipe_pair();
             _server = Some(SimServer::spawn(SimRig::new(&scenario), rig));
             vec![PortSpec::Transport(Box::new(host))]
         }
-        None => ports
+        None => args
+            .ports
             .iter()
-            .map(|p| PortSpec::Serial(SerialConfig::new(p.display().to_string(), baud)))
+            .map(|p| PortSpec::Serial(SerialConfig::new(p.display().to_string(), args.baud)))
             .collect(),
     };
-    let link = Link::open(specs, LinkConfig::default(), None).map_err(|e| CliError {
-        code: exit::FAILED,
-        message: format!("cannot open the link: {e}"),
-    })?;
+    let link = Link::open(specs, LinkConfig::default(), None)
+        .map_err(|e| CliError::failed(format!("cannot open the link: {e}")))?;
     let handle = link.handle();
-    let plans = plan(&handle, &profile).map_err(|e| CliError {
-        code: exit::FAILED,
-        message: format!("cannot read the controllers: {e}; nothing was written"),
+    let plans = plan(&handle, &profile).map_err(|e| {
+        CliError::failed(format!(
+            "cannot read the controllers: {e}; nothing was written"
+        ))
     })?;
     let outcome = (!dry_run).then(|| apply(&handle, &plans));
-    let text = if json {
+    let text = if args.json {
         to_json(&Json {
             plan: &plans,
             dry_run,

@@ -1,49 +1,54 @@
-//! `check`, `ik` and `fk`: the kinematics commands.
+//! `ik` and `fk`: the kinematics commands.
 
 use std::fmt::Write as _;
+use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{CliError, Output, exit, name_width, to_json};
+use super::value::{self, Numbers};
+use super::{CliError, Output, exit, load, name_width, to_json};
 use crate::model::{self, ForwardOptions, Pose};
-use crate::profile::Profile;
 
-pub(super) fn check(profile: &Profile) -> Result<String, CliError> {
-    let r = &profile.robot;
-    let (lo, hi) = r.anchor_bounds();
-    let size = hi - lo;
-    let mut out = String::new();
-    let _ = writeln!(out, "robot     {}", profile.robot_name);
-    let _ = writeln!(out, "label     {}", profile.label);
-    let _ = writeln!(out, "wires     {}", r.wire_count());
-    let _ = writeln!(
-        out,
-        "span      {:.3} × {:.3} × {:.3} m (anchor bounding box)",
-        size.x, size.y, size.z
-    );
-    let _ = writeln!(
-        out,
-        "mass      {} kg, centre of mass [{}, {}, {}] m",
-        r.platform.mass,
-        r.platform.center_of_mass.x,
-        r.platform.center_of_mass.y,
-        r.platform.center_of_mass.z
-    );
-    let radii: Vec<f64> = r.wires.iter().map(|w| w.radius).collect();
-    let (rmin, rmax) = radii
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-            (a.min(x), b.max(x))
-        });
-    let _ = writeln!(out, "pulleys   radius {rmin} … {rmax} m");
-    if r.wire_count() < 6 {
-        let _ = writeln!(
-            out,
-            "note      fewer than 6 wires: the platform pose cannot be found from cable lengths alone"
-        );
-    }
-    let _ = writeln!(out, "ok");
-    Ok(out)
+/// Inverse kinematics: cable length, free length, wrap and swivel per wire at a pose
+#[derive(Debug, clap::Args)]
+pub struct IkArgs {
+    /// Robot profile (YAML, format wirecal-profile/1)
+    #[arg(long)]
+    pub profile: PathBuf,
+    /// Platform pose "x y z rx ry rz": position in m, rotation vector (axis × angle) in rad
+    #[arg(long, allow_hyphen_values = true, value_parser = value::pose)]
+    pub pose: Pose,
+    /// Measured tensions "t1 … tn" in N: also report each cable's unstretched length
+    /// (for wires whose profile gives the stiffness `ea`)
+    #[arg(long, allow_hyphen_values = true, value_parser = value::numbers)]
+    pub tensions: Option<Numbers>,
+    /// Print JSON in SI units (radians) instead of a table
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Forward kinematics: the platform pose from measured cable lengths
+#[derive(Debug, clap::Args)]
+pub struct FkArgs {
+    /// Robot profile (YAML, format wirecal-profile/1)
+    #[arg(long)]
+    pub profile: PathBuf,
+    /// Cable lengths "s1 … sn" in m, one per wire in profile order (encoder offsets
+    /// already removed; see --readings)
+    #[arg(long, allow_hyphen_values = true, value_parser = value::numbers)]
+    pub lengths: Numbers,
+    /// The numbers given are encoder readings: subtract each wire's offset first
+    #[arg(long)]
+    pub readings: bool,
+    /// Start pose "x y z rx ry rz" (default: the workspace centre)
+    #[arg(long, allow_hyphen_values = true, value_parser = value::pose)]
+    pub start: Option<Pose>,
+    /// Give up after this many Levenberg–Marquardt iterations (exit code 1)
+    #[arg(long, default_value_t = ForwardOptions::default().max_iterations)]
+    pub max_iterations: usize,
+    /// Print JSON instead of a table
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Serialize)]
@@ -62,14 +67,11 @@ struct IkWireJson<'a> {
     unstretched_length: Option<f64>,
 }
 
-pub(super) fn ik(
-    profile: &Profile,
-    pose: &Pose,
-    tensions: Option<&[f64]>,
-    json: bool,
-) -> Result<String, CliError> {
+pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
+    let profile = load(&args.profile)?;
+    let tensions = args.tensions.as_ref().map(|t| t.0.as_slice());
     let r = &profile.robot;
-    let ks = model::inverse_kinematics(r, pose)
+    let ks = model::inverse_kinematics(r, &args.pose)
         .map_err(|e| CliError::input(format!("pose cannot be reached: {e}")))?;
     if let Some(t) = tensions {
         if t.len() != r.wire_count() {
@@ -94,7 +96,7 @@ pub(super) fn ik(
         .enumerate()
         .map(|(i, (w, k))| tensions.map(|t| w.unstretched_length(k.state.length, t[i])))
         .collect();
-    if json {
+    if args.json {
         let doc = IkJson {
             wires: r
                 .wires
@@ -111,9 +113,9 @@ pub(super) fn ik(
                 })
                 .collect(),
         };
-        return Ok(to_json(&doc));
+        return Ok(to_json(&doc).into());
     }
-    let width = name_width(profile);
+    let width = name_width(&profile);
     let mut out = String::new();
     let _ = write!(
         out,
@@ -139,7 +141,7 @@ pub(super) fn ik(
         }
         let _ = writeln!(out);
     }
-    Ok(out)
+    Ok(out.into())
 }
 
 #[derive(Serialize)]
@@ -150,17 +152,29 @@ struct FkJson {
     iterations: usize,
 }
 
-pub(super) fn fk(
-    profile: &Profile,
-    lengths: &[f64],
-    start: Option<&Pose>,
-    options: &ForwardOptions,
-    json: bool,
-) -> Result<Output, CliError> {
+pub fn fk(args: &FkArgs) -> Result<Output, CliError> {
+    let profile = load(&args.profile)?;
+    let mut lengths = args.lengths.0.clone();
+    if args.readings {
+        if lengths.len() != profile.robot.wire_count() {
+            return Err(CliError::input(format!(
+                "--lengths: expected {} readings (one per wire), got {}",
+                profile.robot.wire_count(),
+                lengths.len()
+            )));
+        }
+        for (v, w) in lengths.iter_mut().zip(&profile.robot.wires) {
+            *v -= w.offset;
+        }
+    }
+    let options = ForwardOptions {
+        max_iterations: args.max_iterations,
+        ..ForwardOptions::default()
+    };
     let r = &profile.robot;
-    let sol = model::forward_kinematics(r, lengths, start, options)
-        .map_err(|e| CliError::input(e.to_string()))?;
-    let out = if json {
+    let sol = model::forward_kinematics(r, &lengths, args.start.as_ref(), &options)
+        .map_err(CliError::input)?;
+    let out = if args.json {
         to_json(&FkJson {
             pose: sol.pose.to_array(),
             residuals: sol.residuals.clone(),
@@ -169,7 +183,7 @@ pub(super) fn fk(
         })
     } else {
         let p = sol.pose.to_array();
-        let width = name_width(profile);
+        let width = name_width(&profile);
         let mut out = String::new();
         let _ = writeln!(
             out,

@@ -1,25 +1,65 @@
 //! `plan`: choose calibration poses and write the plan file.
 
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{CliError, Output, load, parse_numbers, parse_pose, to_json};
+use super::{CliError, Output, load, to_json, value};
 use crate::calib::Layout;
 use crate::calib::plan::{ClassSigma, PlanError, PlanOptions, plan};
+use crate::model::Pose;
 
-pub struct Args<'a> {
-    pub profile: &'a Path,
+/// Plan calibration poses: N feasible poses that minimise the predicted uncertainty
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Plan calibration poses: choose N poses from the wrench-feasible workspace \
+                  (with a tension margin; only poses whose straight way from the start pose \
+                  stays in it, so that each can be jogged to) that minimise the predicted \
+                  uncertainty (the \
+                  Cramér–Rao bound, D-optimal) of the free parameters, order them into a short \
+                  jog path from the start pose, and report the predicted 1σ per parameter \
+                  class. The plan file (format wirecal-plan/1, see wirecal-plan(5)) is what \
+                  the wizard's jog-and-hold step follows."
+)]
+pub struct Args {
+    /// Robot profile (YAML, format wirecal-profile/1): nominal geometry, reading noise
+    /// (length_sigma) and survey priors
+    #[arg(long)]
+    pub profile: PathBuf,
+    /// Number of poses to plan
+    #[arg(long)]
     pub poses: usize,
-    pub free: &'a str,
-    pub pose_sigma: Option<&'a str>,
+    /// Free parameters by class (anchors, attachments, axes, radii, offsets), optionally
+    /// per wire: "anchors:w1,w2,offsets"
+    #[arg(long, default_value = "anchors,offsets")]
+    pub free: String,
+    /// 1σ of the external pose measurement, "position_m,orientation_rad"; without it the
+    /// poses are unmeasured and the frame must be fixed by anchor_sigma priors
+    #[arg(long, allow_hyphen_values = true, value_parser = value::pose_sigma)]
+    pub pose_sigma: Option<(f64, f64)>,
+    /// Candidate poses drawn from the workspace
+    #[arg(long, default_value_t = 2000)]
     pub candidates: usize,
+    /// Largest rotation of a candidate pose, rad
+    #[arg(long, default_value_t = 0.3)]
     pub max_angle: f64,
+    /// Tension margin, N: every planned pose keeps each tension at least this far inside
+    /// its range (default: 5 % of the narrowest wire's range, so that poses hold with
+    /// some reserve rather than at a limit)
+    #[arg(long)]
     pub margin: Option<f64>,
-    pub start: Option<&'a str>,
+    /// Start of the jog path "x y z rx ry rz" (default: the workspace centre)
+    #[arg(long, allow_hyphen_values = true, value_parser = value::pose)]
+    pub start: Option<Pose>,
+    /// Seed of the candidate draw
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    pub out: Option<&'a Path>,
+    /// Write the plan file here (YAML, format wirecal-plan/1)
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print JSON instead of a table
+    #[arg(long)]
     pub json: bool,
 }
 
@@ -39,36 +79,24 @@ struct Json<'a> {
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
-    let profile = load(args.profile)?;
-    let layout = Layout::parse(args.free, &profile.robot)
+    let profile = load(&args.profile)?;
+    let layout = Layout::parse(&args.free, &profile.robot)
         .map_err(|e| CliError::input(format!("--free: {e}")))?;
-    let pose_sigma = match args.pose_sigma {
-        None => None,
-        Some(text) => match parse_numbers(text, "--pose-sigma")?.as_slice() {
-            [p, o] if *p > 0.0 && *o > 0.0 => Some((*p, *o)),
-            _ => {
-                return Err(CliError::input(
-                    "--pose-sigma: give two positive numbers \"position_m,orientation_rad\"",
-                ));
-            }
-        },
-    };
-    let start = args.start.map(|s| parse_pose(s, "--start")).transpose()?;
     let options = PlanOptions {
         poses: args.poses,
         candidates: args.candidates.max(args.poses),
         max_angle: args.max_angle,
         margin: args.margin.unwrap_or_else(|| default_margin(&profile)),
         clearance: None,
-        pose_sigma,
-        start,
+        pose_sigma: args.pose_sigma,
+        start: args.start,
         seed: args.seed,
         ..PlanOptions::default()
     };
     // Every planning error is about the request: the profile, the limits, the counts.
     let p =
         plan(&profile, &layout, &options).map_err(|e: PlanError| CliError::input(e.to_string()))?;
-    if let Some(out) = args.out {
+    if let Some(out) = &args.out {
         p.save(out)
             .map_err(|e| CliError::input(format!("{}: {e}", out.display())))?;
     }
@@ -123,7 +151,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 c.unit
             );
         }
-        if let Some(out) = args.out {
+        if let Some(out) = &args.out {
             let _ = writeln!(s, "wrote {}", out.display());
         }
         s

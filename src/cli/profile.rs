@@ -1,20 +1,59 @@
 //! `profile diff`, `profile history`, `profile store`.
 
 use std::fmt::Write as _;
+use std::path::PathBuf;
 
-use super::{CliError, Output, ProfileCommand, load, to_json};
+use clap::Subcommand;
+
+use super::{CliError, Output, load, to_json};
 use crate::profile::diff::{Diff, diff};
 use crate::profile::store::{history, store};
 
-pub(super) fn run(action: &ProfileCommand) -> Result<Output, CliError> {
-    match action {
-        ProfileCommand::Diff { a, b, json } => {
+/// The profile store: diff two profiles, list a robot's reconfigurations, store one
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub action: Action,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Action {
+    /// Per-wire changes from profile A to B, in mm and mrad, with their σ and significance
+    Diff {
+        a: PathBuf,
+        b: PathBuf,
+        /// Print JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+    /// A robot's reconfigurations over time, from the profile store
+    History {
+        robot: String,
+        /// The store's directory
+        #[arg(long, default_value = "profiles")]
+        root: PathBuf,
+        /// Print JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+    /// Keep a profile in the store as <robot>/<UTC time>-<label>.yaml (never overwritten)
+    Store {
+        profile: PathBuf,
+        /// The store's directory
+        #[arg(long, default_value = "profiles")]
+        root: PathBuf,
+    },
+}
+
+pub fn run(args: &Args) -> Result<Output, CliError> {
+    match &args.action {
+        Action::Diff { a, b, json } => {
             let (pa, pb) = (load(a)?, load(b)?);
             let d = diff(&pa, &pb);
             Ok(if *json { to_json(&d) } else { diff_table(&d) }.into())
         }
-        ProfileCommand::History { robot, root, json } => {
-            let entries = history(root, robot).map_err(|e| CliError::input(e.to_string()))?;
+        Action::History { robot, root, json } => {
+            let entries = history(root, robot).map_err(CliError::input)?;
             if *json {
                 return Ok(to_json(&entries).into());
             }
@@ -46,10 +85,10 @@ pub(super) fn run(action: &ProfileCommand) -> Result<Output, CliError> {
             }
             Ok(out.into())
         }
-        ProfileCommand::Store { profile, root } => {
+        Action::Store { profile, root } => {
             let p = load(profile)?;
-            let path = store(&p, root, std::time::SystemTime::now(), None)
-                .map_err(|e| CliError::input(e.to_string()))?;
+            let path =
+                store(&p, root, std::time::SystemTime::now(), None).map_err(CliError::input)?;
             Ok(format!("{}\n", path.display()).into())
         }
     }

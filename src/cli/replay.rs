@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
-use super::{CliError, Output, exit, load, to_json};
+use super::{CliError, Output, exit, load, to_json, value};
 use crate::link::journal::{Journal, read_journal};
 use crate::link::protocol::Message;
 use crate::link::sim::{Scenario, SimRig, SimServer};
@@ -18,23 +18,59 @@ use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, repl
 use crate::wizard::runtime::{Backend, LinkBackend};
 use crate::wizard::{App, Session, script};
 
-pub struct Args<'a> {
-    pub session: Option<&'a Path>,
-    pub script: Option<&'a Path>,
-    pub sim: Option<&'a Path>,
-    pub out: &'a Path,
-    pub journal: Option<&'a Path>,
-    pub check: Option<&'a Path>,
+/// Replay a recorded commissioning session headless, or run a script of operator actions
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Replay a recorded commissioning session headless: the wizard's state machine \
+                  fed from the session journal (its samples, and the operator's decisions \
+                  from the point the samples were complete: calibrate, accept, write). The \
+                  profile written into --out is the live session's byte for byte apart from \
+                  provenance.created (and provenance.previous, which names what the output \
+                  directory held). With --check PROFILE, compare the geometry per parameter \
+                  (anchor, attachment, axis, radius, offset of every wire) within \
+                  --tolerance (m or rad, default 1e-9) and exit 1 on a difference.\n\n\
+                  With --script SCRIPT --sim SCENARIO, drive a fresh session on the simulated \
+                  rig from a script of operator actions, one per line, `#` comments \
+                  (wirecal-script(5)): changes LIST, label NAME, next, attach all, goto pose \
+                  N, goto next, capture, capture all, external sensor|none, calibrate \
+                  [stages=LIST], accept, export, push, estop, clear, wait SECONDS, fault \
+                  corrupt RATE, fault silence SECONDS, fault dropout WIRE SECONDS, fault \
+                  outlier METRES. The session is journaled \
+                  (without frames) to --journal, default OUT/session.jsonl, so that it can \
+                  be replayed.\n\n\
+                  Exit codes: 0 replayed (and the check passed), 1 a difference or a script \
+                  action that failed or timed out (naming its line), 2 bad input (a corrupt \
+                  journal, a script syntax error).",
+    group(clap::ArgGroup::new("input").required(true).args(["session", "script"]))
+)]
+pub struct Args {
+    /// Session journal to replay (JSON Lines, wirecal-session(5))
+    #[arg(value_name = "SESSION")]
+    pub session: Option<PathBuf>,
+    /// Script of operator actions to run instead (wirecal-script(5))
+    #[arg(long, value_name = "SCRIPT", requires = "sim")]
+    pub script: Option<PathBuf>,
+    /// Scenario of the simulated rig the script runs on (wirecal-sim/1)
+    #[arg(long, value_name = "SCENARIO")]
+    pub sim: Option<PathBuf>,
+    /// Where the profile goes (OUT/<robot>/)
+    #[arg(long, value_name = "DIR", default_value = "replay-out")]
+    pub out: PathBuf,
+    /// Where a script session is journaled (default OUT/session.jsonl)
+    #[arg(long, value_name = "PATH")]
+    pub journal: Option<PathBuf>,
+    /// Expected profile: exit 1 if a parameter differs by more than --tolerance
+    #[arg(long, value_name = "PROFILE")]
+    pub check: Option<PathBuf>,
+    /// Per-parameter tolerance for --check, m or rad
+    #[arg(long, default_value_t = 1e-9, value_parser = value::non_negative)]
     pub tolerance: f64,
-    pub json: bool,
+    /// Telemetry rate of a script session, Hz
+    #[arg(long, default_value_t = 50)]
     pub telemetry_hz: u16,
-}
-
-fn failed(message: String) -> CliError {
-    CliError {
-        code: exit::FAILED,
-        message,
-    }
+    /// Print a JSON summary instead of text
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Serialize)]
@@ -68,10 +104,12 @@ struct Summary {
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
+    // clap's `input` group asks for one of them and the tolerance parser for a number ≥ 0;
+    // both are checked again for callers that build `Args` by hand.
     if !(args.tolerance.is_finite() && args.tolerance >= 0.0) {
         return Err(CliError::input("--tolerance: a number ≥ 0"));
     }
-    match (args.session, args.script) {
+    match (&args.session, &args.script) {
         (Some(_), Some(_)) => Err(CliError::input("give a SESSION or --script, not both")),
         (None, None) => Err(CliError::input(
             "give a SESSION journal to replay, or --script SCRIPT --sim SCENARIO",
@@ -82,9 +120,9 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
 }
 
 fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
-    let contents = read_journal(session).map_err(|e| CliError::input(e.to_string()))?;
-    let expected = args.check.map(load).transpose()?;
-    let r = replay_session(&contents, args.out.to_owned())
+    let contents = read_journal(session).map_err(CliError::input)?;
+    let expected = args.check.as_deref().map(load).transpose()?;
+    let r = replay_session(&contents, args.out.clone())
         .map_err(|e| CliError::input(format!("{}: cannot replay: {e}", session.display())))?;
     let mut text = String::new();
     let cal = r.app.calib.result.as_ref();
@@ -139,7 +177,7 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
     }
     let mut code = exit::SUCCESS;
     let written = match &r.written {
-        Some(p) => Some(Profile::load(p).map_err(|e| failed(e.to_string()))?),
+        Some(p) => Some(Profile::load(p).map_err(CliError::failed)?),
         None => None,
     };
     match &r.written {
@@ -171,7 +209,7 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
     };
     let mut differences = Vec::new();
     let mut check = None;
-    if let (Some(expected), Some(path)) = (&expected, args.check) {
+    if let (Some(expected), Some(path)) = (&expected, &args.check) {
         match &written {
             None => {
                 code = exit::FAILED;
@@ -237,17 +275,17 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         .map_err(|e| CliError::input(format!("{}: {e}", path.display())))?;
     let lines =
         script::parse(&text).map_err(|e| CliError::input(format!("{}: {e}", path.display())))?;
-    let Some(sim) = args.sim else {
+    let Some(sim) = &args.sim else {
         return Err(CliError::input(
             "--script needs --sim SCENARIO (the simulated rig)",
         ));
     };
-    let scenario = Scenario::load(sim).map_err(|e| CliError::input(e.to_string()))?;
-    std::fs::create_dir_all(args.out)
+    let scenario = Scenario::load(sim).map_err(CliError::input)?;
+    std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::input(format!("{}: {e}", args.out.display())))?;
     let journal_path: PathBuf = args
         .journal
-        .map(Path::to_owned)
+        .clone()
         .unwrap_or_else(|| args.out.join("session.jsonl"));
     if journal_path.exists() {
         return Err(CliError::input(format!(
@@ -257,7 +295,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     }
     // Frames are left out of the journal: a replay needs the actions and the samples.
     let journal = Journal::open(&journal_path)
-        .map_err(|e| CliError::input(e.to_string()))?
+        .map_err(CliError::input)?
         .record_frames(false);
     let (host_end, rig_end) = pipe_pair();
     let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
@@ -267,7 +305,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         LinkConfig::default(),
         Some(journal),
     )
-    .map_err(|e| CliError::input(e.to_string()))?;
+    .map_err(CliError::input)?;
     let _ = link.broadcast(Message::Rate {
         hz: args.telemetry_hz,
     });
@@ -275,7 +313,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         backend: format!("script {} on sim {}", path.display(), sim.display()),
         simulated: true,
         profile_source: format!("{} (the scenario's)", scenario.nominal.robot_name),
-        out_dir: args.out.to_owned(),
+        out_dir: args.out.clone(),
         journal: Some(journal_path.clone()),
         color: false,
     };
@@ -303,7 +341,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     if let Some(s) = server {
         s.stop();
     }
-    result.map_err(|e| failed(format!("{}: {e}", path.display())))?;
+    result.map_err(|e| CliError::failed(format!("{}: {e}", path.display())))?;
     let mut stdout = format!("journal: {}\n", journal_path.display());
     if let Some(p) = &app.export.written {
         stdout.push_str(&format!("profile: {}\n", p.display()));

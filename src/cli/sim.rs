@@ -4,13 +4,35 @@
 
 use std::fmt::Write as _;
 use std::io::Write as _;
-use std::path::Path;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use super::{CliError, Output, exit};
+use super::{CliError, Output};
 use crate::link::sim::{Scenario, SimRig, SimServer};
 use crate::link::transport::Pty;
+
+/// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Run a simulated rig: one winch controller per wire (addresses 1..n) and an \
+                  optional pose sensor, with a robot whose true geometry differs from the \
+                  nominal profile as the scenario file says (see wirecal-session(5)).\n\n\
+                  Without --pty, print what the scenario changes. With --pty, open a \
+                  pseudo-terminal, print its path (e.g. /dev/pts/7) on stdout and serve the \
+                  protocol there (wirecal-protocol(7)) until SIGINT or SIGTERM."
+)]
+pub struct Args {
+    /// Scenario file (YAML, format wirecal-sim/1)
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Serve the protocol on a pseudo-terminal until stopped
+    #[arg(long)]
+    pub pty: bool,
+    /// Seed for the noise, instead of the scenario's
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
@@ -19,18 +41,15 @@ extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::Relaxed);
 }
 
-pub(super) fn run(scenario: &Path, pty: bool, seed: Option<u64>) -> Result<Output, CliError> {
-    let mut scenario = Scenario::load(scenario).map_err(|e| CliError::input(e.to_string()))?;
-    if let Some(seed) = seed {
+pub fn run(args: &Args) -> Result<Output, CliError> {
+    let mut scenario = Scenario::load(&args.scenario).map_err(CliError::input)?;
+    if let Some(seed) = args.seed {
         scenario.seed = seed;
     }
-    if !pty {
+    if !args.pty {
         return Ok(summary(&scenario).into());
     }
-    let pty = Pty::open().map_err(|e| CliError {
-        code: exit::FAILED,
-        message: e.to_string(),
-    })?;
+    let pty = Pty::open().map_err(CliError::failed)?;
     let path = pty.path().display().to_string();
     let (master, guard) = pty.into_parts();
     // SAFETY: the handler only stores to an atomic, which is async-signal-safe.

@@ -1,15 +1,75 @@
 //! `tension` and `workspace`: the statics commands.
 
 use std::fmt::Write as _;
+use std::path::PathBuf;
 
 use nalgebra::{Vector3, Vector6};
 use serde::Serialize;
 
-use super::{CliError, name_width, to_json};
+use super::{CliError, Output, load, name_width, to_json, value};
 use crate::model::statics::{Method, StaticsError, TensionSolver, platform_wrench};
 use crate::model::workspace::{GridOptions, nothing_feasible_message, sample_grid};
 use crate::model::{Pose, inverse_kinematics, jacobian};
-use crate::profile::Profile;
+
+/// Tension distribution: the tensions that hold the platform at a pose, and their margins
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Tension distribution: the wire tensions that hold the platform at a pose \
+                  against its weight (mass, centre of mass and gravity from the profile) \
+                  plus an optional external wrench, inside every wire's tension range and \
+                  as close as possible to the middle of the ranges. The closed-form method \
+                  answers when it stays inside the limits, an exact QP otherwise.\n\n\
+                  A pose outside the wrench-feasible workspace is an error (exit code 2), \
+                  never a wrong tension set. `--json` prints \
+                  {\"tensions\":[…],\"feasible\":true,\"margins\":[…],\"method\":…,\"wrench\":[…]}."
+)]
+pub struct TensionArgs {
+    /// Robot profile (YAML, format wirecal-profile/1)
+    #[arg(long)]
+    pub profile: PathBuf,
+    /// Platform pose "x y z rx ry rz": position in m, rotation vector (axis × angle) in rad
+    #[arg(long, allow_hyphen_values = true, value_parser = value::pose)]
+    pub pose: Pose,
+    /// External wrench on the platform "fx fy fz mx my mz" (N, N·m about the platform
+    /// origin, world frame), added to the weight
+    #[arg(long, allow_hyphen_values = true, value_parser = value::wrench)]
+    pub wrench: Option<Vector6<f64>>,
+    /// Print JSON instead of a table
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Wrench-feasible workspace: bounding box, volume and feasible share, top and side views
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Sample the wrench-feasible workspace over a grid of platform positions at \
+                  a fixed orientation: a position belongs to it when tensions inside every \
+                  wire's range less the margin hold the platform's weight and every platform \
+                  point stays clear of its pulley's swivel axis and circle. Reports the \
+                  feasible bounding box, the estimated volume and the feasible share of the \
+                  sampled region, and draws a top and a side view."
+)]
+pub struct WorkspaceArgs {
+    /// Robot profile (YAML, format wirecal-profile/1)
+    #[arg(long)]
+    pub profile: PathBuf,
+    /// Tension margin, N: every tension at least this far inside its range
+    #[arg(long, default_value_t = 0.0)]
+    pub margin: f64,
+    /// Grid cells along the longest side of the anchors' bounding box
+    #[arg(long, default_value_t = 24)]
+    pub cells: usize,
+    /// Platform orientation "rx ry rz" (rotation vector, rad)
+    #[arg(long, default_value = "0 0 0", allow_hyphen_values = true, value_parser = value::orientation)]
+    pub orientation: Vector3<f64>,
+    /// Least distance of platform points from pulley axes and circles, m (default 2 % of
+    /// the anchors' bounding-box diagonal)
+    #[arg(long)]
+    pub clearance: Option<f64>,
+    /// Print JSON instead of the summary and views
+    #[arg(long)]
+    pub json: bool,
+}
 
 #[derive(Serialize)]
 struct TensionJson {
@@ -21,18 +81,15 @@ struct TensionJson {
     wrench: [f64; 6],
 }
 
-pub(super) fn tension(
-    profile: &Profile,
-    pose: &Pose,
-    external: Option<&Vector6<f64>>,
-    json: bool,
-) -> Result<String, CliError> {
+pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
+    let profile = load(&args.profile)?;
+    let pose = &args.pose;
     let r = &profile.robot;
     let ks = inverse_kinematics(r, pose)
         .map_err(|e| CliError::input(format!("pose cannot be reached: {e}")))?;
     let j = jacobian(&ks);
-    let wrench = platform_wrench(r, pose, external);
-    let mut solver = TensionSolver::new(r).map_err(|e| CliError::input(e.to_string()))?;
+    let wrench = platform_wrench(r, pose, args.wrench.as_ref());
+    let mut solver = TensionSolver::new(r).map_err(CliError::input)?;
     let d = match solver.solve(&j, &wrench) {
         Ok(d) => d,
         Err(e @ StaticsError::Infeasible { .. }) => {
@@ -43,7 +100,7 @@ pub(super) fn tension(
                 r.platform.mass
             )));
         }
-        Err(e) => return Err(CliError::input(e.to_string())),
+        Err(e) => return Err(CliError::input(e)),
     };
     let margins: Vec<f64> = d
         .tensions
@@ -51,7 +108,7 @@ pub(super) fn tension(
         .zip(&r.wires)
         .map(|(t, w)| (t - w.tension.min).min(w.tension.max - t))
         .collect();
-    if json {
+    if args.json {
         let mut w = [0.0; 6];
         w.copy_from_slice(wrench.as_slice());
         return Ok(to_json(&TensionJson {
@@ -60,9 +117,10 @@ pub(super) fn tension(
             margins,
             method: d.method,
             wrench: w,
-        }));
+        })
+        .into());
     }
-    let width = name_width(profile);
+    let width = name_width(&profile);
     let mut out = String::new();
     let _ = writeln!(
         out,
@@ -90,7 +148,7 @@ pub(super) fn tension(
             w.name, t, w.tension.min, w.tension.max, m
         );
     }
-    Ok(out)
+    Ok(out.into())
 }
 
 fn format_pose(p: &Pose) -> String {
@@ -118,13 +176,17 @@ fn arr(v: &Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
 }
 
-pub(super) fn workspace(
-    profile: &Profile,
-    options: &GridOptions,
-    json: bool,
-) -> Result<String, CliError> {
+pub fn workspace(args: &WorkspaceArgs) -> Result<Output, CliError> {
+    let profile = load(&args.profile)?;
+    let options = GridOptions {
+        region: None,
+        cells: args.cells,
+        orientation: args.orientation,
+        margin: args.margin,
+        clearance: args.clearance,
+    };
     let r = &profile.robot;
-    let ws = sample_grid(r, options).map_err(|e| CliError::input(e.to_string()))?;
+    let ws = sample_grid(r, &options).map_err(CliError::input)?;
     if ws.feasible_count() == 0 {
         return Err(CliError::input(nothing_feasible_message(
             r,
@@ -132,7 +194,7 @@ pub(super) fn workspace(
             ws.feasible.len(),
         )));
     }
-    if json {
+    if args.json {
         return Ok(to_json(&WorkspaceJson {
             bounding_box: ws.bounding_box().map(|(a, b)| [arr(&a), arr(&b)]),
             volume: ws.volume(),
@@ -143,7 +205,8 @@ pub(super) fn workspace(
             region: [arr(&ws.region.0), arr(&ws.region.1)],
             tension_margin: ws.margin,
             clearance: ws.clearance,
-        }));
+        })
+        .into());
     }
-    Ok(ws.summary())
+    Ok(ws.summary().into())
 }

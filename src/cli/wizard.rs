@@ -9,11 +9,11 @@ use std::time::SystemTime;
 use super::{CliError, Output, exit, load};
 use crate::link::journal::{Journal, read_journal};
 use crate::link::protocol::Message;
-use crate::link::sim::{Scenario, SimRig, SimServer};
+use crate::link::sim::{Scenario, ScenarioError, SimRig, SimServer};
 use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec, ReplayTransport, SerialConfig};
-use crate::profile::Profile;
 use crate::profile::store::utc_stamp;
+use crate::profile::{Profile, ProfileError};
 use crate::wizard::runtime::LinkBackend;
 use crate::wizard::{App, Session, resume};
 
@@ -21,41 +21,89 @@ use crate::wizard::{App, Session, resume};
 pub const BUILTIN_SCENARIO: &str = include_str!("../../fixtures/sim/lab-moved.yaml");
 pub const BUILTIN_PROFILE: &str = include_str!("../../profiles/lab-8x4m.yaml");
 
-/// The built-in scenario, parsed.
-pub fn builtin_scenario() -> Result<Scenario, String> {
-    let profile =
-        Profile::parse(BUILTIN_PROFILE, "built-in lab-8x4m.yaml").map_err(|e| e.to_string())?;
-    Scenario::parse(BUILTIN_SCENARIO, "built-in lab-moved.yaml", profile).map_err(|e| e.to_string())
+/// The built-in rig's profile or scenario does not parse: a broken build, not bad input.
+#[derive(Debug, thiserror::Error)]
+pub enum BuiltinError {
+    #[error(transparent)]
+    Profile(#[from] ProfileError),
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
 }
 
-pub struct Args<'a> {
-    pub profile: Option<&'a Path>,
-    pub sim: Option<&'a Path>,
-    pub ports: &'a [PathBuf],
+/// The built-in scenario, parsed.
+pub fn builtin_scenario() -> Result<Scenario, BuiltinError> {
+    let profile = Profile::parse(BUILTIN_PROFILE, "built-in lab-8x4m.yaml")?;
+    Ok(Scenario::parse(
+        BUILTIN_SCENARIO,
+        "built-in lab-moved.yaml",
+        profile,
+    )?)
+}
+
+/// The interactive commissioning wizard (on the built-in simulated lab robot by default)
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "The interactive commissioning wizard: six steps walk an operator through \
+                  a recommissioning. 1 Reconfiguration: what changed (winches moved, new \
+                  platform, pulleys replaced, encoders re-homed) sets the free parameters, \
+                  the pose plan and the predicted accuracy. 2 Winch placement: the surveyed \
+                  geometry, editable, with top and side views. 3 Wire attachment under \
+                  impedance control, then pretension. 4 Jog-and-hold pose sequence, samples \
+                  captured once the platform settles. 5 Staged calibration with live \
+                  residual tables. 6 Export: the calibrated profile, its diff, the push to \
+                  the controllers.\n\n\
+                  With no backend flag the wizard runs on a simulated lab robot built into \
+                  the binary (fixtures/sim/lab-moved.yaml). Every frame, action and sample \
+                  goes to a session journal (wirecal-session(5)) under OUT_DIR/sessions; \
+                  --resume continues a session that stopped, even after a crash.\n\n\
+                  Keys in every step: Space EMERGENCY STOP (every winch at once); R then y \
+                  clears it; Tab next step; Shift-Tab back; ? help; q quit (asks first while \
+                  captured samples are not exported); Ctrl-C quit.\n\
+                  1: Up/Down choose, Enter or x tick, l edit the label, p pick the starting \
+                  profile (the one given, or one of the robot's stored profiles).\n\
+                  2: arrows move between cells, Enter edit, Esc cancel.\n\
+                  3: Up/Down wire, i impedance, p pull and a hook on (simulated rig), Enter \
+                  confirm the detected attachment, t pretension all.\n\
+                  4: arrows jog x/y, PgUp/PgDn z, r rotate mode, +/- step size, g go to the \
+                  next planned pose, Enter hold and capture, e external pose source (sensor, \
+                  typed, none), d redo the last sample, s skip a pose.\n\
+                  5: a accept, r run again, 1-4 choose the stages (explicit, pose, loop, \
+                  joint), Up/Down scroll.\n\
+                  6: w write the profile, p push to the controllers.\n\n\
+                  Works down to 80x24; NO_COLOR turns colours off.",
+    group(clap::ArgGroup::new("backend").args(["sim", "ports", "replay"]))
+)]
+pub struct Args {
+    /// Nominal robot profile (default: the simulated rig's)
+    #[arg(long)]
+    pub profile: Option<PathBuf>,
+    /// Run on a simulated rig from this scenario file (wirecal-sim/1)
+    #[arg(long, value_name = "SCENARIO")]
+    pub sim: Option<PathBuf>,
+    /// Serial ports of the rig's nodes (one per node, or one shared bus); one not there
+    /// yet is waited for
+    #[arg(long = "port", value_name = "DEV", num_args = 1..)]
+    pub ports: Vec<PathBuf>,
+    /// Baud rate of the serial ports
+    #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
-    pub replay: Option<&'a Path>,
-    pub resume: Option<&'a Path>,
-    pub out_dir: &'a Path,
+    /// Play a recorded session journal back as the rig
+    #[arg(long, value_name = "SESSION")]
+    pub replay: Option<PathBuf>,
+    /// Continue the session of this journal (appended to)
+    #[arg(long, value_name = "JOURNAL")]
+    pub resume: Option<PathBuf>,
+    /// Where profiles (OUT_DIR/<robot>/) and session journals (OUT_DIR/sessions/) go
+    #[arg(long, value_name = "OUT_DIR", default_value = "profiles")]
+    pub out_dir: PathBuf,
+    /// Seed for the simulated rig's noise, instead of the scenario's
+    #[arg(long)]
     pub seed: Option<u64>,
 }
 
-fn failed(message: String) -> CliError {
-    CliError {
-        code: exit::FAILED,
-        message,
-    }
-}
-
 pub fn run(args: &Args) -> Result<Output, CliError> {
-    let chosen = usize::from(args.sim.is_some())
-        + usize::from(!args.ports.is_empty())
-        + usize::from(args.replay.is_some());
-    if chosen > 1 {
-        return Err(CliError::input(
-            "give one of --sim, --port and --replay (none: the built-in simulated rig)",
-        ));
-    }
-    let given_profile = args.profile.map(load).transpose()?;
+    // At most one of --sim, --port and --replay: clap's `backend` group sees to it.
+    let given_profile = args.profile.as_deref().map(load).transpose()?;
     // Backend: ports, and the simulated rig if there is one.
     let (ports, rig, server, backend_name, profile, profile_source) = if !args.ports.is_empty()
         || args.replay.is_some()
@@ -67,11 +115,12 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         };
         let source = args
             .profile
+            .as_ref()
             .map(|p| p.display().to_string())
             .unwrap_or_default();
-        if let Some(replay) = args.replay {
+        if let Some(replay) = &args.replay {
             let t = ReplayTransport::from_journal(replay, 0)
-                .map_err(|e| CliError::input(e.to_string()))?
+                .map_err(CliError::input)?
                 .paced();
             (
                 vec![PortSpec::Transport(Box::new(t))],
@@ -98,20 +147,20 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             )
         }
     } else {
-        let (mut scenario, name) = match args.sim {
+        let (mut scenario, name) = match &args.sim {
             Some(path) => (
-                Scenario::load(path).map_err(|e| CliError::input(e.to_string()))?,
+                Scenario::load(path).map_err(CliError::input)?,
                 format!("sim {}", path.display()),
             ),
             None => (
-                builtin_scenario().map_err(failed)?,
+                builtin_scenario().map_err(CliError::failed)?,
                 "built-in sim".to_owned(),
             ),
         };
         if let Some(seed) = args.seed {
             scenario.seed = seed;
         }
-        let (profile, source) = match (given_profile, args.profile) {
+        let (profile, source) = match (given_profile, &args.profile) {
             (Some(p), Some(path)) => {
                 if p.robot.wire_count() != scenario.nominal.robot.wire_count() {
                     return Err(CliError::input(format!(
@@ -144,7 +193,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         )
     };
     // The session journal: appended to when resuming, else a new one beside the profiles.
-    let journal_path = match args.resume {
+    let journal_path = match &args.resume {
         Some(p) => p.to_owned(),
         None => {
             let dir = args.out_dir.join("sessions");
@@ -157,21 +206,18 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             ))
         }
     };
-    let restored = match args.resume {
-        Some(p) => Some(resume::read(
-            &read_journal(p).map_err(|e| CliError::input(e.to_string()))?,
-        )),
+    let restored = match &args.resume {
+        Some(p) => Some(resume::read(&read_journal(p).map_err(CliError::input)?)),
         None => None,
     };
-    let journal = Journal::open(&journal_path).map_err(|e| CliError::input(e.to_string()))?;
+    let journal = Journal::open(&journal_path).map_err(CliError::input)?;
     // A serial adapter plugged in after the start is waited for: the wizard shows the port
     // as lost until it appears.
     let config = LinkConfig {
         wait_for_ports: true,
         ..LinkConfig::default()
     };
-    let link =
-        Link::open(ports, config, Some(journal)).map_err(|e| CliError::input(e.to_string()))?;
+    let link = Link::open(ports, config, Some(journal)).map_err(CliError::input)?;
     // Telemetry at 50 Hz from every node (winches and the pose sensor).
     let _ = link.broadcast(Message::Rate { hz: 50 });
     let session = Session {
@@ -184,7 +230,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     };
     let mut app = App::new(session, profile);
     // The robot's stored profiles (newest first) are the other places to start from.
-    if let Ok(history) = crate::profile::store::history(args.out_dir, &app.nominal.robot_name) {
+    if let Ok(history) = crate::profile::store::history(&args.out_dir, &app.nominal.robot_name) {
         for entry in history.iter().rev() {
             if let Ok(p) = Profile::load(Path::new(&entry.path))
                 && p.robot.wire_count() == app.wire_count()
@@ -217,7 +263,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     }
     let mut backend = LinkBackend { link, rig, server };
     let app = crate::wizard::runtime::run(app, &mut backend, initial)
-        .map_err(|e| failed(format!("terminal: {e}")))?;
+        .map_err(|e| CliError::failed(format!("terminal: {e}")))?;
     if let Some(s) = backend.server.take() {
         s.stop();
     }
