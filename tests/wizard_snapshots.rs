@@ -10,7 +10,7 @@ use ratatui::backend::TestBackend;
 use ratatui::style::Color;
 use wirecal::link::protocol::Mode;
 use wirecal::wizard::app::{AttachPhase, Overlay};
-use wirecal::wizard::update::Msg;
+use wirecal::wizard::msg::Msg;
 use wirecal::wizard::{App, Step, view};
 use wizard_util::*;
 

@@ -8,9 +8,14 @@ use crossterm::event::KeyCode;
 use wirecal::link::journal::{Entry, ExternalRecord, JournalContents, Record};
 use wirecal::link::protocol::{Message, Mode};
 use wirecal::model::Pose;
-use wirecal::wizard::app::{AttachPhase, Editing, ExternalSource, Motion, Overlay, TextInput};
+use wirecal::wizard::app::{
+    AttachPhase, Editing, ExternalSource, Motion, Overlay, PlanState, TextInput,
+};
+use wirecal::wizard::capture::DWELL;
+use wirecal::wizard::motion::hold_tensions;
+use wirecal::wizard::msg::{Effect, Msg};
 use wirecal::wizard::plan::Change;
-use wirecal::wizard::update::{DWELL, Effect, Msg, blocker, hold_tensions, update};
+use wirecal::wizard::update::{blocker, update};
 use wirecal::wizard::{Step, resume};
 use wizard_util::*;
 
@@ -120,7 +125,7 @@ fn clearing_the_estop_takes_two_deliberate_keys() {
 #[test]
 fn tab_goes_on_only_when_the_step_is_done_and_shift_tab_goes_back() {
     let mut a = app();
-    assert!(a.plan.is_ok());
+    assert!(a.plan.is_ready());
     send(&mut a, [key(KeyCode::Tab)]);
     assert_eq!(a.step, Step::Placement);
     send(&mut a, [key(KeyCode::Tab)]);
@@ -141,7 +146,11 @@ fn tab_goes_on_only_when_the_step_is_done_and_shift_tab_goes_back() {
     let fx = send(&mut a, [key(KeyCode::Enter)]);
     assert!(a.reconfig.changes.is_empty());
     plan_now(&mut a, &fx);
-    assert!(a.plan.as_ref().unwrap_err().contains("nothing is free"));
+    assert!(
+        matches!(&a.plan, PlanState::Failed(e) if e.contains("nothing is free")),
+        "{:?}",
+        a.plan
+    );
     send(&mut a, [key(KeyCode::Tab)]);
     assert_eq!(a.step, Step::Reconfiguration);
 }
@@ -149,7 +158,7 @@ fn tab_goes_on_only_when_the_step_is_done_and_shift_tab_goes_back() {
 #[test]
 fn reconfiguration_choices_set_free_parameters_poses_and_label() {
     let mut a = app();
-    assert_eq!(a.plan.as_ref().unwrap().free, "anchors,offsets");
+    assert_eq!(a.plan.ready().unwrap().free, "anchors,offsets");
     assert_eq!(a.planned_count(), 12);
     // Tick "new platform" (third row is pulleys; second is platform): a new plan is asked
     // for, and until it comes the step cannot be left.
@@ -167,9 +176,10 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
             result: Err("stale".into()),
         },
     );
-    assert_eq!(a.plan.as_ref().unwrap_err(), wirecal::wizard::app::PLANNING);
+    assert_eq!(a.plan, PlanState::Planning);
+    assert_eq!(a.plan.not_ready().unwrap(), wirecal::wizard::app::PLANNING);
     plan_now(&mut a, &fx);
-    let plan = a.plan.as_ref().unwrap();
+    let plan = a.plan.ready().unwrap();
     assert_eq!(plan.free, "anchors,attachments,offsets");
     assert_eq!(plan.layout.count, 8 * 7);
     assert_eq!(plan.poses.len(), 21);
@@ -177,11 +187,11 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
     assert_eq!(plan.tensions.len(), plan.poses.len());
     // Every planned pose is one the jog accepts.
     for p in &plan.poses {
-        wirecal::wizard::update::check_target(&a.nominal.robot, p).unwrap();
+        wirecal::wizard::motion::check_target(&a.nominal.robot, p).unwrap();
     }
     assert!(has(
         &fx,
-        |e| matches!(e, Effect::Journal(t) if t == "wizard.changes winches,platform")
+        |e| matches!(e, Effect::Journal(t) if t.to_string() == "wizard.changes winches,platform")
     ));
     // The label: `l`, type, Enter. Space is the E-stop, so it never enters a label.
     send(&mut a, [ch('l')]);
@@ -206,7 +216,7 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
     assert!(has(&fx, |e| matches!(e, Effect::Plan(_))));
     assert!(has(
         &fx,
-        |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.profile "))
+        |e| matches!(e, Effect::Journal(t) if t.to_string().starts_with("wizard.profile "))
     ));
     send(&mut a, [ch('p')]);
     assert_eq!(a.nominal.label, "nominal");
@@ -233,7 +243,7 @@ fn placement_cells_are_edited_in_place_and_replan() {
     assert_eq!(a.nominal.robot.wires[1].anchor.z, 2.55);
     assert!(has(
         &fx,
-        |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.placement w2"))
+        |e| matches!(e, Effect::Journal(t) if t.to_string().starts_with("wizard.placement w2"))
     ));
     // Survey uncertainty column, and a bad number.
     send(
@@ -388,7 +398,7 @@ fn jogging_commands_positions_and_refuses_targets_outside_the_box() {
 #[test]
 fn a_held_pose_is_captured_after_settling_with_the_sensor_pose() {
     let mut a = app_on_poses();
-    let plan_pose = a.plan.as_ref().unwrap().poses[0];
+    let plan_pose = a.plan.ready().unwrap().poses[0];
     let mut t = 0.2;
     send(&mut a, [ch('g'), key(KeyCode::Enter)]);
     assert!(a.poses.capture_armed);
@@ -446,7 +456,7 @@ fn a_held_pose_is_captured_after_settling_with_the_sensor_pose() {
     assert_eq!(a.poses.index, 0);
     assert!(has(
         &fx,
-        |e| matches!(e, Effect::Journal(t) if t == "wizard.discard p1")
+        |e| matches!(e, Effect::Journal(t) if t.to_string() == "wizard.discard p1")
     ));
     // Skip.
     send(&mut a, [ch('s')]);
@@ -519,7 +529,7 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
         &mut a,
         Msg::Calib {
             job: stale,
-            event: wirecal::wizard::update::CalibMsg::Done(Err("stale".into())),
+            event: wirecal::wizard::msg::CalibMsg::Done(Err("stale".into())),
         },
     );
     assert!(a.calib.running && a.calib.error.is_none());
@@ -545,7 +555,7 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     assert_eq!(a.step, Step::Export);
     assert!(has(
         &fx,
-        |e| matches!(e, Effect::Journal(t) if t == "wizard.accepted")
+        |e| matches!(e, Effect::Journal(t) if t.to_string() == "wizard.accepted")
     ));
     // Export: write, then push.
     let fx = send(&mut a, [ch('p')]);
@@ -714,7 +724,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
     assert!(a.attach.pretensioned);
     assert!(has(
         &fx,
-        |e| matches!(e, Effect::Journal(t) if t.starts_with("wizard.resumed"))
+        |e| matches!(e, Effect::Journal(t) if t.to_string().starts_with("wizard.resumed"))
     ));
     let _ = Pose::identity();
 }
@@ -722,7 +732,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
 fn journaled(fx: &[Effect]) -> Vec<String> {
     fx.iter()
         .filter_map(|e| match e {
-            Effect::Journal(t) => Some(t.clone()),
+            Effect::Journal(t) => Some(t.to_string()),
             _ => None,
         })
         .collect()
@@ -805,7 +815,7 @@ fn the_operator_chooses_the_stages_and_the_journal_says_which_ran() {
 #[test]
 fn a_silent_winch_holds_the_capture_and_is_journaled() {
     let mut a = app_on_poses();
-    let plan_pose = a.plan.as_ref().unwrap().poses[0];
+    let plan_pose = a.plan.ready().unwrap().poses[0];
     let mut t = 0.2;
     send(&mut a, [ch('g'), key(KeyCode::Enter)]);
     while a.poses.motion == Motion::Jogging {
@@ -911,7 +921,7 @@ fn jogging_from(from: &Pose, to: &Pose) -> wirecal::wizard::App {
     app.poses.commanded = *from;
     app.poses.target = *from;
     let index = app.poses.index;
-    app.plan.as_mut().unwrap().poses[index] = *to;
+    app.plan.ready_mut().unwrap().poses[index] = *to;
     app
 }
 
@@ -920,7 +930,7 @@ fn jogging_from(from: &Pose, to: &Pose) -> wirecal::wizard::App {
 /// pose that is clear instead of taking it.
 #[test]
 fn a_jog_whose_way_leaves_the_workspace_goes_round() {
-    use wirecal::wizard::update::{check_path, check_target};
+    use wirecal::wizard::motion::{check_path, check_target};
     let robot = scenario().nominal.robot;
     let (lo, hi) = robot.anchor_bounds();
     let mut rng = wirecal::rng::Rng::new(5);
@@ -944,7 +954,7 @@ fn a_jog_whose_way_leaves_the_workspace_goes_round() {
         }
         match check_path(&robot, &a, &b) {
             Ok(()) => fine += 1,
-            Err(e) => blocked.push((a, b, e)),
+            Err(e) => blocked.push((a, b, e.to_string())),
         }
         if blocked.len() == 20 {
             break;
@@ -1047,7 +1057,7 @@ fn a_jog_whose_way_leaves_the_workspace_goes_round() {
     let index = app.poses.index;
     let mut outside = to;
     outside.position.z = 100.0;
-    app.plan.as_mut().unwrap().poses[index] = outside;
+    app.plan.ready_mut().unwrap().poses[index] = outside;
     send(&mut app, [ch('g')]);
     assert_eq!(app.poses.motion, Motion::Idle);
     assert!(
@@ -1066,7 +1076,7 @@ fn a_jog_whose_way_leaves_the_workspace_goes_round() {
 fn the_jog_ramp_follows_the_slowest_winch() {
     use wirecal::link::LinkEvent;
     use wirecal::link::protocol::{Address, Frame, Token};
-    use wirecal::wizard::update::{JOG_SPEED, jog_speed};
+    use wirecal::wizard::motion::{JOG_SPEED, jog_speed};
     let mut a = app();
     assert_eq!(jog_speed(&a.nominal.robot, a.winch_speed_max), JOG_SPEED);
     let mut limits = vec![Some(0.5); 8];
@@ -1093,4 +1103,53 @@ fn the_jog_ramp_follows_the_slowest_winch() {
         })],
     );
     assert_eq!(a.notice, None);
+}
+
+/// The jog's checks run on a worker: until the answer comes the ramp holds, the operator's
+/// further keys wait their turn (so they do what they would have done had the check taken
+/// no time), and the E-stop does not wait; an answer after an E-stop is void.
+#[test]
+fn keys_wait_for_a_jog_being_checked_but_the_estop_does_not() {
+    use wirecal::wizard::motion::check_jog;
+    let mut a = app_on_poses();
+    let fx = update(&mut a, ch('g'));
+    let Some(Effect::CheckJog(request)) = fx.iter().find(|e| matches!(e, Effect::CheckJog(_)))
+    else {
+        panic!("{fx:?}")
+    };
+    let request = (**request).clone();
+    assert_eq!(a.poses.motion, Motion::Idle);
+    // Enter waits: were it taken now it would hold where the platform is.
+    assert!(update(&mut a, key(KeyCode::Enter)).is_empty());
+    assert!(!a.poses.capture_armed);
+    let fx = update(&mut a, Msg::Tick(0.3));
+    assert!(!has(&fx, |e| matches!(e, Effect::Positions(_))), "{fx:?}");
+    // The answer: the jog starts, then the Enter that waited arms the capture.
+    update(&mut a, Msg::JogChecked(check_jog(&request)));
+    assert_eq!(a.poses.motion, Motion::Jogging);
+    assert!(a.poses.capture_armed);
+    assert_eq!(a.poses.target, a.plan.ready().unwrap().poses[0]);
+    // The same through `send`, which answers at once.
+    let mut b = app_on_poses();
+    send(&mut b, [ch('g'), key(KeyCode::Enter)]);
+    assert_eq!(
+        (b.poses.motion, b.poses.capture_armed),
+        (Motion::Jogging, true)
+    );
+    assert_eq!(b.poses.target, a.poses.target);
+    // The E-stop is taken at once; the answer that comes after it does nothing.
+    let mut c = app_on_poses();
+    let fx = update(&mut c, ch('g'));
+    let Some(Effect::CheckJog(request)) = fx.iter().find(|e| matches!(e, Effect::CheckJog(_)))
+    else {
+        panic!("{fx:?}")
+    };
+    let request = (**request).clone();
+    update(&mut c, key(KeyCode::Right));
+    let fx = update(&mut c, ch(' '));
+    assert!(has(&fx, |e| matches!(e, Effect::Estop)));
+    assert!(c.estop.engaged && c.deferred.is_empty() && c.awaiting.is_none());
+    let fx = update(&mut c, Msg::JogChecked(check_jog(&request)));
+    assert!(fx.is_empty(), "{fx:?}");
+    assert_eq!(c.poses.motion, Motion::Idle);
 }

@@ -196,15 +196,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let mut initial = match restored {
         Some(r) => resume::restore(&mut app, r),
         None => vec![
-            crate::wizard::Effect::Journal(format!(
-                "{} {}",
-                crate::wizard::headless::JOURNAL_ACTION,
-                journal_path.display()
+            crate::wizard::Effect::Journal(crate::wizard::JournalAction::JournalPath(
+                journal_path.display().to_string(),
             )),
-            crate::wizard::Effect::Journal(format!(
-                "{} {}",
-                crate::wizard::headless::NOMINAL_ACTION,
-                app.nominal.to_yaml()
+            crate::wizard::Effect::Journal(crate::wizard::JournalAction::NominalProfile(
+                app.nominal.to_yaml(),
             )),
             app.request_plan(),
             crate::wizard::Effect::Journal(crate::wizard::update::reconfig_action(&app)),

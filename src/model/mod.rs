@@ -17,5 +17,5 @@ pub use kinematics::{
 };
 pub use pose::Pose;
 pub use pulley::{Singularity, WireState, wire_state};
-pub use robot::{Platform, Robot, TensionRange, Wire, axis_frame};
+pub use robot::{GeometryProblems, Platform, Robot, TensionRange, Wire, axis_frame};
 pub use sensitivity::{WireSensitivity, sensitivities, wire_sensitivity};

@@ -115,4 +115,55 @@ impl Robot {
             / n;
         crate::model::Pose::new(anchors - attachments, Vector3::zeros())
     }
+
+    /// What is wrong with this geometry before anything is solved: errors (it cannot work
+    /// at all) and warnings (it may work but deserves a second look).
+    pub fn geometry_problems(&self) -> GeometryProblems {
+        let mut errors = Vec::new();
+        if self.wire_count() < 6 {
+            errors.push(format!(
+                "{} wires cannot hold a platform in six degrees of freedom (need ≥ 6)",
+                self.wire_count()
+            ));
+        }
+        if crate::model::cable_lengths(self, &self.workspace_centre()).is_err() {
+            errors.push("the workspace centre is singular for some wire".into());
+        }
+        let mut warnings = Vec::new();
+        for (i, a) in self.wires.iter().enumerate() {
+            for b in &self.wires[i + 1..] {
+                if (a.anchor - b.anchor).norm() < 0.05 {
+                    warnings.push(format!(
+                        "{} and {} anchors are less than 5 cm apart",
+                        a.name, b.name
+                    ));
+                }
+            }
+        }
+        let (lo, hi) = self.anchor_bounds();
+        let span = hi - lo;
+        if span.min() < 0.2 {
+            warnings.push(format!(
+                "the anchors are nearly coplanar (box {:.2} × {:.2} × {:.2} m): poor stiffness",
+                span.x, span.y, span.z
+            ));
+        }
+        if !self
+            .wires
+            .iter()
+            .any(|w| w.anchor.z > self.workspace_centre().position.z)
+        {
+            warnings.push("no anchor above the platform: it cannot be held against gravity".into());
+        }
+        GeometryProblems { errors, warnings }
+    }
+}
+
+/// The result of [`Robot::geometry_problems`].
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct GeometryProblems {
+    /// Geometry that cannot work at all (a wizard does not go on with it).
+    pub errors: Vec<String>,
+    /// Geometry that may work but deserves a second look.
+    pub warnings: Vec<String>,
 }

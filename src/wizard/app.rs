@@ -11,10 +11,61 @@ use crate::link::protocol::{Faults, Mode};
 use crate::model::Pose;
 use crate::profile::Profile;
 
+use super::msg::{Effect, Msg};
 use super::plan::{Change, Plan, PlanRequest};
 
 /// What the plan says while the planner works.
 pub const PLANNING: &str = "planning the poses…";
+
+/// The pose plan as far as the planner got.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlanState {
+    /// Asked for; the planner works on a worker thread.
+    Planning,
+    Ready(Box<Plan>),
+    /// Why no plan can be made.
+    Failed(String),
+}
+
+impl PlanState {
+    pub fn ready(&self) -> Option<&Plan> {
+        match self {
+            PlanState::Ready(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    pub fn ready_mut(&mut self) -> Option<&mut Plan> {
+        match self {
+            PlanState::Ready(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    pub fn is_ready(&self) -> bool {
+        matches!(self, PlanState::Ready(_))
+    }
+
+    /// Why there is no plan to go on with, in the operator's words (`None`: there is one).
+    pub fn not_ready(&self) -> Option<String> {
+        match self {
+            PlanState::Planning => Some(PLANNING.into()),
+            PlanState::Ready(_) => None,
+            PlanState::Failed(e) => Some(e.clone()),
+        }
+    }
+}
+
+/// One reading of the pose-sensor node, as the wizard keeps it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensedPose {
+    /// Wizard time it arrived, s.
+    pub at: f64,
+    /// x, y, z (m) and rotation vector (rad).
+    pub pose: [f64; 6],
+    /// 1σ of each of them.
+    pub sigma: [f64; 6],
+}
 
 /// The six steps, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -199,6 +250,12 @@ pub enum ExternalSource {
 }
 
 impl ExternalSource {
+    pub const ALL: [ExternalSource; 3] = [
+        ExternalSource::Sensor,
+        ExternalSource::Typed,
+        ExternalSource::None,
+    ];
+
     pub fn label(self) -> &'static str {
         match self {
             ExternalSource::Sensor => "pose sensor",
@@ -262,7 +319,7 @@ pub struct PoseState {
     pub motion: Motion,
     pub capture_armed: bool,
     pub window: VecDeque<HoldSample>,
-    pub poses_seen: VecDeque<(f64, [f64; 6], [f64; 6])>,
+    pub poses_seen: VecDeque<SensedPose>,
     pub hold_since: Option<f64>,
     pub external: ExternalSource,
     pub captured: Vec<Captured>,
@@ -340,7 +397,7 @@ pub struct App {
     pub profiles: Vec<(String, Profile)>,
     pub profile_choice: usize,
     pub wires: Vec<WinchLive>,
-    pub pose_sensor: Option<(f64, [f64; 6], [f64; 6])>,
+    pub pose_sensor: Option<SensedPose>,
     pub health: Vec<LinkHealth>,
     /// Bad frames per port as last written to the journal, and when.
     pub bad_frames_journaled: Vec<(usize, u64, f64)>,
@@ -350,7 +407,7 @@ pub struct App {
     pub overlay: Overlay,
     pub input: Option<TextInput>,
     pub reconfig: ReconfigState,
-    pub plan: Result<Plan, String>,
+    pub plan: PlanState,
     /// Identifies the plan request whose answer counts.
     pub plan_job: u64,
     pub placement: PlacementState,
@@ -363,6 +420,14 @@ pub struct App {
     /// The latest notice for the operator (errors, confirmations).
     pub notice: Option<String>,
     pub quit: bool,
+    /// The motion worker's answer the wizard waits for (a jog's check, a hold's tensions:
+    /// [`super::motion`]); meanwhile the ramp and the settling hold and further keys wait.
+    pub awaiting: Option<u64>,
+    /// Counts motion requests, so that only the latest answer counts.
+    pub motion_job: u64,
+    /// Keys (and script actions) that came while a motion answer was awaited, in order:
+    /// they are taken once it is in.
+    pub deferred: VecDeque<Msg>,
 }
 
 impl App {
@@ -386,7 +451,7 @@ impl App {
             estop: Estop::default(),
             overlay: Overlay::None,
             input: None,
-            plan: Err(PLANNING.into()),
+            plan: PlanState::Planning,
             plan_job: 0,
             placement: PlacementState::default(),
             attach: AttachState {
@@ -427,7 +492,30 @@ impl App {
             now: 0.0,
             notice: None,
             quit: false,
+            awaiting: None,
+            motion_job: 0,
+            deferred: VecDeque::new(),
         }
+    }
+
+    /// The pose sensor's latest pose.
+    pub fn sensed_pose(&self) -> Option<Pose> {
+        self.pose_sensor.map(|s| Pose::from_array(s.pose))
+    }
+
+    /// The next planned pose, if any is left.
+    pub fn next_planned(&self) -> Option<Pose> {
+        self.plan
+            .ready()
+            .and_then(|p| p.poses.get(self.poses.index).copied())
+    }
+
+    /// Refuse a command to the rig while the emergency stop is engaged (with a notice).
+    pub fn rig_blocked(&mut self) -> bool {
+        if self.estop.engaged {
+            self.notice = Some("emergency stop engaged: R then y clears it first".into());
+        }
+        self.estop.engaged
     }
 
     pub fn wire_count(&self) -> usize {
@@ -446,28 +534,27 @@ impl App {
     /// Ask for a new pose plan after the changes or the profile changed: the plan is
     /// computed on a worker thread and comes back as `Msg::Planned`; until then the old one
     /// is void.
-    pub fn request_plan(&mut self) -> super::update::Effect {
+    pub fn request_plan(&mut self) -> Effect {
         let start = self
-            .pose_sensor
-            .map(|(_, p, _)| Pose::from_array(p))
+            .sensed_pose()
             .or(self.poses.fk_estimate)
             .unwrap_or(self.nominal.robot.workspace_centre());
         let pose_sigma = match self.poses.external {
             ExternalSource::None => None,
             _ => Some((
                 self.pose_sensor
-                    .map(|(_, _, s)| s[0])
+                    .map(|s| s.sigma[0])
                     .filter(|s| *s > 0.0)
                     .unwrap_or(0.0005),
                 self.pose_sensor
-                    .map(|(_, _, s)| s[3])
+                    .map(|s| s.sigma[3])
                     .filter(|s| *s > 0.0)
                     .unwrap_or(0.001),
             )),
         };
         self.plan_job += 1;
-        self.plan = Err(PLANNING.into());
-        super::update::Effect::Plan(Box::new(PlanRequest {
+        self.plan = PlanState::Planning;
+        Effect::Plan(Box::new(PlanRequest {
             job: self.plan_job,
             profile: self.nominal.clone(),
             changes: self.reconfig.changes.clone(),
@@ -482,12 +569,12 @@ impl App {
     }
 
     pub fn planned_count(&self) -> usize {
-        self.plan.as_ref().map(|p| p.poses.len()).unwrap_or(0)
+        self.plan.ready().map(|p| p.poses.len()).unwrap_or(0)
     }
 
     /// The fewest samples the calibration can work with for the planned free parameters.
     pub fn minimum_samples(&self) -> usize {
-        let params = self.plan.as_ref().map(|p| p.layout.count).unwrap_or(0);
+        let params = self.plan.ready().map(|p| p.layout.count).unwrap_or(0);
         let w = self.wire_count();
         let with_external = self.poses.external != ExternalSource::None
             || self

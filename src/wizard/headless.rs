@@ -18,9 +18,12 @@ use crate::link::journal::{Entry, JournalContents};
 use crate::link::protocol::Message;
 use crate::profile::Profile;
 
-use super::app::{App, Session, Step};
+use super::app::{App, SensedPose, Session, Step};
+use super::msg::{CalibMsg, Effect, JournalAction, Msg};
+pub use super::msg::{JOURNAL_ACTION, NOMINAL_ACTION};
 use super::runtime::{Backend, TICK, execute, store_profile_with};
-use super::update::{CalibMsg, Effect, Msg, update};
+use super::steps::{Action, calibrate, export};
+use super::update::update;
 
 /// A backend with no rig: a replay of journaled samples needs no link. Journal records are
 /// kept in memory.
@@ -126,6 +129,7 @@ impl<B: Backend> Driver<B> {
                 job: request.job,
                 result: super::plan::compute(&request).map(Box::new),
             }),
+            Effect::CheckJog(_) | Effect::SolveHold(_) => queue.extend(motion_answer(&effect)),
             Effect::WriteProfile {
                 profile,
                 dir,
@@ -157,6 +161,11 @@ impl<B: Backend> Driver<B> {
     /// Press a key.
     pub fn key(&mut self, code: KeyCode) {
         self.send(Msg::Key(KeyEvent::new(code, KeyModifiers::NONE)));
+    }
+
+    /// Do what a step's key does, without the key.
+    pub fn act(&mut self, action: Action) {
+        self.send(Msg::Action(action));
     }
 
     /// Wizard time, s.
@@ -199,17 +208,43 @@ impl<B: Backend> Driver<B> {
     }
 }
 
-/// Journal action verbs the runtime writes for `wirecal replay`.
-pub const NOMINAL_ACTION: &str = "wizard.nominal-profile";
-pub const JOURNAL_ACTION: &str = "wizard.journal";
+/// The motion worker's answer to `effect`, worked out in this thread (`None`: not a motion
+/// request).
+pub fn motion_answer(effect: &Effect) -> Option<Msg> {
+    match effect {
+        Effect::CheckJog(request) => Some(Msg::JogChecked(super::motion::check_jog(request))),
+        Effect::SolveHold(request) => Some(Msg::HoldSolved(super::motion::solve_hold(request))),
+        _ => None,
+    }
+}
+
+/// [`update`] with the motion work it asks for (jog checks, hold tensions) answered at once, in this thread (tests and
+/// tools that drive the wizard step by step): the effects of the message and of the
+/// answers, in order.
+pub fn update_now(app: &mut App, msg: Msg) -> Vec<Effect> {
+    let mut out = Vec::new();
+    let mut queue = VecDeque::from([msg]);
+    while let Some(m) = queue.pop_front() {
+        for e in update(app, m) {
+            if let Some(answer) = motion_answer(&e) {
+                queue.push_back(answer);
+            }
+            out.push(e);
+        }
+    }
+    out
+}
 
 /// The actions that make a journal replayable on its own: where it is (the profile's
 /// provenance names it) and the nominal profile the session started from.
 pub fn session_start_actions(journal: &std::path::Path, nominal: &Profile) -> Vec<String> {
-    vec![
-        format!("{JOURNAL_ACTION} {}", journal.display()),
-        format!("{NOMINAL_ACTION} {}", nominal.to_yaml()),
+    [
+        JournalAction::JournalPath(journal.display().to_string()),
+        JournalAction::NominalProfile(nominal.to_yaml()),
     ]
+    .iter()
+    .map(JournalAction::to_string)
+    .collect()
 }
 
 /// What a journal says `wirecal replay` needs besides its samples.
@@ -232,23 +267,18 @@ pub fn recorded(contents: &JournalContents) -> Recorded {
         let Entry::Action { text } = &record.entry else {
             continue;
         };
-        let (verb, rest) = text.split_once(' ').unwrap_or((text.as_str(), ""));
-        match verb {
-            NOMINAL_ACTION if r.nominal.is_none() => r.nominal = Some(rest.to_owned()),
-            JOURNAL_ACTION if r.journal.is_none() => r.journal = Some(rest.to_owned()),
-            "wizard.calibrate" => {
-                r.sigma = rest
-                    .split_whitespace()
-                    .find_map(|w| w.strip_prefix("sigma="))
-                    .and_then(|s| s.split_once(','))
-                    .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)));
+        match JournalAction::parse(text) {
+            JournalAction::NominalProfile(yaml) if r.nominal.is_none() => r.nominal = Some(yaml),
+            JournalAction::JournalPath(p) if r.journal.is_none() => r.journal = Some(p),
+            JournalAction::Calibrate { sigma, .. } => {
+                r.sigma = sigma;
                 r.calibrated = false;
                 r.accepted = false;
             }
-            "wizard.calibrated" => r.calibrated = true,
-            "wizard.accepted" => r.accepted = true,
-            "wizard.session-sha256" => r.session_sha256 = Some(rest.to_owned()),
-            "wizard.exported" => r.exported = Some(rest.to_owned()),
+            JournalAction::Calibrated { .. } => r.calibrated = true,
+            JournalAction::Accepted => r.accepted = true,
+            JournalAction::SessionSha256(sha) => r.session_sha256 = Some(sha),
+            JournalAction::Exported(p) => r.exported = Some(p.display().to_string()),
             _ => {}
         }
     }
@@ -293,11 +323,11 @@ pub fn replay_session(contents: &JournalContents, out_dir: PathBuf) -> Result<Re
     let mut app = App::new(session, nominal);
     // The calibration weighs external poses by the sensor's 1σ, as the live session did.
     let centre = app.nominal.robot.workspace_centre().to_array();
-    app.pose_sensor = Some((
-        0.0,
-        centre,
-        [sigma.0, sigma.0, sigma.0, sigma.1, sigma.1, sigma.1],
-    ));
+    app.pose_sensor = Some(SensedPose {
+        at: 0.0,
+        pose: centre,
+        sigma: [sigma.0, sigma.0, sigma.0, sigma.1, sigma.1, sigma.1],
+    });
     let mut restored = super::resume::read(contents);
     // The stages the live session ran, whether the operator chose them or not.
     restored.stages = restored.ran_stages.clone().or(restored.stages);
@@ -312,19 +342,19 @@ pub fn replay_session(contents: &JournalContents, out_dir: PathBuf) -> Result<Re
         return Err(format!("calibration: {e}"));
     }
     if driver.app.calib.result.is_none() {
-        return Err(match &driver.app.plan {
-            Err(e) => format!("no plan: {e}"),
-            Ok(_) => "the calibration did not finish".into(),
+        return Err(match driver.app.plan.not_ready() {
+            Some(e) => format!("no plan: {e}"),
+            None => "the calibration did not finish".into(),
         });
     }
     let mut written = None;
     if rec.accepted {
-        driver.key(KeyCode::Char('a'));
+        driver.act(Action::Calibrate(calibrate::Action::Accept));
         if driver.app.step != Step::Export {
             return Err("the replayed calibration could not be accepted".into());
         }
         if rec.exported.is_some() {
-            driver.key(KeyCode::Char('w'));
+            driver.act(Action::Export(export::Action::Write));
             if let Some(e) = &driver.app.export.error {
                 return Err(format!("writing the profile: {e}"));
             }

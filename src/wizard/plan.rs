@@ -37,25 +37,90 @@ impl Change {
     }
 
     /// The parameter classes this change makes uncertain.
-    pub fn classes(self) -> &'static [&'static str] {
+    pub fn classes(self) -> Classes {
+        use ParamClass::*;
         match self {
-            Change::WinchesMoved => &["anchors", "offsets"],
-            Change::NewPlatform => &["attachments"],
-            Change::PulleysReplaced => &["axes", "radii"],
-            Change::EncodersRehomed => &["offsets"],
+            Change::WinchesMoved => Classes::of(&[Anchors, Offsets]),
+            Change::NewPlatform => Classes::of(&[Attachments]),
+            Change::PulleysReplaced => Classes::of(&[Axes, Radii]),
+            Change::EncodersRehomed => Classes::of(&[Offsets]),
         }
+    }
+}
+
+/// A class of geometry parameters, as `Layout::parse` names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ParamClass {
+    Anchors,
+    Attachments,
+    Axes,
+    Radii,
+    Offsets,
+}
+
+impl ParamClass {
+    /// In the order a free-parameter spec lists them.
+    pub const ALL: [ParamClass; 5] = [
+        ParamClass::Anchors,
+        ParamClass::Attachments,
+        ParamClass::Axes,
+        ParamClass::Radii,
+        ParamClass::Offsets,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ParamClass::Anchors => "anchors",
+            ParamClass::Attachments => "attachments",
+            ParamClass::Axes => "axes",
+            ParamClass::Radii => "radii",
+            ParamClass::Offsets => "offsets",
+        }
+    }
+}
+
+/// A set of parameter classes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct Classes(u8);
+
+impl Classes {
+    pub fn of(classes: &[ParamClass]) -> Classes {
+        Classes(classes.iter().fold(0, |m, c| m | 1 << *c as u8))
+    }
+
+    pub fn contains(self, c: ParamClass) -> bool {
+        self.0 & (1 << c as u8) != 0
+    }
+
+    pub fn union(self, other: Classes) -> Classes {
+        Classes(self.0 | other.0)
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.0 == 0
+    }
+
+    /// The classes in the set, in [`ParamClass::ALL`] order.
+    pub fn iter(self) -> impl Iterator<Item = ParamClass> {
+        ParamClass::ALL
+            .into_iter()
+            .filter(move |c| self.contains(*c))
     }
 }
 
 /// The free-parameter spec (`Layout::parse` syntax) for a set of changes: the union of
 /// their classes, in a fixed order; `None` when nothing changed.
 pub fn free_spec(changes: &[Change]) -> Option<String> {
-    let order = ["anchors", "attachments", "axes", "radii", "offsets"];
-    let chosen: Vec<&str> = order
-        .into_iter()
-        .filter(|c| changes.iter().any(|ch| ch.classes().contains(c)))
-        .collect();
-    (!chosen.is_empty()).then(|| chosen.join(","))
+    let chosen = changes
+        .iter()
+        .fold(Classes::default(), |set, c| set.union(c.classes()));
+    (!chosen.is_empty()).then(|| {
+        chosen
+            .iter()
+            .map(ParamClass::name)
+            .collect::<Vec<_>>()
+            .join(",")
+    })
 }
 
 /// How many poses to hold: enough that the readings give three equations per free

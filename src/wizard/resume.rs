@@ -5,8 +5,10 @@ use crate::calib::{ExternalPose, Sample, Stage};
 use crate::link::journal::{Entry, JournalContents};
 
 use super::app::{App, AttachPhase, Captured, ExternalSource, Step};
+use super::msg::{Effect, JournalAction};
 use super::plan::Change;
-use super::update::{Effect, change_key, enter_step};
+use super::steps::reconfig::choose_profile;
+use super::update::enter_step;
 
 /// What a journal says about the session, in journal order.
 #[derive(Debug, Default, Clone, PartialEq)]
@@ -34,68 +36,24 @@ pub fn read(contents: &JournalContents) -> Restored {
     let mut r = Restored::default();
     for (_, record) in &contents.records {
         match &record.entry {
-            Entry::Action { text } => {
-                let (verb, rest) = text.split_once(' ').unwrap_or((text.as_str(), ""));
-                match verb {
-                    "wizard.changes" => {
-                        r.changes = Some(
-                            rest.split(',')
-                                .filter_map(|k| {
-                                    Change::ALL.into_iter().find(|c| change_key(*c) == k.trim())
-                                })
-                                .collect(),
-                        );
-                    }
-                    "wizard.label" if !rest.is_empty() => r.label = Some(rest.to_owned()),
-                    "wizard.profile" if !rest.is_empty() => r.profile = Some(rest.to_owned()),
-                    "wizard.step" => {
-                        if let Some(s) = rest
-                            .trim()
-                            .parse::<usize>()
-                            .ok()
-                            .and_then(|n| n.checked_sub(1))
-                            .and_then(|i| Step::ALL.get(i))
-                        {
-                            r.step = Some(*s);
-                        }
-                    }
-                    "wizard.external" => {
-                        r.external = [
-                            ExternalSource::Sensor,
-                            ExternalSource::Typed,
-                            ExternalSource::None,
-                        ]
-                        .into_iter()
-                        .find(|e| e.label() == rest);
-                    }
-                    "wizard.discard" => r.samples.retain(|s| s.id != rest),
-                    "wizard.stages" => r.stages = Stage::parse_list(rest).ok(),
-                    "wizard.captured" => {
-                        let mut words = rest.split_whitespace();
-                        let id = words.next().unwrap_or("").to_owned();
-                        let mut value = |key: &str| {
-                            words
-                                .next()
-                                .and_then(|w| w.strip_prefix(key))
-                                .and_then(|v| v.parse::<f64>().ok())
-                                .unwrap_or(f64::NAN)
-                        };
-                        let spread = value("spread=");
-                        let fk = value("fk-rms=");
-                        r.quality.retain(|q| q.0 != id);
-                        r.quality.push((id, spread, fk));
-                    }
-                    "wizard.calibrate" => {
-                        if let Some(list) = rest
-                            .split_whitespace()
-                            .find_map(|w| w.strip_prefix("stages="))
-                        {
-                            r.ran_stages = Stage::parse_list(list).ok();
-                        }
-                    }
-                    _ => {}
+            Entry::Action { text } => match JournalAction::parse(text) {
+                JournalAction::Changes(changes) => r.changes = Some(changes),
+                JournalAction::Label(l) if !l.is_empty() => r.label = Some(l),
+                JournalAction::Profile(p) if !p.is_empty() => r.profile = Some(p),
+                JournalAction::Step(s) => r.step = Some(s),
+                JournalAction::External(e) => r.external = Some(e),
+                JournalAction::Discard(id) => r.samples.retain(|s| s.id != id),
+                JournalAction::Stages(stages) => r.stages = Some(stages),
+                JournalAction::Captured { id, spread, fk_rms } => {
+                    r.quality.retain(|q| q.0 != id);
+                    r.quality.push((id, spread, fk_rms));
                 }
-            }
+                JournalAction::Calibrate {
+                    stages: Some(stages),
+                    ..
+                } => r.ran_stages = Some(stages),
+                _ => {}
+            },
             Entry::Sample {
                 id,
                 readings,
@@ -141,7 +99,7 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
         .and_then(|name| app.profiles.iter().position(|(n, _)| *n == name))
     {
         // choose_profile asks for the plan.
-        Some(k) => super::update::choose_profile(app, k, &mut fx),
+        Some(k) => choose_profile(app, k, &mut fx),
         None => fx.push(app.request_plan()),
     }
     let n = app.wire_count();
@@ -184,9 +142,8 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
         app.poses.captured.len(),
         resume_at.index() + 1
     ));
-    fx.push(Effect::Journal(format!(
-        "wizard.resumed samples={}",
-        app.poses.captured.len()
-    )));
+    fx.push(Effect::Journal(JournalAction::Resumed {
+        samples: app.poses.captured.len(),
+    }));
     fx
 }

@@ -1,9 +1,10 @@
-//! The wizard's runtime: the terminal (restored on exit, on panic, on Ctrl-C, which
-//! arrives as a key in raw mode, and on SIGTERM or SIGHUP), an input thread, and the loop that owns the [`App`]: it
-//! drains messages, calls `update`, carries out the effects and draws. Nothing in the loop
-//! blocks on IO: link commands are sent without waiting for their answers (those come back
-//! as link events), and the calibration, file writes and the push run on threads of their
-//! own that answer with messages.
+//! The wizard's runtime: the terminal (restored on exit, on panic, on Ctrl-C, which arrives
+//! as a key in raw mode, and on SIGTERM or SIGHUP), an input thread, and the loop that owns
+//! the [`App`]: it drains messages, calls `update`, carries out the effects and draws.
+//! Nothing in the loop blocks on IO or on heavy work: link commands are sent without waiting
+//! for their answers (those come back as link events), and the calibration, the planner, the
+//! jog checks, file writes and the push run on threads of their own that answer with
+//! messages.
 
 use std::io;
 use std::path::{Path, PathBuf};
@@ -25,7 +26,8 @@ use crate::link::{Link, LinkEvent};
 use crate::profile::Profile;
 
 use super::app::App;
-use super::update::{CalibMsg, Effect, Msg, update};
+use super::msg::{CalibMsg, Effect, JournalAction, Msg};
+use super::update::update;
 use super::view;
 
 /// Set by SIGTERM or SIGHUP: the loop stops and the terminal is restored.
@@ -228,10 +230,10 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
         Effect::Positions(sp) => backend.positions(&sp),
         Effect::SimPull { wire, metres } => backend.sim_pull(wire, metres),
         Effect::SimAttach { wire } => backend.sim_attach(wire),
-        Effect::Journal(text) => backend.journal_action(&text),
+        Effect::Journal(action) => backend.journal_action(&action.to_string()),
         Effect::JournalSample(sample) => {
             if let Err(e) = backend.journal_sample(&sample) {
-                backend.journal_action(&format!("wizard.journal-error {e}"));
+                backend.journal_action(&JournalAction::JournalError(e).to_string());
             }
         }
         Effect::StartCalibration {
@@ -249,7 +251,7 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
             let sha = session_sha256(journal.as_deref());
             let result = store_profile_with(&profile, &dir, sha.clone());
             if let (Ok(_), Some(sha)) = (&result, sha) {
-                backend.journal_action(&format!("wizard.session-sha256 {sha}"));
+                backend.journal_action(&JournalAction::SessionSha256(sha).to_string());
             }
             let _ = tx.send(Msg::Exported(result));
         }
@@ -262,6 +264,14 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
                     job: request.job,
                     result,
                 });
+            });
+        }
+        effect @ (Effect::CheckJog(_) | Effect::SolveHold(_)) => {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                if let Some(answer) = super::headless::motion_answer(&effect) {
+                    let _ = tx.send(answer);
+                }
             });
         }
         Effect::Quit => {}
@@ -341,7 +351,7 @@ fn main_loop(
             }
         }
         if SIGNALLED.load(Ordering::Relaxed) {
-            backend.journal_action("wizard.quit signal");
+            backend.journal_action(&JournalAction::Quit(Some("signal".into())).to_string());
             return Ok(());
         }
         if app.quit {

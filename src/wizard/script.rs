@@ -1,6 +1,7 @@
 //! Scripts of operator actions (`wirecal-script(5)`): one action per line, `#` comments.
-//! Each action is the keys the operator would press, then a wait for the state that should
-//! follow, with a timeout that names the script line.
+//! Each action is what the operator's keys would do (the steps' actions, sent to the wizard;
+//! keys where there is no action: typing, the E-stop and its clear, Tab), then a wait for
+//! the state that should follow, with a timeout that names the script line.
 
 use std::sync::{Arc, Mutex};
 
@@ -10,9 +11,10 @@ use crate::link::sim::SimRig;
 
 use super::app::{App, AttachPhase, ExternalSource, Motion, Step, auto_stages};
 use super::headless::Driver;
+use super::msg::{JournalAction, change_from_key, change_key, stage_list};
 use super::plan::Change;
 use super::runtime::{Backend, LinkBackend};
-use super::update::{change_key, stage_list};
+use super::steps::{Action as Do, attach, calibrate, export, poses, reconfig};
 use crate::calib::Stage;
 
 /// Stages in the order they run.
@@ -78,17 +80,14 @@ pub fn parse(text: &str) -> Result<Vec<Line>, String> {
             ["changes", list] => Action::Changes(
                 list.split(',')
                     .map(|w| {
-                        Change::ALL
-                            .into_iter()
-                            .find(|c| change_key(*c) == w.trim())
-                            .ok_or_else(|| {
-                                let known: Vec<&str> =
-                                    Change::ALL.iter().map(|c| change_key(*c)).collect();
-                                bad(&format!(
-                                    "unknown change `{w}` (known: {})",
-                                    known.join(", ")
-                                ))
-                            })
+                        change_from_key(w.trim()).ok_or_else(|| {
+                            let known: Vec<&str> =
+                                Change::ALL.iter().map(|c| change_key(*c)).collect();
+                            bad(&format!(
+                                "unknown change `{w}` (known: {})",
+                                known.join(", ")
+                            ))
+                        })
                     })
                     .collect::<Result<_, _>>()?,
             ),
@@ -205,9 +204,9 @@ fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
                 .sum::<f64>(),
         )
     };
-    let speed = super::update::jog_speed(&d.app.nominal.robot, d.app.winch_speed_max);
+    let speed = super::motion::jog_speed(&d.app.nominal.robot, d.app.winch_speed_max);
     let timeout = CAPTURE + 2.0 * (lin / speed.0).max(ang / speed.1);
-    d.key(KeyCode::Enter);
+    d.act(Do::Poses(poses::Action::Capture));
     wait(d, n, "the capture", timeout, |a| {
         a.poses.captured.len() > before
             || (a.poses.motion == Motion::Idle && !a.poses.capture_armed && a.estop.engaged)
@@ -228,7 +227,7 @@ fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
 /// Jog to the next planned pose (g); an error with the wizard's reason if it refuses.
 fn go(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
     d.app.notice = None;
-    d.key(KeyCode::Char('g'));
+    d.act(Do::Poses(poses::Action::NextPose));
     match &d.app.notice {
         Some(m) if d.app.poses.motion != Motion::Jogging && m.starts_with("refused") => {
             Err(format!("script line {n}: the wizard {m}"))
@@ -240,10 +239,11 @@ fn go(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
 /// Run a parsed script on a driver.
 pub fn run(d: &mut ScriptDriver, script: &[Line]) -> Result<(), String> {
     // The first plan and the rig's first telemetry.
-    wait(d, 0, "the first pose plan", SHORT, |a| a.plan.is_ok())?;
+    wait(d, 0, "the first pose plan", SHORT, |a| a.plan.is_ready())?;
     for (n, action) in script {
         let n = *n;
-        d.backend.journal_action(&format!("script.line {n}"));
+        d.backend
+            .journal_action(&JournalAction::ScriptLine(n).to_string());
         run_one(d, n, action)?;
     }
     Ok(())
@@ -269,19 +269,19 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                 let want = changes.contains(c);
                 if d.app.reconfig.changes.contains(c) != want {
                     while d.app.reconfig.cursor > k {
-                        d.key(KeyCode::Up);
+                        d.act(Do::Reconfig(reconfig::Action::Up));
                     }
                     while d.app.reconfig.cursor < k {
-                        d.key(KeyCode::Down);
+                        d.act(Do::Reconfig(reconfig::Action::Down));
                     }
-                    d.key(KeyCode::Char('x'));
+                    d.act(Do::Reconfig(reconfig::Action::Toggle));
                 }
             }
-            wait(d, n, "the pose plan", SHORT, |a| a.plan.is_ok())
+            wait(d, n, "the pose plan", SHORT, |a| a.plan.is_ready())
         }
         Action::Label(name) => {
             step_is(d, Step::Reconfiguration)?;
-            d.key(KeyCode::Char('l'));
+            d.act(Do::Reconfig(reconfig::Action::EditLabel));
             for _ in 0..80 {
                 d.key(KeyCode::Backspace);
             }
@@ -306,22 +306,22 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
             step_is(d, Step::Attachment)?;
             for w in 0..d.app.wire_count() {
                 while d.app.attach.selected < w {
-                    d.key(KeyCode::Down);
+                    d.act(Do::Attach(attach::Action::Down));
                 }
-                d.key(KeyCode::Char('i'));
+                d.act(Do::Attach(attach::Action::Impedance));
                 wait(d, n, "impedance mode", SHORT, |a| {
                     a.wires[w].mode == crate::link::protocol::Mode::Impedance
                 })?;
-                d.key(KeyCode::Char('p'));
+                d.act(Do::Attach(attach::Action::Pull));
                 wait(d, n, "the wire pulled out", SHORT, |a| a.attach.pulled[w])?;
-                d.key(KeyCode::Char('a'));
+                d.act(Do::Attach(attach::Action::Hook));
                 let name = d.app.nominal.robot.wires[w].name.clone();
                 wait(d, n, &format!("{name} detected as attached"), SHORT, |a| {
                     a.attach.phase[w] == AttachPhase::Detected
                 })?;
-                d.key(KeyCode::Enter);
+                d.act(Do::Attach(attach::Action::Confirm));
             }
-            d.key(KeyCode::Char('t'));
+            d.act(Do::Attach(attach::Action::Pretension));
             wait(d, n, "the pretension", SHORT, |a| {
                 a.attach.pretensioned && a.slack_wires().is_empty()
             })
@@ -357,7 +357,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                 if d.app.poses.external == *source {
                     break;
                 }
-                d.key(KeyCode::Char('e'));
+                d.act(Do::Poses(poses::Action::External));
             }
             Ok(())
         }
@@ -382,7 +382,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                 // Toggle the stages as the operator would (keys 1–4), then run again: the
                 // wanted ones on first, so that the choice never passes through empty.
                 for adding in [true, false] {
-                    for (k, st) in Stage::ALL.iter().enumerate() {
+                    for st in &Stage::ALL {
                         let chosen = d.app.calib.stages.clone().unwrap_or_else(|| {
                             auto_stages(
                                 d.app
@@ -394,7 +394,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                         });
                         let want = wanted.contains(st);
                         if chosen.contains(st) != want && want == adding {
-                            d.key(KeyCode::Char(char::from(b'1' + k as u8)));
+                            d.act(Do::Calibrate(calibrate::Action::ToggleStage(*st)));
                         }
                     }
                 }
@@ -422,7 +422,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                 (None, _) => d.app.step == Step::Calibration && d.app.calib.result.is_none(),
             };
             if rerun || d.app.calib.error.is_some() {
-                d.key(KeyCode::Char('r'));
+                d.act(Do::Calibrate(calibrate::Action::Rerun));
                 wait(d, n, "the calibration", CALIBRATE, done)?;
             }
             match &d.app.calib.error {
@@ -432,12 +432,12 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
         }
         Action::Accept => {
             step_is(d, Step::Calibration)?;
-            d.key(KeyCode::Char('a'));
+            d.act(Do::Calibrate(calibrate::Action::Accept));
             wait(d, n, "the export step", SHORT, |a| a.step == Step::Export)
         }
         Action::Export => {
             step_is(d, Step::Export)?;
-            d.key(KeyCode::Char('w'));
+            d.act(Do::Export(export::Action::Write));
             wait(d, n, "the profile written", SHORT, |a| {
                 a.export.written.is_some() || a.export.error.is_some()
             })?;
@@ -448,7 +448,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
         }
         Action::Push => {
             step_is(d, Step::Export)?;
-            d.key(KeyCode::Char('p'));
+            d.act(Do::Export(export::Action::Push));
             wait(d, n, "the push", 60.0, |a| {
                 a.export.pushed.is_some() && !a.export.pushing
             })

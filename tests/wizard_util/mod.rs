@@ -14,8 +14,10 @@ use wirecal::link::sim::Scenario;
 use wirecal::model::{Pose, cable_lengths};
 use wirecal::rng::Rng;
 use wirecal::wizard::app::{AttachPhase, Captured};
+use wirecal::wizard::headless::update_now;
+use wirecal::wizard::msg::{CalibMsg, Effect, Msg};
 use wirecal::wizard::plan::{self, Plan, PlanRequest};
-use wirecal::wizard::update::{CalibMsg, Effect, Msg, update};
+use wirecal::wizard::update;
 use wirecal::wizard::{App, Session, Step};
 
 pub fn scenario() -> Scenario {
@@ -89,9 +91,10 @@ pub fn ctrl(c: char) -> Msg {
     Msg::Key(KeyEvent::new(KeyCode::Char(c), KeyModifiers::CONTROL))
 }
 
-/// Send messages, collecting every effect.
+/// Send messages, collecting every effect. A jog's check (a worker's job in the runtime) is
+/// answered before the next message, as the headless driver does.
 pub fn send(app: &mut App, msgs: impl IntoIterator<Item = Msg>) -> Vec<Effect> {
-    msgs.into_iter().flat_map(|m| update(app, m)).collect()
+    msgs.into_iter().flat_map(|m| update_now(app, m)).collect()
 }
 
 pub fn telemetry(wire: usize, reading: f64, speed: f64, tension: f64, mode: Mode) -> Msg {
@@ -150,7 +153,7 @@ pub fn app_on_poses() -> App {
 pub fn true_samples(app: &App, count: usize) -> Vec<Sample> {
     let s = scenario();
     let mut rng = Rng::new(3);
-    let plan = app.plan.as_ref().unwrap();
+    let plan = app.plan.ready().unwrap();
     plan.poses
         .iter()
         .take(count)

@@ -1,16 +1,11 @@
 //! Rendering: `draw(frame, &app)` is a pure function of the state. It never waits on IO or
-//! on the solver; everything it shows is already in [`App`].
+//! on the solver; everything it shows is already in [`App`]. The steps' bodies are drawn by
+//! their modules ([`super::steps`]); this is the frame around them and the helpers they
+//! share.
 //!
 //! Layout, top to bottom: the step bar, the step's one-line purpose, the step's body, the
 //! notice line, the key bar and the status bar. Overlays (help, quit confirmation) draw on
 //! top.
-
-pub mod attach;
-pub mod calibrate;
-pub mod export;
-pub mod placement;
-pub mod poses;
-pub mod reconfig;
 
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -18,8 +13,8 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Clear, Paragraph, Wrap};
 
-use super::app::{App, Overlay, Step};
-use super::keys;
+use super::app::{App, Editing, Overlay, PLACEMENT_COLUMNS, Step};
+use super::steps;
 
 /// Styles, with and without colour (NO_COLOR): without, emphasis is bold, reverse video and
 /// underline only.
@@ -100,14 +95,7 @@ pub fn draw(frame: &mut Frame, app: &App) {
         ])),
         purpose,
     );
-    match app.step {
-        Step::Reconfiguration => reconfig::draw(frame, body, app, t),
-        Step::Placement => placement::draw(frame, body, app, t),
-        Step::Attachment => attach::draw(frame, body, app, t),
-        Step::Poses => poses::draw(frame, body, app, t),
-        Step::Calibration => calibrate::draw(frame, body, app, t),
-        Step::Export => export::draw(frame, body, app, t),
-    }
+    steps::draw(frame, body, app, t);
     notice_line(frame, notice, app, t);
     key_bar(frame, keys_area, app, t);
     status_bar(frame, status, app, t);
@@ -153,13 +141,14 @@ fn short_title(s: Step) -> &'static str {
 fn notice_line(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let line = if let Some(input) = &app.input {
         let what = match input.target {
-            super::app::Editing::Label => "label".to_owned(),
-            super::app::Editing::Cell(w, c) => format!(
-                "{} {}",
-                app.nominal.robot.wires[w].name,
-                super::app::PLACEMENT_COLUMNS[c]
-            ),
-            super::app::Editing::ExternalPose => "external pose x,y,z,rx,ry,rz".to_owned(),
+            Editing::Label => "label".to_owned(),
+            Editing::Cell(w, c) => {
+                format!(
+                    "{} {}",
+                    app.nominal.robot.wires[w].name, PLACEMENT_COLUMNS[c]
+                )
+            }
+            Editing::ExternalPose => "external pose x,y,z,rx,ry,rz".to_owned(),
         };
         Line::from(vec![
             Span::styled(format!(" {what}: "), t.key()),
@@ -185,7 +174,7 @@ fn key_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let room = usize::from(area.width).saturating_sub(12);
     let mut used = 0;
     let mut spans = Vec::new();
-    let keys = keys::step_keys(app.step, app.session.simulated);
+    let keys = steps::rows(app.step, app.session.simulated);
     let mut shown = 0;
     for (k, what) in &keys {
         let w = k.chars().count() + what.chars().count() + 2;
@@ -273,7 +262,7 @@ fn help(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             Span::raw(what.to_owned()),
         ])
     };
-    for (k, what) in keys::GLOBAL {
+    for (k, what) in steps::global_rows() {
         lines.push(row(k, what));
     }
     lines.push(row("Ctrl-C", "quit (asks first with unexported samples)"));
@@ -283,21 +272,21 @@ fn help(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             header.push_str("  (this step)");
         }
         lines.push(Line::from(Span::styled(header, t.title())));
-        for (k, what) in keys::step_keys(s, app.session.simulated) {
+        for (k, what) in steps::rows(s, app.session.simulated) {
             lines.push(row(k, what));
         }
     }
     if lines.len() + 2 > area.height as usize {
         // Too short for every step: the global keys and this step's.
         let mut short = vec![Line::from(Span::styled("Every step", t.title()))];
-        for (k, what) in keys::GLOBAL {
+        for (k, what) in steps::global_rows() {
             short.push(row(k, what));
         }
         short.push(Line::from(Span::styled(
             format!("{}. {}", app.step.index() + 1, app.step.title()),
             t.title(),
         )));
-        for (k, what) in keys::step_keys(app.step, app.session.simulated) {
+        for (k, what) in steps::rows(app.step, app.session.simulated) {
             short.push(row(k, what));
         }
         short.push(Line::from(Span::styled(

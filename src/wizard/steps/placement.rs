@@ -8,57 +8,127 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::canvas::{Canvas, Line as CLine, Points};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
 
-use super::Theme;
-use crate::model::{Pose, cable_lengths};
-use crate::profile::Profile;
-use crate::wizard::app::{App, Editing, PLACEMENT_COLUMNS};
+use crossterm::event::KeyCode;
+use nalgebra::Vector3;
 
-/// Geometry that cannot work at all: the wizard will not go on with it.
-pub fn geometry_errors(profile: &Profile) -> Vec<String> {
-    let robot = &profile.robot;
-    let mut out = Vec::new();
-    if robot.wire_count() < 6 {
-        out.push(format!(
-            "{} wires cannot hold a platform in six degrees of freedom (need ≥ 6)",
-            robot.wire_count()
-        ));
-    }
-    if cable_lengths(robot, &robot.workspace_centre()).is_err() {
-        out.push("the workspace centre is singular for some wire".into());
-    }
-    out
+use super::Binding;
+use crate::model::Pose;
+use crate::profile::Profile;
+use crate::wizard::app::{App, Editing, PLACEMENT_COLUMNS, PlanState, TextInput};
+use crate::wizard::msg::{Effect, JournalAction};
+use crate::wizard::view::Theme;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    Up,
+    Down,
+    Left,
+    Right,
+    /// Edit the cell under the cursor.
+    Edit,
 }
 
-/// Geometry that may work but deserves a second look.
-pub fn geometry_warnings(profile: &Profile) -> Vec<String> {
-    let robot = &profile.robot;
-    let mut out = Vec::new();
-    for (i, a) in robot.wires.iter().enumerate() {
-        for b in &robot.wires[i + 1..] {
-            if (a.anchor - b.anchor).norm() < 0.05 {
-                out.push(format!(
-                    "{} and {} anchors are less than 5 cm apart",
-                    a.name, b.name
-                ));
-            }
+pub const KEYS: &[Binding<Action>] = &[
+    Binding::new(
+        "↑↓←→",
+        "cell",
+        &[
+            (KeyCode::Up, Action::Up),
+            (KeyCode::Down, Action::Down),
+            (KeyCode::Left, Action::Left),
+            (KeyCode::Right, Action::Right),
+        ],
+    ),
+    Binding::new(
+        "Enter",
+        "edit",
+        &[
+            (KeyCode::Enter, Action::Edit),
+            (KeyCode::Char('e'), Action::Edit),
+        ],
+    ),
+    // Esc is the text field's.
+    Binding::new("Esc", "cancel edit", &[]),
+];
+
+pub fn perform(app: &mut App, action: Action) {
+    let n = app.wire_count();
+    let p = &mut app.placement;
+    match action {
+        Action::Up => p.row = p.row.saturating_sub(1),
+        Action::Down => p.row = (p.row + 1).min(n.saturating_sub(1)),
+        Action::Left => p.column = p.column.saturating_sub(1),
+        Action::Right => p.column = (p.column + 1).min(PLACEMENT_COLUMNS.len() - 1),
+        Action::Edit => {
+            let (row, column) = (p.row, p.column);
+            let w = &app.nominal.robot.wires[row];
+            let current = match column {
+                0..=2 => w.anchor[column],
+                3 => w.radius,
+                _ => app
+                    .nominal
+                    .wire_uncertainty(row)
+                    .anchor
+                    .map(|a| a.max())
+                    .unwrap_or(0.01),
+            };
+            app.input = Some(TextInput {
+                target: Editing::Cell(row, column),
+                text: format!("{current}"),
+            });
         }
     }
-    let (lo, hi) = robot.anchor_bounds();
-    let span = hi - lo;
-    if span.min() < 0.2 {
-        out.push(format!(
-            "the anchors are nearly coplanar (box {:.2} × {:.2} × {:.2} m): poor stiffness",
-            span.x, span.y, span.z
-        ));
+}
+
+/// Why an edited cell was not taken.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CellError {
+    #[error("no such wire")]
+    NoWire,
+    #[error("a radius is ≥ 0")]
+    NegativeRadius,
+    #[error("a survey 1σ is > 0 (m)")]
+    SurveySigma,
+    #[error("not an editable column")]
+    NotEditable,
+}
+
+/// The number typed into cell (`wire`, `column`).
+pub fn commit_cell(app: &mut App, wire: usize, column: usize, text: &str, fx: &mut Vec<Effect>) {
+    match crate::wizard::parse_number(text) {
+        Some(value) => match set_cell(&mut app.nominal, wire, column, value) {
+            Err(e) => app.notice = Some(e.to_string()),
+            Ok(()) => {
+                fx.push(Effect::Journal(JournalAction::Placement {
+                    wire: app.nominal.robot.wires[wire].name.clone(),
+                    column,
+                    value,
+                }));
+                fx.push(app.request_plan());
+            }
+        },
+        None => app.notice = Some(format!("`{text}` is not a number")),
     }
-    if !robot
-        .wires
-        .iter()
-        .any(|w| w.anchor.z > robot.workspace_centre().position.z)
-    {
-        out.push("no anchor above the platform: it cannot be held against gravity".into());
+}
+
+/// Write an edited placement cell into the profile.
+fn set_cell(profile: &mut Profile, wire: usize, column: usize, v: f64) -> Result<(), CellError> {
+    let Some(w) = profile.robot.wires.get_mut(wire) else {
+        return Err(CellError::NoWire);
+    };
+    match column {
+        0..=2 => w.anchor[column] = v,
+        3 if v >= 0.0 => w.radius = v,
+        3 => return Err(CellError::NegativeRadius),
+        4 if v > 0.0 => {
+            if let Some(u) = profile.uncertainty.get_mut(wire) {
+                u.anchor = Some(Vector3::repeat(v));
+            }
+        }
+        4 => return Err(CellError::SurveySigma),
+        _ => return Err(CellError::NotEditable),
     }
-    out
+    Ok(())
 }
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
@@ -158,27 +228,34 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         .unwrap_or(app.nominal.robot.workspace_centre());
     view(frame, top, app, &pose, (0, 1), " Top view x–y ", t);
     view(frame, side, app, &pose, (0, 2), " Side view x–z ", t);
-    let mut problems: Vec<Line> = geometry_errors(&app.nominal)
+    let checks = app.nominal.robot.geometry_problems();
+    let no_warnings = checks.warnings.is_empty();
+    let mut problems: Vec<Line> = checks
+        .errors
         .into_iter()
         .map(|e| Line::from(Span::styled(format!("✗ {e}"), t.warn())))
         .collect();
     problems.extend(
-        geometry_warnings(&app.nominal)
+        checks
+            .warnings
             .into_iter()
             .map(|w| Line::from(format!("! {w}"))),
     );
     match &app.plan {
-        Ok(p) if p.workspace.is_empty() => problems.push(Line::from(Span::styled(
+        PlanState::Ready(p) if p.workspace.is_empty() => problems.push(Line::from(Span::styled(
             "✗ no wrench-feasible pose in the frame".to_owned(),
             t.warn(),
         ))),
-        Ok(p) => problems.push(Line::from(format!(
+        PlanState::Ready(p) => problems.push(Line::from(format!(
             "feasible workspace: {:.0} % of the frame (grey)",
             100.0 * p.workspace_share
         ))),
-        Err(e) => problems.push(Line::from(format!("plan: {e}"))),
+        other => problems.push(Line::from(format!(
+            "plan: {}",
+            other.not_ready().unwrap_or_default()
+        ))),
     }
-    if problems.len() == 1 && geometry_warnings(&app.nominal).is_empty() {
+    if problems.len() == 1 && no_warnings {
         problems.insert(0, Line::from(Span::styled("geometry ok", t.ok())));
     }
     if warn_w > 0 {
@@ -234,7 +311,7 @@ fn view(
         .collect();
     let planned: Vec<(f64, f64)> = app
         .plan
-        .as_ref()
+        .ready()
         .map(|p| {
             p.poses
                 .iter()
@@ -244,7 +321,7 @@ fn view(
         .unwrap_or_default();
     let workspace: Vec<(f64, f64)> = app
         .plan
-        .as_ref()
+        .ready()
         .map(|p| p.workspace.iter().map(|q| (q[a], q[b])).collect())
         .unwrap_or_default();
     let canvas = Canvas::default()

@@ -6,10 +6,146 @@ use ratatui::style::Style;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Gauge, Paragraph, Row, Table};
 
-use super::{Theme, mm};
+use crossterm::event::KeyCode;
+use nalgebra::Vector6;
+
+use super::Binding;
 use crate::model::Pose;
-use crate::wizard::app::{App, JOG_STEPS, Motion};
-use crate::wizard::update::DWELL;
+use crate::wizard::app::{App, ExternalSource, JOG_STEPS, Motion};
+use crate::wizard::capture::{DWELL, begin_hold};
+use crate::wizard::motion::{ensure_base, jog_to};
+use crate::wizard::msg::{Effect, JournalAction};
+use crate::wizard::view::{Theme, mm};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Jog to the next planned pose.
+    NextPose,
+    /// Hold where the jog goes and capture once settled.
+    Capture,
+    /// Nudge the target along x, y or z (0, 1, 2), or turn about it in rotate mode.
+    Jog {
+        axis: usize,
+        sign: f64,
+    },
+    Rotate,
+    Coarser,
+    Finer,
+    External,
+    Redo,
+    Skip,
+}
+
+const fn jog(axis: usize, sign: f64) -> Action {
+    Action::Jog { axis, sign }
+}
+
+pub const KEYS: &[Binding<Action>] = &[
+    Binding::new("g", "next pose", &[(KeyCode::Char('g'), Action::NextPose)]),
+    Binding::new(
+        "Enter",
+        "hold + capture",
+        &[(KeyCode::Enter, Action::Capture)],
+    ),
+    Binding::new(
+        "←→↑↓",
+        "jog x y",
+        &[
+            (KeyCode::Right, jog(0, 1.0)),
+            (KeyCode::Left, jog(0, -1.0)),
+            (KeyCode::Up, jog(1, 1.0)),
+            (KeyCode::Down, jog(1, -1.0)),
+        ],
+    ),
+    Binding::new(
+        "PgUp/Dn",
+        "jog z",
+        &[
+            (KeyCode::PageUp, jog(2, 1.0)),
+            (KeyCode::PageDown, jog(2, -1.0)),
+        ],
+    ),
+    Binding::new("r", "rotate mode", &[(KeyCode::Char('r'), Action::Rotate)]),
+    Binding::new(
+        "+/-",
+        "step size",
+        &[
+            (KeyCode::Char('+'), Action::Coarser),
+            (KeyCode::Char('='), Action::Coarser),
+            (KeyCode::Char('-'), Action::Finer),
+        ],
+    ),
+    Binding::new(
+        "e",
+        "external source",
+        &[(KeyCode::Char('e'), Action::External)],
+    ),
+    Binding::new("d", "redo last", &[(KeyCode::Char('d'), Action::Redo)]),
+    Binding::new("s", "skip pose", &[(KeyCode::Char('s'), Action::Skip)]),
+];
+
+pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
+    match action {
+        Action::Jog { axis, sign } => {
+            let (dt, dr) = JOG_STEPS[app.poses.speed_step.min(JOG_STEPS.len() - 1)];
+            let mut delta = Vector6::zeros();
+            if app.poses.rotate {
+                delta[3 + axis] = sign * dr;
+            } else {
+                delta[axis] = sign * dt;
+            }
+            // During a detour the operator nudges the real target, not the via pose.
+            let target = app.poses.then.unwrap_or(app.poses.target).perturbed(&delta);
+            jog_to(app, target, fx);
+        }
+        Action::Rotate => app.poses.rotate = !app.poses.rotate,
+        Action::Coarser => {
+            app.poses.speed_step = (app.poses.speed_step + 1).min(JOG_STEPS.len() - 1);
+        }
+        Action::Finer => app.poses.speed_step = app.poses.speed_step.saturating_sub(1),
+        Action::NextPose => match app.next_planned() {
+            Some(p) => jog_to(app, p, fx),
+            None => app.notice = Some("every planned pose is done".into()),
+        },
+        Action::Capture => {
+            if app.rig_blocked() {
+                return;
+            }
+            if app.poses.motion == Motion::AwaitingExternal {
+                return;
+            }
+            ensure_base(app);
+            app.poses.capture_armed = true;
+            if app.poses.motion == Motion::Idle {
+                app.poses.target = app.poses.commanded;
+                begin_hold(app, fx);
+            }
+        }
+        Action::External => {
+            app.poses.external = match app.poses.external {
+                ExternalSource::Sensor => ExternalSource::Typed,
+                ExternalSource::Typed => ExternalSource::None,
+                ExternalSource::None => ExternalSource::Sensor,
+            };
+            fx.push(Effect::Journal(JournalAction::External(app.poses.external)));
+        }
+        Action::Skip if app.poses.index < app.planned_count() => {
+            app.poses.skipped.push(app.poses.index);
+            fx.push(Effect::Journal(JournalAction::Skip(app.poses.index)));
+            app.poses.index += 1;
+        }
+        Action::Skip => {}
+        Action::Redo => {
+            if let Some(c) = app.poses.captured.pop() {
+                fx.push(Effect::Journal(JournalAction::Discard(c.sample.id.clone())));
+                if let Some(k) = c.planned {
+                    app.poses.index = k;
+                }
+                app.notice = Some(format!("discarded {}: capture it again", c.sample.id));
+            }
+        }
+    }
+}
 
 fn pose_text(p: &Pose) -> String {
     let a = p.to_array();
@@ -28,11 +164,8 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let [left, right] =
         Layout::horizontal([Constraint::Percentage(38), Constraint::Percentage(62)]).areas(area);
     // The plan, the next pose highlighted with its offset from the live pose.
-    let live = app
-        .pose_sensor
-        .map(|(_, p, _)| Pose::from_array(p))
-        .or(app.poses.fk_estimate);
-    let planned: &[Pose] = app.plan.as_ref().map(|p| p.poses.as_slice()).unwrap_or(&[]);
+    let live = app.sensed_pose().or(app.poses.fk_estimate);
+    let planned: &[Pose] = app.plan.ready().map(|p| p.poses.as_slice()).unwrap_or(&[]);
     let visible = left.height.saturating_sub(3) as usize;
     let first = app
         .poses
@@ -136,8 +269,8 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Line::from(vec![
             Span::styled("sensor ", t.dim()),
             Span::raw(
-                app.pose_sensor
-                    .map(|(_, p, _)| pose_text(&Pose::from_array(p)))
+                app.sensed_pose()
+                    .map(|p| pose_text(&p))
                     .unwrap_or_else(|| "—".into()),
             ),
         ]),

@@ -5,8 +5,86 @@ use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
 
-use super::{Theme, mm};
+use crossterm::event::KeyCode;
+
+use super::Binding;
+use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
+use crate::calib::samples::write_csv;
+use crate::profile::Profile;
 use crate::wizard::app::App;
+use crate::wizard::msg::Effect;
+use crate::wizard::view::{Theme, mm};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    Write,
+    Push,
+}
+
+pub const KEYS: &[Binding<Action>] = &[
+    Binding::new("w", "write profile", &[(KeyCode::Char('w'), Action::Write)]),
+    Binding::new(
+        "p",
+        "push to controllers",
+        &[(KeyCode::Char('p'), Action::Push)],
+    ),
+];
+
+pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
+    match action {
+        Action::Write => {
+            if app.export.written.is_some() {
+                app.notice = Some("already written; a new run writes a new file".into());
+                return;
+            }
+            match exported_profile(app) {
+                Some(profile) => fx.push(Effect::WriteProfile {
+                    profile: Box::new(profile),
+                    dir: app.session.out_dir.clone(),
+                    journal: app.session.journal.clone(),
+                }),
+                None => app.notice = Some("no accepted calibration".into()),
+            }
+        }
+        Action::Push => {
+            if app.export.written.is_none() {
+                app.notice = Some("write the profile first (w)".into());
+                return;
+            }
+            if app.rig_blocked() || app.export.pushing {
+                return;
+            }
+            if let Some(profile) = exported_profile(app) {
+                app.export.pushing = true;
+                fx.push(Effect::Push(Box::new(profile)));
+            }
+        }
+    }
+}
+
+/// The calibrated profile the export step writes.
+pub fn exported_profile(app: &App) -> Option<Profile> {
+    let cal = app.calib.result.as_ref()?;
+    let plan = app.plan.ready()?;
+    let samples = app.captured_samples();
+    let csv = write_csv(&samples, app.wire_count());
+    let provenance = Provenance {
+        samples: app
+            .session
+            .journal
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "wizard session (no journal)".into()),
+        samples_sha256: sha256_hex(csv.as_bytes()),
+    };
+    Some(calibrated_profile(
+        &app.nominal,
+        &plan.layout,
+        cal,
+        &provenance,
+        &app.reconfig.label,
+    ))
+}
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let push_h = if app.export.pushed.is_some() { 5 } else { 3 };

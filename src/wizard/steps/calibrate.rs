@@ -7,8 +7,223 @@ use ratatui::style::Style;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Sparkline, Table};
 
-use super::{Theme, bar, mm};
-use crate::wizard::app::{App, auto_stages};
+use crossterm::event::KeyCode;
+
+use super::Binding;
+use crate::calib::stage::Options;
+use crate::calib::{Loss, Problem, Stage};
+use crate::wizard::app::{App, PlanState, Step, auto_stages};
+use crate::wizard::msg::{CalibMsg, Effect, JournalAction, stage_list};
+use crate::wizard::view::{Theme, bar, mm};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    Accept,
+    Rerun,
+    /// Add or drop a stage from the next run.
+    ToggleStage(Stage),
+    ScrollDown,
+    ScrollUp,
+}
+
+pub const KEYS: &[Binding<Action>] = &[
+    Binding::new("a", "accept", &[(KeyCode::Char('a'), Action::Accept)]),
+    Binding::new("r", "run again", &[(KeyCode::Char('r'), Action::Rerun)]),
+    Binding::new(
+        "1-4",
+        "stages",
+        &[
+            (KeyCode::Char('1'), Action::ToggleStage(Stage::ALL[0])),
+            (KeyCode::Char('2'), Action::ToggleStage(Stage::ALL[1])),
+            (KeyCode::Char('3'), Action::ToggleStage(Stage::ALL[2])),
+            (KeyCode::Char('4'), Action::ToggleStage(Stage::ALL[3])),
+        ],
+    ),
+    Binding::new(
+        "↑↓",
+        "scroll",
+        &[
+            (KeyCode::Down, Action::ScrollDown),
+            (KeyCode::Up, Action::ScrollUp),
+        ],
+    ),
+];
+
+/// Whether any captured sample has an external pose.
+fn any_external(app: &App) -> bool {
+    app.poses
+        .captured
+        .iter()
+        .any(|c| c.sample.external.is_some())
+}
+
+/// The stages the next run uses: the operator's choice, else the automatic one.
+pub fn chosen_stages(app: &App) -> Vec<Stage> {
+    app.calib
+        .stages
+        .clone()
+        .unwrap_or_else(|| auto_stages(any_external(app)))
+}
+
+pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
+    match action {
+        Action::Accept => {
+            if app.calib.result.is_some() && !app.calib.running {
+                app.calib.accepted = true;
+                fx.push(Effect::Journal(JournalAction::Accepted));
+                crate::wizard::update::enter_step(app, Step::Export, fx);
+            } else {
+                app.notice = Some("nothing to accept yet".into());
+            }
+        }
+        Action::Rerun if !app.calib.running => start_calibration(app, fx),
+        Action::Rerun => {}
+        Action::ToggleStage(stage) => {
+            let mut chosen = chosen_stages(app);
+            if chosen.contains(&stage) {
+                chosen.retain(|s| *s != stage);
+            } else {
+                chosen.push(stage);
+            }
+            if chosen.is_empty() {
+                app.notice = Some("at least one stage must run".into());
+                return;
+            }
+            // Stages run in the paper's order whatever order they were picked in.
+            let chosen: Vec<Stage> = Stage::ALL
+                .into_iter()
+                .filter(|s| chosen.contains(s))
+                .collect();
+            app.notice = Some(format!(
+                "stages {}: r runs the calibration again",
+                stage_list(&chosen)
+            ));
+            fx.push(Effect::Journal(JournalAction::Stages(chosen.clone())));
+            app.calib.stages = Some(chosen);
+        }
+        Action::ScrollDown => app.calib.scroll = app.calib.scroll.saturating_add(1),
+        Action::ScrollUp => app.calib.scroll = app.calib.scroll.saturating_sub(1),
+    }
+}
+
+/// Start a calibration of the captured samples on a worker (or say why not).
+pub fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
+    let plan = match &app.plan {
+        PlanState::Ready(plan) => plan,
+        PlanState::Planning => {
+            app.calib.error = Some("waiting for the pose plan".into());
+            return;
+        }
+        PlanState::Failed(e) => {
+            app.calib.error = Some(format!("no plan ({e}): go back to step 1"));
+            return;
+        }
+    };
+    let samples = app.captured_samples();
+    let external = samples.iter().any(|s| s.external.is_some());
+    let sigma = app
+        .pose_sensor
+        .map(|s| (s.sigma[0].max(1e-6), s.sigma[3].max(1e-6)))
+        .unwrap_or((0.001, 0.002));
+    let problem = Problem::new(
+        &app.nominal,
+        plan.layout.clone(),
+        samples,
+        sigma,
+        Loss::Huber(Loss::HUBER_SCALE),
+    );
+    let stages = app
+        .calib
+        .stages
+        .clone()
+        .unwrap_or_else(|| auto_stages(external));
+    let needing: Vec<Stage> = stages
+        .iter()
+        .copied()
+        .filter(|s| matches!(s, Stage::Explicit | Stage::Pose))
+        .collect();
+    if !external && !needing.is_empty() {
+        let keys: Vec<String> = needing
+            .iter()
+            .map(|s| {
+                let k = Stage::ALL.iter().position(|x| x == s).unwrap_or(0) + 1;
+                format!("{k} drops {}", s.name())
+            })
+            .collect();
+        app.calib.error = Some(format!(
+            "{} start from external poses and none was captured: {}",
+            stage_list(&needing),
+            keys.join(", ")
+        ));
+        // Nothing from an earlier run may be accepted in its place.
+        app.calib.result = None;
+        return;
+    }
+    let free = plan.free.clone();
+    app.calib.job += 1;
+    app.calib.running = true;
+    app.calib.stage = None;
+    app.calib.last = None;
+    app.calib.costs.clear();
+    app.calib.finished.clear();
+    app.calib.result = None;
+    app.calib.error = None;
+    app.calib.accepted = false;
+    app.calib.sample_ids = app
+        .poses
+        .captured
+        .iter()
+        .map(|c| c.sample.id.clone())
+        .collect();
+    // The measurement 1σ goes into the journal so that `wirecal replay` solves the same
+    // problem without the live pose sensor.
+    fx.push(Effect::Journal(JournalAction::Calibrate {
+        free: Some(free),
+        samples: Some(app.calib.sample_ids.len()),
+        sigma: Some(sigma),
+        stages: Some(stages.clone()),
+    }));
+    fx.push(Effect::StartCalibration {
+        job: app.calib.job,
+        problem: Box::new(problem),
+        options: Options {
+            stages,
+            max_iterations: 50,
+        },
+    });
+}
+
+/// Progress of calibration worker `job` (an older worker's is ignored).
+pub fn on_progress(app: &mut App, job: u64, event: CalibMsg, fx: &mut Vec<Effect>) {
+    if job != app.calib.job {
+        return;
+    }
+    match event {
+        CalibMsg::StageStarted(s) => app.calib.stage = Some(s),
+        CalibMsg::Iteration(s, it) => {
+            app.calib.stage = Some(s);
+            app.calib.costs.push(it.cost);
+            app.calib.last = Some(it);
+        }
+        CalibMsg::StageFinished(r) => app.calib.finished.push(r),
+        CalibMsg::Done(result) => {
+            app.calib.running = false;
+            match result {
+                Ok(cal) => {
+                    let ids = |list: &[crate::calib::samples::Excluded]| {
+                        list.iter().map(|e| e.id.clone()).collect()
+                    };
+                    fx.push(Effect::Journal(JournalAction::Calibrated {
+                        outliers: ids(&cal.report.outliers),
+                        excluded: ids(&cal.report.excluded),
+                    }));
+                    app.calib.result = Some(cal);
+                }
+                Err(e) => app.calib.error = Some(e),
+            }
+        }
+    }
+}
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let c = &app.calib;
@@ -44,16 +259,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         }
         _ => Span::raw(" not run "),
     };
-    let external = app
-        .poses
-        .captured
-        .iter()
-        .any(|c| c.sample.external.is_some());
-    let stages = c.stages.clone().unwrap_or_else(|| auto_stages(external));
-    let stages = Span::raw(format!(
-        "stages {} (1-4) ",
-        crate::wizard::update::stage_list(&stages)
-    ));
+    let stages = Span::raw(format!("stages {} (1-4) ", stage_list(&chosen_stages(app))));
     // Per-wire residuals.
     let bar_w = if wide { 16 } else { 6 };
     let visible = wires_area.height.saturating_sub(3) as usize;

@@ -1,13 +1,116 @@
 //! Step 1: what changed, and what that implies.
 
+use crossterm::event::KeyCode;
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Paragraph};
 
-use super::Theme;
-use crate::wizard::app::App;
+use super::Binding;
+use crate::wizard::app::{App, Editing, PlanState, TextInput};
+use crate::wizard::msg::{Effect, JournalAction};
 use crate::wizard::plan::Change;
+use crate::wizard::view::Theme;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    Up,
+    Down,
+    /// Tick (or untick) the change under the cursor.
+    Toggle,
+    EditLabel,
+    /// The next starting profile.
+    NextProfile,
+}
+
+pub const KEYS: &[Binding<Action>] = &[
+    Binding::new(
+        "↑↓",
+        "choose",
+        &[(KeyCode::Up, Action::Up), (KeyCode::Down, Action::Down)],
+    ),
+    Binding::new(
+        "Enter/x",
+        "tick what changed",
+        &[
+            (KeyCode::Enter, Action::Toggle),
+            (KeyCode::Char('x'), Action::Toggle),
+        ],
+    ),
+    Binding::new("l", "label", &[(KeyCode::Char('l'), Action::EditLabel)]),
+    Binding::new(
+        "p",
+        "starting profile",
+        &[(KeyCode::Char('p'), Action::NextProfile)],
+    ),
+];
+
+pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
+    let n = Change::ALL.len();
+    match action {
+        Action::Up => app.reconfig.cursor = app.reconfig.cursor.saturating_sub(1),
+        Action::Down => app.reconfig.cursor = (app.reconfig.cursor + 1).min(n - 1),
+        Action::Toggle => {
+            let change = Change::ALL[app.reconfig.cursor.min(n - 1)];
+            if let Some(k) = app.reconfig.changes.iter().position(|c| *c == change) {
+                app.reconfig.changes.remove(k);
+            } else {
+                app.reconfig.changes.push(change);
+            }
+            fx.push(app.request_plan());
+            fx.push(Effect::Journal(reconfig_action(app)));
+        }
+        Action::EditLabel => {
+            app.input = Some(TextInput {
+                target: Editing::Label,
+                text: app.reconfig.label.clone(),
+            });
+        }
+        Action::NextProfile if app.profiles.len() > 1 => {
+            let k = (app.profile_choice + 1) % app.profiles.len();
+            choose_profile(app, k, fx);
+        }
+        Action::NextProfile => {}
+    }
+}
+
+/// The label typed in: it names the profile file, so only letters, digits, `-`, `_`, `.`.
+pub fn commit_label(app: &mut App, text: String, fx: &mut Vec<Effect>) {
+    let ok = !text.is_empty()
+        && text
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        app.reconfig.label = text;
+        fx.push(Effect::Journal(JournalAction::Label(
+            app.reconfig.label.clone(),
+        )));
+    } else {
+        app.notice = Some("a label is letters, digits, - _ . (it names the file)".into());
+    }
+}
+
+/// Start from profile `k` of [`App::profiles`]: the placement, plan and diff follow it.
+pub fn choose_profile(app: &mut App, k: usize, fx: &mut Vec<Effect>) {
+    let Some((name, profile)) = app.profiles.get(k).cloned() else {
+        return;
+    };
+    app.profile_choice = k;
+    app.nominal = profile;
+    app.session.profile_source = name.clone();
+    fx.push(Effect::Journal(JournalAction::Profile(name)));
+    fx.push(app.request_plan());
+}
+
+/// The journal line that records the reconfiguration choices (read back by `--resume`).
+pub fn reconfig_action(app: &App) -> JournalAction {
+    JournalAction::Changes(
+        Change::ALL
+            .into_iter()
+            .filter(|c| app.reconfig.changes.contains(c))
+            .collect(),
+    )
+}
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let [left, right] =
@@ -68,7 +171,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     );
     let mut lines = Vec::new();
     match &app.plan {
-        Ok(plan) => {
+        PlanState::Ready(plan) => {
             lines.push(Line::from(vec![
                 Span::styled("Free parameters ", t.dim()),
                 Span::raw(format!("{} ({})", plan.free, plan.layout.count)),
@@ -103,7 +206,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 lines.push(Line::from(spans));
             }
         }
-        Err(e) => lines.push(Line::from(Span::styled(e.clone(), t.warn()))),
+        other => lines.push(Line::from(Span::styled(
+            other.not_ready().unwrap_or_default(),
+            t.warn(),
+        ))),
     }
     frame.render_widget(
         Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Plan ")),
