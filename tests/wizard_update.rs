@@ -1105,6 +1105,16 @@ fn the_jog_ramp_follows_the_slowest_winch() {
     assert_eq!(a.notice, None);
 }
 
+/// The jog check asked for among `fx`.
+fn jog_request(fx: &[Effect]) -> wirecal::wizard::motion::JogRequest {
+    fx.iter()
+        .find_map(|e| match e {
+            Effect::CheckJog(r) => Some((**r).clone()),
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("no jog check asked for: {fx:?}"))
+}
+
 /// The jog's checks run on a worker: until the answer comes the ramp holds, the operator's
 /// further keys wait their turn (so they do what they would have done had the check taken
 /// no time), and the E-stop does not wait; an answer after an E-stop is void.
@@ -1112,12 +1122,7 @@ fn the_jog_ramp_follows_the_slowest_winch() {
 fn keys_wait_for_a_jog_being_checked_but_the_estop_does_not() {
     use wirecal::wizard::motion::check_jog;
     let mut a = app_on_poses();
-    let fx = update(&mut a, ch('g'));
-    let Some(Effect::CheckJog(request)) = fx.iter().find(|e| matches!(e, Effect::CheckJog(_)))
-    else {
-        panic!("{fx:?}")
-    };
-    let request = (**request).clone();
+    let request = jog_request(&update(&mut a, ch('g')));
     assert_eq!(a.poses.motion, Motion::Idle);
     // Enter waits: were it taken now it would hold where the platform is.
     assert!(update(&mut a, key(KeyCode::Enter)).is_empty());
@@ -1139,12 +1144,7 @@ fn keys_wait_for_a_jog_being_checked_but_the_estop_does_not() {
     assert_eq!(b.poses.target, a.poses.target);
     // The E-stop is taken at once; the answer that comes after it does nothing.
     let mut c = app_on_poses();
-    let fx = update(&mut c, ch('g'));
-    let Some(Effect::CheckJog(request)) = fx.iter().find(|e| matches!(e, Effect::CheckJog(_)))
-    else {
-        panic!("{fx:?}")
-    };
-    let request = (**request).clone();
+    let request = jog_request(&update(&mut c, ch('g')));
     update(&mut c, key(KeyCode::Right));
     let fx = update(&mut c, ch(' '));
     assert!(has(&fx, |e| matches!(e, Effect::Estop)));
