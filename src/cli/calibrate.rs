@@ -11,6 +11,8 @@ use crate::calib::samples::read_csv;
 use crate::calib::{
     CalibError, Layout, Loss, Options, PoseSigma, Problem, Summary, Termination, solve,
 };
+use crate::link::read_journal;
+use crate::wizard::headless::journal_calibration;
 
 /// Calibrate the robot's geometry from held poses and write the calibrated profile
 #[derive(Debug, clap::Args)]
@@ -34,9 +36,10 @@ use crate::calib::{
     group(clap::ArgGroup::new("destination").required(true).args(["out", "store"]))
 )]
 pub struct Args {
-    /// Nominal robot profile: the starting guess, with optional *_sigma priors
+    /// Nominal robot profile: the starting guess, with optional *_sigma priors (for a
+    /// session journal: default the nominal the session started from)
     #[arg(long)]
-    pub profile: PathBuf,
+    pub profile: Option<PathBuf>,
     /// Samples: a CSV file (see wirecal-samples(5)) or a session journal
     /// (wirecal-session(5)), whose captured samples are used
     #[arg(long)]
@@ -81,34 +84,48 @@ struct Json<'a> {
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
-    let nominal = load(&args.profile)?;
     let bytes = std::fs::read(&args.samples)
         .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
     let text = String::from_utf8(bytes.clone())
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
-    let wires = nominal.robot.wire_count();
+    let given = args.profile.as_deref().map(load).transpose()?;
     // A session journal (JSON Lines) or a CSV file.
     let from_journal = text.trim_start().starts_with('{');
-    let builder = Problem::builder(&nominal);
-    let builder = if from_journal {
-        let samples = crate::link::samples_from_journal(&args.samples).map_err(CliError::input)?;
-        builder.samples(samples)
+    let (nominal, problem, journal_options) = if from_journal {
+        // The session's own set-up (its nominal, reconfiguration, pose σ and stages), as the
+        // wizard and `wirecal replay` set it up; the flags given replace parts of it.
+        let contents = read_journal(&args.samples).map_err(CliError::input)?;
+        let (nominal, mut problem, options) =
+            journal_calibration(&contents, given, args.free.as_deref(), args.pose_sigma)
+                .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
+        problem.loss = args.loss;
+        (nominal, problem, Some(options))
     } else {
-        builder.sample_set(
-            read_csv(&text, &args.samples.display().to_string(), wires).map_err(CliError::input)?,
-        )
+        let Some(nominal) = given else {
+            return Err(CliError::input(
+                "--profile: the nominal profile is needed for samples from a CSV file",
+            ));
+        };
+        let wires = nominal.robot.wire_count();
+        let set =
+            read_csv(&text, &args.samples.display().to_string(), wires).map_err(CliError::input)?;
+        let free = args.free.as_deref().unwrap_or(Layout::DEFAULT_SPEC);
+        // The wire names in --free come from the profile: checked here, not by clap.
+        let layout = Layout::parse(free, &nominal.robot)
+            .map_err(|e| CliError::input(format!("--free: {e}")))?;
+        let problem = Problem::builder(&nominal)
+            .sample_set(set)
+            .free(layout)
+            .pose_sigma(args.pose_sigma.unwrap_or_default())
+            .loss(args.loss)
+            .build()
+            .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
+        (nominal, problem, None)
     };
-    let free = args.free.as_deref().unwrap_or(Layout::DEFAULT_SPEC);
-    // The wire names in --free come from the profile: checked here, not by clap.
-    let layout =
-        Layout::parse(free, &nominal.robot).map_err(|e| CliError::input(format!("--free: {e}")))?;
-    let problem = builder
-        .free(layout.clone())
-        .pose_sigma(args.pose_sigma.unwrap_or_default())
-        .loss(args.loss)
-        .build()
-        .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
-    let mut options = Options::default().max_iterations(args.max_iterations);
+    let layout = problem.layout.clone();
+    let mut options = journal_options
+        .unwrap_or_default()
+        .max_iterations(args.max_iterations);
     if let Some(Stages(stages)) = &args.stages {
         options = options.stages(stages.clone());
     }
