@@ -5,6 +5,8 @@
 //! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
 //! - [`calib`]: calibration from held poses: the paper's stages and the joint estimator.
 //! - [`link`]: the line protocol spoken with winch controllers and pose-sensor nodes.
+//! - [`sim`]: a simulated rig whose true geometry differs from the nominal profile.
+//! - [`session`]: the session journal and its replay.
 //! - [`wizard`]: the interactive commissioning wizard (terminal UI).
 //! - [`export`]: writing a profile into the winch controllers.
 //! - [`cli`]: the command-line interface.
@@ -17,4 +19,6 @@ pub mod link;
 pub mod model;
 pub mod profile;
 pub mod rng;
+pub mod session;
+pub mod sim;
 pub mod wizard;

@@ -159,7 +159,7 @@ fn a_recorded_session_replays_and_a_diverging_host_is_stopped_at_the_line() {
         let link = Link::open(
             vec![PortSpec::Transport(Box::new(host))],
             LinkConfig::default(),
-            Some(Journal::open(&path).unwrap()),
+            Some(Box::new(Journal::open(&path).unwrap())),
         )
         .unwrap();
         script(&link, 0.4).unwrap();

@@ -1,6 +1,6 @@
-//! Calibration samples: one held pose each, with the winches' readings, optional tensions and
-//! an optional external pose measurement. Read from CSV (for data collected by other means)
-//! and written back for fixtures.
+//! Calibration samples from and to CSV (for data collected by other means, and fixtures),
+//! and the screening of samples from the session journal. The samples themselves are plain
+//! data in [`crate::model::sample`].
 //!
 //! CSV: one header row, then one row per held pose. Columns: `pose` (an id), `x,y,z,rx,ry,rz`
 //! (external pose, m and rotation vector in rad; all six empty where there is none),
@@ -11,39 +11,7 @@
 use std::fmt::Write as _;
 
 use crate::model::Pose;
-
-/// An external measurement of a held pose (tracker, camera, total station).
-#[derive(Debug, Clone, PartialEq)]
-pub struct ExternalPose {
-    pub pose: Pose,
-    /// 1σ of the position, m, when the row gives it.
-    pub sigma_position: Option<f64>,
-    /// 1σ of the orientation, rad, when the row gives it.
-    pub sigma_orientation: Option<f64>,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct Sample {
-    pub id: String,
-    /// Encoder readings `m = s + offset`, m, in profile wire order.
-    pub readings: Vec<f64>,
-    /// Cable tensions, N, when measured.
-    pub tensions: Option<Vec<f64>>,
-    pub external: Option<ExternalPose>,
-}
-
-/// A sample left out of calibration, and why.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Excluded {
-    pub id: String,
-    pub reason: String,
-}
-
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct SampleSet {
-    pub samples: Vec<Sample>,
-    pub excluded: Vec<Excluded>,
-}
+pub use crate::model::sample::{Excluded, ExternalPose, Sample, SampleSet}; // TEMP(house): old path, removed after the merge
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{source_name}:{line}: {message}")]

@@ -265,7 +265,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let link = Link::open(
         vec![PortSpec::Transport(Box::new(host_end))],
         LinkConfig::default(),
-        Some(journal),
+        Some(Box::new(journal)),
     )
     .map_err(|e| CliError::input(e.to_string()))?;
     let _ = link.broadcast(Message::Rate {

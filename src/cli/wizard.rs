@@ -170,8 +170,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         wait_for_ports: true,
         ..LinkConfig::default()
     };
-    let link =
-        Link::open(ports, config, Some(journal)).map_err(|e| CliError::input(e.to_string()))?;
+    let link = Link::open(ports, config, Some(Box::new(journal)))
+        .map_err(|e| CliError::input(e.to_string()))?;
     // Telemetry at 50 Hz from every node (winches and the pose sensor).
     let _ = link.broadcast(Message::Rate { hz: 50 });
     let session = Session {

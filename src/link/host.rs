@@ -9,6 +9,10 @@
 //! as a [`LinkEvent::Timeout`]. A serial port that vanishes is reported
 //! ([`LinkEvent::PortLost`]) and reopened by its path every
 //! [`LinkConfig::reconnect_interval`] until it is back ([`LinkEvent::PortReconnected`]).
+//!
+//! Given a [`Recorder`] (the session journal), the link records every frame as it passes,
+//! in both directions, and whatever its owner asks it to record in between (actions,
+//! captured samples), in the one order the frames and records happened.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU16, Ordering};
@@ -17,12 +21,46 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::journal::{Direction, Journal};
 use super::protocol::{
     Address, Decoder, Faults, Frame, FrameError, LinkCounters, Message, NakCode, PROTOCOL_VERSION,
     PoseReading, SensorInfo, Telemetry, Token, WinchInfo,
 };
 use super::transport::{SerialConfig, SerialTransport, Transport, TransportError};
+
+/// Which way a frame went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    /// Host → nodes.
+    Tx,
+    /// Nodes → host.
+    Rx,
+}
+
+/// Why a [`Recorder`] could not keep a record: its own error, which the link passes on.
+pub type RecordError = Box<dyn std::error::Error + Send + Sync>;
+
+/// What the link records to (the session journal implements it). The link calls it with
+/// every frame as it is written or decoded; its owner, through [`LinkHandle::record_action`]
+/// and [`LinkHandle::record_durable`], with what happens in between.
+pub trait Recorder: Send {
+    /// A frame, as its line text (a trailing line ending is the recorder's to drop). May be
+    /// buffered.
+    fn record_frame(
+        &mut self,
+        direction: Direction,
+        port: usize,
+        line: &str,
+    ) -> Result<(), RecordError>;
+
+    /// Something the operator did or the owner decided, in words. May be buffered.
+    fn record_action(&mut self, text: &str) -> Result<(), RecordError>;
+
+    /// A record given as one JSON object (the recorder adds its own members, such as the
+    /// time), kept at once: when this returns `Ok`, it and everything recorded before it is
+    /// on disk.
+    fn record_durable(&mut self, object: &str) -> Result<(), RecordError>;
+}
 
 /// Where a port's bytes go.
 pub enum PortSpec {
@@ -182,7 +220,7 @@ struct Shared {
     routes: Mutex<HashMap<Address, usize>>,
     ports: Vec<Sender<PortCommand>>,
     events: Sender<LinkEvent>,
-    journal: Option<Mutex<Journal>>,
+    recorder: Option<Mutex<Box<dyn Recorder>>>,
     heartbeat: AtomicBool,
     stop: AtomicBool,
     /// The last telemetry rate broadcast: sent again on a port that comes back, whose
@@ -208,7 +246,7 @@ impl Link {
     pub fn open(
         ports: Vec<PortSpec>,
         config: LinkConfig,
-        journal: Option<Journal>,
+        recorder: Option<Box<dyn Recorder>>,
     ) -> Result<Link, LinkError> {
         let mut opened = Vec::with_capacity(ports.len());
         for spec in ports {
@@ -236,7 +274,7 @@ impl Link {
             routes: Mutex::new(HashMap::new()),
             ports: port_txs,
             events: events_tx,
-            journal: journal.map(Mutex::new),
+            recorder: recorder.map(Mutex::new),
             heartbeat: AtomicBool::new(config.heartbeat.is_some()),
             stop: AtomicBool::new(false),
             stream_rate: Mutex::new(None),
@@ -471,20 +509,18 @@ impl LinkHandle {
         self.shared.heartbeat.store(on, Ordering::Relaxed);
     }
 
-    /// Journal an operator action in the session journal, if there is one.
+    /// Record an operator action, if the link has a recorder.
     pub fn record_action(&self, text: &str) {
-        if let Some(j) = &self.shared.journal {
-            let _ = lock(j).record_action(text);
+        if let Some(r) = &self.shared.recorder {
+            let _ = lock(r).record_action(text);
         }
     }
 
-    /// Journal a captured sample (flushed and fsync'd), if there is a journal.
-    pub fn record_sample(
-        &self,
-        sample: &crate::calib::samples::Sample,
-    ) -> Result<(), super::journal::JournalError> {
-        match &self.shared.journal {
-            Some(j) => lock(j).record_sample(sample),
+    /// Record one JSON object durably (see [`Recorder::record_durable`]), if the link has a
+    /// recorder.
+    pub fn record_durable(&self, object: &str) -> Result<(), RecordError> {
+        match &self.shared.recorder {
+            Some(r) => lock(r).record_durable(object),
             None => Ok(()),
         }
     }
@@ -581,9 +617,9 @@ impl Worker {
         let _ = self.shared.events.send(event);
     }
 
-    fn journal(&self, direction: Direction, line: &str) {
-        if let Some(j) = &self.shared.journal {
-            let _ = lock(j).record_frame(direction, self.port, line);
+    fn record(&self, direction: Direction, line: &str) {
+        if let Some(r) = &self.shared.recorder {
+            let _ = lock(r).record_frame(direction, self.port, line);
         }
     }
 
@@ -604,7 +640,7 @@ impl Worker {
                     continue;
                 };
                 match t.write_all(&bytes) {
-                    Ok(()) => self.journal(Direction::Tx, &String::from_utf8_lossy(&bytes)),
+                    Ok(()) => self.record(Direction::Tx, &String::from_utf8_lossy(&bytes)),
                     Err(e) => self.lost(e),
                 }
             }
@@ -664,7 +700,7 @@ impl Worker {
         }
         if let Some(t) = &mut self.transport {
             match t.write_all(&bytes) {
-                Ok(()) => self.journal(Direction::Tx, &String::from_utf8_lossy(&bytes)),
+                Ok(()) => self.record(Direction::Tx, &String::from_utf8_lossy(&bytes)),
                 Err(e) => self.lost(e),
             }
         }
@@ -703,7 +739,7 @@ impl Worker {
             }
         };
         if let Ok(line) = frame.to_line() {
-            self.journal(Direction::Rx, &line);
+            self.record(Direction::Rx, &line);
         }
         if frame.dst != Address::HOST {
             self.emit(LinkEvent::Unmatched {

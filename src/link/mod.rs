@@ -3,23 +3,25 @@
 //! - [`protocol`]: the ASCII line protocol, its frames and a streaming decoder. The protocol
 //!   itself, for firmware authors, is described in `wirecal-protocol(7)`.
 //! - [`transport`]: byte transports: in-memory pipes, serial ports, pseudo-terminals.
-//! - [`host`]: the host side the wizard uses: [`Link`], its [`LinkHandle`] for commands and
-//!   the [`LinkEvent`]s its port workers send.
-//! - [`sim`]: a simulated rig whose true geometry differs from the nominal profile.
-//! - [`journal`]: the session journal, JSON Lines (`wirecal-session(5)`).
-//! - [`replay`]: plays a journal back and stops where the host diverges from it.
+//! - [`host`]: the host side the wizard uses: [`Link`], its [`LinkHandle`] for commands, the
+//!   [`LinkEvent`]s its port workers send, and the [`Recorder`] it records frames into.
+//!
+//! The link knows nothing of the domain (robots, profiles, samples): the simulated rig
+//! ([`crate::sim`]) and the session journal ([`crate::session`]) sit on top of it.
 
 pub mod host;
-pub mod journal;
 pub mod protocol;
-pub mod replay;
-pub mod sim;
 pub mod transport;
 
 pub use host::{
-    Link, LinkConfig, LinkError, LinkEvent, LinkHandle, LinkHealth, NodeInfo, PortSpec,
+    Direction, Link, LinkConfig, LinkError, LinkEvent, LinkHandle, LinkHealth, NodeInfo, PortSpec,
+    RecordError, Recorder,
 };
-pub use journal::{Journal, JournalError, Record, read_journal, samples_from_journal};
-pub use replay::{Divergence, ReplayTransport};
-pub use sim::{Scenario, SimRig, SimServer};
 pub use transport::{Pty, SerialConfig, SerialTransport, Transport, TransportError, pipe_pair};
+
+// TEMP(house): old paths, removed after the merge.
+pub use crate::session::{
+    Divergence, Journal, JournalError, Record, ReplayTransport, journal, read_journal, replay,
+    samples_from_journal,
+};
+pub use crate::sim::{self, Scenario, SimRig, SimServer};

@@ -1,11 +1,13 @@
 //! Robot geometry and its kinematics: pulley-aware inverse kinematics, the wire Jacobian and
-//! its rate, parameter sensitivities, and forward kinematics.
+//! its rate, parameter sensitivities, and forward kinematics; the calibration samples (held
+//! poses) as plain data.
 
 pub mod forward;
 pub mod kinematics;
 pub mod pose;
 pub mod pulley;
 pub mod robot;
+pub mod sample;
 pub mod sensitivity;
 pub mod statics;
 pub mod workspace;
@@ -18,4 +20,5 @@ pub use kinematics::{
 pub use pose::Pose;
 pub use pulley::{Singularity, WireState, wire_state};
 pub use robot::{Platform, Robot, TensionRange, Wire, axis_frame};
+pub use sample::{Excluded, ExternalPose, Sample, SampleSet};
 pub use sensitivity::{WireSensitivity, sensitivities, wire_sensitivity};

@@ -23,6 +23,7 @@ use crate::link::protocol::{Address, Faults, Message};
 use crate::link::sim::{SimRig, SimServer};
 use crate::link::{Link, LinkEvent};
 use crate::profile::Profile;
+use crate::session::RecordSample;
 
 use super::app::App;
 use super::update::{CalibMsg, Effect, Msg, update};

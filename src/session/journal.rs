@@ -13,18 +13,10 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
-use crate::calib::samples::{ExternalPose, Sample};
-use crate::model::Pose;
-
-/// Which way a frame went.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Direction {
-    /// Host → nodes.
-    Tx,
-    /// Nodes → host.
-    Rx,
-}
+use crate::link::LinkHandle;
+pub use crate::link::host::Direction;
+use crate::link::host::{RecordError, Recorder};
+use crate::model::{ExternalPose, Pose, Sample};
 
 /// An external pose as journaled.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -106,6 +98,18 @@ pub enum Entry {
         #[serde(default)]
         external: Option<ExternalRecord>,
     },
+}
+
+impl Entry {
+    /// The entry of a captured sample.
+    pub fn sample(sample: &Sample) -> Entry {
+        Entry::Sample {
+            id: sample.id.clone(),
+            readings: sample.readings.clone(),
+            tensions: sample.tensions.clone(),
+            external: sample.external.as_ref().map(ExternalRecord::from_external),
+        }
+    }
 }
 
 /// One journal line.
@@ -211,12 +215,7 @@ impl Journal {
     /// Journal a captured sample, then flush and `fsync`: when this returns `Ok`, the sample
     /// (and everything before it) is on disk.
     pub fn record_sample(&mut self, sample: &Sample) -> Result<(), JournalError> {
-        self.append(Entry::Sample {
-            id: sample.id.clone(),
-            readings: sample.readings.clone(),
-            tensions: sample.tensions.clone(),
-            external: sample.external.as_ref().map(ExternalRecord::from_external),
-        })?;
+        self.append(Entry::sample(sample))?;
         self.sync()
     }
 
@@ -232,20 +231,68 @@ impl Journal {
     }
 
     fn append(&mut self, entry: Entry) -> Result<(), JournalError> {
-        let record = Record {
-            t: self.elapsed(),
-            entry,
-        };
-        // A record of strings and finite numbers always serialises; NaN readings become null
+        // An entry of strings and finite numbers always serialises; NaN readings become null
         // and are reported as corrupt on reading, which is the honest outcome.
-        let mut line = serde_json::to_string(&record).unwrap_or_default();
-        line.push('\n');
+        self.append_object(&serde_json::to_string(&entry).unwrap_or_default())
+    }
+
+    /// Append one line: the time, then the members of `object` (an entry as JSON). The same
+    /// bytes as serialising a [`Record`]; written this way so that an entry serialised by the
+    /// link's owner ([`Recorder::record_durable`]) is journaled exactly like one made here.
+    fn append_object(&mut self, object: &str) -> Result<(), JournalError> {
+        let Some(members) = object.trim().strip_prefix('{') else {
+            return Err(JournalError::Io {
+                path: self.path.clone(),
+                source: std::io::Error::new(
+                    std::io::ErrorKind::InvalidInput,
+                    "a journal record must be a JSON object",
+                ),
+            });
+        };
+        let members = members.trim_start();
+        let t = serde_json::to_string(&self.elapsed()).unwrap_or_default();
+        let comma = if members.starts_with('}') { "" } else { "," };
+        let line = format!("{{\"t\":{t}{comma}{members}\n");
         self.file
             .write_all(line.as_bytes())
             .map_err(|source| JournalError::Io {
                 path: self.path.clone(),
                 source,
             })
+    }
+}
+
+/// The link records into the journal: frames and actions buffered, durable records (the
+/// captured samples) flushed and `fsync`ed.
+impl Recorder for Journal {
+    fn record_frame(
+        &mut self,
+        direction: Direction,
+        port: usize,
+        line: &str,
+    ) -> Result<(), RecordError> {
+        Ok(Journal::record_frame(self, direction, port, line)?)
+    }
+
+    fn record_action(&mut self, text: &str) -> Result<(), RecordError> {
+        Ok(Journal::record_action(self, text)?)
+    }
+
+    fn record_durable(&mut self, object: &str) -> Result<(), RecordError> {
+        self.append_object(object)?;
+        Ok(self.sync()?)
+    }
+}
+
+/// Journaling a captured sample through the link that owns the journal.
+pub trait RecordSample {
+    /// Journal `sample` (flushed and `fsync`ed) in the link's journal, if it has one.
+    fn record_sample(&self, sample: &Sample) -> Result<(), RecordError>;
+}
+
+impl RecordSample for LinkHandle {
+    fn record_sample(&self, sample: &Sample) -> Result<(), RecordError> {
+        self.record_durable(&serde_json::to_string(&Entry::sample(sample)).unwrap_or_default())
     }
 }
 
@@ -330,4 +377,60 @@ pub fn samples_from_journal(path: &Path) -> Result<Vec<Sample>, JournalError> {
             _ => None,
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The journal writes the time and an entry's members itself; the bytes must be those of
+    /// the serialised [`Record`], which the journal's format (and every replay) is defined by.
+    #[test]
+    fn a_line_is_the_serialised_record() {
+        let entries = [
+            Entry::Session {
+                unix_time: 1.5e9,
+                wirecal: "0.1.0".into(),
+            },
+            Entry::Tx {
+                port: 1,
+                line: "$1,0,7,HB*1A2B".into(),
+            },
+            Entry::Action {
+                text: "attach \"w1\"".into(),
+            },
+            Entry::Sample {
+                id: "p1".into(),
+                readings: vec![1.25, f64::NAN, 1e-7],
+                tensions: None,
+                external: Some(ExternalRecord {
+                    pose: [0.1, 0.2, 0.3, 0.0, -0.01, 1e20],
+                    sigma_position: Some(5e-4),
+                    sigma_orientation: None,
+                    rotation: None,
+                }),
+            },
+        ];
+        let dir = std::env::temp_dir().join(format!("wirecal-journal-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("session.jsonl");
+        let _ = std::fs::remove_file(&path);
+        {
+            let mut j = Journal::open(&path).unwrap();
+            for e in &entries {
+                j.append(e.clone()).unwrap();
+            }
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().skip(1).collect();
+        assert_eq!(lines.len(), entries.len());
+        for (line, entry) in lines.iter().zip(entries) {
+            let t: f64 = serde_json::from_str::<serde_json::Value>(line).unwrap()["t"]
+                .as_f64()
+                .unwrap();
+            let record = serde_json::to_string(&Record { t, entry }).unwrap();
+            assert_eq!(*line, record);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

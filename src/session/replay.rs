@@ -18,8 +18,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use super::journal::{Entry, JournalError, read_journal};
-use super::protocol::{Decoder, Frame, Message};
-use super::transport::{Transport, TransportError};
+use crate::link::protocol::{Decoder, Frame, Message};
+use crate::link::transport::{Transport, TransportError};
 
 /// The host sent something other than what the recording holds.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
