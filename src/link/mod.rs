@@ -7,7 +7,7 @@
 //!   [`LinkEvent`]s its port workers send, and the [`Recorder`] it records frames into.
 //!
 //! The link knows nothing of the domain (robots, profiles, samples): the simulated rig
-//! ([`crate::sim`]) and the session journal ([`crate::session`]) sit on top of it.
+//! (`sim`) and the session journal (`session`) sit on top of it.
 
 pub mod host;
 pub mod protocol;
