@@ -5,10 +5,8 @@
 //! CSV: one header row, then one row per held pose. Columns: `pose` (an id), `x,y,z,rx,ry,rz`
 //! (external pose, m and rotation vector in rad; all six empty where there is none),
 //! `s1…sN` (readings in profile wire order, m), optionally `t1…tN` (tensions, N) and
-//! `sigma_p,sigma_o` (1σ of the row's external pose, m and rad). Blank lines and lines
-//! starting with `#` are skipped.
-
-use std::fmt::Write as _;
+//! `sigma_p,sigma_o` (1σ of the row's external pose, m and rad), in any order. Fields may be
+//! quoted (RFC 4180). Blank lines and lines starting with `#` are skipped.
 
 use crate::model::Pose;
 pub use crate::model::sample::{Excluded, ExternalPose, Sample, SampleSet}; // TEMP(house): old path, removed after the merge
@@ -109,28 +107,72 @@ fn number(field: &str, column: &str) -> Result<Option<f64>, String> {
         .map_err(|_| format!("column `{column}`: `{f}` is not a number"))
 }
 
-/// Read samples from CSV text for a robot with `wires` wires.
+/// The 1-based line a record starts on. The reader's position is where it began looking for
+/// the record: before the blank lines and `#` comments it skipped on the way.
+fn record_line(text: &str, position: Option<&csv::Position>) -> usize {
+    let Some(p) = position else { return 1 };
+    let mut line = usize::try_from(p.line()).unwrap_or(usize::MAX);
+    let mut rest = usize::try_from(p.byte())
+        .ok()
+        .and_then(|b| text.get(b..))
+        .unwrap_or("");
+    loop {
+        let skipped = match rest.as_bytes().first() {
+            Some(b'\n') => 1,
+            Some(b'\r') => {
+                rest = &rest[1..];
+                continue;
+            }
+            Some(b'#') => match rest.find('\n') {
+                Some(end) => end + 1,
+                None => break,
+            },
+            _ => break,
+        };
+        rest = &rest[skipped..];
+        line += 1;
+    }
+    line
+}
+
+/// Read samples from CSV text for a robot with `wires` wires. Fields may be quoted (`"a,b"`);
+/// every error names the line it is on.
 pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet, SampleError> {
     let err = |line: usize, message: String| SampleError {
         source_name: source_name.to_owned(),
         line,
         message,
     };
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')))
-        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-    let Some((header_line, header)) = lines.next() else {
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .comment(Some(b'#'))
+        .from_reader(text.as_bytes());
+    let mut lines = reader
+        .records()
+        .map(|r| match r {
+            Ok(record) => Ok((record_line(text, record.position()), record)),
+            Err(e) => Err(err(record_line(text, e.position()), e.to_string())),
+        })
+        // Blank lines, and comments after white space, are skipped too.
+        .filter(|r| {
+            r.as_ref().map_or(true, |(_, record)| {
+                let first = record.get(0).unwrap_or("").trim_start();
+                !(record.len() == 1 && first.is_empty()) && !first.starts_with('#')
+            })
+        });
+    let Some(first) = lines.next() else {
         return Err(err(1, "no header row".into()));
     };
-    let header: Vec<&str> = header.split(',').map(str::trim).collect();
+    let (header_line, header) = first?;
+    let header: Vec<&str> = header.iter().map(str::trim).collect();
     let layout = layout(&header, wires).map_err(|m| err(header_line, m))?;
 
     let mut set = SampleSet::default();
     let mut ids = std::collections::HashSet::new();
-    for (line, row) in lines {
-        let fields: Vec<&str> = row.split(',').collect();
+    for row in lines {
+        let (line, row) = row?;
+        let fields: Vec<&str> = row.iter().collect();
         if fields.len() != layout.width {
             return Err(err(
                 line,
@@ -240,7 +282,8 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
     Ok(set)
 }
 
-/// Write samples as CSV (the format [`read_csv`] reads), with full round-trip precision.
+/// Write samples as CSV (the format [`read_csv`] reads), with full round-trip precision; a
+/// field that needs it (an id with a comma) is quoted.
 pub fn write_csv(samples: &[Sample], wires: usize) -> String {
     let with_tensions = samples.iter().any(|s| s.tensions.is_some());
     let with_sigma = samples.iter().any(|s| {
@@ -258,8 +301,10 @@ pub fn write_csv(samples: &[Sample], wires: usize) -> String {
         header.push("sigma_p".into());
         header.push("sigma_o".into());
     }
-    let mut out = header.join(",");
-    out.push('\n');
+    let mut out = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    let _ = out.write_record(&header);
     let opt = |v: Option<f64>| v.map(|x| format!("{x:?}")).unwrap_or_default();
     for s in samples {
         let mut row = vec![s.id.clone()];
@@ -279,9 +324,10 @@ pub fn write_csv(samples: &[Sample], wires: usize) -> String {
             row.push(opt(e.and_then(|e| e.sigma_position)));
             row.push(opt(e.and_then(|e| e.sigma_orientation)));
         }
-        let _ = writeln!(out, "{}", row.join(","));
+        let _ = out.write_record(&row);
     }
-    out
+    // Writing into memory cannot fail, and every field is valid UTF-8.
+    String::from_utf8(out.into_inner().unwrap_or_default()).unwrap_or_default()
 }
 
 /// Screen samples that came from elsewhere than CSV (the session journal): a sample captured
@@ -310,4 +356,62 @@ pub fn screen(samples: Vec<Sample>, wires: usize) -> Result<SampleSet, String> {
         }
     }
     Ok(set)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HEADER: &str = "pose,x,y,z,rx,ry,rz,s1,s2";
+
+    #[test]
+    fn a_quoted_field_may_hold_commas_and_quotes_and_round_trips() {
+        let text = format!(
+            "{HEADER}\n\"p1, after \"\"the\"\" fix\",,,,,,,\"1.5\",2.5\n# a comment\n\n  \np2,,,,,,,3,4\n"
+        );
+        let set = read_csv(&text, "s.csv", 2).unwrap();
+        let ids: Vec<&str> = set.samples.iter().map(|s| s.id.as_str()).collect();
+        assert_eq!(ids, ["p1, after \"the\" fix", "p2"]);
+        assert_eq!(set.samples[0].readings, [1.5, 2.5]);
+        assert_eq!(set.samples[1].readings, [3.0, 4.0]);
+        let written = write_csv(&set.samples, 2);
+        assert!(
+            written.contains("\"p1, after \"\"the\"\" fix\""),
+            "{written}"
+        );
+        assert_eq!(read_csv(&written, "s.csv", 2).unwrap(), set);
+    }
+
+    #[test]
+    fn columns_may_come_in_any_order() {
+        let text = "s2, sigma_o ,pose,rz,ry,rx,z,y,x,s1,sigma_p\n\
+                    2.5,0.002,p1,0.3,0.2,0.1,1.2,0.5,-0.5,1.5,0.001\n";
+        let set = read_csv(text, "s.csv", 2).unwrap();
+        let s = &set.samples[0];
+        assert_eq!(s.id, "p1");
+        assert_eq!(s.readings, [1.5, 2.5]);
+        let e = s.external.as_ref().unwrap();
+        assert_eq!(e.pose.position.as_slice(), [-0.5, 0.5, 1.2]);
+        let r = e.pose.to_array();
+        for (got, want) in r[3..].iter().zip([0.1, 0.2, 0.3]) {
+            assert!((got - want).abs() < 1e-15, "{r:?}");
+        }
+        assert_eq!(e.sigma_position, Some(0.001));
+        assert_eq!(e.sigma_orientation, Some(0.002));
+    }
+
+    #[test]
+    fn errors_name_the_line_after_comments_blank_lines_and_quoted_line_breaks() {
+        let text = format!("# samples\n\n{HEADER}\n\"p1\nsecond line\",,,,,,,1,2\np2,,,,,,,1,x\n");
+        let err = read_csv(&text, "s.csv", 2).unwrap_err();
+        assert_eq!(err.to_string(), "s.csv:6: column `s2`: `x` is not a number");
+        let text = format!("{HEADER}\np1,,,,,,,1,2\n# note\n\n# more\np1,,,,,,,1,2\n");
+        let err = read_csv(&text, "s.csv", 2).unwrap_err();
+        assert_eq!(err.to_string(), "s.csv:6: duplicate pose id `p1`");
+        let err = read_csv(&format!("\n{HEADER},s3\n"), "s.csv", 2).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "s.csv:2: 3 reading columns (s1…) but the profile has 2 wires"
+        );
+    }
 }
