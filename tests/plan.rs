@@ -7,7 +7,7 @@ mod common;
 use common::shipped_profile;
 use nalgebra::{DMatrix, Vector3};
 use wirecal::calib::plan::{
-    self, Candidate, PlanError, PlanFile, PlanOptions, draw_candidates, jog_distance, order_path,
+    self, Candidate, PlanError, PlanOptions, draw_candidates, jog_distance, order_path,
     predicted_sigma, prior_information, select_d_optimal,
 };
 use wirecal::calib::stage::Options;
@@ -15,6 +15,7 @@ use wirecal::calib::synth::{self, Noise};
 use wirecal::calib::{Estimate, Layout, Loss, Problem, Stage, calibrate, cramer_rao};
 use wirecal::model::{Pose, TensionRange};
 use wirecal::profile::Profile;
+use wirecal::profile::plan_file::PlanFile;
 use wirecal::rng::Rng;
 
 const FREE: &str = "anchors,offsets";
@@ -215,6 +216,8 @@ fn plan_file_round_trips_and_is_documented_by_its_fields() {
     assert_eq!(back.predicted_sigma[0].class, "anchors");
     assert_eq!(back.predicted_sigma[0].rms, p.classes[0].rms);
     assert_eq!(back.path_length, p.path_length);
+    // What is read back is written again byte for byte.
+    assert_eq!(back.to_yaml(), text);
     let bad = text.replace("wirecal-plan/1", "wirecal-plan/9");
     assert!(
         PlanFile::parse(&bad, "x.yaml")

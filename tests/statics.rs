@@ -377,7 +377,7 @@ mod cli {
         assert_eq!(v["poses"][0]["pose"].as_array().unwrap().len(), 6);
         assert_eq!(v["predicted_sigma"][0]["class"], "anchors");
         let text = std::fs::read_to_string(&out).unwrap();
-        let plan = wirecal::calib::plan::PlanFile::parse(&text, "plan.yaml").unwrap();
+        let plan = wirecal::profile::plan_file::PlanFile::parse(&text, "plan.yaml").unwrap();
         assert_eq!(plan.poses.len(), 8);
         // No gauge: exit 2 and the fix named.
         let o = wirecal(&[

@@ -17,25 +17,20 @@
 //!
 //! Order. Nearest neighbour from the start pose, then 2-opt, on the distance
 //! `|Δp| + L |Δθ|` with `L` the platform's largest attachment radius.
-
-use std::fmt::Write as _;
-use std::path::Path;
+//!
+//! The plan file (reading and writing it) is [`crate::profile::plan_file`]'s.
 
 use nalgebra::{DMatrix, Vector3};
-use serde::Deserialize;
 
 use super::params::{self, Class, Layout};
 use super::stage::sigma_from_information;
-use crate::fsutil;
 use crate::model::workspace::{
     Checker, WorkspaceError, default_clearance, nothing_feasible_message, way_step,
 };
 use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
 use crate::profile::Profile;
-use crate::profile::emit::{number, string};
+use crate::profile::plan_file::{ClassSigmaFile, FORMAT, NoiseFile, PlanFile, PoseFile};
 use crate::rng::Rng;
-
-pub const FORMAT: &str = "wirecal-plan/1";
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanOptions {
@@ -696,133 +691,54 @@ pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result
     })
 }
 
-fn numbers(v: &[f64]) -> String {
-    let n: Vec<String> = v.iter().map(|x| number(*x)).collect();
-    format!("[{}]", n.join(", "))
-}
-
 impl Plan {
-    /// The plan file (`format: wirecal-plan/1`, see `man/wirecal-plan.5`).
+    /// The plan as its file (`format: wirecal-plan/1`), for [`PlanFile::to_yaml`] and
+    /// [`PlanFile::save`].
+    pub fn to_file(&self) -> PlanFile {
+        PlanFile {
+            format: FORMAT.into(),
+            robot: self.robot.clone(),
+            profile_label: self.profile_label.clone(),
+            free: self.free.clone(),
+            objective: "d-optimal".into(),
+            candidates: self.candidates,
+            tension_margin: self.margin,
+            noise: NoiseFile {
+                length_sigma: self.length_sigma.clone(),
+                pose_sigma: self.pose_sigma.map(|(p, o)| [p, o]),
+            },
+            start: self.start.to_array(),
+            path_length: self.path_length,
+            poses: self
+                .poses
+                .iter()
+                .map(|p| PoseFile {
+                    id: p.id.clone(),
+                    pose: p.pose.to_array(),
+                    tensions: p.tensions.clone(),
+                })
+                .collect(),
+            predicted_sigma: self
+                .classes
+                .iter()
+                .map(|c| ClassSigmaFile {
+                    class: c.class.name().into(),
+                    unit: c.unit.into(),
+                    rms: c.rms,
+                    max: c.max,
+                })
+                .collect(),
+        }
+    }
+
+    /// TEMP(house): old entry point, removed after the merge: `to_file().to_yaml()`.
     pub fn to_yaml(&self) -> String {
-        let mut out = String::new();
-        let _ = writeln!(out, "format: {FORMAT}");
-        let _ = writeln!(out, "robot: {}", string(&self.robot));
-        let _ = writeln!(out, "profile_label: {}", string(&self.profile_label));
-        let _ = writeln!(out, "free: {}", string(&self.free));
-        let _ = writeln!(out, "objective: d-optimal");
-        let _ = writeln!(out, "candidates: {}", self.candidates);
-        let _ = writeln!(out, "tension_margin: {}", number(self.margin));
-        let _ = writeln!(out, "noise:");
-        let _ = writeln!(out, "  length_sigma: {}", numbers(&self.length_sigma));
-        if let Some((sp, so)) = self.pose_sigma {
-            let _ = writeln!(out, "  pose_sigma: [{}, {}]", number(sp), number(so));
-        }
-        let _ = writeln!(out, "start: {}", numbers(&self.start.to_array()));
-        let _ = writeln!(out, "path_length: {}", number(self.path_length));
-        let _ = writeln!(out, "poses:");
-        for p in &self.poses {
-            let _ = writeln!(out, "  - id: {}", string(&p.id));
-            let _ = writeln!(out, "    pose: {}", numbers(&p.pose.to_array()));
-            let _ = writeln!(out, "    tensions: {}", numbers(&p.tensions));
-        }
-        let _ = writeln!(out, "predicted_sigma:");
-        for c in &self.classes {
-            let _ = writeln!(out, "  - class: {}", c.class.name());
-            let _ = writeln!(out, "    unit: {}", c.unit);
-            let _ = writeln!(out, "    rms: {}", number(c.rms));
-            let _ = writeln!(out, "    max: {}", number(c.max));
-        }
-        out
+        self.to_file().to_yaml()
     }
 
-    /// Write the plan file atomically.
-    pub fn save(&self, path: &Path) -> std::io::Result<()> {
-        fsutil::write_atomic(path, self.to_yaml().as_bytes())
-    }
-}
-
-/// A plan file as read back (what the wizard's jog-and-hold step follows).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PlanFile {
-    pub format: String,
-    pub robot: String,
-    pub profile_label: String,
-    pub free: String,
-    pub objective: String,
-    pub candidates: usize,
-    pub tension_margin: f64,
-    pub noise: NoiseFile,
-    pub start: [f64; 6],
-    pub path_length: f64,
-    pub poses: Vec<PoseFile>,
-    pub predicted_sigma: Vec<ClassSigmaFile>,
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NoiseFile {
-    pub length_sigma: Vec<f64>,
-    #[serde(default)]
-    pub pose_sigma: Option<[f64; 2]>,
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PoseFile {
-    pub id: String,
-    pub pose: [f64; 6],
-    pub tensions: Vec<f64>,
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ClassSigmaFile {
-    pub class: String,
-    pub unit: String,
-    pub rms: f64,
-    pub max: f64,
-}
-
-impl PlanFile {
-    /// Read a plan file; `source` names it in error messages.
-    pub fn parse(text: &str, source: &str) -> Result<PlanFile, String> {
-        let file: PlanFile = serde_yaml::from_str(text).map_err(|e| match e.location() {
-            Some(l) => format!("{source}:{}:{}: {e}", l.line(), l.column()),
-            None => format!("{source}: {e}"),
-        })?;
-        if file.format != FORMAT {
-            return Err(format!(
-                "{source}: unknown format `{}`: this wirecal reads `{FORMAT}`",
-                file.format
-            ));
-        }
-        let wires = file.noise.length_sigma.len();
-        if let Some(p) = file.poses.iter().find(|p| p.tensions.len() != wires) {
-            return Err(format!(
-                "{source}: pose {}: {} tensions for {wires} wires",
-                p.id,
-                p.tensions.len()
-            ));
-        }
-        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-        if !file
-            .poses
-            .iter()
-            .all(|p| finite(&p.pose) && finite(&p.tensions))
-        {
-            return Err(format!(
-                "{source}: a pose or tension is not a finite number"
-            ));
-        }
-        Ok(file)
-    }
-
-    pub fn poses(&self) -> Vec<Pose> {
-        self.poses
-            .iter()
-            .map(|p| Pose::from_array(p.pose))
-            .collect()
+    /// TEMP(house): old entry point, removed after the merge: `to_file().save(path)`.
+    pub fn save(&self, path: &std::path::Path) -> std::io::Result<()> {
+        self.to_file().save(path)
     }
 }
 

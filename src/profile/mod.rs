@@ -3,6 +3,7 @@
 
 pub mod diff;
 pub(crate) mod emit;
+pub mod plan_file;
 pub mod schema;
 pub mod store;
 
