@@ -158,7 +158,8 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
         .filter(|r| {
             r.as_ref().map_or(true, |(_, record)| {
                 let first = record.get(0).unwrap_or("").trim_start();
-                !(record.len() == 1 && first.is_empty()) && !first.starts_with('#')
+                let blank = record.len() == 1 && first.is_empty();
+                !(blank || first.starts_with('#'))
             })
         });
     let Some(first) = lines.next() else {

@@ -1,10 +1,13 @@
 //! Synthetic calibration data from a known robot: for tests, benchmarks, fixtures and the
 //! simulated rig. Seeded, so that every run reproduces the same samples.
+//!
+//! Test support, not API: hidden from the documentation. It stays a public module because
+//! the integration tests and the benchmarks (other crates) use it.
+#![doc(hidden)]
 
 use nalgebra::Vector3;
 
-use super::samples::{ExternalPose, Sample};
-use crate::model::{KinematicsError, Pose, Robot, cable_lengths};
+use crate::model::{ExternalPose, KinematicsError, Pose, Robot, Sample, cable_lengths};
 use crate::rng::Rng;
 
 /// Encoder readings `s + offset` of `robot` at `pose`, without noise.
