@@ -111,10 +111,6 @@ fn calibration(out: &mut String, c: &CalibrationRecord) {
         let quoted: Vec<String> = items.iter().map(|s| string(s)).collect();
         format!("[{}]", quoted.join(", "))
     };
-    let numbers = |items: &[f64]| {
-        let n: Vec<String> = items.iter().map(|v| number(*v)).collect();
-        format!("[{}]", n.join(", "))
-    };
     let _ = writeln!(out, "calibration:");
     let _ = writeln!(out, "  stages: {}", list(&c.stages));
     let _ = writeln!(out, "  free: {}", string(&c.free));
@@ -142,6 +138,12 @@ pub fn number(v: f64) -> String {
         return "0.0".to_owned();
     }
     format!("{v:?}")
+}
+
+/// A flow sequence of numbers, `[1.0, 2.5]`.
+pub fn numbers(v: &[f64]) -> String {
+    let n: Vec<String> = v.iter().map(|x| number(*x)).collect();
+    format!("[{}]", n.join(", "))
 }
 
 pub fn vector(v: &Vector3<f64>) -> String {

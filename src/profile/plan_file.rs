@@ -8,16 +8,11 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use super::emit::{number, string};
+use super::emit::{number, numbers, string};
 use crate::fsutil;
 use crate::model::Pose;
 
 pub const FORMAT: &str = "wirecal-plan/1";
-
-fn numbers(v: &[f64]) -> String {
-    let n: Vec<String> = v.iter().map(|x| number(*x)).collect();
-    format!("[{}]", n.join(", "))
-}
 
 /// A plan file as read back (what the wizard's jog-and-hold step follows).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
