@@ -493,7 +493,7 @@ fn weak_combinations_are_warned_about_by_name() {
 
 #[test]
 fn cli_reads_samples_from_a_session_journal() {
-    use wirecal::link::Journal;
+    use wirecal::session::Journal;
     let truth = shipped_profile("lab-8x4m");
     let samples = lab_samples(&truth, 40, TRACKER, 11);
     let dir = std::env::temp_dir().join(format!("wirecal-journal-cal-{}", std::process::id()));

@@ -10,12 +10,11 @@ use common::{repo_path, shipped_profile};
 use nalgebra::Vector3;
 use wirecal::export::{apply, plan};
 use wirecal::link::protocol::keys;
-use wirecal::link::{
-    Link, LinkConfig, PortSpec, Scenario, SimRig, SimServer, Transport, TransportError, pipe_pair,
-};
+use wirecal::link::{Link, LinkConfig, PortSpec, Transport, TransportError, pipe_pair};
 use wirecal::profile::Profile;
 use wirecal::profile::diff::diff;
 use wirecal::profile::store::{history, store, utc_stamp};
+use wirecal::sim::{Scenario, SimRig, SimServer};
 
 /// A transport that loses every SET frame for one controller: a cable fault on its drop.
 struct LosesSetsTo {

@@ -9,9 +9,8 @@ use std::time::Duration;
 use link_util::*;
 use wirecal::link::protocol::{Address, Faults, Message, Mode, NakCode, keys};
 use wirecal::link::transport::PtyGuard;
-use wirecal::link::{
-    Link, LinkConfig, LinkError, LinkEvent, PortSpec, Pty, SerialConfig, SimRig, SimServer,
-};
+use wirecal::link::{Link, LinkConfig, LinkError, LinkEvent, PortSpec, Pty, SerialConfig};
+use wirecal::sim::{SimRig, SimServer};
 
 fn serve(rig: SimRig) -> (SimServer, PtyGuard) {
     let pty = Pty::open().unwrap();

@@ -9,13 +9,14 @@ use std::time::Duration;
 
 use link_util::*;
 use wirecal::calib::samples::{ExternalPose, Sample};
-use wirecal::link::journal::Entry;
 use wirecal::link::protocol::{Address, Message, keys};
-use wirecal::link::{
-    Journal, JournalError, Link, LinkConfig, LinkEvent, PortSpec, ReplayTransport, SimRig,
-    SimServer, pipe_pair, read_journal, samples_from_journal,
-};
+use wirecal::link::{Link, LinkConfig, LinkEvent, PortSpec, pipe_pair};
 use wirecal::model::Pose;
+use wirecal::session::journal::Entry;
+use wirecal::session::{
+    Journal, JournalError, ReplayTransport, read_journal, samples_from_journal,
+};
+use wirecal::sim::{SimRig, SimServer};
 
 fn tempdir(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("wirecal-{tag}-{}", std::process::id()));
@@ -44,7 +45,7 @@ fn samples_survive_reopening_a_crash_mid_line_and_are_read_back_exactly() {
     {
         let mut j = Journal::open(&path).unwrap();
         j.record_frame(
-            wirecal::link::journal::Direction::Tx,
+            wirecal::session::journal::Direction::Tx,
             0,
             "$1,0,0,HOLD*0000\n",
         )

@@ -51,7 +51,8 @@ fn a_serial_session_against_wirecal_sim_pty_behaves_like_the_in_process_sim() {
 fn measure_round_trip_and_telemetry_over_a_pty() {
     use std::time::Instant;
     use wirecal::link::protocol::{Address, keys};
-    use wirecal::link::{LinkEvent, Pty, SimRig, SimServer, pipe_pair};
+    use wirecal::link::{LinkEvent, Pty, pipe_pair};
+    use wirecal::sim::{SimRig, SimServer};
 
     let measure = |link: &Link, what: &str| {
         link.hello(Address(1)).unwrap();
@@ -109,7 +110,8 @@ fn several_ports_each_reach_their_own_nodes() {
     use std::sync::{Arc, Mutex};
     use wirecal::link::protocol::{Address, Faults, Message};
     use wirecal::link::transport::Transport;
-    use wirecal::link::{LinkEvent, Pty, SimRig, SimServer};
+    use wirecal::link::{LinkEvent, Pty};
+    use wirecal::sim::{SimRig, SimServer};
 
     // Winches 1–4 and the pose sensor on one port, winches 5–8 on another.
     let (a, guard_a) = Pty::open().unwrap().into_parts();

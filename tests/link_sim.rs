@@ -4,7 +4,8 @@ mod link_util;
 
 use link_util::*;
 use wirecal::link::protocol::{Address, Message, Mode, NakCode};
-use wirecal::link::{Link, LinkConfig, LinkError, PortSpec, SimRig, SimServer, pipe_pair};
+use wirecal::link::{Link, LinkConfig, LinkError, PortSpec, pipe_pair};
+use wirecal::sim::{SimRig, SimServer};
 
 fn in_process() -> (Link, SimServer) {
     let (host, rig_end) = pipe_pair();

@@ -98,7 +98,7 @@ fn agri_replays() {
     // Pillars moved by up to 2 m on a 100 m robot: every anchor back within 1 cm, and every
     // coordinate within 2σ of the σ the profile reports (measured: worst 6.5 mm, 0.7σ).
     let p = Profile::load(Path::new(&expected("agri"))).unwrap();
-    let truth = wirecal::link::sim::Scenario::load(Path::new("fixtures/sim/agri-moved.yaml"))
+    let truth = wirecal::sim::Scenario::load(Path::new("fixtures/sim/agri-moved.yaml"))
         .unwrap()
         .truth;
     for ((w, t), s) in p.robot.wires.iter().zip(&truth.wires).zip(&p.estimated) {
@@ -123,7 +123,7 @@ fn agri_replays() {
 /// the tracker was 5 cm off has its external pose set aside by the calibration.
 #[test]
 fn the_faults_session_records_what_each_fault_did() {
-    use wirecal::link::journal::{Entry, read_journal};
+    use wirecal::session::journal::{Entry, read_journal};
     let contents = read_journal(Path::new(&session("faults"))).unwrap();
     let script = std::fs::read_to_string("fixtures/sessions/faults.script").unwrap();
     let line_of = |needle: &str| {
@@ -216,7 +216,7 @@ fn the_faults_session_records_what_each_fault_did() {
     assert_eq!(v["outliers"].as_array().unwrap().len(), 1);
     // Set aside, the fault costs little: every anchor within 3 mm of the simulated truth.
     let p = Profile::load(&written(&out)[0]).unwrap();
-    let truth = wirecal::link::sim::Scenario::load(Path::new("fixtures/sim/lab-moved.yaml"))
+    let truth = wirecal::sim::Scenario::load(Path::new("fixtures/sim/lab-moved.yaml"))
         .unwrap()
         .truth;
     for (w, t) in p.robot.wires.iter().zip(&truth.wires) {

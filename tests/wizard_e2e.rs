@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use wirecal::link::samples_from_journal;
 use wirecal::profile::Profile;
+use wirecal::session::samples_from_journal;
 
 /// A private tmux server (its own socket), killed when the test ends.
 struct Tmux {

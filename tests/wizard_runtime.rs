@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 use wirecal::link::protocol::{Faults, Message, Mode, keys};
-use wirecal::link::sim::{SimRig, SimServer};
 use wirecal::link::{Link, LinkConfig, LinkEvent, PortSpec, pipe_pair};
+use wirecal::sim::{SimRig, SimServer};
 use wirecal::wizard::runtime::{Backend, LinkBackend, execute, store_profile};
 use wirecal::wizard::update::{Effect, Msg};
 use wizard_util::scenario;

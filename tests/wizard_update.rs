@@ -5,9 +5,9 @@
 mod wizard_util;
 
 use crossterm::event::KeyCode;
-use wirecal::link::journal::{Entry, ExternalRecord, JournalContents, Record};
 use wirecal::link::protocol::{Message, Mode};
 use wirecal::model::Pose;
+use wirecal::session::journal::{Entry, ExternalRecord, JournalContents, Record};
 use wirecal::wizard::app::{AttachPhase, Editing, ExternalSource, Motion, Overlay, TextInput};
 use wirecal::wizard::plan::Change;
 use wirecal::wizard::update::{DWELL, Effect, Msg, blocker, hold_tensions, update};

@@ -6,7 +6,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use wirecal::link::protocol::{Address, Faults, Message, Mode, keys};
-use wirecal::link::{Link, LinkEvent, NodeInfo, Scenario};
+use wirecal::link::{Link, LinkEvent, NodeInfo};
+use wirecal::sim::Scenario;
 
 /// Everything in these tests waits at most this long for something that should happen.
 pub const PATIENCE: Duration = Duration::from_secs(10);
