@@ -13,6 +13,10 @@
 //! Given a [`Recorder`] (the session journal), the link records every frame as it passes,
 //! in both directions, and whatever its owner asks it to record in between (actions,
 //! captured samples), in the one order the frames and records happened.
+//!
+//! Kept in one file: the port workers, the timer and the handle are one mechanism around
+//! the shared table of pending requests and its locking, which none of them makes sense
+//! without.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU16, Ordering};

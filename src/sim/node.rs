@@ -56,9 +56,8 @@ pub(super) struct Sensor {
 
 impl Winch {
     /// Winch `index` (0-based, address `index + 1`) at power-on: idle, parameters from the
-    /// nominal `wire`, the cable paid out to `length` and attached.
-    pub(super) fn power_on(index: usize, wire: &Wire, speed_max: f64, length: f64) -> Winch {
-        let w = wire;
+    /// nominal wire `w`, the cable paid out to `length` and attached.
+    pub(super) fn power_on(index: usize, w: &Wire, speed_max: f64, length: f64) -> Winch {
         let mut params = BTreeMap::new();
         let a = w.anchor;
         let e = w.axis.into_inner();
