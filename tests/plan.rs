@@ -8,13 +8,14 @@ use common::shipped_profile;
 use nalgebra::{DMatrix, Vector3};
 use wirecal::calib::Options;
 use wirecal::calib::plan::{
-    self, Candidate, PlanError, PlanFile, PlanOptions, draw_candidates, jog_distance, order_path,
+    self, Candidate, PlanError, PlanOptions, draw_candidates, jog_distance, order_path,
     predicted_sigma, prior_information, select_d_optimal,
 };
 use wirecal::calib::synth::{self, Noise};
 use wirecal::calib::{Estimate, Layout, Loss, PoseSigma, Problem, Stage, cramer_rao, solve};
 use wirecal::model::{Pose, TensionRange};
 use wirecal::profile::Profile;
+use wirecal::profile::plan_file::PlanFile;
 use wirecal::rng::Rng;
 
 const FREE: &str = "anchors,offsets";
@@ -220,6 +221,8 @@ fn plan_file_round_trips_and_is_documented_by_its_fields() {
     assert_eq!(back.predicted_sigma[0].class, "anchors");
     assert_eq!(back.predicted_sigma[0].rms, p.classes[0].rms);
     assert_eq!(back.path_length, p.path_length);
+    // What is read back is written again byte for byte.
+    assert_eq!(back.to_yaml(), text);
     let bad = text.replace("wirecal-plan/1", "wirecal-plan/9");
     assert!(
         PlanFile::parse(&bad, "x.yaml")

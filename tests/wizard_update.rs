@@ -5,9 +5,9 @@
 mod wizard_util;
 
 use crossterm::event::KeyCode;
-use wirecal::link::journal::{Entry, ExternalRecord, JournalContents, Record};
 use wirecal::link::protocol::{Message, Mode};
 use wirecal::model::Pose;
+use wirecal::session::journal::{Entry, ExternalRecord, JournalContents, Record};
 use wirecal::wizard::app::{
     AttachPhase, Editing, ExternalSource, Motion, Overlay, PlanState, TextInput,
 };

@@ -217,7 +217,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         wait_for_ports: true,
         ..LinkConfig::default()
     };
-    let link = Link::open(ports, config, Some(journal)).map_err(CliError::input)?;
+    let link = Link::open(ports, config, Some(Box::new(journal))).map_err(CliError::input)?;
     // Telemetry at 50 Hz from every node (winches and the pose sensor).
     let _ = link.broadcast(Message::Rate { hz: 50 });
     let session = Session {

@@ -24,6 +24,7 @@ use crate::link::protocol::{Address, Faults, Message};
 use crate::link::sim::{SimRig, SimServer};
 use crate::link::{Link, LinkEvent};
 use crate::profile::Profile;
+use crate::session::RecordSample;
 
 use super::app::App;
 use super::msg::{CalibMsg, Effect, JournalAction, Msg};
