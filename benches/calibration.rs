@@ -6,10 +6,10 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Unit, Vector3};
+use wirecal::calib::Options;
 use wirecal::calib::samples::read_csv;
-use wirecal::calib::stage::Options;
 use wirecal::calib::synth::{self, Noise};
-use wirecal::calib::{Layout, Loss, Problem, Stage, calibrate};
+use wirecal::calib::{Layout, Loss, PoseSigma, Problem, Stage, solve};
 use wirecal::model::{Platform, Robot, TensionRange, Wire};
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
@@ -68,14 +68,17 @@ fn benches(c: &mut Criterion) {
     let text = std::fs::read_to_string(repo("fixtures/paper/samples-pose-errors.csv")).unwrap();
     let set = read_csv(&text, "samples", 8).unwrap();
     let layout = Layout::parse("anchors", &nominal.robot).unwrap();
-    let problem = Problem::new(&nominal, layout, set.samples, (0.023, 1e-6), Loss::None);
-    let staged = Options {
-        stages: vec![Stage::Explicit, Stage::Pose, Stage::Loop],
-        ..Options::default()
-    };
+    let problem = Problem::builder(&nominal)
+        .sample_set(set)
+        .free(layout)
+        .pose_sigma(PoseSigma::new(0.023, 1e-6).unwrap())
+        .loss(Loss::None)
+        .build()
+        .unwrap();
+    let staged = Options::default().stages(vec![Stage::Explicit, Stage::Pose, Stage::Loop]);
     c.bench_function(
         "staged calibration (explicit, pose, loop), paper scenario",
-        |b| b.iter(|| calibrate(problem.clone(), Vec::new(), &staged, &mut |_| {}).unwrap()),
+        |b| b.iter(|| solve(&problem, &staged, &mut |_| {}).unwrap()),
     );
 
     // The joint stage at scale.
@@ -107,26 +110,23 @@ fn benches(c: &mut Criterion) {
     }
     let layout = Layout::parse("anchors,attachments,axes,radii,offsets", &nominal.robot).unwrap();
     assert_eq!(layout.count, 320);
-    let joint = Options {
-        stages: vec![Stage::Joint],
-        ..Options::default()
-    };
+    let joint = Options::default().stages(vec![Stage::Joint]);
     let mut group = c.benchmark_group("joint");
     group.sample_size(10);
     for loss in [Loss::None, Loss::Huber(Loss::HUBER_SCALE)] {
-        let problem = Problem::new(
-            &nominal,
-            layout.clone(),
-            samples.clone(),
-            (1e-4, 2e-4),
-            loss,
-        );
+        let problem = Problem::builder(&nominal)
+            .samples(samples.clone())
+            .free(layout.clone())
+            .pose_sigma(PoseSigma::new(1e-4, 2e-4).unwrap())
+            .loss(loss)
+            .build()
+            .unwrap();
         let name = format!(
             "joint stage, 32 wires × 1000 poses × 10 parameters, loss {}",
             loss.name()
         );
         group.bench_function(name, |b| {
-            b.iter(|| calibrate(problem.clone(), Vec::new(), &joint, &mut |_| {}).unwrap())
+            b.iter(|| solve(&problem, &joint, &mut |_| {}).unwrap())
         });
     }
     group.finish();

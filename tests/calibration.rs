@@ -10,8 +10,9 @@ use wirecal::calib::bounded::{StepBounds, bounded_step};
 use wirecal::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use wirecal::calib::samples::{read_csv, write_csv};
 use wirecal::calib::synth::{self, Noise};
-use wirecal::calib::{CalibError, Gauge, Layout, Loss, PoseSigma, Problem, Sample, Stage, solve};
+use wirecal::calib::{CalibError, Gauge, Layout, Loss, PoseSigma, Problem, Stage, solve};
 use wirecal::model::Pose;
+use wirecal::model::Sample;
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
 
@@ -210,13 +211,13 @@ fn self_calibration_without_external_poses_needs_a_gauge() {
         &[Stage::Loop, Stage::Joint],
     )
     .unwrap();
-    assert_eq!(cal.report.gauge, Gauge::AnchorPriors);
-    assert!(cal.report.stages.iter().all(|s| s.converged()));
+    assert_eq!(cal.summary.gauge, Gauge::AnchorPriors);
+    assert!(cal.summary.stages.iter().all(|s| s.converged()));
     // Anchors held at nominal fix it too; then only the re-homed encoders are calibrated.
     let mut homed = truth.clone();
     homed.robot.wires.iter_mut().for_each(|w| w.offset += 0.005);
     let cal = run(&homed, "offsets", samples, &[Stage::Loop, Stage::Joint]).unwrap();
-    assert_eq!(cal.report.gauge, Gauge::FixedAnchors { wires: 8 });
+    assert_eq!(cal.summary.gauge, Gauge::FixedAnchors { wires: 8 });
     for ((w, t), s) in cal
         .estimate
         .robot
@@ -342,7 +343,7 @@ fn anchors_stay_inside_their_survey_box() {
     let lo = nominal.robot.wires[0].anchor.x - 0.04;
     assert!((est - lo).abs() < 1e-6, "estimate {est}, box edge {lo}");
     assert!(
-        cal.report.stages[0]
+        cal.summary.stages[0]
             .notes
             .iter()
             .any(|n| n.contains("inside the bounds"))
@@ -484,7 +485,7 @@ fn weak_combinations_are_warned_about_by_name() {
         .collect();
     let cal = run(&truth, "anchors:w3,offsets:w3", samples, &[Stage::Joint]).unwrap();
     let weak: Vec<&str> = cal
-        .report
+        .summary
         .identifiability
         .weak
         .iter()
@@ -495,7 +496,7 @@ fn weak_combinations_are_warned_about_by_name() {
             .any(|m| m.contains("w3 offset") && m.contains("w3 anchor along its cable")),
         "{weak:?}"
     );
-    assert!(cal.report.identifiability.condition_number > 1e3);
+    assert!(cal.summary.identifiability.condition_number > 1e3);
     assert!(cal.sigma.iter().all(|s| s.is_some()));
 }
 
@@ -554,17 +555,17 @@ fn a_pose_forward_kinematics_cannot_place_is_excluded_with_the_reason() {
     let mut homed = truth.clone();
     homed.robot.wires.iter_mut().for_each(|w| w.offset += 0.002);
     let cal = run(&homed, "offsets", samples, &[Stage::Joint]).unwrap();
-    assert_eq!(cal.report.excluded.len(), 1);
-    assert_eq!(cal.report.excluded[0].id, "p7");
+    assert_eq!(cal.summary.excluded.len(), 1);
+    assert_eq!(cal.summary.excluded[0].id, "p7");
     assert!(
-        cal.report.excluded[0]
+        cal.summary.excluded[0]
             .reason
             .contains("forward kinematics cannot place this pose"),
         "{:?}",
-        cal.report.excluded
+        cal.summary.excluded
     );
     assert_eq!(cal.used.len(), 39);
-    assert!(cal.report.table().contains("excluded sample p7"));
+    assert!(cal.summary.full_report().contains("excluded sample p7"));
 }
 
 #[test]
@@ -615,17 +616,17 @@ fn a_gross_external_outlier_is_set_aside_and_named() {
             .fold(0.0, f64::max)
     };
     let reference = fit(clean.clone(), Loss::Huber(Loss::HUBER_SCALE));
-    assert!(reference.report.outliers.is_empty());
+    assert!(reference.summary.outliers.is_empty());
     let robust = fit(bad.clone(), Loss::Huber(Loss::HUBER_SCALE));
     let ids: Vec<&str> = robust
-        .report
+        .summary
         .outliers
         .iter()
         .map(|o| o.id.as_str())
         .collect();
     assert_eq!(ids, ["p5"]);
     // The reason gives the size of the error: 5 cm.
-    let reason = &robust.report.outliers[0].reason;
+    let reason = &robust.summary.outliers[0].reason;
     let mm: f64 = reason
         .split(" mm")
         .next()
@@ -640,14 +641,14 @@ fn a_gross_external_outlier_is_set_aside_and_named() {
         worst(&robust),
         worst(&reference)
     );
-    let last = robust.report.stages.last().unwrap();
+    let last = robust.summary.stages.last().unwrap();
     assert!(
         last.notes.iter().any(|n| n.contains("p5")),
         "{:?}",
         last.notes
     );
     let plain = fit(bad, Loss::None);
-    assert!(plain.report.outliers.is_empty());
+    assert!(plain.summary.outliers.is_empty());
     assert!(
         worst(&plain) > 3.0 * worst(&reference),
         "{} vs {}",
@@ -678,7 +679,7 @@ fn the_fit_says_whether_the_sigmas_are_conservative_or_optimistic() {
         let layout = Layout::parse("anchors", &nominal.robot).unwrap();
         let problem = tracked(&nominal, layout, samples, Loss::None);
         let cal = solve(&problem, &Options::default(), &mut |_| {}).unwrap();
-        let fit = cal.report.fit.expect("a fit after the joint stage");
+        let fit = cal.summary.fit.expect("a fit after the joint stage");
         eprintln!(
             "readings {reading} m, length_sigma 1e-3 m: fit ratio {:.3}",
             fit.ratio()
@@ -689,7 +690,7 @@ fn the_fit_says_whether_the_sigmas_are_conservative_or_optimistic() {
             fit.ratio()
         );
         assert!(fit.verdict().contains(word), "{}", fit.verdict());
-        assert!(cal.report.table().contains("fit: χ²"));
+        assert!(cal.summary.full_report().contains("fit: χ²"));
     }
 }
 
@@ -705,13 +706,21 @@ fn a_systematic_tracker_offset_is_reported_not_set_aside() {
     let layout = Layout::parse("offsets", &truth.robot).unwrap();
     let problem = tracked(&truth, layout, samples, Loss::Huber(Loss::HUBER_SCALE));
     let cal = solve(&problem, &Options::default(), &mut |_| {}).unwrap();
-    assert!(cal.report.outliers.is_empty(), "{:?}", cal.report.outliers);
-    let notes: Vec<&String> = cal.report.stages.iter().flat_map(|s| &s.notes).collect();
+    assert!(
+        cal.summary.outliers.is_empty(),
+        "{:?}",
+        cal.summary.outliers
+    );
+    let notes: Vec<&String> = cal.summary.stages.iter().flat_map(|s| &s.notes).collect();
     assert!(
         notes.iter().any(|n| n.contains("systematic disagreement")),
         "{notes:?}"
     );
-    assert!(cal.report.table().contains("systematic disagreement"));
+    assert!(
+        cal.summary
+            .full_report()
+            .contains("systematic disagreement")
+    );
 }
 
 /// Readings no geometry near the nominal can explain are refused with the sample and wire,
@@ -810,7 +819,7 @@ fn a_fit_many_times_worse_than_the_noise_is_refused() {
             );
         }
         Err(e) => panic!("refused for another reason: {e}"),
-        Ok(cal) => panic!("calibrated anyway: fit {:?}", cal.report.fit),
+        Ok(cal) => panic!("calibrated anyway: fit {:?}", cal.summary.fit),
     }
 }
 

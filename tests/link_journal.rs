@@ -8,10 +8,10 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use link_util::*;
-use wirecal::calib::samples::{ExternalPose, Sample};
 use wirecal::link::protocol::{Address, Message, keys};
 use wirecal::link::{Link, LinkConfig, LinkEvent, PortSpec, pipe_pair};
 use wirecal::model::Pose;
+use wirecal::model::{ExternalPose, Sample};
 use wirecal::session::journal::Entry;
 use wirecal::session::{
     Journal, JournalError, ReplayTransport, read_journal, samples_from_journal,

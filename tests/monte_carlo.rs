@@ -101,7 +101,7 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
     let options = Options::default().stages(vec![Stage::Joint]);
     let cal = solve(&problem, &options, &mut |_| {}).unwrap();
     assert!(
-        cal.report.stages[0].converged(),
+        cal.summary.stages[0].converged(),
         "seed {seed}: joint stage did not converge"
     );
     let est_dev = problem.deviation(&cal.estimate.robot);
@@ -112,7 +112,7 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
         sigmas: cal.sigma.iter().map(|s| s.expect("σ")).collect(),
         errors,
         fit: cal
-            .report
+            .summary
             .fit
             .expect("a joint stage reports its fit")
             .ratio(),

@@ -16,7 +16,7 @@ use wirecal::rng::Rng;
 struct Scenario {
     truth: Robot,
     nominal: Profile,
-    samples: Vec<wirecal::calib::Sample>,
+    samples: Vec<wirecal::model::Sample>,
 }
 
 /// `pose_error`: half-width of the uniform error on each coordinate of each measured position.
@@ -97,7 +97,7 @@ fn explicit_converges_exactly_without_pose_errors() {
     assert!((anchor_error(&s.truth, &s.nominal.robot) - 4.0).abs() < 1e-9);
     let cal = run(&s, &[Stage::Explicit], (0.01, 0.001));
     let err = anchor_error(&s.truth, &cal.estimate.robot);
-    let iterations = cal.report.stages[0].iterations.len();
+    let iterations = cal.summary.stages[0].iterations.len();
     eprintln!("explicit, exact poses: anchor error {err:e} m after {iterations} iterations");
     assert!(err < 1e-9, "anchor error {err}");
     assert!(iterations <= 8, "{iterations} iterations");
@@ -151,7 +151,7 @@ fn staged(s: &Scenario, a: f64) -> Vec<StageResult> {
         .map(|k| {
             // σ of a uniform error of half-width a; orientations are measured exactly.
             let cal = run(s, &all[..k], (a / 3f64.sqrt(), 1e-6));
-            let st = cal.report.stages.last().unwrap();
+            let st = cal.summary.stages.last().unwrap();
             let last = st.last().unwrap();
             StageResult {
                 stage: st.stage,

@@ -204,7 +204,7 @@ fn plan_file_round_trips_and_is_documented_by_its_fields() {
     let dir = std::env::temp_dir().join(format!("wirecal-plan-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("plan.yaml");
-    p.save(&path).unwrap();
+    p.to_file().save(&path).unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
     let back = PlanFile::parse(&text, "plan.yaml").unwrap();
     assert_eq!(back.format, "wirecal-plan/1");

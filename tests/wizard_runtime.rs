@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 use nalgebra::Vector3;
 use wirecal::link::protocol::{Faults, Message, Mode, keys};
 use wirecal::link::{Link, LinkConfig, LinkEvent, PortSpec, pipe_pair};
-use wirecal::wizard::msg::{Effect, Msg};
 use wirecal::sim::{SimRig, SimServer};
+use wirecal::wizard::msg::{Effect, Msg};
 use wirecal::wizard::runtime::{Backend, LinkBackend, execute, store_profile};
 use wizard_util::scenario;
 

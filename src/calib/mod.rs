@@ -34,58 +34,5 @@ pub use error::CalibError;
 pub use params::{Class, Layout};
 pub use problem::{Estimate, Loss, PoseSigma, Problem, ProblemBuilder};
 pub use report::{Event, Gauge, IterationReport, StageReport, Summary, Termination};
-pub use samples::{Excluded, ExternalPose, Sample, SampleSet};
 pub use solver::{Options, Solution, Solver, solve};
 pub use stage::Stage;
-
-// TEMP(house): the old entry points, kept while the wizard and CLI branches merge.
-pub type Calibration = Solution;
-pub type CalibrationReport = Summary;
-
-/// TEMP(house): the old entry point.
-pub fn calibrate(
-    mut problem: Problem,
-    mut excluded: Vec<Excluded>,
-    options: &Options,
-    observe: &mut dyn FnMut(Event),
-) -> Result<Solution, CalibError> {
-    excluded.append(&mut problem.excluded);
-    problem.excluded = excluded;
-    solve(&problem, options, observe)
-}
-
-impl Problem {
-    /// TEMP(house): the old constructor, without screening or stretch correction.
-    pub fn new(
-        profile: &crate::profile::Profile,
-        layout: Layout,
-        samples: Vec<Sample>,
-        pose_sigma: (f64, f64),
-        loss: Loss,
-    ) -> Problem {
-        let length_sigma = (0..profile.robot.wire_count())
-            .map(|i| profile.wire_uncertainty(i).length_sigma())
-            .collect();
-        Problem {
-            nominal: profile.robot.clone(),
-            priors: params::priors(profile, &layout),
-            bounds: params::bounds(profile, &layout),
-            layout,
-            samples,
-            excluded: Vec::new(),
-            length_sigma,
-            pose_sigma: PoseSigma {
-                position: pose_sigma.0,
-                orientation: pose_sigma.1,
-            },
-            loss,
-        }
-    }
-}
-
-impl Summary {
-    /// TEMP(house): the old name of [`Summary::full_report`].
-    pub fn table(&self) -> String {
-        self.full_report()
-    }
-}

@@ -10,8 +10,8 @@ use super::gauge::gauge;
 use super::identify;
 use super::pose_fit::readings_pose;
 use super::problem::{Estimate, Problem};
-use super::samples::Excluded;
 use super::solver::OutlierOptions;
+use crate::model::Excluded;
 
 /// What to do about the external poses after the stages ran.
 pub(crate) enum Verdict {

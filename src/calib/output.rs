@@ -2,7 +2,7 @@
 //! `calibration:` provenance section.
 
 use super::params::Layout;
-use super::solver::Solution as Calibration;
+use super::solver::Solution;
 use crate::profile::{CalibrationRecord, EstimatedSigma, Profile, StageResiduals};
 
 /// Where the samples came from, for the provenance record.
@@ -23,7 +23,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub fn calibrated_profile(
     nominal: &Profile,
     layout: &Layout,
-    cal: &Calibration,
+    cal: &Solution,
     provenance: &Provenance,
     label: &str,
 ) -> Profile {
@@ -35,27 +35,27 @@ pub fn calibrated_profile(
         .collect();
     out.calibration = Some(CalibrationRecord {
         stages: cal
-            .report
+            .summary
             .stages
             .iter()
             .map(|s| s.stage.name().to_owned())
             .collect(),
         free: layout.spec.clone(),
-        gauge: cal.report.gauge.to_string(),
-        loss: cal.report.loss.clone(),
+        gauge: cal.summary.gauge.to_string(),
+        loss: cal.summary.loss.clone(),
         samples: provenance.samples.clone(),
         samples_sha256: provenance.samples_sha256.clone(),
         samples_used: cal.used.len(),
         excluded: cal
-            .report
+            .summary
             .excluded
             .iter()
-            .chain(&cal.report.outliers)
+            .chain(&cal.summary.outliers)
             .map(|e| format!("{}: {}", e.id, e.reason))
             .collect(),
         wirecal_version: env!("CARGO_PKG_VERSION").to_owned(),
         residuals: cal
-            .report
+            .summary
             .stages
             .iter()
             .filter_map(|s| {

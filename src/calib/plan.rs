@@ -730,16 +730,6 @@ impl Plan {
                 .collect(),
         }
     }
-
-    /// TEMP(house): old entry point, removed after the merge: `to_file().to_yaml()`.
-    pub fn to_yaml(&self) -> String {
-        self.to_file().to_yaml()
-    }
-
-    /// TEMP(house): old entry point, removed after the merge: `to_file().save(path)`.
-    pub fn save(&self, path: &std::path::Path) -> std::io::Result<()> {
-        self.to_file().save(path)
-    }
 }
 
 /// Convenience for tests and benchmarks: `U` for each of `poses` (errors at singular poses).

@@ -4,8 +4,8 @@
 use nalgebra::{Vector3, Vector6};
 
 use super::params::{self, LOCAL, Layout};
-use super::samples::{Excluded, Sample, SampleSet};
 use crate::model::pose::rotation_vector;
+use crate::model::{Excluded, Sample, SampleSet};
 use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
 use crate::profile::Profile;
 

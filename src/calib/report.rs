@@ -6,8 +6,8 @@ use std::fmt::Write as _;
 use serde::Serialize;
 
 use super::identify::Identifiability;
-use super::samples::Excluded;
 use super::stage::Stage;
+use crate::model::Excluded;
 
 /// Residual statistics after one iteration of a stage.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -9,7 +9,7 @@
 //! quoted (RFC 4180). Blank lines and lines starting with `#` are skipped.
 
 use crate::model::Pose;
-pub use crate::model::sample::{Excluded, ExternalPose, Sample, SampleSet}; // TEMP(house): old path, removed after the merge
+use crate::model::sample::{Excluded, ExternalPose, Sample, SampleSet};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{source_name}:{line}: {message}")]

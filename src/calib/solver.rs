@@ -12,10 +12,10 @@ use super::outliers::{self, Verdict};
 use super::pose_fit::fk_pose;
 use super::problem::{Estimate, Problem};
 use super::report::{Event, Summary};
-use super::samples::Excluded;
 use super::sanity;
 use super::stage::Stage;
 use super::stages::run_stage;
+use crate::model::Excluded;
 
 /// When a stage stops.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -177,7 +177,7 @@ pub struct Solution {
     pub estimate: Estimate,
     /// Final 1σ of every free parameter, in layout order.
     pub sigma: Vec<Option<f64>>,
-    pub report: Summary,
+    pub summary: Summary,
     /// The samples used, in estimate order (the poses in `estimate` belong to these).
     pub used: Vec<String>,
 }
@@ -321,7 +321,7 @@ fn drive(
     };
     sanity::check_solution(&problem, &start, &est, &sigma, fit.as_ref())?;
     Ok(Solution {
-        report: Summary {
+        summary: Summary {
             wires: problem
                 .nominal
                 .wires

@@ -3,10 +3,6 @@
 
 use serde::Serialize;
 
-// TEMP(house): old paths.
-pub use super::error::CalibError;
-pub use super::solver::Options;
-
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Stage {

@@ -8,8 +8,8 @@
 //! error `δc` in it changes the correction by `δc · T/EA`, far below the reading noise for any
 //! realistic cable (`T/EA` of order 10⁻³).
 
-use super::samples::Sample;
 use crate::model::Robot;
+use crate::model::Sample;
 
 /// The geometric reading of wire `wire` for reading `m` under tension `t`.
 pub fn geometric_reading(wire: &crate::model::Wire, m: f64, t: f64) -> f64 {

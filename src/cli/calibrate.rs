@@ -11,7 +11,7 @@ use crate::calib::samples::read_csv;
 use crate::calib::{
     CalibError, Layout, Loss, Options, PoseSigma, Problem, Summary, Termination, solve,
 };
-use crate::link::read_journal;
+use crate::session::read_journal;
 use crate::wizard::headless::journal_calibration;
 
 /// Calibrate the robot's geometry from held poses and write the calibrated profile
@@ -159,18 +159,18 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     };
     let stdout = if args.json {
         to_json(&Json {
-            report: &cal.report,
+            report: &cal.summary,
             profile: written.display().to_string(),
         })
     } else {
         format!(
             "{}\nwrote {}\n",
-            cal.report.full_report(),
+            cal.summary.full_report(),
             written.display()
         )
     };
     let unconverged: Vec<&str> = cal
-        .report
+        .summary
         .stages
         .iter()
         .filter(|s| s.termination == Termination::MaxIterations)

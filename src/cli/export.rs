@@ -7,9 +7,8 @@ use serde::Serialize;
 
 use super::{CliError, Output, exit, load, to_json};
 use crate::export::{Outcome, WinchPlan, apply, plan};
-use crate::link::{
-    Link, LinkConfig, PortSpec, Scenario, SerialConfig, SimRig, SimServer, pipe_pair,
-};
+use crate::link::{Link, LinkConfig, PortSpec, SerialConfig, pipe_pair};
+use crate::sim::{Scenario, SimRig, SimServer};
 
 /// Write a profile into the winch controllers: SET what differs, SAVE, read back, verify
 #[derive(Debug, clap::Args)]

@@ -97,7 +97,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let p =
         plan(&profile, &layout, &options).map_err(|e: PlanError| CliError::input(e.to_string()))?;
     if let Some(out) = &args.out {
-        p.save(out)
+        p.to_file()
+            .save(out)
             .map_err(|e| CliError::input(format!("{}: {e}", out.display())))?;
     }
     let stdout = if args.json {

@@ -8,12 +8,12 @@ use std::sync::{Arc, Mutex};
 use serde::Serialize;
 
 use super::{CliError, Output, exit, load, to_json, value};
-use crate::link::journal::{Journal, read_journal};
 use crate::link::protocol::Message;
-use crate::link::sim::{Scenario, SimRig, SimServer};
 use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec};
 use crate::profile::Profile;
+use crate::session::journal::{Journal, read_journal};
+use crate::sim::{Scenario, SimRig, SimServer};
 use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
 use crate::wizard::runtime::{Backend, LinkBackend};
 use crate::wizard::{App, Session, script};
@@ -128,7 +128,7 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
     let cal = r.app.calib.result.as_ref();
     let stages: Vec<StageSummary> = cal
         .map(|c| {
-            c.report
+            c.summary
                 .stages
                 .iter()
                 .map(|s| StageSummary {
@@ -146,7 +146,7 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
         session.display(),
         samples_used
     ));
-    let set_aside = |list: &[crate::calib::samples::Excluded]| -> Vec<SetAside> {
+    let set_aside = |list: &[crate::model::Excluded]| -> Vec<SetAside> {
         list.iter()
             .map(|e| SetAside {
                 sample: e.id.clone(),
@@ -155,10 +155,10 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
             .collect()
     };
     let excluded = cal
-        .map(|c| set_aside(&c.report.excluded))
+        .map(|c| set_aside(&c.summary.excluded))
         .unwrap_or_default();
     let outliers = cal
-        .map(|c| set_aside(&c.report.outliers))
+        .map(|c| set_aside(&c.summary.outliers))
         .unwrap_or_default();
     for e in &excluded {
         text.push_str(&format!("  excluded {}: {}\n", e.sample, e.reason));

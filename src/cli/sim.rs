@@ -9,8 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use super::{CliError, Output};
-use crate::link::sim::{Scenario, SimRig, SimServer};
 use crate::link::transport::Pty;
+use crate::sim::{Scenario, SimRig, SimServer};
 
 /// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
 #[derive(Debug, clap::Args)]

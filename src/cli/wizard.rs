@@ -7,13 +7,14 @@ use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
 use super::{CliError, Output, exit, load};
-use crate::link::journal::{Journal, read_journal};
 use crate::link::protocol::Message;
-use crate::link::sim::{Scenario, ScenarioError, SimRig, SimServer};
 use crate::link::transport::pipe_pair;
-use crate::link::{Link, LinkConfig, PortSpec, ReplayTransport, SerialConfig};
+use crate::link::{Link, LinkConfig, PortSpec, SerialConfig};
 use crate::profile::store::utc_stamp;
 use crate::profile::{Profile, ProfileError};
+use crate::session::ReplayTransport;
+use crate::session::journal::{Journal, read_journal};
+use crate::sim::{Scenario, ScenarioError, SimRig, SimServer};
 use crate::wizard::runtime::LinkBackend;
 use crate::wizard::{App, Session, resume};
 

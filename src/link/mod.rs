@@ -18,10 +18,3 @@ pub use host::{
     RecordError, Recorder,
 };
 pub use transport::{Pty, SerialConfig, SerialTransport, Transport, TransportError, pipe_pair};
-
-// TEMP(house): old paths, removed after the merge.
-pub use crate::session::{
-    Divergence, Journal, JournalError, Record, ReplayTransport, journal, read_journal, replay,
-    samples_from_journal,
-};
-pub use crate::sim::{self, Scenario, SimRig, SimServer};

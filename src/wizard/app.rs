@@ -6,10 +6,11 @@ use std::path::PathBuf;
 
 use crate::calib::PoseSigma;
 use crate::calib::report::{IterationReport, StageReport};
-use crate::calib::{Calibration, Sample, Stage};
+use crate::calib::{Solution, Stage};
 use crate::link::LinkHealth;
 use crate::link::protocol::{Faults, Mode};
 use crate::model::Pose;
+use crate::model::Sample;
 use crate::profile::Profile;
 
 use super::msg::{Effect, Msg};
@@ -344,7 +345,7 @@ pub struct CalibState {
     /// Cost of every iteration so far, for the sparkline.
     pub costs: Vec<f64>,
     pub finished: Vec<StageReport>,
-    pub result: Option<Box<Calibration>>,
+    pub result: Option<Box<Solution>>,
     pub error: Option<String>,
     pub accepted: bool,
     /// Sample ids in the order they went to the solver.

@@ -2,7 +2,7 @@
 //! dwell, as the dwell's mean readings and tensions, with the external pose (the sensor's
 //! mean over the dwell, or typed in by the operator).
 
-use crate::calib::{ExternalPose, Sample};
+use crate::model::{ExternalPose, Sample};
 use crate::model::{ForwardOptions, Pose, forward_kinematics};
 
 use super::app::{App, Captured, Editing, ExternalSource, HoldSample, Motion, TextInput};

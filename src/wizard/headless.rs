@@ -12,11 +12,12 @@ use std::time::{Duration, Instant};
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
 use crate::calib::report::Event as CalibEvent;
-use crate::calib::{Options, PoseSigma, Problem, Sample, calibrate};
+use crate::calib::{Options, PoseSigma, Problem, solve};
 use crate::link::LinkEvent;
-use crate::link::journal::{Entry, JournalContents};
 use crate::link::protocol::Message;
+use crate::model::Sample;
 use crate::profile::Profile;
+use crate::session::journal::{Entry, JournalContents};
 
 use super::app::{App, SensedPose, Session, Step};
 use super::msg::{CalibMsg, Effect, JournalAction, Msg};
@@ -113,7 +114,7 @@ impl<B: Backend> Driver<B> {
                 options,
             } => {
                 let mut events = Vec::new();
-                let result = calibrate(*problem, Vec::new(), &options, &mut |e| {
+                let result = solve(&problem, &options, &mut |e| {
                     events.push(match e {
                         CalibEvent::StageStarted(s) => CalibMsg::StageStarted(s),
                         CalibEvent::Iteration(s, it) => CalibMsg::Iteration(s, it.clone()),

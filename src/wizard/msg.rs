@@ -8,11 +8,12 @@ use std::str::FromStr;
 
 use crossterm::event::KeyEvent;
 
+use crate::calib::Options;
 use crate::calib::report::{IterationReport, StageReport};
-use crate::calib::stage::Options;
-use crate::calib::{Calibration, Problem, Sample, Stage};
+use crate::calib::{Problem, Solution, Stage};
 use crate::link::LinkEvent;
 use crate::link::protocol::Message;
+use crate::model::Sample;
 use crate::profile::Profile;
 
 use super::app::{ExternalSource, PLACEMENT_COLUMNS, Step};
@@ -60,7 +61,7 @@ pub enum CalibMsg {
     StageStarted(Stage),
     Iteration(Stage, IterationReport),
     StageFinished(StageReport),
-    Done(Result<Box<Calibration>, String>),
+    Done(Result<Box<Solution>, String>),
 }
 
 /// What the wizard asks the outside world to do.

@@ -1,8 +1,9 @@
 //! `--resume JOURNAL`: rebuild the wizard's state from a session journal, so that a session
 //! that stopped (or crashed) goes on where it was. Pure: it reads the journal's records.
 
-use crate::calib::{ExternalPose, Sample, Stage};
-use crate::link::journal::{Entry, JournalContents};
+use crate::calib::Stage;
+use crate::model::{ExternalPose, Sample};
+use crate::session::journal::{Entry, JournalContents};
 
 use super::app::{App, AttachPhase, Captured, ExternalSource, Step};
 use super::msg::{Effect, JournalAction};

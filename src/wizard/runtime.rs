@@ -16,15 +16,16 @@ use std::time::{Duration, Instant, SystemTime};
 use crossterm::event::{self, Event};
 use ratatui::DefaultTerminal;
 
+use crate::calib::Options;
 use crate::calib::report::Event as CalibEvent;
-use crate::calib::stage::Options;
-use crate::calib::{Problem, Sample, calibrate};
+use crate::calib::{Problem, solve};
 use crate::link::LinkHandle;
 use crate::link::protocol::{Address, Faults, Message};
-use crate::link::sim::{SimRig, SimServer};
 use crate::link::{Link, LinkEvent};
+use crate::model::Sample;
 use crate::profile::Profile;
 use crate::session::RecordSample;
+use crate::sim::{SimRig, SimServer};
 
 use super::app::App;
 use super::msg::{CalibMsg, Effect, JournalAction, Msg};
@@ -210,7 +211,7 @@ fn start_calibration(job: u64, problem: Problem, options: Options, tx: Sender<Ms
         let send = |event| {
             let _ = tx.send(Msg::Calib { job, event });
         };
-        let result = calibrate(problem, Vec::new(), &options, &mut |e| match e {
+        let result = solve(&problem, &options, &mut |e| match e {
             CalibEvent::StageStarted(s) => send(CalibMsg::StageStarted(s)),
             CalibEvent::Iteration(s, it) => send(CalibMsg::Iteration(s, it.clone())),
             CalibEvent::StageFinished(r) => send(CalibMsg::StageFinished(r.clone())),

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 
 use crossterm::event::KeyCode;
 
-use crate::link::sim::SimRig;
+use crate::sim::SimRig;
 
 use super::app::{App, AttachPhase, ExternalSource, Motion, Step, auto_stages};
 use super::headless::Driver;
@@ -410,7 +410,7 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                     ));
                 }
             }
-            let ran_with = |a: &App| a.calib.result.as_ref().map(|r| r.report.stages.clone());
+            let ran_with = |a: &App| a.calib.result.as_ref().map(|r| r.summary.stages.clone());
             let current = ran_with(&d.app).map(|st| {
                 let mut names: Vec<Stage> = st.iter().map(|r| r.stage).collect();
                 names.dedup();

@@ -6,10 +6,11 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use wirecal::calib::solve;
 use wirecal::calib::synth::{self, Noise};
-use wirecal::calib::{Sample, calibrate};
 use wirecal::link::LinkEvent;
 use wirecal::link::protocol::{Address, Faults, Mode, PoseReading, Telemetry};
+use wirecal::model::Sample;
 use wirecal::model::{Pose, cable_lengths};
 use wirecal::rng::Rng;
 use wirecal::sim::Scenario;
@@ -203,7 +204,7 @@ pub fn run_calibration(app: &mut App, fx: &[Effect]) {
         panic!("no calibration started: {fx:?}")
     };
     let mut events = Vec::new();
-    let result = calibrate(*problem, Vec::new(), &options, &mut |e| {
+    let result = solve(&problem, &options, &mut |e| {
         events.push(match e {
             wirecal::calib::Event::StageStarted(s) => CalibMsg::StageStarted(s),
             wirecal::calib::Event::Iteration(s, it) => CalibMsg::Iteration(s, it.clone()),

@@ -10,7 +10,8 @@ use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Sparkline, Table};
 use crossterm::event::KeyCode;
 
 use super::Binding;
-use crate::calib::{CalibError, Options, PoseSigma, Problem, Sample, Stage};
+use crate::calib::{CalibError, Options, PoseSigma, Problem, Stage};
+use crate::model::Sample;
 use crate::profile::Profile;
 use crate::wizard::app::{App, PlanState, Step, auto_stages};
 use crate::wizard::msg::{CalibMsg, Effect, JournalAction, stage_list};
@@ -221,12 +222,12 @@ pub fn on_progress(app: &mut App, job: u64, event: CalibMsg, fx: &mut Vec<Effect
             app.calib.running = false;
             match result {
                 Ok(cal) => {
-                    let ids = |list: &[crate::calib::samples::Excluded]| {
+                    let ids = |list: &[crate::model::Excluded]| {
                         list.iter().map(|e| e.id.clone()).collect()
                     };
                     fx.push(Effect::Journal(JournalAction::Calibrated {
-                        outliers: ids(&cal.report.outliers),
-                        excluded: ids(&cal.report.excluded),
+                        outliers: ids(&cal.summary.outliers),
+                        excluded: ids(&cal.summary.excluded),
                     }));
                     app.calib.result = Some(cal);
                 }
@@ -263,7 +264,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             let fit = c
                 .result
                 .as_ref()
-                .and_then(|r| r.report.fit)
+                .and_then(|r| r.summary.fit)
                 .map(|f| format!(" (fit {:.2}×)", f.ratio()))
                 .unwrap_or_default();
             Span::styled(format!(" done{fit}: a accepts "), t.ok())
@@ -332,7 +333,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             let set_aside = c
                 .result
                 .as_ref()
-                .is_some_and(|r| r.report.outliers.iter().any(|o| o.id == id));
+                .is_some_and(|r| r.summary.outliers.iter().any(|o| o.id == id));
             pose_lines.push(if set_aside {
                 Line::from(Span::styled(format!("{text} ext. set aside"), t.warn()))
             } else if v > 3.0 * median && v > 1e-4 {
@@ -384,7 +385,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let parameters = c
         .result
         .as_ref()
-        .and_then(|r| r.report.stages.last())
+        .and_then(|r| r.summary.stages.last())
         .or(c.finished.last())
         .map(|s| s.parameters.as_slice())
         .unwrap_or(&[]);
@@ -433,13 +434,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     if wide {
         let mut lines = Vec::new();
         if let Some(r) = &c.result {
-            let id = &r.report.identifiability;
+            let id = &r.summary.identifiability;
             lines.push(Line::from(format!(
                 "condition number {:.2e}",
                 id.condition_number
             )));
-            lines.push(Line::from(format!("gauge: {}", r.report.gauge)));
-            if let Some(f) = &r.report.fit {
+            lines.push(Line::from(format!("gauge: {}", r.summary.gauge)));
+            if let Some(f) = &r.summary.fit {
                 let r = f.ratio();
                 let style = if r > 2.0 { t.warn() } else { Style::default() };
                 lines.push(Line::from(Span::styled(
@@ -447,7 +448,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                     style,
                 )));
             }
-            for o in &r.report.outliers {
+            for o in &r.summary.outliers {
                 lines.push(Line::from(Span::styled(
                     format!("! {}: {}", o.id, o.reason),
                     t.warn(),
