@@ -11,8 +11,9 @@ use crate::calib::samples::read_csv;
 use crate::calib::{
     CalibError, Layout, Loss, Options, PoseSigma, Problem, Summary, Termination, solve,
 };
+use crate::profile::Profile;
 use crate::session::read_journal;
-use crate::wizard::headless::journal_calibration;
+use crate::wizard::headless::{journal_calibration, recorded};
 
 /// Calibrate the robot's geometry from held poses and write the calibrated profile
 #[derive(Debug, clap::Args)]
@@ -91,30 +92,48 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let given = args.profile.as_deref().map(load).transpose()?;
     // A session journal (JSON Lines) or a CSV file.
     let from_journal = text.trim_start().starts_with('{');
-    let (nominal, problem, journal_options) = if from_journal {
-        // The session's own set-up (its nominal, reconfiguration, pose σ and stages), as the
-        // wizard and `wirecal replay` set it up; the flags given replace parts of it.
-        let contents = read_journal(&args.samples).map_err(CliError::input)?;
+    let contents = if from_journal {
+        Some(read_journal(&args.samples).map_err(CliError::input)?)
+    } else {
+        None
+    };
+    // A journal of a wizard session that calibrated: its own set-up (nominal,
+    // reconfiguration, pose σ, stages), as the wizard and `wirecal replay` set it up; the
+    // flags given replace parts of it.
+    let session = contents.as_ref().filter(|c| recorded(c).sigma.is_some());
+    let (nominal, problem, journal_options) = if let Some(contents) = session {
         let (nominal, mut problem, options) =
-            journal_calibration(&contents, given, args.free.as_deref(), args.pose_sigma)
+            journal_calibration(contents, given, args.free.as_deref(), args.pose_sigma)
                 .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
         problem.loss = args.loss;
         (nominal, problem, Some(options))
     } else {
-        let Some(nominal) = given else {
+        // Samples from elsewhere: a CSV file, or a journal of captures only.
+        let journal_nominal = contents
+            .as_ref()
+            .and_then(|c| recorded(c).nominal)
+            .map(|yaml| Profile::parse(&yaml, "the journal's nominal profile"))
+            .transpose()
+            .map_err(CliError::input)?;
+        let Some(nominal) = given.or(journal_nominal) else {
             return Err(CliError::input(
-                "--profile: the nominal profile is needed for samples from a CSV file",
+                "--profile: the nominal profile is needed (the samples do not name one)",
             ));
         };
         let wires = nominal.robot.wire_count();
-        let set =
-            read_csv(&text, &args.samples.display().to_string(), wires).map_err(CliError::input)?;
+        let builder = Problem::builder(&nominal);
+        let builder = match &contents {
+            Some(c) => builder.samples(c.samples()),
+            None => builder.sample_set(
+                read_csv(&text, &args.samples.display().to_string(), wires)
+                    .map_err(CliError::input)?,
+            ),
+        };
         let free = args.free.as_deref().unwrap_or(Layout::DEFAULT_SPEC);
         // The wire names in --free come from the profile: checked here, not by clap.
         let layout = Layout::parse(free, &nominal.robot)
             .map_err(|e| CliError::input(format!("--free: {e}")))?;
-        let problem = Problem::builder(&nominal)
-            .sample_set(set)
+        let problem = builder
             .free(layout)
             .pose_sigma(args.pose_sigma.unwrap_or_default())
             .loss(args.loss)

@@ -354,29 +354,34 @@ pub fn read_journal(path: &Path) -> Result<JournalContents, JournalError> {
 
 /// The captured samples of a journal, in order, for the calibration.
 pub fn samples_from_journal(path: &Path) -> Result<Vec<Sample>, JournalError> {
-    let contents = read_journal(path)?;
-    Ok(contents
-        .records
-        .into_iter()
-        .filter_map(|(_, r)| match r.entry {
-            Entry::Sample {
-                id,
-                readings,
-                tensions,
-                external,
-            } => Some(Sample {
-                id,
-                readings,
-                tensions,
-                external: external.map(|e| ExternalPose {
-                    pose: e.to_pose(),
-                    sigma_position: e.sigma_position,
-                    sigma_orientation: e.sigma_orientation,
+    Ok(read_journal(path)?.samples())
+}
+
+impl JournalContents {
+    /// Every captured sample, in journal order (a redo appears again under its id).
+    pub fn samples(&self) -> Vec<Sample> {
+        self.records
+            .iter()
+            .filter_map(|(_, r)| match &r.entry {
+                Entry::Sample {
+                    id,
+                    readings,
+                    tensions,
+                    external,
+                } => Some(Sample {
+                    id: id.clone(),
+                    readings: readings.clone(),
+                    tensions: tensions.clone(),
+                    external: external.as_ref().map(|e| ExternalPose {
+                        pose: e.to_pose(),
+                        sigma_position: e.sigma_position,
+                        sigma_orientation: e.sigma_orientation,
+                    }),
                 }),
-            }),
-            _ => None,
-        })
-        .collect())
+                _ => None,
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]
