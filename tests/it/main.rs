@@ -1,0 +1,32 @@
+//! The integration tests, one crate: shared helpers once, one binary to build and link.
+//! `cargo test --test it NAME` runs the tests whose path contains NAME (e.g. `replay::`,
+//! `wizard_e2e`).
+
+mod common;
+mod link_util;
+mod wizard_util;
+
+mod calibration;
+mod calibration_setup;
+mod cli;
+mod export;
+mod forward;
+mod kinematics;
+mod link_faults;
+mod link_journal;
+mod link_pty;
+mod link_sim;
+mod manpages;
+mod monte_carlo;
+mod paper;
+mod plan;
+mod profile;
+mod protocol;
+mod replay;
+mod statics;
+mod stretch;
+mod wizard_e2e;
+mod wizard_runtime;
+mod wizard_snapshots;
+mod wizard_update;
+mod workspace;

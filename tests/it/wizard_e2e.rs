@@ -1,0 +1,322 @@
+//! End to end: the real binary inside tmux (send-keys / capture-pane), a whole
+//! commissioning on the built-in simulated rig, and the profile it writes checked against
+//! the scenario's truth. Then `--resume` on the session's journal. And the wizard over the
+//! serial backend against `wirecal sim --pty`. Skipped, saying so, when tmux is not
+//! installed.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use wirecal::profile::Profile;
+use wirecal::session::samples_from_journal;
+
+/// A private tmux server (its own socket), killed when the test ends.
+struct Tmux {
+    socket: String,
+    session: String,
+}
+
+impl Tmux {
+    fn run(&self, args: &[&str]) -> String {
+        let out = Command::new("tmux")
+            .arg("-L")
+            .arg(&self.socket)
+            .args(args)
+            .output()
+            .expect("run tmux");
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    fn start(&self, command: &str) {
+        self.run(&[
+            "new-session",
+            "-d",
+            "-s",
+            &self.session,
+            "-x",
+            "160",
+            "-y",
+            "48",
+            command,
+        ]);
+    }
+
+    fn keys(&self, keys: &[&str]) {
+        for k in keys {
+            self.run(&["send-keys", "-t", &self.session, k]);
+            std::thread::sleep(Duration::from_millis(150));
+        }
+    }
+
+    fn screen(&self) -> String {
+        self.run(&["capture-pane", "-p", "-t", &self.session])
+    }
+
+    fn wait_for(&self, text: &str, seconds: u64) {
+        let start = Instant::now();
+        loop {
+            let screen = self.screen();
+            if screen.contains(text) {
+                return;
+            }
+            if start.elapsed() > Duration::from_secs(seconds) {
+                panic!("waited {seconds} s for `{text}`; the screen:\n{screen}");
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn wait_gone(&self, seconds: u64) {
+        let start = Instant::now();
+        while Command::new("tmux")
+            .args(["-L", &self.socket, "has-session", "-t", &self.session])
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+        {
+            if start.elapsed() > Duration::from_secs(seconds) {
+                panic!("the wizard did not exit:\n{}", self.screen());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["-L", &self.socket, "kill-server"])
+            .output();
+    }
+}
+
+fn tmux_available() -> bool {
+    Command::new("tmux")
+        .arg("-V")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+fn profiles_in(dir: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let t = Tmux {
+        socket: format!("wirecal-e2e-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    t.start(&format!(
+        "{bin} wizard --out-dir {} 2>{}",
+        out.display(),
+        out.join("stderr").display()
+    ));
+    t.wait_for("fr/s", 20);
+    t.wait_for("Poses to hold   12", 20);
+    // 1 → 2 → 3.
+    t.keys(&["Tab", "Tab"]);
+    t.wait_for("3. Wire attachment", 30);
+    for w in 1..=8 {
+        t.keys(&["i", "p", "a"]);
+        t.wait_for(&format!("w{w}: attachment detected"), 20);
+        t.keys(&["Enter"]);
+    }
+    t.keys(&["t"]);
+    t.wait_for("8 of 8 attached, pretensioned", 30);
+    t.keys(&["Tab"]);
+    t.wait_for("4. Pose sequence", 30);
+    for p in 1..=12 {
+        t.keys(&["g", "Enter"]);
+        t.wait_for(&format!("captured p{p} "), 60);
+    }
+    t.keys(&["Tab"]);
+    t.wait_for("5. Calibration", 30);
+    t.wait_for("a accepts", 180);
+    t.keys(&["a"]);
+    t.wait_for("6. Export", 30);
+    t.keys(&["w"]);
+    t.wait_for("written ", 20);
+    t.keys(&["p"]);
+    t.wait_for("pushed to every controller and verified", 30);
+    // An emergency stop and its clear, on the way out.
+    t.keys(&["Space"]);
+    t.wait_for("E-STOP", 30);
+    t.keys(&["R", "y"]);
+    t.wait_for("emergency stop cleared", 30);
+    t.keys(&["q"]);
+    t.wait_gone(20);
+
+    let written = profiles_in(&out.join("lab-8x4m"));
+    assert_eq!(written.len(), 1, "{written:?}");
+    let profile = Profile::load(&written[0]).unwrap();
+    assert_eq!(profile.label, "recommissioning");
+    assert!(profile.calibration.is_some());
+    // The scenario moved three anchors by 13 to 23 cm and re-homed w6 by 35 cm. The plan
+    // predicts at most 8 mm 1σ assuming the profile's default 1 mm reading noise; the
+    // scenario's readings carry 0.2 mm and each sample averages a 1 s dwell at 50 Hz, as it
+    // does the pose sensor's 0.5 mm / 1 mrad, so the 1σ here is well under a millimetre
+    // (runs land within 1 mm). 5 mm is many σ, yet a twentieth of the smallest move.
+    let truth = crate::wizard_util::scenario().truth;
+    for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
+        let da = (w.anchor - t.anchor).norm();
+        let doff = (w.offset - t.offset).abs();
+        eprintln!(
+            "{}: anchor error {:.2} mm, offset error {:.2} mm",
+            w.name,
+            da * 1e3,
+            doff * 1e3
+        );
+        assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
+        assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
+    }
+    // The journal holds every sample.
+    let journals = std::fs::read_dir(out.join("sessions"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect::<Vec<_>>();
+    assert_eq!(journals.len(), 1);
+    let samples = samples_from_journal(&journals[0]).unwrap();
+    assert_eq!(samples.len(), 12);
+
+    // --resume: the session comes back at the calibration with its 12 samples.
+    t.start(&format!(
+        "{bin} wizard --out-dir {} --resume {} 2>>{}",
+        out.display(),
+        journals[0].display(),
+        out.join("stderr").display()
+    ));
+    t.wait_for("resumed: 12 of 12 journaled samples restored", 20);
+    t.wait_for("a accepts", 180);
+    t.keys(&["q"]);
+    t.wait_for("Quit?", 30);
+    t.keys(&["y"]);
+    t.wait_gone(20);
+    assert_eq!(
+        profiles_in(&out.join("lab-8x4m")).len(),
+        1,
+        "nothing overwritten"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// The wizard over the real serial backend: `wirecal sim --pty` serves the rig on a
+/// pseudo-terminal, the wizard opens it with `--port`, streams telemetry and commands a
+/// winch into impedance mode.
+#[test]
+fn the_wizard_drives_a_rig_over_a_serial_port() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    use std::io::{BufRead, BufReader};
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut sim = Command::new(bin)
+        .args(["sim", "--pty", "--scenario"])
+        .arg(root.join("fixtures/sim/lab-moved.yaml"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the simulated rig");
+    let mut line = String::new();
+    BufReader::new(sim.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line.trim().to_owned();
+    assert!(port.starts_with("/dev/"), "{port}");
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-port-{}", std::process::id()));
+    std::fs::create_dir_all(&out).unwrap();
+    let t = Tmux {
+        socket: format!("wirecal-e2e-port-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    t.start(&format!(
+        "{bin} wizard --port {port} --profile {} --out-dir {}",
+        root.join("profiles/lab-8x4m.yaml").display(),
+        out.display()
+    ));
+    t.wait_for(&format!("serial {port}"), 20);
+    t.wait_for("watchdog ok", 20);
+    let screen = t.screen();
+    assert!(!screen.contains(" 0 fr/s"), "no telemetry:\n{screen}");
+    // Step 1 goes on once the pose plan is ready.
+    t.wait_for("Poses to hold   12", 60);
+    t.keys(&["Tab"]);
+    t.wait_for("2. Winch placement", 30);
+    t.keys(&["Tab"]);
+    t.wait_for("3. Wire attachment", 30);
+    t.keys(&["i"]);
+    t.wait_for("IMP", 20);
+    t.keys(&["q"]);
+    t.wait_gone(20);
+    let _ = sim.kill();
+    let _ = sim.wait();
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `wizard --replay`: a short recorded session (the built-in sim) played back at its
+/// recorded pace, so the wizard shows the rig as it was.
+#[test]
+fn the_wizard_replays_a_recorded_session() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let live = Tmux {
+        socket: format!("wirecal-e2e-rec-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    live.start(&format!("{bin} wizard --out-dir {}", out.display()));
+    live.wait_for("watchdog ok", 30);
+    std::thread::sleep(Duration::from_secs(2));
+    live.keys(&["q"]);
+    live.wait_gone(20);
+    let journal: Vec<PathBuf> = std::fs::read_dir(out.join("sessions"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+        .collect();
+    assert_eq!(journal.len(), 1, "{journal:?}");
+    let replay = Tmux {
+        socket: format!("wirecal-e2e-replay-{}", std::process::id()),
+        session: "wizard".into(),
+    };
+    replay.start(&format!(
+        "{bin} wizard --replay {} --profile {} --out-dir {}",
+        journal[0].display(),
+        root.join("profiles/lab-8x4m.yaml").display(),
+        out.join("replayed").display()
+    ));
+    replay.wait_for("replay ", 20);
+    replay.wait_for("watchdog ok", 20);
+    std::thread::sleep(Duration::from_millis(1500));
+    let screen = replay.screen();
+    assert!(
+        !screen.contains(" 0 fr/s"),
+        "nothing played back:\n{screen}"
+    );
+    replay.keys(&["q"]);
+    replay.wait_gone(20);
+    let _ = std::fs::remove_dir_all(&out);
+}

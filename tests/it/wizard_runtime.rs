@@ -1,0 +1,162 @@
+//! The wizard's runtime without a terminal: effects carried out on a real link to the
+//! simulated rig (modes, E-stop, the push to the controllers), and the profile store that
+//! never overwrites.
+
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::wizard_util::scenario;
+use nalgebra::Vector3;
+use wirecal::link::protocol::{Faults, Message, Mode, keys};
+use wirecal::link::{Link, LinkConfig, LinkEvent, PortSpec, pipe_pair};
+use wirecal::sim::{SimRig, SimServer};
+use wirecal::wizard::msg::{Effect, Msg};
+use wirecal::wizard::runtime::{Backend, LinkBackend, execute, store_profile};
+
+fn rig() -> LinkBackend {
+    let (host, rig_end) = pipe_pair();
+    let rig = Arc::new(Mutex::new(SimRig::new(&scenario())));
+    let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
+    let link = Link::open(
+        vec![PortSpec::Transport(Box::new(host))],
+        LinkConfig::default(),
+        None,
+    )
+    .unwrap();
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    LinkBackend {
+        link,
+        rig: Some(rig),
+        server: Some(server),
+    }
+}
+
+/// Wait until a winch's telemetry satisfies `pred`.
+fn telemetry_until(
+    b: &mut LinkBackend,
+    node: u8,
+    pred: impl Fn(&wirecal::link::protocol::Telemetry) -> bool,
+) {
+    let start = Instant::now();
+    let mut events = Vec::new();
+    while start.elapsed() < Duration::from_secs(5) {
+        b.drain(&mut events);
+        for e in events.drain(..) {
+            if let LinkEvent::Telemetry {
+                node: n, telemetry, ..
+            } = e
+                && n.0 == node
+                && pred(&telemetry)
+            {
+                return;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    panic!("no telemetry from {node} as expected");
+}
+
+#[test]
+fn effects_reach_the_rig_and_the_estop_stops_every_winch() {
+    let mut b = rig();
+    let (tx, _rx) = mpsc::channel();
+    for wire in 0..8 {
+        execute(
+            Effect::Mode {
+                wire,
+                mode: Message::Tension { setpoint: 80.0 },
+            },
+            &mut b,
+            &tx,
+        );
+    }
+    telemetry_until(&mut b, 8, |t| t.mode == Mode::Tension);
+    execute(Effect::Estop, &mut b, &tx);
+    for node in 1..=8 {
+        telemetry_until(&mut b, node, |t| {
+            t.mode == Mode::Idle && t.faults.contains(Faults::ESTOP)
+        });
+    }
+    execute(Effect::ClearFaults, &mut b, &tx);
+    telemetry_until(&mut b, 3, |t| !t.faults.contains(Faults::ESTOP));
+    // The simulated operator's pull reaches the rig.
+    execute(
+        Effect::SimPull {
+            wire: 1,
+            metres: 0.2,
+        },
+        &mut b,
+        &tx,
+    );
+    let attached = b
+        .rig
+        .as_ref()
+        .unwrap()
+        .lock()
+        .unwrap()
+        .winch_state(1)
+        .unwrap()
+        .attached;
+    assert!(!attached);
+}
+
+#[test]
+fn the_push_writes_saves_and_verifies_every_controller() {
+    let mut b = rig();
+    let mut profile = scenario().nominal;
+    profile.robot.wires[5].offset = 0.35;
+    profile.robot.wires[0].anchor += Vector3::new(0.12, -0.05, 0.0);
+    let (tx, rx) = mpsc::channel();
+    execute(Effect::Push(Box::new(profile.clone())), &mut b, &tx);
+    let Ok(Msg::Pushed { lines, ok }) = rx.recv_timeout(Duration::from_secs(20)) else {
+        panic!("no answer from the push");
+    };
+    assert!(ok, "{lines:?}");
+    assert_eq!(lines.len(), 8);
+    let rig = b.rig.as_ref().unwrap().lock().unwrap();
+    assert_eq!(rig.saved_parameter(5, keys::ENCODER_OFFSET), Some(0.35));
+    assert_eq!(
+        rig.saved_parameter(0, keys::ANCHOR_X),
+        Some(profile.robot.wires[0].anchor.x)
+    );
+}
+
+#[test]
+fn stored_profiles_are_never_overwritten() {
+    let dir = std::env::temp_dir().join(format!("wirecal-store-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut p = scenario().nominal;
+    p.label = "field-b".into();
+    let first = store_profile(&p, &dir, None).unwrap();
+    assert!(first.starts_with(dir.join("lab-8x4m")));
+    assert!(first.to_string_lossy().ends_with("-field-b.yaml"));
+    // Within the same second the same name comes up: refused, the first stays.
+    let before = std::fs::read(&first).unwrap();
+    let mut refused = false;
+    for _ in 0..3 {
+        match store_profile(&p, &dir, None) {
+            Err(e) => {
+                assert!(e.contains("never overwritten"), "{e}");
+                refused = true;
+                break;
+            }
+            Ok(other) => assert_ne!(other, first),
+        }
+    }
+    assert!(refused || std::fs::read_dir(dir.join("lab-8x4m")).unwrap().count() > 1);
+    assert_eq!(std::fs::read(&first).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_winches_tell_their_speed_limit() {
+    let mut b = rig();
+    let (tx, rx) = mpsc::channel();
+    execute(Effect::QueryWinchLimits(8), &mut b, &tx);
+    let Ok(Msg::WinchLimits(limits)) = rx.recv_timeout(Duration::from_secs(20)) else {
+        panic!("no answer to the limits query");
+    };
+    // The simulated winches' default speed.max.
+    assert_eq!(limits, vec![Some(0.5); 8]);
+}

@@ -1,0 +1,147 @@
+//! Every step rendered into ratatui's TestBackend at 80 × 24 and 160 × 48, compared with the
+//! insta snapshots under tests/snapshots/ (review changes with `cargo insta review`, or
+//! accept them with `INSTA_UPDATE=always`). NO_COLOR leaves every cell uncoloured.
+
+use crate::wizard_util::*;
+use crossterm::event::KeyCode;
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use ratatui::style::Color;
+use wirecal::link::protocol::Mode;
+use wirecal::wizard::app::{AttachPhase, Overlay};
+use wirecal::wizard::msg::Msg;
+use wirecal::wizard::{App, Step, view};
+
+const SIZES: [(u16, u16); 2] = [(80, 24), (160, 48)];
+
+fn render(app: &App, w: u16, h: u16) -> (String, ratatui::buffer::Buffer) {
+    let mut terminal = Terminal::new(TestBackend::new(w, h)).unwrap();
+    terminal.draw(|f| view::draw(f, app)).unwrap();
+    let buffer = terminal.backend().buffer().clone();
+    let mut text = String::new();
+    for y in 0..h {
+        for x in 0..w {
+            text.push_str(buffer[(x, y)].symbol());
+        }
+        text.push('\n');
+    }
+    (text, buffer)
+}
+
+/// The app in each step, in a state worth seeing.
+fn app_at(step: Step, color: bool) -> App {
+    let mut a = app_on_poses();
+    a.session.color = color;
+    match step {
+        Step::Reconfiguration | Step::Placement => {
+            a.attach.phase = vec![AttachPhase::Waiting; 8];
+            a.attach.pretensioned = false;
+        }
+        Step::Attachment => {
+            a.attach.phase = vec![
+                AttachPhase::Attached,
+                AttachPhase::Attached,
+                AttachPhase::Detected,
+                AttachPhase::Impedance,
+                AttachPhase::Waiting,
+                AttachPhase::Waiting,
+                AttachPhase::Waiting,
+                AttachPhase::Waiting,
+            ];
+            a.attach.selected = 2;
+            a.attach.pretensioned = false;
+            update_all(&mut a, [telemetry(3, 3.1, 0.0, 21.0, Mode::Impedance)]);
+        }
+        Step::Poses => {
+            let samples = true_samples(&a, 3);
+            capture_all(&mut a, samples);
+        }
+        Step::Calibration | Step::Export => {
+            let samples = true_samples(&a, 12);
+            capture_all(&mut a, samples);
+            let fx = send(&mut a, [key(KeyCode::Tab)]);
+            run_calibration(&mut a, &fx);
+            if step == Step::Export {
+                send(&mut a, [ch('a')]);
+                send(
+                    &mut a,
+                    [Msg::Exported(Ok(
+                        "profiles/lab-8x4m/20261213T120000Z-recommissioning.yaml".into(),
+                    ))],
+                );
+            }
+        }
+    }
+    a.step = step;
+    a.notice = None;
+    a
+}
+
+fn update_all(a: &mut App, msgs: impl IntoIterator<Item = Msg>) {
+    send(a, msgs);
+}
+
+fn name(step: Step) -> &'static str {
+    match step {
+        Step::Reconfiguration => "1-reconfiguration",
+        Step::Placement => "2-placement",
+        Step::Attachment => "3-attachment",
+        Step::Poses => "4-poses",
+        Step::Calibration => "5-calibration",
+        Step::Export => "6-export",
+    }
+}
+
+#[test]
+fn every_step_at_both_sizes() {
+    for step in Step::ALL {
+        let a = app_at(step, true);
+        for (w, h) in SIZES {
+            let (text, _) = render(&a, w, h);
+            insta::assert_snapshot!(format!("{}-{w}x{h}", name(step)), text);
+        }
+    }
+}
+
+#[test]
+fn overlays_and_the_emergency_stop() {
+    let mut a = app_at(Step::Poses, true);
+    a.overlay = Overlay::Help;
+    insta::assert_snapshot!("help-160x48", render(&a, 160, 48).0);
+    a.overlay = Overlay::QuitConfirm;
+    insta::assert_snapshot!("quit-confirm-80x24", render(&a, 80, 24).0);
+    a.overlay = Overlay::Help;
+    insta::assert_snapshot!("help-80x24", render(&a, 80, 24).0);
+    a.overlay = Overlay::None;
+    send(&mut a, [ch(' ')]);
+    insta::assert_snapshot!("estop-80x24", render(&a, 80, 24).0);
+}
+
+#[test]
+fn no_color_means_no_colour_in_any_cell() {
+    for step in Step::ALL {
+        let mut a = app_at(step, false);
+        send(&mut a, [ch(' ')]);
+        for (w, h) in SIZES {
+            let (_, buf) = render(&a, w, h);
+            for cell in buf.content() {
+                assert_eq!(cell.fg, Color::Reset, "{step:?} {w}x{h}: {cell:?}");
+                assert_eq!(cell.bg, Color::Reset, "{step:?} {w}x{h}: {cell:?}");
+            }
+        }
+        // With colour, something is coloured (the test is not vacuous).
+        let a = app_at(step, true);
+        let (_, buf) = render(&a, 80, 24);
+        assert!(buf.content().iter().any(|c| c.fg != Color::Reset));
+    }
+}
+
+#[test]
+fn tiny_and_resized_terminals_do_not_panic() {
+    for step in Step::ALL {
+        let a = app_at(step, true);
+        for (w, h) in [(1, 1), (20, 5), (40, 10), (79, 23), (200, 60)] {
+            render(&a, w, h);
+        }
+    }
+}
