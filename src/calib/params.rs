@@ -83,6 +83,21 @@ pub fn local_name(local: usize) -> &'static str {
     ][local]
 }
 
+/// Why a free-parameter spec does not parse.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LayoutError {
+    #[error("unknown parameter class `{0}`")]
+    UnknownClass(String),
+    #[error(
+        "unknown parameter class `{0}` (expected one of anchors, attachments, axes, radii, offsets)"
+    )]
+    UnknownClassExpected(String),
+    #[error("unknown wire `{wire}` (the profile has {known})")]
+    UnknownWire { wire: String, known: String },
+    #[error("no free parameters selected")]
+    Nothing,
+}
+
 /// Which parameters are free, per wire, and where they sit in the parameter vector.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Layout {
@@ -102,7 +117,7 @@ impl Layout {
 
     /// Parse `anchors,offsets` or `anchors:w1,w2,offsets` — a class applies to every wire
     /// unless followed by `:` and wire names (which run until the next class name).
-    pub fn parse(spec: &str, robot: &Robot) -> Result<Layout, String> {
+    pub fn parse(spec: &str, robot: &Robot) -> Result<Layout, LayoutError> {
         let names: Vec<&str> = robot.wires.iter().map(|w| w.name.as_str()).collect();
         let mut chosen = vec![[false; 5]; names.len()];
         let mut current: Option<(usize, bool)> = None; // (class index, has wire list)
@@ -125,13 +140,11 @@ impl Layout {
                 }
             } else if let Some((ci, true)) = current {
                 if wire.is_some() {
-                    return Err(format!("unknown parameter class `{head}`"));
+                    return Err(LayoutError::UnknownClass(head.to_owned()));
                 }
                 select(&names, &mut chosen, ci, head)?;
             } else {
-                return Err(format!(
-                    "unknown parameter class `{head}` (expected one of anchors, attachments, axes, radii, offsets)"
-                ));
+                return Err(LayoutError::UnknownClassExpected(head.to_owned()));
             }
         }
         if let Some((prev, false)) = current {
@@ -152,7 +165,7 @@ impl Layout {
             count += f.len();
         }
         if count == 0 {
-            return Err("no free parameters selected".into());
+            return Err(LayoutError::Nothing);
         }
         Ok(Layout {
             spec: spec.to_owned(),
@@ -190,13 +203,14 @@ fn select(
     chosen: &mut [[bool; 5]],
     class: usize,
     wire: &str,
-) -> Result<(), String> {
-    let i = names.iter().position(|n| *n == wire).ok_or_else(|| {
-        format!(
-            "unknown wire `{wire}` (the profile has {})",
-            names.join(", ")
-        )
-    })?;
+) -> Result<(), LayoutError> {
+    let i = names
+        .iter()
+        .position(|n| *n == wire)
+        .ok_or_else(|| LayoutError::UnknownWire {
+            wire: wire.to_owned(),
+            known: names.join(", "),
+        })?;
     chosen[i][class] = true;
     Ok(())
 }

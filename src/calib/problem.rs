@@ -28,14 +28,12 @@ impl Loss {
     pub const DEFAULT: Loss = Loss::Huber(Self::HUBER_SCALE);
     pub const CAUCHY_SCALE: f64 = 2.0;
 
-    pub fn parse(text: &str) -> Result<Loss, String> {
+    pub fn parse(text: &str) -> Result<Loss, UnknownLoss> {
         match text {
             "none" => Ok(Loss::None),
             "huber" => Ok(Loss::Huber(Self::HUBER_SCALE)),
             "cauchy" => Ok(Loss::Cauchy(Self::CAUCHY_SCALE)),
-            _ => Err(format!(
-                "unknown loss `{text}` (expected none, huber or cauchy)"
-            )),
+            _ => Err(UnknownLoss(text.to_owned())),
         }
     }
 
@@ -79,6 +77,17 @@ impl Loss {
     }
 }
 
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("unknown loss `{0}` (expected none, huber or cauchy)")]
+pub struct UnknownLoss(pub String);
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("give two positive numbers \"position_m,orientation_rad\" (got {position}, {orientation})")]
+pub struct BadPoseSigma {
+    pub position: f64,
+    pub orientation: f64,
+}
+
 /// The 1σ of an external pose measurement where a sample does not give its own: position
 /// (m) and orientation (rad).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -96,7 +105,7 @@ impl PoseSigma {
     };
 
     /// Both must be positive and finite.
-    pub fn new(position: f64, orientation: f64) -> Result<PoseSigma, String> {
+    pub fn new(position: f64, orientation: f64) -> Result<PoseSigma, BadPoseSigma> {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if ok(position) && ok(orientation) {
             Ok(PoseSigma {
@@ -104,9 +113,10 @@ impl PoseSigma {
                 orientation,
             })
         } else {
-            Err(format!(
-                "give two positive numbers \"position_m,orientation_rad\" (got {position}, {orientation})"
-            ))
+            Err(BadPoseSigma {
+                position,
+                orientation,
+            })
         }
     }
 }
@@ -204,7 +214,7 @@ impl<'a> ProblemBuilder<'a> {
         let layout = match self.layout {
             Some(l) => l,
             None => Layout::parse(Layout::DEFAULT_SPEC, &profile.robot)
-                .map_err(super::CalibError::Samples)?,
+                .map_err(|e| super::CalibError::Samples(e.to_string()))?,
         };
         let length_sigma = (0..wires)
             .map(|i| profile.wire_uncertainty(i).length_sigma())

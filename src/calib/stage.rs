@@ -3,6 +3,15 @@
 
 use serde::Serialize;
 
+/// Why a stage list does not parse.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StageListError {
+    #[error("unknown stage `{0}` (expected explicit, pose, loop, joint)")]
+    Unknown(String),
+    #[error("no stages given")]
+    Empty,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Stage {
@@ -29,7 +38,7 @@ impl Stage {
         }
     }
 
-    pub fn parse_list(text: &str) -> Result<Vec<Stage>, String> {
+    pub fn parse_list(text: &str) -> Result<Vec<Stage>, StageListError> {
         let stages: Vec<Stage> = text
             .split(',')
             .map(str::trim)
@@ -38,13 +47,11 @@ impl Stage {
                 Stage::ALL
                     .into_iter()
                     .find(|s| s.name() == t)
-                    .ok_or_else(|| {
-                        format!("unknown stage `{t}` (expected explicit, pose, loop, joint)")
-                    })
+                    .ok_or_else(|| StageListError::Unknown(t.to_owned()))
             })
             .collect::<Result<_, _>>()?;
         if stages.is_empty() {
-            return Err("no stages given".into());
+            return Err(StageListError::Empty);
         }
         Ok(stages)
     }

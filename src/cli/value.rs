@@ -100,7 +100,7 @@ pub struct Stages(pub Vec<Stage>);
 pub fn stages(text: &str) -> Result<Stages, ValueError> {
     Stage::parse_list(text)
         .map(Stages)
-        .map_err(ValueError::Stages)
+        .map_err(|e| ValueError::Stages(e.to_string()))
 }
 
 /// The robust loss on the readings: none, huber or cauchy (offered to shell completion).

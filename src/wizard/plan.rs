@@ -214,7 +214,7 @@ pub const WORKSPACE_CELLS: usize = 10;
 pub fn compute(req: &PlanRequest) -> Result<Plan, String> {
     let profile = &req.profile;
     let free = free_spec(&req.changes).ok_or("say what changed: nothing is free")?;
-    let layout = Layout::parse(&free, &profile.robot)?;
+    let layout = Layout::parse(&free, &profile.robot).map_err(|e| e.to_string())?;
     let count = pose_count(
         layout.count,
         profile.robot.wire_count(),

@@ -105,7 +105,7 @@ pub fn parse(text: &str) -> Result<Vec<Line>, String> {
                 let list = option
                     .strip_prefix("stages=")
                     .ok_or_else(|| bad("expected `calibrate` or `calibrate stages=…`"))?;
-                let stages = Stage::parse_list(list).map_err(|e| bad(&e))?;
+                let stages = Stage::parse_list(list).map_err(|e| bad(&e.to_string()))?;
                 let mut seen = Vec::new();
                 for st in &stages {
                     if seen.contains(st) {

@@ -172,16 +172,19 @@ fn free_parameter_selection() {
     assert!(
         Layout::parse("anchors,colours", &robot)
             .unwrap_err()
+            .to_string()
             .contains("unknown parameter class `colours`")
     );
     assert!(
         Layout::parse("anchors:w9", &robot)
             .unwrap_err()
+            .to_string()
             .contains("unknown wire `w9`")
     );
     assert!(
         Layout::parse("", &robot)
             .unwrap_err()
+            .to_string()
             .contains("no free parameters")
     );
 }
