@@ -146,6 +146,8 @@ fn export_cli_dry_run_lists_changes_and_writes_nothing() {
             .arg(&path)
             .arg("--sim")
             .arg(&scenario)
+            .arg("--store")
+            .arg(dir.join("store"))
             .args(extra)
             .output()
             .unwrap()
@@ -312,4 +314,217 @@ fn completions_are_generated() {
             "{shell}"
         );
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The rig check, the backup and the restore, over `wirecal sim --pty`
+// ---------------------------------------------------------------------------------------------
+
+/// `wirecal sim --pty` on a scenario, in a child process: the pty's path, and the child.
+struct SimPty {
+    child: std::process::Child,
+    path: String,
+}
+
+impl SimPty {
+    fn start(scenario: &str) -> SimPty {
+        use std::io::BufRead as _;
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
+            .args(["sim", "--pty", "--scenario"])
+            .arg(repo_path(scenario))
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let path = line.trim().to_owned();
+        assert!(path.starts_with("/dev/"), "{path:?}");
+        SimPty { child, path }
+    }
+
+    /// What every controller of the lab rig holds now, read over the pty.
+    fn controllers(&self) -> Vec<wirecal::export::ControllerState> {
+        let link = Link::open(
+            vec![PortSpec::Serial(wirecal::link::SerialConfig::new(
+                &self.path, 230_400,
+            ))],
+            LinkConfig::default(),
+            None,
+        )
+        .unwrap();
+        let lab = shipped_profile("lab-8x4m");
+        wirecal::export::read_rig(&link.handle(), &lab).unwrap().0
+    }
+
+    fn export(&self, args: &[&std::ffi::OsStr]) -> std::process::Output {
+        std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
+            .arg("export")
+            .args(args)
+            .arg("--port")
+            .arg(&self.path)
+            .output()
+            .unwrap()
+    }
+}
+
+impl Drop for SimPty {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("wirecal-export-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn backups(store: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut files: Vec<_> = std::fs::read_dir(store.join("lab-8x4m/controllers"))
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    files.sort();
+    files
+}
+
+#[test]
+fn another_robots_profile_is_refused_and_writes_nothing() {
+    let sim = SimPty::start("fixtures/sim/lab-moved.yaml");
+    let dir = scratch("refused");
+    let store = dir.join("store");
+    let before = sim.controllers();
+    for (profile, why) in [
+        (
+            "profiles/crane-7.yaml",
+            "belongs to robot `lab-8x4m`, the profile is for `crane-7`",
+        ),
+        (
+            "profiles/crane-7.yaml",
+            "a winch controller at address 8; the profile has 7 wires",
+        ),
+        (
+            "profiles/agri-8x100m.yaml",
+            "the profile is for `agri-8x100m`",
+        ),
+    ] {
+        let o = sim.export(&[
+            repo_path(profile).as_os_str(),
+            "--yes".as_ref(),
+            "--store".as_ref(),
+            store.as_os_str(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{profile}: {err}");
+        assert!(err.contains(why), "{profile}: {err}");
+        assert!(err.contains("nothing was written"), "{err}");
+    }
+    // --force must name the profile's robot, not the rig's.
+    let o = sim.export(&[
+        repo_path("profiles/crane-7.yaml").as_os_str(),
+        "--force".as_ref(),
+        "lab-8x4m".as_ref(),
+        "--store".as_ref(),
+        store.as_os_str(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force must name it"));
+    assert_eq!(
+        sim.controllers(),
+        before,
+        "a refused export changed a controller"
+    );
+    assert!(!store.exists(), "a refused export wrote a backup");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn backup_and_restore_round_trip_over_wirecal_sim_pty() {
+    let sim = SimPty::start("fixtures/sim/lab-moved.yaml");
+    let dir = scratch("restore");
+    let store = dir.join("store");
+    let before = sim.controllers();
+    let target = calibrated(&shipped_profile("lab-8x4m"));
+    let path = dir.join("cal.yaml");
+    target.save(&path).unwrap();
+    let o = sim.export(&[path.as_os_str(), "--store".as_ref(), store.as_os_str()]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(out.contains("exported: 8 updated and verified"), "{out}");
+    let kept = backups(&store);
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    assert!(out.contains(&kept[0].display().to_string()), "{out}");
+    // The backup holds what the controllers held before, names and serials included.
+    let backup = wirecal::export::load_backup(&kept[0]).unwrap();
+    assert_eq!(backup.robot, "lab-8x4m");
+    assert_eq!(backup.controllers, before);
+    let after = sim.controllers();
+    assert_ne!(after, before);
+    for (state, wire) in after.iter().zip(&target.robot.wires) {
+        assert_eq!(state.parameters[keys::ANCHOR_X], wire.anchor.x);
+        assert_eq!(state.robot.as_deref(), Some("lab-8x4m"));
+        assert_eq!(state.wire.as_deref(), Some(wire.name.as_str()));
+    }
+    // Restore: back to what the backup holds, itself backed up first.
+    let o = sim.export(&[
+        "--restore".as_ref(),
+        kept[0].as_os_str(),
+        "--store".as_ref(),
+        store.as_os_str(),
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(sim.controllers(), before);
+    assert_eq!(backups(&store).len(), 2);
+    // A second restore has nothing to write, and writes no backup.
+    let o = sim.export(&[
+        "--restore".as_ref(),
+        kept[0].as_os_str(),
+        "--store".as_ref(),
+        store.as_os_str(),
+    ]);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("8 already up to date"));
+    assert_eq!(backups(&store).len(), 2);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_controller_replaced_since_the_last_export_is_named() {
+    use wirecal::export::{latest_backup, read_rig, rig_mismatches, write_backup};
+    let nominal = shipped_profile("lab-8x4m");
+    let rig = Arc::new(Mutex::new(SimRig::new(&Scenario::exact(
+        nominal.clone(),
+        1,
+    ))));
+    let store = scratch("serial");
+    let (link, _server) = link_to(&rig, None);
+    let h = link.handle();
+    let (states, extra) = read_rig(&h, &nominal).unwrap();
+    assert_eq!(extra, None);
+    assert!(rig_mismatches(&nominal, &states, extra, None).is_empty());
+    write_backup(&store, "lab-8x4m", &states, std::time::SystemTime::now()).unwrap();
+    rig.lock().unwrap().swap_controller(2, "SN-NEW-3");
+    let (states, extra) = read_rig(&h, &nominal).unwrap();
+    let last = latest_backup(&store, "lab-8x4m").unwrap();
+    assert_eq!(
+        rig_mismatches(&nominal, &states, extra, last.as_ref()),
+        vec![
+            "controller 3 (w3) has serial SN-NEW-3 but had SIM-0003 at the last export (a replaced controller?)"
+        ]
+    );
+    std::fs::remove_dir_all(&store).unwrap();
 }

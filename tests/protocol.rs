@@ -3,12 +3,13 @@
 
 mod common;
 
-use common::Rng;
+use common::{Rng, repo_path};
 use wirecal::link::protocol::{
     Address, Decoder, EncodeError, Faults, Frame, FrameError, LinkCounters, MAX_FRAME_LEN,
     MAX_HOST_FRAME_LEN, MAX_TOKEN_LEN, Malformed, Message, Mode, NakCode, PoseReading, SensorInfo,
     Telemetry, Token, WinchInfo, checksum, keys,
 };
+use wirecal::sim::{Scenario, SimRig};
 
 fn token(text: &str) -> Token {
     Token::new(text).unwrap()
@@ -47,6 +48,18 @@ fn every_message() -> Vec<Message> {
             tension_min: 20.0,
             tension_max: 5000.0,
             tension_sensor: true,
+            rate_max: Some(1000),
+        }),
+        Message::WinchInfo(WinchInfo {
+            protocol: 1,
+            firmware: token("wc-2.2"),
+            serial: token("SN-000001"),
+            drum_radius: 0.05,
+            speed_max: 1.0,
+            tension_min: 10.0,
+            tension_max: 800.0,
+            tension_sensor: false,
+            rate_max: None,
         }),
         Message::SensorInfo(SensorInfo {
             protocol: 1,
@@ -81,6 +94,22 @@ fn every_message() -> Vec<Message> {
         Message::Set {
             key: token(keys::ANCHOR_Z),
             value: 25.000000000000004,
+        },
+        Message::SetWord {
+            key: token(keys::ROBOT_NAME),
+            word: Some(token("lab-8x4m")),
+        },
+        Message::SetWord {
+            key: token(keys::WIRE_NAME),
+            word: None,
+        },
+        Message::Word {
+            key: token(keys::WIRE_NAME),
+            word: Some(token("w3")),
+        },
+        Message::Word {
+            key: token(keys::ROBOT_NAME),
+            word: None,
         },
         Message::Save,
         Message::Value {
@@ -664,5 +693,259 @@ fn lower_case_checksum_digits_are_accepted() {
     assert_eq!(
         Frame::decode(text.as_bytes()).map(|f| f.body),
         Ok(Message::Ack)
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The simulated nodes answer what the page says
+// ---------------------------------------------------------------------------------------------
+
+fn lab_rig() -> SimRig {
+    SimRig::new(&Scenario::load(&repo_path("fixtures/sim/lab-moved.yaml")).unwrap())
+}
+
+/// A line with a good checksum around any body text, e.g. `$3,0,7,FOO`.
+fn checked(body: &str) -> Vec<u8> {
+    format!("{body}*{:04X}\n", checksum(body.as_bytes())).into_bytes()
+}
+
+/// What the rig answers to these bytes.
+fn answers(rig: &mut SimRig, bytes: &[u8]) -> Vec<Frame> {
+    rig.receive(bytes);
+    rig.step(0.001);
+    let mut d = Decoder::new();
+    d.feed(&rig.take_output());
+    std::iter::from_fn(|| d.next_frame())
+        .filter_map(Result::ok)
+        .collect()
+}
+
+fn nak(seq: u16, src: u8, code: u8) -> Frame {
+    Frame {
+        dst: Address::HOST,
+        src: Address(src),
+        seq,
+        body: Message::Nak {
+            code: NakCode::from_code(code),
+        },
+    }
+}
+
+#[test]
+fn the_simulated_node_naks_what_it_cannot_read() {
+    let long_word = "k".repeat(MAX_TOKEN_LEN + 1);
+    let cases: Vec<(String, u8)> = vec![
+        ("$3,0,7,FOO".into(), 1),
+        ("$3,0,7,TEN".into(), 2),
+        ("$3,0,7,TEN,1,2".into(), 2),
+        ("$3,0,7,IDLE,1".into(), 2),
+        ("$3,0,7,TEN,abc".into(), 2),
+        ("$3,0,7,TEN,nan".into(), 2),
+        ("$3,0,7,SET,anchor.x,nan".into(), 2),
+        (format!("$3,0,7,GET,{long_word}"), 2),
+        (format!("$3,0,7,SET,{long_word},1"), 2),
+        ("$3,0,7,RATE,-5".into(), 2),
+        ("$3,0,7,CLR,12345".into(), 2),
+        // Integers are 16 bits wide where the page says so; wider is out of range.
+        ("$3,0,7,RATE,65536".into(), 3),
+        ("$3,0,7,RATE,70000".into(), 3),
+        ("$3,0,7,HELLO,99999999999999999999999".into(), 3),
+        // The pose sensor (address 100) answers the same way.
+        ("$100,0,7,FOO".into(), 1),
+        ("$100,0,7,RATE,x".into(), 2),
+    ];
+    for (body, code) in cases {
+        let mut rig = lab_rig();
+        let dst: u8 = body[1..].split(',').next().unwrap().parse().unwrap();
+        assert_eq!(
+            answers(&mut rig, &checked(&body)),
+            vec![nak(7, dst, code)],
+            "{body}"
+        );
+    }
+    // Broadcast, another node's address, a bad checksum or a sender other than the host:
+    // no answer.
+    let mut rig = lab_rig();
+    for body in ["$255,0,7,FOO", "$77,0,7,FOO", "$3,5,7,FOO"] {
+        assert_eq!(answers(&mut rig, &checked(body)), vec![], "{body}");
+    }
+    assert_eq!(answers(&mut rig, b"$3,0,7,FOO*0000\n"), vec![]);
+}
+
+#[test]
+fn the_simulated_winch_validates_what_is_set() {
+    let set = |rig: &mut SimRig, seq: u16, key: &str, value: f64| {
+        answers(
+            rig,
+            &line(&Frame::request(
+                Address(1),
+                seq,
+                Message::Set {
+                    key: token(key),
+                    value,
+                },
+            )),
+        )
+        .into_iter()
+        .map(|f| f.body)
+        .collect::<Vec<_>>()
+    };
+    let out_of_range = vec![Message::Nak {
+        code: NakCode::OutOfRange,
+    }];
+    let mut rig = lab_rig();
+    let tension_max = rig.saved_parameter(0, keys::TENSION_MAX).unwrap();
+    let tension_min = rig.saved_parameter(0, keys::TENSION_MIN).unwrap();
+    for (key, value) in [
+        (keys::PULLEY_RADIUS, -1.0),
+        (keys::TENSION_MIN, tension_max + 1.0),
+        (keys::TENSION_MAX, tension_min - 1.0),
+        (keys::TENSION_MIN, -1.0),
+        (keys::WATCHDOG_TIMEOUT, 1e308),
+        (keys::WATCHDOG_TIMEOUT, 0.01),
+        (keys::AXIS_X, 1.5),
+        (keys::ANCHOR_X, 1e300),
+        (keys::ADDRESS, 300.0),
+    ] {
+        assert_eq!(set(&mut rig, 1, key, value), out_of_range, "{key} {value}");
+    }
+    // An axis component that would leave no axis: zero the others, then x.
+    let mut rig = lab_rig();
+    let ax = rig.saved_parameter(0, keys::AXIS_X).unwrap();
+    let ay = rig.saved_parameter(0, keys::AXIS_Y).unwrap();
+    let az = rig.saved_parameter(0, keys::AXIS_Z).unwrap();
+    // Set the axis to x alone, the larger component first, so it is never degenerate.
+    assert_eq!(
+        set(&mut rig, 2, keys::AXIS_X, 1.0),
+        vec![Message::Ack],
+        "{ax}"
+    );
+    assert_eq!(
+        set(&mut rig, 3, keys::AXIS_Y, 0.0),
+        vec![Message::Ack],
+        "{ay}"
+    );
+    assert_eq!(
+        set(&mut rig, 4, keys::AXIS_Z, 0.0),
+        vec![Message::Ack],
+        "{az}"
+    );
+    assert_eq!(set(&mut rig, 5, keys::AXIS_X, 0.0), out_of_range);
+    // SAVE refuses an axis that is not a unit vector.
+    assert_eq!(set(&mut rig, 6, keys::AXIS_Y, 0.6), vec![Message::Ack]);
+    let save = answers(
+        &mut rig,
+        &line(&Frame::request(Address(1), 7, Message::Save)),
+    );
+    assert_eq!(
+        save.into_iter().map(|f| f.body).collect::<Vec<_>>(),
+        out_of_range
+    );
+    assert_eq!(set(&mut rig, 8, keys::AXIS_X, 0.8), vec![Message::Ack]);
+    let save = answers(
+        &mut rig,
+        &line(&Frame::request(Address(1), 9, Message::Save)),
+    );
+    assert_eq!(
+        save.into_iter().map(|f| f.body).collect::<Vec<_>>(),
+        vec![Message::Ack]
+    );
+    // Nothing refused was stored.
+    assert_eq!(rig.saved_parameter(0, keys::WATCHDOG_TIMEOUT), Some(0.25));
+    assert_eq!(rig.saved_parameter(0, keys::TENSION_MIN), Some(tension_min));
+}
+
+#[test]
+fn the_simulated_winch_keeps_its_robot_and_wire_names_and_reports_its_rate() {
+    let mut rig = lab_rig();
+    let get = |rig: &mut SimRig, key: &str| {
+        answers(
+            rig,
+            &line(&Frame::request(
+                Address(2),
+                1,
+                Message::Get { key: token(key) },
+            )),
+        )
+        .into_iter()
+        .map(|f| f.body)
+        .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        get(&mut rig, keys::ROBOT_NAME),
+        vec![Message::Word {
+            key: token(keys::ROBOT_NAME),
+            word: Some(token("lab-8x4m")),
+        }]
+    );
+    assert_eq!(
+        get(&mut rig, keys::WIRE_NAME),
+        vec![Message::Word {
+            key: token(keys::WIRE_NAME),
+            word: Some(token("w2")),
+        }]
+    );
+    let set = Message::SetWord {
+        key: token(keys::ROBOT_NAME),
+        word: Some(token("crane-7")),
+    };
+    assert_eq!(
+        answers(&mut rig, &line(&Frame::request(Address(2), 2, set)))[0].body,
+        Message::Ack
+    );
+    assert_eq!(
+        rig.saved_word(1, keys::ROBOT_NAME),
+        Some(Some("lab-8x4m".into()))
+    );
+    answers(
+        &mut rig,
+        &line(&Frame::request(Address(2), 3, Message::Save)),
+    );
+    assert_eq!(
+        rig.saved_word(1, keys::ROBOT_NAME),
+        Some(Some("crane-7".into()))
+    );
+    let hello = answers(
+        &mut rig,
+        &line(&Frame::request(
+            Address(2),
+            4,
+            Message::Hello { protocol: 1 },
+        )),
+    );
+    let Message::WinchInfo(info) = hello[0].body else {
+        panic!("{hello:?}")
+    };
+    assert_eq!(info.rate_max, Some(1000));
+    let rate = |rig: &mut SimRig, hz| {
+        answers(
+            rig,
+            &line(&Frame::request(Address(2), 5, Message::Rate { hz })),
+        )[0]
+        .body
+    };
+    assert_eq!(rate(&mut rig, 1000), Message::Ack);
+    assert_eq!(
+        rate(&mut rig, 1001),
+        Message::Nak {
+            code: NakCode::OutOfRange
+        }
+    );
+}
+
+#[test]
+fn integers_wider_than_their_field_are_out_of_range_not_malformed_numbers() {
+    let decode = |body: &str| Frame::decode(&checked(body)[..checked(body).len() - 1]);
+    assert_eq!(
+        decode("$0,3,1,RATE,65536"),
+        Err(FrameError::Malformed(Malformed::OutOfRange))
+    );
+    assert_eq!(
+        decode("$0,3,1,RATE,-1"),
+        Err(FrameError::Malformed(Malformed::Number))
+    );
+    assert_eq!(
+        decode("$0,3,1,NAK,256"),
+        Err(FrameError::Malformed(Malformed::OutOfRange))
     );
 }

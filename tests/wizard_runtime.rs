@@ -16,6 +16,13 @@ use wirecal::wizard::msg::{Effect, Msg};
 use wirecal::wizard::runtime::{Backend, LinkBackend, execute, store_profile};
 use wizard_util::scenario;
 
+/// A profile store of the test's own.
+fn store_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("wirecal-rt-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
 fn rig() -> LinkBackend {
     let (host, rig_end) = pipe_pair();
     let rig = Arc::new(Mutex::new(SimRig::new(&scenario())));
@@ -31,6 +38,7 @@ fn rig() -> LinkBackend {
         link,
         rig: Some(rig),
         server: Some(server),
+        store: store_dir("push"),
     }
 }
 
@@ -115,13 +123,49 @@ fn the_push_writes_saves_and_verifies_every_controller() {
         panic!("no answer from the push");
     };
     assert!(ok, "{lines:?}");
-    assert_eq!(lines.len(), 8);
+    assert_eq!(lines.len(), 9, "{lines:?}");
+    // The controllers' previous values were kept in the store first.
+    let backup = lines[8].strip_prefix("backup ").expect("a backup line");
+    assert!(backup.contains("lab-8x4m/controllers/"), "{backup}");
+    let kept = wirecal::export::load_backup(std::path::Path::new(backup)).unwrap();
+    assert_eq!(
+        kept.controllers[5].parameters[keys::ENCODER_OFFSET],
+        scenario().nominal.robot.wires[5].offset
+    );
     let rig = b.rig.as_ref().unwrap().lock().unwrap();
     assert_eq!(rig.saved_parameter(5, keys::ENCODER_OFFSET), Some(0.35));
     assert_eq!(
         rig.saved_parameter(0, keys::ANCHOR_X),
         Some(profile.robot.wires[0].anchor.x)
     );
+}
+
+#[test]
+fn the_push_refuses_another_robots_profile_and_writes_nothing() {
+    let mut b = rig();
+    b.store = store_dir("push-refused");
+    let mut profile = scenario().nominal;
+    profile.robot_name = "crane-7".into();
+    profile.robot.wires[0].anchor += Vector3::new(0.12, -0.05, 0.0);
+    let (tx, rx) = mpsc::channel();
+    execute(Effect::Push(Box::new(profile)), &mut b, &tx);
+    let Ok(Msg::Pushed { lines, ok }) = rx.recv_timeout(Duration::from_secs(20)) else {
+        panic!("no answer from the push");
+    };
+    assert!(!ok);
+    assert!(lines[0].starts_with("refused"), "{lines:?}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("belongs to robot `lab-8x4m`")),
+        "{lines:?}"
+    );
+    let rig = b.rig.as_ref().unwrap().lock().unwrap();
+    assert_eq!(
+        rig.saved_parameter(0, keys::ANCHOR_X),
+        Some(scenario().nominal.robot.wires[0].anchor.x)
+    );
+    assert!(!b.store.exists(), "nothing is backed up for a refused push");
 }
 
 #[test]

@@ -1,29 +1,46 @@
 //! `export`: write a profile into the winch controllers.
 
 use std::fmt::Write as _;
+use std::io::IsTerminal as _;
 use std::path::PathBuf;
+use std::time::SystemTime;
 
 use serde::Serialize;
 
 use super::{CliError, Output, exit, load, to_json};
-use crate::export::{Outcome, WinchPlan, apply, plan};
+use crate::export::{
+    Backup, ExportError, Outcome, WinchPlan, apply, backup_mismatches, latest_backup, load_backup,
+    plan_from, read_controller, read_rig, restore_plan, rig_mismatches, robot_word, write_backup,
+};
+use crate::link::protocol::Address;
 use crate::link::{Link, LinkConfig, PortSpec, SerialConfig, pipe_pair};
 use crate::sim::{Scenario, SimRig, SimServer};
 
-/// Write a profile into the winch controllers: SET what differs, SAVE, read back, verify
+/// Write a profile into the winch controllers: check the rig, back up, SET what differs, SAVE, verify
 #[derive(Debug, clap::Args)]
 #[command(
     long_about = "Write a profile into the winch controllers. Each controller \
     (wire i of the profile at address i+1) keeps its wire's encoder offset, pulley anchor, \
-    axis and radius, attachment and tension limits. wirecal reads what every controller \
-    holds, writes what differs, saves it, reads it back and verifies. --dry-run only shows \
-    what would change. A failure part-way says which controllers hold the new values and \
-    which the old; running the command again finishes the job.",
+    axis and radius, attachment and tension limits, and the robot's and the wire's name. \
+    First wirecal establishes that the controllers belong to the profile's robot: the robot \
+    and wire names they keep, a winch beyond the profile's last wire, and a serial number \
+    other than at the last export are refused (exit 2) with what differs, writing nothing; \
+    --force ROBOT, naming the profile's robot, is the only way past it. Then it saves what \
+    the controllers hold as <store>/<robot>/controllers/<UTC time>.yaml (fsync'd before the \
+    first SET), shows what will change and asks y/n when stdin is a terminal (--yes skips \
+    the question), writes what differs, saves it, reads it back and verifies. --dry-run only \
+    shows what would change. --restore BACKUP writes a backup file back the same way. A \
+    failure part-way says which controllers hold the new values and which the old; running \
+    the command again finishes the job.",
     group(clap::ArgGroup::new("rig").required(true).args(["ports", "sim"]))
 )]
 pub struct Args {
     /// The profile to export
-    pub profile: PathBuf,
+    #[arg(required_unless_present = "restore", conflicts_with = "restore")]
+    pub profile: Option<PathBuf>,
+    /// Write a controller backup (from <store>/<robot>/controllers/) back instead
+    #[arg(long, value_name = "BACKUP")]
+    pub restore: Option<PathBuf>,
     /// Serial port(s) of the controllers
     #[arg(long = "port", value_name = "DEV")]
     pub ports: Vec<PathBuf>,
@@ -33,6 +50,15 @@ pub struct Args {
     /// Export to a simulated rig instead (a scenario file, see `wirecal sim`)
     #[arg(long, value_name = "SCENARIO")]
     pub sim: Option<PathBuf>,
+    /// The profile store, where the controller backups are kept
+    #[arg(long, value_name = "DIR", default_value = "profiles")]
+    pub store: PathBuf,
+    /// Write although the controllers do not match; give the robot's name to confirm
+    #[arg(long, value_name = "ROBOT")]
+    pub force: Option<String>,
+    /// Write without asking, even when stdin is a terminal
+    #[arg(long)]
+    pub yes: bool,
     /// Show what would change; write nothing
     #[arg(long)]
     pub dry_run: bool,
@@ -45,12 +71,47 @@ pub struct Args {
 struct Json<'a> {
     plan: &'a [WinchPlan],
     dry_run: bool,
+    backup: Option<String>,
+    forced: &'a [String],
     outcome: Option<&'a Outcome>,
+}
+
+/// What is to be written and onto which rig: a profile, or a backup to restore.
+enum Job {
+    Export(Box<crate::profile::Profile>),
+    Restore(Backup),
+}
+
+impl Job {
+    fn robot(&self) -> &str {
+        match self {
+            Job::Export(p) => &p.robot_name,
+            Job::Restore(b) => &b.robot,
+        }
+    }
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
     let dry_run = args.dry_run;
-    let profile = load(&args.profile)?;
+    let job = match (&args.profile, &args.restore) {
+        (_, Some(path)) => Job::Restore(load_backup(path).map_err(CliError::input)?),
+        (Some(path), None) => Job::Export(Box::new(load(path)?)),
+        (None, None) => return Err(CliError::input("give a profile, or --restore BACKUP")),
+    };
+    if let Job::Export(p) = &job {
+        robot_word(&p.robot_name).map_err(CliError::input)?;
+    }
+    if let Some(robot) = args.force.as_deref().filter(|r| *r != job.robot()) {
+        return Err(CliError::input(format!(
+            "--force {robot}: the {} is for robot `{}`; --force must name it",
+            if matches!(job, Job::Export(_)) {
+                "profile"
+            } else {
+                "backup"
+            },
+            job.robot()
+        )));
+    }
     // The simulated rig lives as long as this command.
     let mut _server = None;
     let specs = match &args.sim {
@@ -69,20 +130,84 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let link = Link::open(specs, LinkConfig::default(), None)
         .map_err(|e| CliError::failed(format!("cannot open the link: {e}")))?;
     let handle = link.handle();
-    let plans = plan(&handle, &profile).map_err(|e| {
+    let unreadable = |e: ExportError| {
         CliError::failed(format!(
             "cannot read the controllers: {e}; nothing was written"
         ))
-    })?;
-    let outcome = (!dry_run).then(|| apply(&handle, &plans));
+    };
+    let (states, plans, mismatches) = match &job {
+        Job::Export(profile) => {
+            let (states, extra) = read_rig(&handle, profile).map_err(unreadable)?;
+            let last = latest_backup(&args.store, &profile.robot_name).map_err(CliError::input)?;
+            let mismatches = rig_mismatches(profile, &states, extra, last.as_ref());
+            let plans = plan_from(profile, &states);
+            (states, plans, mismatches)
+        }
+        Job::Restore(backup) => {
+            let states = backup
+                .controllers
+                .iter()
+                .map(|c| {
+                    let name = c
+                        .wire
+                        .clone()
+                        .unwrap_or_else(|| format!("controller {}", c.node));
+                    read_controller(&handle, Address(c.node), &name)
+                })
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(unreadable)?;
+            let mismatches = backup_mismatches(backup, &states);
+            (states.clone(), restore_plan(backup, &states), mismatches)
+        }
+    };
+    if !mismatches.is_empty() && args.force.is_none() {
+        return Err(CliError::input(format!(
+            "refused, nothing was written: {}. If these controllers are to be {}'s, run again with --force {}",
+            mismatches.join("; "),
+            job.robot(),
+            job.robot()
+        )));
+    }
+    let pending = plans.iter().any(|p| !p.is_empty());
+    let mut backup = None;
+    let mut outcome = None;
+    let mut declined = false;
+    if !dry_run && pending && !args.yes && std::io::stdin().is_terminal() {
+        eprint!(
+            "{}write these changes? [y/N] ",
+            table(&plans, false, None, &[])
+        );
+        declined = !confirmed();
+    }
+    if !dry_run && !declined {
+        if pending {
+            // What the controllers hold, on disk and fsync'd before the first SET.
+            let path = write_backup(&args.store, job.robot(), &states, SystemTime::now())
+                .map_err(|e| CliError::failed(format!("{e}; nothing was written")))?;
+            backup = Some(path.display().to_string());
+        }
+        // With nothing pending this writes nothing and reports every controller current.
+        outcome = Some(apply(&handle, &plans));
+    }
+    let forced = if args.force.is_some() {
+        mismatches
+    } else {
+        Vec::new()
+    };
     let text = if args.json {
         to_json(&Json {
             plan: &plans,
             dry_run,
+            backup: backup.clone(),
+            forced: &forced,
             outcome: outcome.as_ref(),
         })
     } else {
-        table(&plans, dry_run, outcome.as_ref())
+        let mut t = table(&plans, dry_run, outcome.as_ref(), &forced);
+        if let Some(b) = &backup {
+            let _ = writeln!(t, "backup of the controllers' previous values: {b}");
+        }
+        t
     };
     let (code, note) = match &outcome {
         Some(o) if !o.complete() => {
@@ -90,12 +215,17 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             (
                 exit::FAILED,
                 Some(format!(
-                    "export stopped at {wire}: {why}. New values saved on: {}. Old values still on: {}. Run the command again to finish.",
+                    "export stopped at {wire}: {why}. New values saved on: {}. Old values still on: {}. Run the command again to finish, or restore the backup with --restore {}.",
                     list(&o.updated),
-                    list(&[vec![wire.clone()], o.not_reached.clone()].concat())
+                    list(&[vec![wire.clone()], o.not_reached.clone()].concat()),
+                    backup.as_deref().unwrap_or("BACKUP"),
                 )),
             )
         }
+        None if declined => (
+            exit::FAILED,
+            Some("not confirmed: nothing was written".to_owned()),
+        ),
         _ => (exit::SUCCESS, None),
     };
     Ok(Output {
@@ -103,6 +233,13 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         code,
         note,
     })
+}
+
+/// The operator's answer on stdin: `y` or `yes` goes on, anything else stops.
+fn confirmed() -> bool {
+    let mut answer = String::new();
+    std::io::stdin().read_line(&mut answer).is_ok()
+        && matches!(answer.trim().to_ascii_lowercase().as_str(), "y" | "yes")
 }
 
 fn list(v: &[String]) -> String {
@@ -113,10 +250,18 @@ fn list(v: &[String]) -> String {
     }
 }
 
-fn table(plans: &[WinchPlan], dry_run: bool, outcome: Option<&Outcome>) -> String {
+fn table(
+    plans: &[WinchPlan],
+    dry_run: bool,
+    outcome: Option<&Outcome>,
+    forced: &[String],
+) -> String {
     let mut out = String::new();
+    for m in forced {
+        let _ = writeln!(out, "forced past: {m}");
+    }
     for p in plans {
-        if p.changes.is_empty() {
+        if p.is_empty() {
             let _ = writeln!(out, "{} (controller {}): up to date", p.wire, p.node);
             continue;
         }
@@ -130,10 +275,19 @@ fn table(plans: &[WinchPlan], dry_run: bool, outcome: Option<&Outcome>) -> Strin
                 format!("{}", c.target)
             );
         }
+        for n in &p.names {
+            let _ = writeln!(
+                out,
+                "    {:<16} {:>16} -> {:<16}",
+                n.key,
+                n.current.as_deref().unwrap_or("(none)"),
+                n.target.as_deref().unwrap_or("(none)")
+            );
+        }
     }
     match outcome {
         None if dry_run => {
-            let n: usize = plans.iter().map(|p| p.changes.len()).sum();
+            let n: usize = plans.iter().map(|p| p.changes.len() + p.names.len()).sum();
             let _ = writeln!(out, "dry run: {n} values would change; nothing was written");
         }
         Some(o) if o.complete() => {

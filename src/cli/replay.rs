@@ -322,6 +322,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         link,
         rig: Some(rig),
         server: Some(server),
+        store: args.out.clone(),
     };
     for a in crate::wizard::headless::session_start_actions(&journal_path, &app.nominal) {
         backend.journal_action(&a);

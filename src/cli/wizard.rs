@@ -258,7 +258,12 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     if args.replay.is_none() {
         initial.push(crate::wizard::Effect::QueryWinchLimits(app.wire_count()));
     }
-    let mut backend = LinkBackend { link, rig, server };
+    let mut backend = LinkBackend {
+        link,
+        rig,
+        server,
+        store: args.out_dir.clone(),
+    };
     let app = crate::wizard::runtime::run(app, &mut backend, initial)
         .map_err(|e| CliError::failed(format!("terminal: {e}")))?;
     if let Some(s) = backend.server.take() {

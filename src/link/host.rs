@@ -494,6 +494,26 @@ impl LinkHandle {
         self.expect_ack(dst, Message::Set { key, value })
     }
 
+    /// Read a word-valued parameter ([`keys::WORDS`](super::protocol::keys::WORDS));
+    /// `None`: the controller holds none.
+    pub fn get_word(&self, dst: Address, key: &str) -> Result<Option<Token>, LinkError> {
+        let key = Token::new(key).map_err(|e| LinkError::Encode(format!("key `{key}`: {e}")))?;
+        match self.request(dst, Message::Get { key })? {
+            Message::Word { key: k, word } if k == key => Ok(word),
+            other => Err(LinkError::Unexpected {
+                dst,
+                request: "GET".into(),
+                answer: other.mnemonic().into(),
+            }),
+        }
+    }
+
+    /// Write a word-valued parameter; `None` clears it.
+    pub fn set_word(&self, dst: Address, key: &str, word: Option<Token>) -> Result<(), LinkError> {
+        let key = Token::new(key).map_err(|e| LinkError::Encode(format!("key `{key}`: {e}")))?;
+        self.expect_ack(dst, Message::SetWord { key, word })
+    }
+
     pub fn save(&self, dst: Address) -> Result<(), LinkError> {
         self.expect_ack(dst, Message::Save)
     }

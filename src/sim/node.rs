@@ -8,12 +8,21 @@ use std::collections::BTreeMap;
 use super::rig::SimRig;
 use super::scenario::PoseSensorSpec;
 use crate::link::protocol::{
-    self, Address, Decoder, Faults, Frame, Message, Mode, NakCode, PROTOCOL_VERSION, SensorInfo,
-    Token, WinchInfo, keys,
+    self, Address, Decoder, Faults, Frame, FrameError, Malformed, Message, Mode, NakCode,
+    PROTOCOL_VERSION, SensorInfo, Token, WinchInfo, keys,
 };
 use crate::model::Wire;
 
 const DRUM_RADIUS: f64 = 0.0625;
+
+/// The highest telemetry rate a simulated winch streams, Hz (in its `HELLO` answer).
+pub const WINCH_RATE_MAX: u16 = 1000;
+/// The highest rate the simulated pose sensor streams, Hz.
+pub const SENSOR_RATE_MAX: u16 = 500;
+/// The longest watchdog timeout a controller takes, s (`watchdog.timeout`).
+pub const WATCHDOG_TIMEOUT_MAX: f64 = 10.0;
+/// The largest magnitude of a position-like parameter (anchor, attachment, offset), m.
+pub const POSITION_MAX: f64 = 1e6;
 
 #[derive(Debug, Clone)]
 pub(super) struct Winch {
@@ -33,6 +42,11 @@ pub(super) struct Winch {
     pub(super) attached: bool,
     pub(super) params: BTreeMap<String, f64>,
     pub(super) saved: BTreeMap<String, f64>,
+    /// The word-valued parameters ([`keys::WORDS`]), `None` when not set.
+    pub(super) words: BTreeMap<&'static str, Option<Token>>,
+    pub(super) saved_words: BTreeMap<&'static str, Option<Token>>,
+    /// The controller's serial number, as `HELLO` reports it.
+    pub(super) serial: String,
     pub(super) rate_hz: u16,
     pub(super) next_tlm: f64,
     pub(super) tlm_seq: u16,
@@ -43,6 +57,41 @@ pub(super) struct Winch {
 impl Winch {
     pub(super) fn param(&self, key: &str) -> f64 {
         self.params.get(key).copied().unwrap_or(0.0)
+    }
+
+    /// Whether `value` may be written to `key`, given what the controller holds now: the
+    /// checks `wirecal-protocol(7)` lists under PARAMETERS.
+    fn accepts(&self, key: &str, value: f64) -> bool {
+        let axis = |k: &str| if k == key { value } else { self.param(k) };
+        match key {
+            keys::WATCHDOG_TIMEOUT => (0.02..=WATCHDOG_TIMEOUT_MAX).contains(&value),
+            keys::ADDRESS => (1.0..=254.0).contains(&value) && value.fract() == 0.0,
+            keys::SPEED_MAX | keys::DRUM_RADIUS => value > 0.0,
+            keys::PULLEY_RADIUS => value >= 0.0,
+            keys::TENSION_MIN => value >= 0.0 && value <= self.param(keys::TENSION_MAX),
+            keys::TENSION_MAX => value >= self.param(keys::TENSION_MIN),
+            keys::AXIS_X | keys::AXIS_Y | keys::AXIS_Z => {
+                let norm = [keys::AXIS_X, keys::AXIS_Y, keys::AXIS_Z]
+                    .map(axis)
+                    .iter()
+                    .map(|c| c * c)
+                    .sum::<f64>()
+                    .sqrt();
+                value.abs() <= 1.0 && norm >= 0.5
+            }
+            _ => value.abs() <= POSITION_MAX,
+        }
+    }
+
+    /// The pulley axis as held, if it is a unit vector (what `SAVE` requires).
+    fn axis_is_unit(&self) -> bool {
+        let norm = [keys::AXIS_X, keys::AXIS_Y, keys::AXIS_Z]
+            .map(|k| self.param(k))
+            .iter()
+            .map(|c| c * c)
+            .sum::<f64>()
+            .sqrt();
+        (norm - 1.0).abs() <= 1e-6
     }
 }
 
@@ -57,7 +106,13 @@ pub(super) struct Sensor {
 impl Winch {
     /// Winch `index` (0-based, address `index + 1`) at power-on: idle, parameters from the
     /// nominal wire `w`, the cable paid out to `length` and attached.
-    pub(super) fn power_on(index: usize, w: &Wire, speed_max: f64, length: f64) -> Winch {
+    pub(super) fn power_on(
+        index: usize,
+        robot: &str,
+        w: &Wire,
+        speed_max: f64,
+        length: f64,
+    ) -> Winch {
         let mut params = BTreeMap::new();
         let a = w.anchor;
         let e = w.axis.into_inner();
@@ -83,6 +138,12 @@ impl Winch {
         ] {
             params.insert(k.to_owned(), v);
         }
+        // The rig was commissioned with its nominal profile: each controller knows its robot
+        // and its wire.
+        let words = BTreeMap::from([
+            (keys::ROBOT_NAME, Token::new(robot).ok()),
+            (keys::WIRE_NAME, Token::new(&w.name).ok()),
+        ]);
         Winch {
             address: Address((index + 1) as u8),
             mode: Mode::Idle,
@@ -98,6 +159,9 @@ impl Winch {
             attached: true,
             saved: params.clone(),
             params,
+            saved_words: words.clone(),
+            words,
+            serial: format!("SIM-{:04}", index + 1),
             rate_hz: 0,
             next_tlm: 0.0,
             tlm_seq: 0,
@@ -135,8 +199,14 @@ impl SimRig {
         }
         self.decoders[port].feed(bytes);
         while let Some(result) = self.decoders[port].next_frame() {
-            if let Ok(frame) = result {
-                self.handle(&frame, hears);
+            match result {
+                Ok(frame) => self.handle(&frame, hears),
+                Err(FrameError::Malformed(why)) => {
+                    if let Some(header) = self.decoders[port].rejected_header() {
+                        self.refuse_unreadable(header, why, hears);
+                    }
+                }
+                Err(_) => {}
             }
         }
     }
@@ -202,6 +272,37 @@ impl SimRig {
 
     // ---- protocol ----
 
+    /// A frame with a good checksum whose message did not parse: the node it was sent to
+    /// answers NAK 1 (unknown type), 3 (an integer wider than its field) or 2 (anything
+    /// else); a broadcast, or a frame not from the host, is not answered.
+    fn refuse_unreadable(
+        &mut self,
+        (dst, src, seq): (Address, Address, u16),
+        why: Malformed,
+        hears: Option<&[Address]>,
+    ) {
+        let wired = hears.is_none_or(|list| list.contains(&dst));
+        let known = self.winches.iter().any(|w| w.address == dst)
+            || self.sensor.as_ref().is_some_and(|s| s.spec.address == dst);
+        if dst.is_broadcast() || src != Address::HOST || !wired || !known {
+            return;
+        }
+        if let Some(i) = self.winches.iter().position(|w| w.address == dst) {
+            self.winches[i].last_host = self.time;
+        }
+        let code = match why {
+            Malformed::UnknownMessage => NakCode::UnknownMessage,
+            Malformed::OutOfRange => NakCode::OutOfRange,
+            _ => NakCode::BadArguments,
+        };
+        self.send(&Frame {
+            dst: src,
+            src: dst,
+            seq,
+            body: Message::Nak { code },
+        });
+    }
+
     pub(super) fn handle(&mut self, frame: &Frame, hears: Option<&[Address]>) {
         let wired = |a: Address| hears.is_none_or(|list| list.contains(&a));
         let targets: Vec<usize> = (0..self.winches.len())
@@ -255,7 +356,7 @@ impl SimRig {
                     return Self::nak(NakCode::UnsupportedVersion);
                 }
                 let w = &self.winches[i];
-                let serial = Token::new(&format!("SIM-{:04}", i + 1)).ok()?;
+                let serial = Token::new(&w.serial).ok()?;
                 Some(Message::WinchInfo(WinchInfo {
                     protocol: PROTOCOL_VERSION,
                     firmware: Token::new(concat!("wirecal-sim-", env!("CARGO_PKG_VERSION")))
@@ -266,6 +367,7 @@ impl SimRig {
                     tension_min: w.param(keys::TENSION_MIN),
                     tension_max: w.param(keys::TENSION_MAX),
                     tension_sensor: true,
+                    rate_max: Some(WINCH_RATE_MAX),
                 }))
             }
             Message::Idle
@@ -275,7 +377,7 @@ impl SimRig {
             | Message::Velocity { .. }
             | Message::Position { .. } => self.mode_command(i, &frame.body),
             Message::Rate { hz } => {
-                if hz > 1000 {
+                if hz > WINCH_RATE_MAX {
                     return Self::nak(NakCode::OutOfRange);
                 }
                 let w = &mut self.winches[i];
@@ -296,31 +398,44 @@ impl SimRig {
                 w.faults = Faults(w.faults.0 & !mask.0);
                 Some(Message::Ack)
             }
-            Message::Get { key } => match self.winches[i].params.get(key.as_str()) {
-                Some(&value) => Some(Message::Value { key, value }),
-                None => Self::nak(NakCode::UnknownKey),
-            },
+            Message::Get { key } => {
+                let w = &self.winches[i];
+                if let Some(&word) = w.words.get(key.as_str()) {
+                    return Some(Message::Word { key, word });
+                }
+                match w.params.get(key.as_str()) {
+                    Some(&value) => Some(Message::Value { key, value }),
+                    None => Self::nak(NakCode::UnknownKey),
+                }
+            }
             Message::Set { key, value } => {
                 let w = &mut self.winches[i];
-                let Some(slot) = w.params.get_mut(key.as_str()) else {
+                if !w.params.contains_key(key.as_str()) {
                     return Self::nak(NakCode::UnknownKey);
-                };
-                let ok = match key.as_str() {
-                    keys::WATCHDOG_TIMEOUT => value >= 0.02,
-                    keys::ADDRESS => (1.0..=254.0).contains(&value) && value.fract() == 0.0,
-                    keys::SPEED_MAX | keys::DRUM_RADIUS => value > 0.0,
-                    keys::TENSION_MIN | keys::TENSION_MAX => value >= 0.0,
-                    _ => true,
-                };
-                if !ok {
+                }
+                if !w.accepts(key.as_str(), value) {
                     return Self::nak(NakCode::OutOfRange);
                 }
-                *slot = value;
+                w.params.insert(key.as_str().to_owned(), value);
                 Some(Message::Ack)
+            }
+            Message::SetWord { key, word } => {
+                let w = &mut self.winches[i];
+                match w.words.get_mut(key.as_str()) {
+                    Some(slot) => {
+                        *slot = word;
+                        Some(Message::Ack)
+                    }
+                    None => Self::nak(NakCode::UnknownKey),
+                }
             }
             Message::Save => {
                 let w = &mut self.winches[i];
+                if !w.axis_is_unit() {
+                    return Self::nak(NakCode::OutOfRange);
+                }
                 w.saved = w.params.clone();
+                w.saved_words = w.words.clone();
                 Some(Message::Ack)
             }
             _ => Self::nak(NakCode::UnknownMessage),
@@ -402,11 +517,11 @@ impl SimRig {
                     protocol: PROTOCOL_VERSION,
                     firmware: Token::new("wirecal-sim-pose").ok()?,
                     serial: Token::new("SIM-POSE").ok()?,
-                    rate_max: 500,
+                    rate_max: SENSOR_RATE_MAX,
                 }))
             }
             Message::Rate { hz } => {
-                if hz > 500 {
+                if hz > SENSOR_RATE_MAX {
                     return Self::nak(NakCode::OutOfRange);
                 }
                 s.rate_hz = hz;
@@ -431,6 +546,7 @@ impl SimRig {
             | Message::Position { .. }
             | Message::Get { .. }
             | Message::Set { .. }
+            | Message::SetWord { .. }
             | Message::Save => Self::nak(NakCode::Unsupported),
             _ => Self::nak(NakCode::UnknownMessage),
         }

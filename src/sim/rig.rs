@@ -87,7 +87,15 @@ impl SimRig {
             .iter()
             .zip(&lengths)
             .enumerate()
-            .map(|(i, (w, &l))| Winch::power_on(i, w, scenario.winch_speed_max, l))
+            .map(|(i, (w, &l))| {
+                Winch::power_on(
+                    i,
+                    &scenario.nominal.robot_name,
+                    w,
+                    scenario.winch_speed_max,
+                    l,
+                )
+            })
             .collect();
         SimRig {
             truth: scenario.truth.clone(),
@@ -142,6 +150,23 @@ impl SimRig {
     /// A parameter as the controller holds it in non-volatile memory (after `SAVE`).
     pub fn saved_parameter(&self, wire: usize, key: &str) -> Option<f64> {
         self.winches.get(wire)?.saved.get(key).copied()
+    }
+
+    /// A word-valued parameter (`robot.name`, `wire.name`) as the controller holds it in
+    /// non-volatile memory; `Some(None)` when it is not set.
+    pub fn saved_word(&self, wire: usize, key: &str) -> Option<Option<String>> {
+        let w = self.winches.get(wire)?;
+        w.saved_words
+            .get(key)
+            .map(|t| t.map(|t| t.as_str().to_owned()))
+    }
+
+    /// Replace winch `wire`'s controller by another unit with serial number `serial` that
+    /// holds the same parameters (a swapped board): `HELLO` reports the new serial.
+    pub fn swap_controller(&mut self, wire: usize, serial: &str) {
+        if let Some(w) = self.winches.get_mut(wire) {
+            w.serial = serial.to_owned();
+        }
     }
 
     /// Everything the rig has sent since the last call, as one stream.

@@ -70,6 +70,8 @@ pub struct LinkBackend {
     pub link: Link,
     pub rig: Option<Arc<Mutex<SimRig>>>,
     pub server: Option<SimServer>,
+    /// The profile store, where a push keeps its backup of the controllers.
+    pub store: PathBuf,
 }
 
 fn address(wire: usize) -> Address {
@@ -116,8 +118,9 @@ impl Backend for LinkBackend {
     }
     fn push(&mut self, profile: Profile, reply: Sender<Msg>) {
         let handle = self.link.handle();
+        let store = self.store.clone();
         std::thread::spawn(move || {
-            let _ = reply.send(push(&handle, &profile));
+            let _ = reply.send(push(&handle, &profile, &store));
         });
     }
     fn query_limits(&mut self, wires: usize, reply: Sender<Msg>) {
@@ -143,24 +146,54 @@ impl Backend for LinkBackend {
     }
 }
 
-/// Push a profile to the controllers with the export command's plan-write-verify
-/// ([`crate::export`]), as a message for the wizard: one line per winch.
-pub fn push(link: &LinkHandle, profile: &Profile) -> Msg {
-    let plans = match crate::export::plan(link, profile) {
-        Ok(p) => p,
-        Err(e) => {
-            return Msg::Pushed {
-                lines: vec![e.to_string()],
-                ok: false,
-            };
+/// Push a profile to the controllers with the export command's checks and
+/// backup-plan-write-verify ([`crate::export`]), as a message for the wizard: one line per
+/// winch. Controllers that do not belong to the profile's robot are refused, writing
+/// nothing (only `wirecal export --force` goes past that); what they hold is kept in the
+/// profile store under `store` before the first write.
+pub fn push(link: &LinkHandle, profile: &Profile, store: &Path) -> Msg {
+    let refused = |lines: Vec<String>| Msg::Pushed { lines, ok: false };
+    let (states, extra) = match crate::export::read_rig(link, profile) {
+        Ok(r) => r,
+        Err(e) => return refused(vec![e.to_string()]),
+    };
+    let last = crate::export::latest_backup(store, &profile.robot_name)
+        .ok()
+        .flatten();
+    let mismatches = crate::export::rig_mismatches(profile, &states, extra, last.as_ref());
+    if !mismatches.is_empty() {
+        let mut lines = vec!["refused, nothing was written:".to_owned()];
+        lines.extend(mismatches);
+        lines.push(format!(
+            "if these controllers are {}'s: wirecal export --force {}",
+            profile.robot_name, profile.robot_name
+        ));
+        return refused(lines);
+    }
+    let plans = crate::export::plan_from(profile, &states);
+    let backup = if plans.iter().any(|p| !p.is_empty()) {
+        match crate::export::write_backup(
+            store,
+            &profile.robot_name,
+            &states,
+            std::time::SystemTime::now(),
+        ) {
+            Ok(path) => Some(path),
+            Err(e) => return refused(vec![format!("{e}; nothing was written")]),
         }
+    } else {
+        None
     };
     let outcome = crate::export::apply(link, &plans);
     let mut lines: Vec<String> = plans
         .iter()
         .map(|p| {
             if outcome.updated.contains(&p.wire) {
-                format!("{} updated ({} values)", p.wire, p.changes.len())
+                format!(
+                    "{} updated ({} values)",
+                    p.wire,
+                    p.changes.len() + p.names.len()
+                )
             } else if outcome.unchanged.contains(&p.wire) {
                 format!("{} already current", p.wire)
             } else if outcome.not_reached.contains(&p.wire) {
@@ -172,6 +205,9 @@ pub fn push(link: &LinkHandle, profile: &Profile) -> Msg {
         .collect();
     if let Some((wire, why)) = &outcome.failed {
         lines.push(format!("{wire}: {why}"));
+    }
+    if let Some(path) = backup {
+        lines.push(format!("backup {}", path.display()));
     }
     Msg::Pushed {
         lines,

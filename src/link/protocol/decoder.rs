@@ -1,9 +1,9 @@
 //! The streaming decoder: frames out of a byte stream that arrives in pieces, with noise,
 //! in bounded memory; and the counters the link-health line shows.
 
-use super::MAX_FRAME_LEN;
 use super::frame_decode::FrameError;
 use super::message::Frame;
+use super::{Address, MAX_FRAME_LEN};
 
 /// What the decoder has seen, for the link-health line in the wizard.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -58,6 +58,8 @@ pub struct Decoder {
     /// The current line has already been counted as too long.
     overlong: bool,
     counters: LinkCounters,
+    /// The header of the last frame rejected as malformed, see [`Decoder::rejected_header`].
+    rejected: Option<(Address, Address, u16)>,
 }
 
 impl Decoder {
@@ -94,9 +96,25 @@ impl Decoder {
             let counted_overlong = std::mem::take(&mut self.overlong);
             let line = &self.buf[line_start..newline];
             if let Some(event) = take_line(line, counted_overlong, &mut self.counters) {
+                self.rejected = match &event {
+                    Err(FrameError::Malformed(_)) => {
+                        line.iter().rposition(|&b| b == b'$').and_then(|start| {
+                            let frame = &line[start..];
+                            Frame::header(frame.strip_suffix(b"\r").unwrap_or(frame))
+                        })
+                    }
+                    _ => None,
+                };
                 return Some(event);
             }
         }
+    }
+
+    /// After [`next_frame`](Decoder::next_frame) returned [`FrameError::Malformed`]: the
+    /// frame's destination, source and sequence number when its checksum was good and its
+    /// header readable, so that a node can answer it with `NAK` 1 or 2; else `None`.
+    pub fn rejected_header(&self) -> Option<(Address, Address, u16)> {
+        self.rejected
     }
 
     pub fn counters(&self) -> LinkCounters {

@@ -3,7 +3,7 @@
 use super::message::{Frame, Message};
 use super::{
     Address, Faults, MAX_FRAME_LEN, Mode, NakCode, PoseReading, SensorInfo, Telemetry, Token,
-    WinchInfo,
+    WinchInfo, keys,
 };
 
 /// Why a line was not a frame.
@@ -36,6 +36,8 @@ pub enum Malformed {
     ExtraField,
     #[error("a field is not a number of the expected kind")]
     Number,
+    #[error("an integer is wider than its field")]
+    OutOfRange,
     #[error("a number is not finite")]
     NotFinite,
     #[error("a field is not a valid word")]
@@ -79,10 +81,34 @@ impl<'a> Fields<'a> {
         }
     }
 
+    /// A decimal integer without sign; all digits but above `max` (or above u64) is
+    /// [`Malformed::OutOfRange`], so that a node can tell "too big" from "not a number".
     fn uint(&mut self, max: u64) -> Result<u64, Malformed> {
-        parse_decimal(self.next()?)
-            .filter(|&v| v <= max)
-            .ok_or(Malformed::Number)
+        let field = self.next()?;
+        match parse_decimal(field) {
+            Some(v) if v <= max => Ok(v),
+            _ if !field.is_empty() && field.iter().all(u8::is_ascii_digit) => {
+                Err(Malformed::OutOfRange)
+            }
+            _ => Err(Malformed::Number),
+        }
+    }
+
+    /// An optional last field: `None` when the frame ends here.
+    fn trailing_u16(&mut self) -> Result<Option<u16>, Malformed> {
+        match self.rest {
+            None => Ok(None),
+            Some(_) => self.u16().map(Some),
+        }
+    }
+
+    fn optional_token(&mut self) -> Result<Option<Token>, Malformed> {
+        match self.next()? {
+            b"" => Ok(None),
+            field => Token::from_bytes(field)
+                .map(Some)
+                .map_err(|_| Malformed::Word),
+        }
     }
 
     fn u16(&mut self) -> Result<u16, Malformed> {
@@ -162,6 +188,22 @@ pub(super) fn parse_real(field: &[u8]) -> Result<f64, Malformed> {
     }
 }
 
+/// The addresses and sequence number of a frame body whose checksum was good but whose
+/// message did not parse: enough for a node to answer it with `NAK`. `None` if the header
+/// itself is unreadable.
+pub(super) fn parse_header(body: &[u8]) -> Option<(Address, Address, u16)> {
+    let mut f = Fields::new(body);
+    let address = |field: &[u8]| {
+        parse_decimal(field)
+            .filter(|&v| v <= 255)
+            .map(|v| Address(v as u8))
+    };
+    let dst = address(f.next().ok()?)?;
+    let src = address(f.next().ok()?)?;
+    let seq = parse_decimal(f.next().ok()?).filter(|&v| v <= u16::MAX.into())? as u16;
+    Some((dst, src, seq))
+}
+
 pub(super) fn parse_body(body: &[u8]) -> Result<Frame, Malformed> {
     let mut f = Fields::new(body);
     let address = |field: &[u8]| {
@@ -200,6 +242,7 @@ pub(super) fn parse_body(body: &[u8]) -> Result<Frame, Malformed> {
             tension_min: f.real()?,
             tension_max: f.real()?,
             tension_sensor: f.flag()?,
+            rate_max: f.trailing_u16()?,
         }),
         b"SENSOR" => Message::SensorInfo(SensorInfo {
             protocol: f.u16()?,
@@ -227,14 +270,26 @@ pub(super) fn parse_body(body: &[u8]) -> Result<Frame, Malformed> {
             mask: Faults(f.hex()?),
         },
         b"GET" => Message::Get { key: f.token()? },
-        b"SET" => Message::Set {
-            key: f.token()?,
-            value: f.real()?,
+        b"SET" => match f.token()? {
+            key if keys::is_word(key.as_str()) => Message::SetWord {
+                key,
+                word: f.optional_token()?,
+            },
+            key => Message::Set {
+                key,
+                value: f.real()?,
+            },
         },
         b"SAVE" => Message::Save,
-        b"VAL" => Message::Value {
-            key: f.token()?,
-            value: f.real()?,
+        b"VAL" => match f.token()? {
+            key if keys::is_word(key.as_str()) => Message::Word {
+                key,
+                word: f.optional_token()?,
+            },
+            key => Message::Value {
+                key,
+                value: f.real()?,
+            },
         },
         b"ACK" => Message::Ack,
         b"NAK" => Message::Nak {

@@ -2,7 +2,7 @@
 
 use std::io::Write as _;
 
-use super::frame_decode::{FrameError, Malformed, parse_body, parse_hex};
+use super::frame_decode::{FrameError, Malformed, parse_body, parse_header, parse_hex};
 use super::{Address, Faults, MAX_FRAME_LEN, Mode, NakCode, Token, checksum};
 
 /// A winch controller's answer to `HELLO`: who it is and what it can do.
@@ -21,6 +21,9 @@ pub struct WinchInfo {
     pub tension_max: f64,
     /// Whether the winch measures tension; without a sensor telemetry carries no tension.
     pub tension_sensor: bool,
+    /// The highest telemetry rate the winch can stream, Hz; `None` from a controller that
+    /// does not send this (optional) last field.
+    pub rate_max: Option<u16>,
 }
 
 /// A pose-sensor node's answer to `HELLO`.
@@ -101,10 +104,16 @@ pub enum Message {
     Get { key: Token },
     /// Host → node: write a parameter (in RAM until `SAVE`).
     Set { key: Token, value: f64 },
+    /// Host → node: write a word-valued parameter ([`keys::WORDS`](super::keys::WORDS));
+    /// `None` clears it. On the wire it is `SET` with the word, or an empty field.
+    SetWord { key: Token, word: Option<Token> },
     /// Host → node: persist all parameters.
     Save,
     /// Node → host: a parameter's value, the answer to `GET`.
     Value { key: Token, value: f64 },
+    /// Node → host: a word-valued parameter, the answer to `GET` of one of
+    /// [`keys::WORDS`](super::keys::WORDS); `None`: not set. On the wire it is `VAL`.
+    Word { key: Token, word: Option<Token> },
     /// Node → host: request done.
     Ack,
     /// Node → host: request refused.
@@ -134,9 +143,9 @@ impl Message {
             Message::Estop => "ESTOP",
             Message::ClearFaults { .. } => "CLR",
             Message::Get { .. } => "GET",
-            Message::Set { .. } => "SET",
+            Message::Set { .. } | Message::SetWord { .. } => "SET",
             Message::Save => "SAVE",
-            Message::Value { .. } => "VAL",
+            Message::Value { .. } | Message::Word { .. } => "VAL",
             Message::Ack => "ACK",
             Message::Nak { .. } => "NAK",
             Message::Telemetry(_) => "TLM",
@@ -237,6 +246,9 @@ impl Frame {
                 w.real("tension_min", info.tension_min)?;
                 w.real("tension_max", info.tension_max)?;
                 w.uint(info.tension_sensor.into());
+                if let Some(rate) = info.rate_max {
+                    w.uint(rate.into());
+                }
             }
             Message::SensorInfo(info) => {
                 w.uint(info.protocol.into());
@@ -270,6 +282,13 @@ impl Frame {
                 w.token(key);
                 w.real("value", *value)?;
             }
+            Message::SetWord { key, word } | Message::Word { key, word } => {
+                w.token(key);
+                match word {
+                    Some(word) => w.token(word),
+                    None => w.out.push(b','),
+                }
+            }
             Message::Nak { code } => w.uint(code.code().into()),
             Message::Telemetry(t) => {
                 w.uint(t.time_us);
@@ -295,6 +314,19 @@ impl Frame {
             }
         }
         Ok(())
+    }
+
+    /// The destination, source and sequence number of a frame (from its `$` through its
+    /// checksum digits) whose checksum is good, whatever its message; `None` otherwise.
+    pub fn header(frame: &[u8]) -> Option<(Address, Address, u16)> {
+        if frame.len() > MAX_FRAME_LEN || frame.first() != Some(&b'$') {
+            return None;
+        }
+        let star = frame.len().checked_sub(5).filter(|&s| s > 0)?;
+        if frame[star] != b'*' || parse_hex(&frame[star + 1..], 4)? != checksum(&frame[..star]) {
+            return None;
+        }
+        parse_header(&frame[1..star])
     }
 
     /// Decode one frame, from its `$` through its checksum digits, without line ending.

@@ -119,7 +119,21 @@ pub mod keys {
     /// The node's own address, 1–254; takes effect after `SAVE` and a restart.
     pub const ADDRESS: &str = "address";
 
-    /// Every key above, in the order the manual lists them.
+    /// The robot this controller was last exported for (a word, see [`WORDS`]).
+    pub const ROBOT_NAME: &str = "robot.name";
+    /// The name of this controller's wire in that robot's profile (a word).
+    pub const WIRE_NAME: &str = "wire.name";
+
+    /// The keys whose value is a word, not a number: `SET`/`VAL` carry the word itself, or
+    /// an empty field for "not set".
+    pub const WORDS: [&str; 2] = [ROBOT_NAME, WIRE_NAME];
+
+    /// Whether `key`'s value is a word (see [`WORDS`]).
+    pub fn is_word(key: &str) -> bool {
+        WORDS.contains(&key)
+    }
+
+    /// Every numeric key above, in the order the manual lists them.
     pub const ALL: [&str; 17] = [
         ENCODER_OFFSET,
         DRUM_RADIUS,
