@@ -528,3 +528,82 @@ fn a_controller_replaced_since_the_last_export_is_named() {
     );
     std::fs::remove_dir_all(&store).unwrap();
 }
+
+#[test]
+fn diff_of_two_different_robots_warns() {
+    let (lab, crane) = (shipped_profile("lab-8x4m"), shipped_profile("crane-7"));
+    let warning = diff(&lab, &crane).warning.expect("a warning");
+    assert!(warning.contains("`lab-8x4m` and `crane-7`"), "{warning}");
+    assert_eq!(diff(&lab, &calibrated(&lab)).warning, None);
+    let run = |b: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
+            .args(["profile", "diff"])
+            .arg(repo_path("profiles/lab-8x4m.yaml"))
+            .arg(repo_path(b))
+            .output()
+            .unwrap()
+    };
+    let o = run("profiles/crane-7.yaml");
+    assert_eq!(o.status.code(), Some(0));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("warning: the profiles are of different robots"),
+        "{err}"
+    );
+    let o = run("profiles/lab-8x4m.yaml");
+    assert!(
+        o.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn on_a_terminal_the_export_asks_and_a_no_writes_nothing() {
+    let dir = scratch("confirm");
+    let store = dir.join("store");
+    let path = dir.join("cal.yaml");
+    calibrated(&shipped_profile("lab-8x4m"))
+        .save(&path)
+        .unwrap();
+    let run = |answer: &[u8]| {
+        // stdin is the slave side of a pseudo-terminal; the answer is typed on the master.
+        let pty = wirecal::link::Pty::open().unwrap();
+        let (mut master, guard) = pty.into_parts();
+        let stdin = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(guard.path())
+            .unwrap();
+        master.write_all(answer).unwrap();
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
+            .arg("export")
+            .arg(&path)
+            .arg("--sim")
+            .arg(repo_path("fixtures/sim/lab-moved.yaml"))
+            .arg("--store")
+            .arg(&store)
+            .stdin(stdin)
+            .output()
+            .unwrap();
+        drop(guard);
+        o
+    };
+    let o = run(b"n\n");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("w1 (controller 1):"), "{err}");
+    assert!(err.contains("write these changes? [y/N]"), "{err}");
+    assert!(err.contains("not confirmed: nothing was written"), "{err}");
+    assert!(!store.exists());
+    let o = run(b"y\n");
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("exported: 8 updated and verified"));
+    assert_eq!(backups(&store).len(), 1);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::Subcommand;
 
-use super::{CliError, Output, load, to_json};
+use super::{CliError, Output, exit, load, to_json};
 use crate::profile::diff::{Diff, diff};
 use crate::profile::store::{history, store};
 
@@ -50,7 +50,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         Action::Diff { a, b, json } => {
             let (pa, pb) = (load(a)?, load(b)?);
             let d = diff(&pa, &pb);
-            Ok(if *json { to_json(&d) } else { diff_table(&d) }.into())
+            Ok(Output {
+                stdout: if *json { to_json(&d) } else { diff_table(&d) },
+                code: exit::SUCCESS,
+                note: d.warning.as_ref().map(|w| format!("warning: {w}")),
+            })
         }
         Action::History { robot, root, json } => {
             let entries = history(root, robot).map_err(CliError::input)?;

@@ -24,6 +24,9 @@ pub struct Change {
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Diff {
+    /// Set when the two profiles are of different robots: the comparison is then of
+    /// wires that only share a name.
+    pub warning: Option<String>,
     pub changes: Vec<Change>,
     /// Wires only in the first or only in the second profile.
     pub removed: Vec<String>,
@@ -102,7 +105,14 @@ pub fn diff(a: &Profile, b: &Profile) -> Diff {
         .filter(|w| !a.robot.wires.iter().any(|x| x.name == w.name))
         .map(|w| w.name.clone())
         .collect();
+    let warning = (a.robot_name != b.robot_name).then(|| {
+        format!(
+            "the profiles are of different robots (`{}` and `{}`): wires are compared by name only",
+            a.robot_name, b.robot_name
+        )
+    });
     Diff {
+        warning,
         changes,
         removed,
         added,
