@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::link::protocol::{Address, Token, keys};
 use crate::link::{LinkHandle, NodeInfo};
 use crate::profile::Profile;
-use crate::profile::store::{robot_dir, utc_stamp};
+use crate::profile::store::{robot_dir, utc_stamp, yaml_files};
 
 /// The parameters a controller keeps for its wire, with the profile's values.
 pub fn controller_values(profile: &Profile, wire: usize) -> Vec<(&'static str, f64)> {
@@ -245,19 +245,10 @@ pub fn backup_dir(store: &Path, robot: &str) -> PathBuf {
 /// The newest controller backup of a robot, if any (names start with the UTC stamp).
 pub fn latest_backup(store: &Path, robot: &str) -> Result<Option<Backup>, ExportError> {
     let dir = backup_dir(store, robot);
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return Ok(None);
-    };
-    let mut files: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension().is_some_and(|x| x == "yaml")
-                && p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| !n.starts_with('.'))
-        })
-        .collect();
-    files.sort();
+    let files = yaml_files(&dir, |_| true).map_err(|e| ExportError::Backup {
+        path: dir.clone(),
+        message: e.to_string(),
+    })?;
     files.last().map(|p| load_backup(p)).transpose()
 }
 

@@ -113,6 +113,12 @@ pub fn store(
 
 /// The `.yaml` files of a robot's directory in time order (their names start with the stamp).
 fn stored_files(dir: &Path) -> Result<Vec<PathBuf>, StoreError> {
+    yaml_files(dir, |n| n.len() > 17 && n.as_bytes()[8] == b'T')
+}
+
+/// The `.yaml` files of `dir` whose names pass `keep` (hidden files never do), sorted by
+/// name; none when the directory does not exist.
+pub fn yaml_files(dir: &Path, keep: impl Fn(&str) -> bool) -> Result<Vec<PathBuf>, StoreError> {
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
@@ -129,7 +135,7 @@ fn stored_files(dir: &Path) -> Result<Vec<PathBuf>, StoreError> {
             p.extension().is_some_and(|x| x == "yaml")
                 && p.file_name()
                     .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.len() > 17 && n.as_bytes()[8] == b'T' && !n.starts_with('.'))
+                    .is_some_and(|n| !n.starts_with('.') && keep(n))
         })
         .collect();
     files.sort();
