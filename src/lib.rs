@@ -10,6 +10,7 @@
 //! - [`wizard`]: the interactive commissioning wizard (terminal UI).
 //! - [`export`]: writing a profile into the winch controllers.
 //! - [`cli`]: the command-line interface.
+//! - [`text`]: text bound for a terminal or a message: escapes made visible, long tokens cut.
 
 pub mod calib;
 pub mod cli;
@@ -21,4 +22,5 @@ pub mod profile;
 pub mod rng;
 pub mod session;
 pub mod sim;
+pub mod text;
 pub mod wizard;

@@ -32,6 +32,12 @@ use crate::profile::Profile;
 use crate::profile::plan_file::{ClassSigmaFile, FORMAT, NoiseFile, PlanFile, PoseFile};
 use crate::rng::Rng;
 
+/// The most poses a plan may hold: more than any session would capture, and the jog-path
+/// ordering grows with the square of the count.
+pub const MAX_POSES: usize = 1000;
+/// The most candidate poses a plan draws: every candidate's information is kept in memory.
+pub const MAX_CANDIDATES: usize = 100_000;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanOptions {
     /// Poses to plan.
@@ -609,6 +615,18 @@ pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result
         return Err(PlanError::BadRequest(
             "--poses: plan at least one pose".into(),
         ));
+    }
+    if options.poses > MAX_POSES {
+        return Err(PlanError::BadRequest(format!(
+            "--poses: at most {MAX_POSES} poses can be planned (asked for {})",
+            options.poses
+        )));
+    }
+    if options.candidates > MAX_CANDIDATES {
+        return Err(PlanError::BadRequest(format!(
+            "--candidates: at most {MAX_CANDIDATES} candidate poses can be drawn (asked for {})",
+            options.candidates
+        )));
     }
     if !(options.max_angle.is_finite() && options.max_angle >= 0.0) {
         return Err(PlanError::BadRequest(format!(

@@ -8,6 +8,8 @@ use serde::Serialize;
 use super::identify::Identifiability;
 use super::stage::Stage;
 use crate::model::Excluded;
+use crate::profile::schema::MAX_NAME_CHARS;
+use crate::text::column_width;
 
 /// Residual statistics after one iteration of a stage.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -252,7 +254,7 @@ impl Summary {
         }
         if let Some(last) = self.stages.last() {
             if let Some(it) = last.last() {
-                let width = self.wires.iter().map(|w| w.len()).max().unwrap_or(4).max(4);
+                let width = column_width(self.wires.iter().map(String::as_str), 4, MAX_NAME_CHARS);
                 let _ = writeln!(out, "\nresiduals after {} (m)", last.stage.name());
                 let _ = writeln!(out, "{:<width$} {:>12} {:>12}", "wire", "rms", "max");
                 for (i, w) in self.wires.iter().enumerate() {
@@ -263,13 +265,12 @@ impl Summary {
                     );
                 }
             }
-            let width = last
-                .parameters
-                .iter()
-                .map(|p| p.name.len())
-                .max()
-                .unwrap_or(9)
-                .max(9);
+            // A parameter name is a wire name and a field, `w1.anchor.x`.
+            let width = column_width(
+                last.parameters.iter().map(|p| p.name.as_str()),
+                9,
+                MAX_NAME_CHARS + 16,
+            );
             let _ = writeln!(out, "\nparameters after {}", last.stage.name());
             let _ = writeln!(
                 out,

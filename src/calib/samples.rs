@@ -135,9 +135,15 @@ fn record_line(text: &str, position: Option<&csv::Position>) -> usize {
     line
 }
 
+/// The most rows a samples file may hold: a session holds tens to hundreds of poses, and
+/// every row adds a pose to the calibration's unknowns.
+pub const MAX_ROWS: usize = 100_000;
+
 /// Read samples from CSV text for a robot with `wires` wires. Fields may be quoted (`"a,b"`);
-/// every error names the line it is on.
+/// every error names the line it is on. A leading UTF-8 byte-order mark (as spreadsheets
+/// write) is skipped.
 pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet, SampleError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let err = |line: usize, message: String| SampleError {
         source_name: source_name.to_owned(),
         line,
@@ -171,8 +177,14 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
 
     let mut set = SampleSet::default();
     let mut ids = std::collections::HashSet::new();
-    for row in lines {
+    for (count, row) in lines.enumerate() {
         let (line, row) = row?;
+        if count == MAX_ROWS {
+            return Err(err(
+                line,
+                format!("more than {MAX_ROWS} samples: a samples file holds at most {MAX_ROWS} rows"),
+            ));
+        }
         let fields: Vec<&str> = row.iter().collect();
         if fields.len() != layout.width {
             return Err(err(
@@ -399,6 +411,25 @@ mod tests {
         }
         assert_eq!(e.sigma_position, Some(0.001));
         assert_eq!(e.sigma_orientation, Some(0.002));
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_skipped() {
+        let text = format!("\u{feff}{HEADER}\np1,,,,,,,1.5,2.5\n");
+        let set = read_csv(&text, "s.csv", 2).unwrap();
+        assert_eq!(set.samples.len(), 1);
+        assert_eq!(set.samples[0].id, "p1");
+    }
+
+    #[test]
+    fn more_rows_than_the_limit_are_refused_naming_it() {
+        let mut text = format!("{HEADER}\n");
+        for k in 0..=MAX_ROWS {
+            text.push_str(&format!("p{k},,,,,,,1.5,2.5\n"));
+        }
+        let e = read_csv(&text, "s.csv", 2).unwrap_err().to_string();
+        assert!(e.contains("at most 100000 rows"), "{e}");
+        assert!(e.starts_with(&format!("s.csv:{}:", MAX_ROWS + 2)), "{e}");
     }
 
     #[test]

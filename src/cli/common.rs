@@ -5,7 +5,9 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use crate::model::Pose;
 use crate::profile::Profile;
+use crate::profile::schema::MAX_NAME_CHARS;
 
 /// Exit codes, stable for scripts.
 pub mod exit {
@@ -71,21 +73,87 @@ pub(crate) fn load(path: &Path) -> Result<Profile, CliError> {
     Ok(profile)
 }
 
-/// Width of the wire-name column of a table.
-pub(crate) fn name_width(profile: &Profile) -> usize {
-    profile
-        .robot
-        .wires
-        .iter()
-        .map(|w| w.name.chars().count())
-        .max()
-        .unwrap_or(4)
-        .max(4)
+/// A one-line progress report on stderr that overwrites itself, for long jobs; silent when
+/// stderr is not a terminal, so that scripts and tests see clean output.
+pub(crate) struct Progress {
+    what: &'static str,
+    enabled: bool,
+    shown: bool,
+    last: Option<std::time::Instant>,
 }
 
+impl Progress {
+    pub(crate) fn new(what: &'static str) -> Progress {
+        use std::io::IsTerminal;
+        Progress {
+            what,
+            enabled: std::io::stderr().is_terminal(),
+            shown: false,
+            last: None,
+        }
+    }
+
+    /// `done` of `total` steps; redrawn at most five times a second.
+    pub(crate) fn update(&mut self, done: usize, total: usize) {
+        if !self.enabled {
+            return;
+        }
+        let now = std::time::Instant::now();
+        if self
+            .last
+            .is_some_and(|t| now.duration_since(t).as_millis() < 200)
+        {
+            return;
+        }
+        self.last = Some(now);
+        let percent = 100 * done / total.max(1);
+        eprint!("\r{}: {done} of {total} ({percent} %)\x1b[K", self.what);
+        self.shown = true;
+    }
+}
+
+impl Drop for Progress {
+    /// Clear the line, so that what follows starts on a clean one.
+    fn drop(&mut self) {
+        if self.shown {
+            eprint!("\r\x1b[K");
+        }
+    }
+}
+
+/// A pose given with `flag` that this robot could take: anything else is bad input.
+pub(crate) fn check_pose(profile: &Profile, pose: &Pose, flag: &str) -> Result<(), CliError> {
+    match profile.robot.pose_problem(pose) {
+        Some(problem) => Err(CliError::input(format!("{flag}: {problem}"))),
+        None => Ok(()),
+    }
+}
+
+/// Width of the wire-name column of a table: the longest name, within the longest a profile
+/// allows.
+pub(crate) fn name_width(profile: &Profile) -> usize {
+    crate::text::column_width(
+        profile.robot.wires.iter().map(|w| w.name.as_str()),
+        4,
+        MAX_NAME_CHARS,
+    )
+}
+
+/// JSON text of `v`, with a newline. Control characters serde_json leaves raw (DEL and the
+/// C1 range, where a terminal's CSI lives) are written as `\u` escapes too, so that JSON
+/// on a terminal is as safe as a table.
 pub(crate) fn to_json<T: Serialize>(v: &T) -> String {
     // Serialising plain structs of numbers and strings cannot fail.
-    let mut s = serde_json::to_string(v).unwrap_or_default();
+    let text = serde_json::to_string(v).unwrap_or_default();
+    let mut s = String::with_capacity(text.len() + 1);
+    for c in text.chars() {
+        if c.is_control() {
+            // Only inside strings: outside them JSON has no control characters.
+            s.push_str(&format!("\\u{:04x}", c as u32));
+        } else {
+            s.push(c);
+        }
+    }
     s.push('\n');
     s
 }

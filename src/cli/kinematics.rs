@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::value::{self, Numbers};
-use super::{CliError, Output, exit, load, name_width, to_json};
+use super::{CliError, Output, check_pose, exit, load, name_width, to_json};
 use crate::model::{self, ForwardOptions, Pose};
 
 /// Inverse kinematics: cable length, free length, wrap and swivel per wire at a pose
@@ -69,6 +69,7 @@ struct IkWireJson<'a> {
 
 pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
     let profile = load(&args.profile)?;
+    check_pose(&profile, &args.pose, "--pose")?;
     let tensions = args.tensions.as_ref().map(|t| t.0.as_slice());
     let r = &profile.robot;
     let ks = model::inverse_kinematics(r, &args.pose)
@@ -144,6 +145,47 @@ pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
     Ok(out.into())
 }
 
+/// Forward kinematics has converged only when its residuals are consistent with the reading
+/// noise: their RMS, each in units of its wire's `length_sigma`, at most this.
+pub const FK_NOISE_FACTOR: f64 = 3.0;
+
+/// The RMS of the residuals in units of each wire's reading noise (`length_sigma`).
+fn noise_rms(profile: &crate::profile::Profile, residuals: &[f64]) -> f64 {
+    let n = residuals.len().max(1) as f64;
+    let sum: f64 = residuals
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r / profile.wire_uncertainty(i).length_sigma()).powi(2))
+        .sum();
+    (sum / n).sqrt()
+}
+
+/// Cable lengths must be positive and within what a profile allows (100 km): a zero,
+/// negative or absurd length is no reading at all.
+fn check_lengths(lengths: &[f64], readings: bool) -> Result<(), CliError> {
+    let limit = crate::profile::validate::MAX_LENGTH;
+    let what = if readings {
+        "less its wire's offset "
+    } else {
+        ""
+    };
+    for (i, s) in lengths.iter().enumerate() {
+        if !(*s > 0.0) {
+            return Err(CliError::input(format!(
+                "--lengths: cable length {} {what}is {s} m: a cable length must be positive",
+                i + 1
+            )));
+        }
+        if *s > limit {
+            return Err(CliError::input(format!(
+                "--lengths: cable length {} {what}is {s:e} m: beyond any robot (at most {limit:e} m)",
+                i + 1
+            )));
+        }
+    }
+    Ok(())
+}
+
 #[derive(Serialize)]
 struct FkJson {
     pose: [f64; 6],
@@ -167,13 +209,22 @@ pub fn fk(args: &FkArgs) -> Result<Output, CliError> {
             *v -= w.offset;
         }
     }
+    if lengths.len() == profile.robot.wire_count() {
+        check_lengths(&lengths, args.readings)?;
+    }
+    if let Some(start) = &args.start {
+        check_pose(&profile, start, "--start")?;
+    }
     let options = ForwardOptions {
         max_iterations: args.max_iterations,
         ..ForwardOptions::default()
     };
     let r = &profile.robot;
-    let sol = model::forward_kinematics(r, &lengths, args.start.as_ref(), &options)
+    let mut sol = model::forward_kinematics(r, &lengths, args.start.as_ref(), &options)
         .map_err(CliError::input)?;
+    let solver_converged = sol.converged;
+    let noise = noise_rms(&profile, &sol.residuals);
+    sol.converged &= noise <= FK_NOISE_FACTOR;
     let out = if args.json {
         to_json(&FkJson {
             pose: sol.pose.to_array(),
@@ -218,10 +269,19 @@ pub fn fk(args: &FkArgs) -> Result<Output, CliError> {
         Output {
             stdout: out,
             code: exit::FAILED,
-            note: Some(format!(
-                "forward kinematics did not converge in {} iterations",
-                sol.iterations
-            )),
+            note: Some(if solver_converged {
+                format!(
+                    "forward kinematics found no pose that explains these lengths: RMS residual \
+                     {:.3e} m is {noise:.1} times the reading noise (length_sigma), more than \
+                     {FK_NOISE_FACTOR}; are they this robot's cable lengths?",
+                    sol.rms_residual()
+                )
+            } else {
+                format!(
+                    "forward kinematics did not converge in {} iterations",
+                    sol.iterations
+                )
+            }),
         }
     })
 }

@@ -19,7 +19,7 @@ pub mod wizard;
 use clap::{Parser, Subcommand};
 
 pub use common::{CliError, Output, exit};
-pub(crate) use common::{load, name_width, to_json};
+pub(crate) use common::{Progress, check_pose, load, name_width, to_json};
 
 #[derive(Debug, Parser)]
 #[command(

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use nalgebra::{Vector3, Vector6};
 use serde::Serialize;
 
-use super::{CliError, Output, load, name_width, to_json, value};
+use super::{CliError, Output, Progress, check_pose, load, name_width, to_json, value};
 use crate::model::statics::{Method, StaticsError, TensionSolver, platform_wrench};
-use crate::model::workspace::{GridOptions, nothing_feasible_message, sample_grid};
+use crate::model::workspace::{GridOptions, nothing_feasible_message, sample_grid_with_progress};
 use crate::model::{Pose, inverse_kinematics, jacobian};
 
 /// Tension distribution: the tensions that hold the platform at a pose, and their margins
@@ -84,6 +84,7 @@ struct TensionJson {
 pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
     let profile = load(&args.profile)?;
     let pose = &args.pose;
+    check_pose(&profile, pose, "--pose")?;
     let r = &profile.robot;
     let ks = inverse_kinematics(r, pose)
         .map_err(|e| CliError::input(format!("pose cannot be reached: {e}")))?;
@@ -186,7 +187,12 @@ pub fn workspace(args: &WorkspaceArgs) -> Result<Output, CliError> {
         clearance: args.clearance,
     };
     let r = &profile.robot;
-    let ws = sample_grid(r, &options).map_err(CliError::input)?;
+    let mut progress = Progress::new("sampling the workspace, layer");
+    let ws = sample_grid_with_progress(r, &options, &mut |done, total| {
+        progress.update(done, total)
+    })
+    .map_err(CliError::input)?;
+    drop(progress);
     if ws.feasible_count() == 0 {
         return Err(CliError::input(nothing_feasible_message(
             r,

@@ -29,6 +29,10 @@ pub enum ValueError {
     Negative,
     #[error("{0}")]
     Stages(String),
+    #[error(
+        "rotation vector [{0}] is more than one turn (2π rad): give it as axis × angle, the angle in radians"
+    )]
+    Turn(String),
 }
 
 /// Numbers separated by spaces and/or commas, e.g. one per wire.
@@ -62,7 +66,31 @@ fn fixed<const N: usize>(text: &str, shape: &'static str) -> Result<[f64; N], Va
 
 /// A platform pose "x y z rx ry rz": position in m, rotation vector in rad.
 pub fn pose(text: &str) -> Result<Pose, ValueError> {
-    fixed::<6>(text, "x y z rx ry rz").map(Pose::from_array)
+    let v = fixed::<6>(text, "x y z rx ry rz")?;
+    one_turn_at_most([v[3], v[4], v[5]])?;
+    Ok(Pose::from_array(v))
+}
+
+/// A rotation vector of more than one turn is a mistake (degrees for radians, a stray
+/// exponent), and one of 1e155 rad has no rotation at all (its norm overflows).
+fn one_turn_at_most(r: [f64; 3]) -> Result<[f64; 3], ValueError> {
+    let turn = std::f64::consts::TAU;
+    // Each component first, so that the norm cannot overflow.
+    if r.iter().any(|x| x.abs() > turn) || Vector3::from(r).norm() > turn {
+        return Err(ValueError::Turn(
+            r.iter()
+                .map(|x| {
+                    if x.abs() < 1e6 {
+                        format!("{x}")
+                    } else {
+                        format!("{x:e}")
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(", "),
+        ));
+    }
+    Ok(r)
 }
 
 /// A wrench "fx fy fz mx my mz".
@@ -72,7 +100,9 @@ pub fn wrench(text: &str) -> Result<Vector6<f64>, ValueError> {
 
 /// An orientation "rx ry rz" (rotation vector).
 pub fn orientation(text: &str) -> Result<Vector3<f64>, ValueError> {
-    fixed::<3>(text, "rx ry rz").map(Vector3::from)
+    fixed::<3>(text, "rx ry rz")
+        .and_then(one_turn_at_most)
+        .map(Vector3::from)
 }
 
 /// 1σ of an external pose measurement, "position_m,orientation_rad", both positive.
@@ -135,6 +165,10 @@ mod tests {
             PoseSigma::new(0.01, 0.001).unwrap()
         );
         assert_eq!(pose_sigma("0.01"), Err(ValueError::PoseSigma));
+        assert!(matches!(pose("0 0 1 1e155 0 0"), Err(ValueError::Turn(_))));
+        assert!(matches!(pose("0 0 1 5 5 0"), Err(ValueError::Turn(_))));
+        assert!(matches!(orientation("0 0 7"), Err(ValueError::Turn(_))));
+        assert!(pose("0 0 1 0.1 -3 0").is_ok());
         assert_eq!(pose_sigma("0.01,-1"), Err(ValueError::PoseSigma));
     }
 

@@ -116,6 +116,25 @@ impl Robot {
         crate::model::Pose::new(anchors - attachments, Vector3::zeros())
     }
 
+    /// Why `pose` is not a pose this robot could take, if it is not: a position farther
+    /// outside the anchors' bounding box than the box's diagonal (the frame is the robot's
+    /// reach; a platform that far out is a typo or a unit mix-up). Rotations are checked
+    /// where they are read (at most one turn).
+    pub fn pose_problem(&self, pose: &crate::model::Pose) -> Option<String> {
+        let [x, y, z, ..] = pose.to_array();
+        let (lo, hi) = self.anchor_bounds();
+        let margin = (hi - lo).norm();
+        let p = Vector3::new(x, y, z);
+        let outside = (lo - p).sup(&(p - hi)).max();
+        (!(outside <= margin)).then(|| {
+            format!(
+                "position [{x}, {y}, {z}] m is {outside:.3} m outside the anchors' bounding box \
+                 [{:.3}, {:.3}, {:.3}] … [{:.3}, {:.3}, {:.3}] m; at most its diagonal, {margin:.3} m, is allowed",
+                lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
+            )
+        })
+    }
+
     /// What is wrong with this geometry before anything is solved: errors (it cannot work
     /// at all) and warnings (it may work but deserves a second look).
     pub fn geometry_problems(&self) -> GeometryProblems {

@@ -26,6 +26,8 @@ pub enum WorkspaceError {
     Statics(StaticsError),
     #[error("{what} must be a positive number (got {value})")]
     BadOption { what: &'static str, value: f64 },
+    #[error("--cells: at most {MAX_CELLS} cells along the longest side (asked for {cells})")]
+    TooManyCells { cells: usize },
 }
 
 /// Why a pose is not in the workspace.
@@ -366,12 +368,30 @@ impl Workspace {
     }
 }
 
+/// The most grid cells along the longest side: 200³ = 8 million poses, each a tension
+/// problem, is already far finer than any pulley clearance.
+pub const MAX_CELLS: usize = 200;
+
 /// Sample the workspace of `robot` over a grid.
 pub fn sample_grid(robot: &Robot, options: &GridOptions) -> Result<Workspace, WorkspaceError> {
+    sample_grid_with_progress(robot, options, &mut |_, _| {})
+}
+
+/// [`sample_grid`], telling `progress(done, total)` after each layer of the grid.
+pub fn sample_grid_with_progress(
+    robot: &Robot,
+    options: &GridOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Workspace, WorkspaceError> {
     if options.cells == 0 {
         return Err(WorkspaceError::BadOption {
             what: "the number of cells",
             value: 0.0,
+        });
+    }
+    if options.cells > MAX_CELLS {
+        return Err(WorkspaceError::TooManyCells {
+            cells: options.cells,
         });
     }
     let clearance = options
@@ -403,6 +423,7 @@ pub fn sample_grid(robot: &Robot, options: &GridOptions) -> Result<Workspace, Wo
         clearance,
     };
     for iz in 0..dims[2] {
+        progress(iz, dims[2]);
         for iy in 0..dims[1] {
             for ix in 0..dims[0] {
                 let pose = Pose::new(ws.point(ix, iy, iz), options.orientation);
@@ -412,6 +433,7 @@ pub fn sample_grid(robot: &Robot, options: &GridOptions) -> Result<Workspace, Wo
             }
         }
     }
+    progress(dims[2], dims[2]);
     Ok(ws)
 }
 

@@ -6,6 +6,7 @@ pub(crate) mod emit;
 pub mod plan_file;
 pub mod schema;
 pub mod store;
+pub mod validate;
 
 use std::path::{Path, PathBuf};
 
@@ -154,8 +155,11 @@ impl Profile {
         text: &str,
         source: &str,
     ) -> Result<(Profile, Vec<String>), ProfileError> {
-        let file: schema::ProfileFile =
-            serde_yaml::from_str(text).map_err(|e| ProfileError::Invalid(locate(source, &e)))?;
+        let file: schema::ProfileFile = serde_yaml::from_str(text)
+            .map_err(|e| ProfileError::Invalid(locate(source, text, &e)))?;
+        if let Some(problem) = validate::tag_problem(text) {
+            return Err(ProfileError::Invalid(format!("{source}: {problem}")));
+        }
         let warnings = file
             .wires
             .0
@@ -170,7 +174,11 @@ impl Profile {
                 )
             })
             .collect();
-        Ok((Profile::from_file(file), warnings))
+        let profile = Profile::from_file(file);
+        if let Some(problem) = validate::problem(&profile) {
+            return Err(ProfileError::Invalid(format!("{source}: {problem}")));
+        }
+        Ok((profile, warnings))
     }
 
     fn from_file(file: schema::ProfileFile) -> Profile {
@@ -199,7 +207,7 @@ impl Profile {
                     .unwrap_or_default(),
             );
             wires.push(Wire {
-                name: w.name,
+                name: w.name.0,
                 anchor: v(w.anchor),
                 // Already unit length (normalised while reading).
                 axis: Unit::new_unchecked(Vector3::from(w.axis.unit)),
@@ -309,15 +317,39 @@ impl Profile {
     }
 }
 
-/// Turn a YAML error into `source:line:column: path: message`.
-fn locate(source: &str, e: &serde_yaml::Error) -> String {
-    let text = e.to_string();
-    match e.location() {
-        Some(loc) => {
-            let suffix = format!(" at line {} column {}", loc.line(), loc.column());
-            let message = text.strip_suffix(&suffix).unwrap_or(&text);
-            format!("{source}:{}:{}: {message}", loc.line(), loc.column())
-        }
-        None => format!("{source}: {text}"),
-    }
+/// Turn a YAML error into `source:line:column: path: message`. A number written in hex,
+/// octal or binary is said to be one (serde reports the integer it stands for), and long
+/// quoted tokens (a 309-digit number) are cut.
+fn locate(source: &str, text: &str, e: &serde_yaml::Error) -> String {
+    let full = e.to_string();
+    let Some(loc) = e.location() else {
+        return format!("{source}: {}", crate::text::truncate_quoted(&full));
+    };
+    let suffix = format!(" at line {} column {}", loc.line(), loc.column());
+    let message = full.strip_suffix(&suffix).unwrap_or(&full);
+    let token = text
+        .get(loc.index()..)
+        .and_then(|rest| rest.split([' ', ',', ']', '}', '\n', '\r', '#']).next())
+        .unwrap_or("");
+    let digits = token.trim_start_matches(['-', '+']);
+    let message = if message.contains("invalid type: integer")
+        && ["0x", "0o", "0b"].iter().any(|p| digits.starts_with(p))
+    {
+        let field = message.split(": invalid type").next().unwrap_or("");
+        format!(
+            "{field}: `{}`: hexadecimal, octal and binary numbers are not allowed; write it in decimal",
+            crate::text::truncate(token)
+        )
+    } else if message.contains("invalid type: ")
+        && digits.parse::<f64>().is_ok_and(|v| v.is_infinite())
+    {
+        let field = message.split(": invalid type").next().unwrap_or("");
+        format!(
+            "{field}: `{}`: number out of range (not a finite number)",
+            crate::text::truncate(token)
+        )
+    } else {
+        crate::text::truncate_quoted(message).into_owned()
+    };
+    format!("{source}:{}:{}: {message}", loc.line(), loc.column())
 }

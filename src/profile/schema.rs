@@ -16,11 +16,16 @@ pub const FORMAT: &str = "wirecal-profile/1";
 pub const AXIS_NORMALISE_TOLERANCE: f64 = 1e-6;
 /// Beyond this distance from unit length an axis is rejected as a mistake.
 pub const AXIS_REJECT_TOLERANCE: f64 = 1e-3;
+/// The longest robot name, label or wire name, in characters.
+pub const MAX_NAME_CHARS: usize = 64;
+/// The most wires a robot may have: more makes no physical sense and only costs time.
+pub const MAX_WIRES: usize = 64;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProfileFile {
     pub format: Format,
+    /// Checked like a [`Name`] once read (see `validate`), so that the message names it.
     pub robot: String,
     pub label: String,
     pub platform: PlatformFile,
@@ -57,7 +62,7 @@ pub struct PlatformFile {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WireFile {
-    pub name: String,
+    pub name: Name,
     pub anchor: Vec3,
     pub axis: Axis,
     pub radius: NonNegative,
@@ -128,6 +133,35 @@ pub struct StageResidualFile {
     pub cost: Finite,
     pub rms: Vec<Finite>,
     pub max: Vec<Finite>,
+}
+
+/// A robot name, label or wire name: at most [`MAX_NAME_CHARS`] characters, no control
+/// characters (they would reach terminals and file names).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Name(pub String);
+
+/// Why a name is refused, if it is: too long, or a control character in it.
+pub fn name_problem(name: &str) -> Option<String> {
+    let count = name.chars().count();
+    if count > MAX_NAME_CHARS {
+        return Some(format!(
+            "too long: {count} characters, at most {MAX_NAME_CHARS}"
+        ));
+
+    }
+    name.chars()
+        .position(char::is_control)
+        .map(|i| format!("has a control character at position {}", i + 1))
+}
+
+impl<'de> Deserialize<'de> for Name {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        match name_problem(&name) {
+            Some(problem) => Err(de::Error::custom(format!("name {problem}"))),
+            None => Ok(Name(name)),
+        }
+    }
 }
 
 /// The `format` key: only the version this build reads.
@@ -390,16 +424,21 @@ impl<'de> Deserialize<'de> for WireList {
                 let mut wires: Vec<WireFile> = Vec::new();
                 let mut seen: HashMap<String, usize> = HashMap::new();
                 while let Some(w) = seq.next_element::<WireFile>()? {
-                    if w.name.trim().is_empty() {
+                    if wires.len() == MAX_WIRES {
+                        return Err(de::Error::custom(format!(
+                            "more than {MAX_WIRES} wires: a robot has at most {MAX_WIRES}"
+                        )));
+                    }
+                    if w.name.0.trim().is_empty() {
                         return Err(de::Error::custom(format!(
                             "wire name must not be empty (wires[{}])",
                             wires.len()
                         )));
                     }
-                    if let Some(first) = seen.insert(w.name.clone(), wires.len()) {
+                    if let Some(first) = seen.insert(w.name.0.clone(), wires.len()) {
                         return Err(de::Error::custom(format!(
                             "duplicate wire name `{}` (wires[{first}] and wires[{}])",
-                            w.name,
+                            w.name.0,
                             wires.len()
                         )));
                     }
