@@ -65,7 +65,13 @@ pub fn truncate_quoted(message: &str) -> Cow<'_, str> {
 fn truncate_between(message: &str, quote: char) -> Cow<'_, str> {
     let parts: Vec<&str> = message.split(quote).collect();
     // Odd-indexed parts are quoted, provided the backticks pair up.
-    if parts.len() < 3 || !parts.iter().skip(1).step_by(2).any(|p| p.chars().count() > MAX_QUOTED_CHARS) {
+    if parts.len() < 3
+        || !parts
+            .iter()
+            .skip(1)
+            .step_by(2)
+            .any(|p| p.chars().count() > MAX_QUOTED_CHARS)
+    {
         return Cow::Borrowed(message);
     }
     let mut out = String::new();

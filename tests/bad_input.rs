@@ -357,7 +357,10 @@ fn escape_sequences_never_reach_the_terminal_raw() {
     // visible too.
     use wirecal::text::sanitize_for_terminal;
     assert_eq!(sanitize_for_terminal("w1  1.5\n"), "w1  1.5\n");
-    assert_eq!(sanitize_for_terminal("a\u{9b}31m\u{202e}"), "a\\u{9b}31m\\u{202e}");
+    assert_eq!(
+        sanitize_for_terminal("a\u{9b}31m\u{202e}"),
+        "a\\u{9b}31m\\u{202e}"
+    );
 }
 
 #[test]
@@ -372,7 +375,11 @@ fn yaml_tags_hex_and_huge_numbers_are_refused_plainly() {
         "mass: 0x10",
         &["platform.mass", "`0x10`", "hexadecimal"],
     );
-    refused("mass: 5.0", "mass: -0o17", &["hexadecimal, octal and binary"]);
+    refused(
+        "mass: 5.0",
+        "mass: -0o17",
+        &["hexadecimal, octal and binary"],
+    );
     // 309 digits are 1e308, beyond any platform; 310 overflow. Neither is echoed whole.
     refused(
         "mass: 5.0",
@@ -392,7 +399,11 @@ fn yaml_tags_hex_and_huge_numbers_are_refused_plainly() {
     );
     let o = wirecal(&["check", &path]);
     assert_eq!(o.status.code(), Some(2), "{}", stdout(&o));
-    assert!(stderr(&o).contains("tags are not allowed"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("tags are not allowed"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]

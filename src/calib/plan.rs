@@ -249,6 +249,16 @@ pub fn draw_candidates(
     layout: &Layout,
     options: &PlanOptions,
 ) -> Result<(Vec<Candidate>, usize), PlanError> {
+    draw_candidates_with_progress(profile, layout, options, &mut |_, _| {})
+}
+
+/// [`draw_candidates`], telling `progress(found, wanted)` as feasible candidates are found.
+fn draw_candidates_with_progress(
+    profile: &Profile,
+    layout: &Layout,
+    options: &PlanOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<(Vec<Candidate>, usize), PlanError> {
     let robot = &profile.robot;
     let clearance = options
         .clearance
@@ -275,6 +285,9 @@ pub fn draw_candidates(
     let budget = 50 * target.max(1);
     let mut drawn = 0;
     while out.len() < target && drawn < budget {
+        if drawn % 64 == 0 {
+            progress(out.len(), target);
+        }
         drawn += 1;
         let p = Vector3::new(
             rng.uniform(lo.x, hi.x),
@@ -611,6 +624,17 @@ pub fn platform_lever(robot: &Robot) -> f64 {
 
 /// Plan `options.poses` calibration poses for `profile` with free parameters `layout`.
 pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result<Plan, PlanError> {
+    plan_with_progress(profile, layout, options, &mut |_, _| {})
+}
+
+/// [`plan`], telling `progress(found, wanted)` while candidate poses are drawn (the long
+/// part of planning).
+pub fn plan_with_progress(
+    profile: &Profile,
+    layout: &Layout,
+    options: &PlanOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Plan, PlanError> {
     if options.poses == 0 {
         return Err(PlanError::BadRequest(
             "--poses: plan at least one pose".into(),
@@ -642,7 +666,7 @@ pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result
         ));
     }
     let robot = &profile.robot;
-    let (candidates, drawn) = draw_candidates(profile, layout, options)?;
+    let (candidates, drawn) = draw_candidates_with_progress(profile, layout, options, progress)?;
     if candidates.is_empty() {
         return Err(PlanError::NothingFeasible(nothing_feasible_message(
             robot,

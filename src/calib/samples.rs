@@ -182,7 +182,9 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
         if count == MAX_ROWS {
             return Err(err(
                 line,
-                format!("more than {MAX_ROWS} samples: a samples file holds at most {MAX_ROWS} rows"),
+                format!(
+                    "more than {MAX_ROWS} samples: a samples file holds at most {MAX_ROWS} rows"
+                ),
             ));
         }
         let fields: Vec<&str> = row.iter().collect();

@@ -5,11 +5,11 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::value::{self, Stages};
-use super::{CliError, Output, exit, load, to_json};
+use super::{CliError, Output, Progress, exit, load, to_json};
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::samples::read_csv;
 use crate::calib::{
-    CalibError, Layout, Loss, Options, PoseSigma, Problem, Summary, Termination, solve,
+    CalibError, Event, Layout, Loss, Options, PoseSigma, Problem, Summary, Termination, solve,
 };
 use crate::profile::Profile;
 use crate::session::read_journal;
@@ -148,7 +148,17 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     if let Some(Stages(stages)) = &args.stages {
         options = options.stages(stages.clone());
     }
-    let cal = solve(&problem, &options, &mut |_| {}).map_err(|e| match e {
+    let mut progress = Progress::new("calibrating");
+    let limit = options.max_iterations;
+    let cal = solve(&problem, &options, &mut |event| match event {
+        Event::StageStarted(stage) => {
+            progress.relabel(format!("calibrating: {}, iteration", stage.name()))
+        }
+        Event::Iteration(_, it) => progress.update(it.iteration, limit),
+        Event::StageFinished(_) => {}
+    });
+    drop(progress);
+    let cal = cal.map_err(|e| match e {
         CalibError::TooFewPoses { .. }
         | CalibError::NoGauge
         | CalibError::NoSamples

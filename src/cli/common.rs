@@ -76,21 +76,27 @@ pub(crate) fn load(path: &Path) -> Result<Profile, CliError> {
 /// A one-line progress report on stderr that overwrites itself, for long jobs; silent when
 /// stderr is not a terminal, so that scripts and tests see clean output.
 pub(crate) struct Progress {
-    what: &'static str,
+    what: String,
     enabled: bool,
     shown: bool,
     last: Option<std::time::Instant>,
 }
 
 impl Progress {
-    pub(crate) fn new(what: &'static str) -> Progress {
+    pub(crate) fn new(what: impl Into<String>) -> Progress {
         use std::io::IsTerminal;
         Progress {
-            what,
+            what: what.into(),
             enabled: std::io::stderr().is_terminal(),
             shown: false,
             last: None,
         }
+    }
+
+    /// What the steps are of, from now on (a calibration's stage, say).
+    pub(crate) fn relabel(&mut self, what: impl Into<String>) {
+        self.what = what.into();
+        self.last = None;
     }
 
     /// `done` of `total` steps; redrawn at most five times a second.

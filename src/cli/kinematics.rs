@@ -11,6 +11,13 @@ use crate::model::{self, ForwardOptions, Pose};
 
 /// Inverse kinematics: cable length, free length, wrap and swivel per wire at a pose
 #[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Inverse kinematics: cable length, free length, wrap and swivel per wire at \
+                  a pose.\n\n\
+                  A pose the robot cannot take is bad input (exit code 2): a rotation vector \
+                  of more than one turn (2π rad), or a position farther outside the anchors' \
+                  bounding box than the box's diagonal."
+)]
 pub struct IkArgs {
     /// Robot profile (YAML, format wirecal-profile/1)
     #[arg(long)]
@@ -29,6 +36,16 @@ pub struct IkArgs {
 
 /// Forward kinematics: the platform pose from measured cable lengths
 #[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Forward kinematics: the platform pose from measured cable lengths, by \
+                  Levenberg–Marquardt on the length residuals.\n\n\
+                  Converged means the solver settled and the residuals are consistent with \
+                  the reading noise: their RMS, each in units of its wire's length_sigma, is \
+                  at most 3. Otherwise the pose and residuals are still printed \
+                  (\"converged\":false) and the exit code is 1. Cable lengths that are zero, \
+                  negative or beyond 1e5 m are bad input (exit code 2), as is a --start pose \
+                  the robot cannot take (see ik)."
+)]
 pub struct FkArgs {
     /// Robot profile (YAML, format wirecal-profile/1)
     #[arg(long)]
@@ -170,7 +187,7 @@ fn check_lengths(lengths: &[f64], readings: bool) -> Result<(), CliError> {
         ""
     };
     for (i, s) in lengths.iter().enumerate() {
-        if !(*s > 0.0) {
+        if *s <= 0.0 || s.is_nan() {
             return Err(CliError::input(format!(
                 "--lengths: cable length {} {what}is {s} m: a cable length must be positive",
                 i + 1

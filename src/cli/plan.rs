@@ -5,9 +5,9 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{CliError, Output, load, to_json, value};
+use super::{CliError, Output, Progress, check_pose, load, to_json, value};
 use crate::calib::Layout;
-use crate::calib::plan::{ClassSigma, PlanError, PlanOptions, plan};
+use crate::calib::plan::{ClassSigma, PlanError, PlanOptions, plan_with_progress};
 use crate::model::Pose;
 
 /// Plan calibration poses: N feasible poses that minimise the predicted uncertainty
@@ -20,14 +20,17 @@ use crate::model::Pose;
                   Cramér–Rao bound, D-optimal) of the free parameters, order them into a short \
                   jog path from the start pose, and report the predicted 1σ per parameter \
                   class. The plan file (format wirecal-plan/1, see wirecal-plan(5)) is what \
-                  the wizard's jog-and-hold step follows."
+                  the wizard's jog-and-hold step follows.\n\n\
+                  Limits: at most 1000 poses and 100000 candidates (exit code 2 beyond). \
+                  While candidates are drawn, a progress line is shown on stderr when it is \
+                  a terminal."
 )]
 pub struct Args {
     /// Robot profile (YAML, format wirecal-profile/1): nominal geometry, reading noise
     /// (length_sigma) and survey priors
     #[arg(long)]
     pub profile: PathBuf,
-    /// Number of poses to plan
+    /// Number of poses to plan (at most 1000)
     #[arg(long)]
     pub poses: usize,
     /// Free parameters by class (anchors, attachments, axes, radii, offsets), optionally
@@ -38,7 +41,7 @@ pub struct Args {
     /// poses are unmeasured and the frame must be fixed by anchor_sigma priors
     #[arg(long, allow_hyphen_values = true, value_parser = value::pose_sigma)]
     pub pose_sigma: Option<crate::calib::PoseSigma>,
-    /// Candidate poses drawn from the workspace
+    /// Candidate poses drawn from the workspace (at most 100000)
     #[arg(long, default_value_t = 2000)]
     pub candidates: usize,
     /// Largest rotation of a candidate pose, rad
@@ -80,6 +83,9 @@ struct Json<'a> {
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
     let profile = load(&args.profile)?;
+    if let Some(start) = &args.start {
+        check_pose(&profile, start, "--start")?;
+    }
     let layout = Layout::parse(&args.free, &profile.robot)
         .map_err(|e| CliError::input(format!("--free: {e}")))?;
     let options = PlanOptions {
@@ -94,8 +100,12 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         ..PlanOptions::default()
     };
     // Every planning error is about the request: the profile, the limits, the counts.
-    let p =
-        plan(&profile, &layout, &options).map_err(|e: PlanError| CliError::input(e.to_string()))?;
+    let mut progress = Progress::new("drawing candidate poses");
+    let p = plan_with_progress(&profile, &layout, &options, &mut |done, total| {
+        progress.update(done, total)
+    })
+    .map_err(|e: PlanError| CliError::input(e.to_string()))?;
+    drop(progress);
     if let Some(out) = &args.out {
         p.to_file()
             .save(out)

@@ -20,7 +20,9 @@ use crate::model::{Pose, inverse_kinematics, jacobian};
                   as close as possible to the middle of the ranges. The closed-form method \
                   answers when it stays inside the limits, an exact QP otherwise.\n\n\
                   A pose outside the wrench-feasible workspace is an error (exit code 2), \
-                  never a wrong tension set. `--json` prints \
+                  never a wrong tension set, and so is a pose the robot cannot take (a \
+                  rotation of more than one turn, a position farther outside the anchors' \
+                  bounding box than its diagonal). `--json` prints \
                   {\"tensions\":[…],\"feasible\":true,\"margins\":[…],\"method\":…,\"wrench\":[…]}."
 )]
 pub struct TensionArgs {
@@ -47,7 +49,8 @@ pub struct TensionArgs {
                   wire's range less the margin hold the platform's weight and every platform \
                   point stays clear of its pulley's swivel axis and circle. Reports the \
                   feasible bounding box, the estimated volume and the feasible share of the \
-                  sampled region, and draws a top and a side view."
+                  sampled region, and draws a top and a side view. A progress line is shown \
+                  on stderr when it is a terminal."
 )]
 pub struct WorkspaceArgs {
     /// Robot profile (YAML, format wirecal-profile/1)
@@ -56,7 +59,7 @@ pub struct WorkspaceArgs {
     /// Tension margin, N: every tension at least this far inside its range
     #[arg(long, default_value_t = 0.0)]
     pub margin: f64,
-    /// Grid cells along the longest side of the anchors' bounding box
+    /// Grid cells along the longest side of the anchors' bounding box (at most 200)
     #[arg(long, default_value_t = 24)]
     pub cells: usize,
     /// Platform orientation "rx ry rz" (rotation vector, rad)
@@ -188,10 +191,9 @@ pub fn workspace(args: &WorkspaceArgs) -> Result<Output, CliError> {
     };
     let r = &profile.robot;
     let mut progress = Progress::new("sampling the workspace, layer");
-    let ws = sample_grid_with_progress(r, &options, &mut |done, total| {
-        progress.update(done, total)
-    })
-    .map_err(CliError::input)?;
+    let ws =
+        sample_grid_with_progress(r, &options, &mut |done, total| progress.update(done, total))
+            .map_err(CliError::input)?;
     drop(progress);
     if ws.feasible_count() == 0 {
         return Err(CliError::input(nothing_feasible_message(

@@ -126,7 +126,7 @@ impl Robot {
         let margin = (hi - lo).norm();
         let p = Vector3::new(x, y, z);
         let outside = (lo - p).sup(&(p - hi)).max();
-        (!(outside <= margin)).then(|| {
+        (outside.is_nan() || outside > margin).then(|| {
             format!(
                 "position [{x}, {y}, {z}] m is {outside:.3} m outside the anchors' bounding box \
                  [{:.3}, {:.3}, {:.3}] … [{:.3}, {:.3}, {:.3}] m; at most its diagonal, {margin:.3} m, is allowed",

@@ -147,7 +147,6 @@ pub fn name_problem(name: &str) -> Option<String> {
         return Some(format!(
             "too long: {count} characters, at most {MAX_NAME_CHARS}"
         ));
-
     }
     name.chars()
         .position(char::is_control)

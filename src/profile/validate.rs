@@ -38,7 +38,9 @@ fn name_problem(p: &Profile) -> Option<String> {
 
 fn too_big(path: &str, value: f64, limit: f64, unit: &str) -> Option<String> {
     (value.abs() > limit).then(|| {
-        format!("{path}: {value:e} {unit} is beyond any robot (at most {limit:e} {unit} by magnitude)")
+        format!(
+            "{path}: {value:e} {unit} is beyond any robot (at most {limit:e} {unit} by magnitude)"
+        )
     })
 }
 
@@ -92,7 +94,10 @@ fn magnitude_problem(p: &Profile) -> Option<String> {
                 })
             })
             .or_else(|| too_big(&f("tension"), w.tension.max, MAX_FORCE, "N"))
-            .or_else(|| w.stiffness.and_then(|ea| too_big(&f("ea"), ea, MAX_FORCE, "N")));
+            .or_else(|| {
+                w.stiffness
+                    .and_then(|ea| too_big(&f("ea"), ea, MAX_FORCE, "N"))
+            });
         if found.is_some() {
             break;
         }
@@ -155,7 +160,10 @@ fn find_tag(v: &Value, path: &str) -> Option<String> {
             let key = match k {
                 Value::String(s) => s.clone(),
                 Value::Tagged(_) => return find_tag(k, path),
-                other => serde_yaml::to_string(other).unwrap_or_default().trim().to_owned(),
+                other => serde_yaml::to_string(other)
+                    .unwrap_or_default()
+                    .trim()
+                    .to_owned(),
             };
             let sub = if path.is_empty() {
                 key

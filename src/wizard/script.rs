@@ -292,9 +292,15 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
             if d.app.reconfig.label == *name {
                 Ok(())
             } else {
-                Err(format!(
-                    "script line {n}: label `{name}` refused (letters, digits, - _ . only)"
-                ))
+                let max = crate::profile::schema::MAX_NAME_CHARS;
+                let count = name.chars().count();
+                Err(if count > max {
+                    format!(
+                        "script line {n}: label refused: too long ({count} characters, at most {max})"
+                    )
+                } else {
+                    format!("script line {n}: label `{name}` refused (letters, digits, - _ . only)")
+                })
             }
         }
         Action::Next => {
