@@ -216,7 +216,8 @@ fn save_then_load_round_trips_exactly() {
     p.robot_name = "1.5".into();
     p.label = "after move: pillars #3".into();
     p.robot.wires[0].anchor.x = 1e-300;
-    p.robot.wires[0].anchor.y = -123_456_789.123_456_78;
+    // Within the 1e5 m a profile allows (see wirecal-profile(5)), with all 17 digits.
+    p.robot.wires[0].anchor.y = -98_765.432_109_876_54;
     p.robot.wires[0].offset = -0.0;
     p.robot.wires[1].name = "yes".into();
     let path = dir.join("awkward.yaml");
