@@ -463,3 +463,31 @@ fn requests_beyond_the_limits_are_refused_naming_the_limit() {
     let e = Profile::parse(&text, "many.yaml").unwrap_err().to_string();
     assert!(e.contains("at most 64"), "{e}");
 }
+
+#[test]
+fn a_script_label_too_long_is_refused_as_too_long() {
+    let dir = Scratch::new("label");
+    let script = dir.write(
+        "long.script",
+        &format!("changes winches\nlabel {}\n", "a".repeat(300)),
+    );
+    let out = dir.0.join("out").display().to_string();
+    let o = wirecal(&[
+        "replay",
+        "--script",
+        &script,
+        "--sim",
+        &repo_path("fixtures/sim/lab-moved.yaml")
+            .display()
+            .to_string(),
+        "--out",
+        &out,
+    ]);
+    assert_ne!(o.status.code(), Some(0));
+    let err = stderr(&o);
+    assert!(
+        err.contains("line 2") && err.contains("too long (300 characters, at most 64)"),
+        "{err}"
+    );
+    assert!(!err.contains("letters, digits"), "{err}");
+}

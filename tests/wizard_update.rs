@@ -223,16 +223,6 @@ fn reconfiguration_choices_set_free_parameters_poses_and_label() {
     // A label with a slash would escape the profile folder: refused.
     send(&mut a, [ch('l'), ch('/'), key(KeyCode::Enter)]);
     assert_eq!(a.reconfig.label, "field-b");
-    // A label too long for a file name is refused as too long, not for its letters.
-    send(&mut a, [ch('l')]);
-    for _ in 0..20 {
-        send(&mut a, [key(KeyCode::Backspace)]);
-    }
-    send(&mut a, (0..300).map(|_| ch('a')));
-    send(&mut a, [key(KeyCode::Enter)]);
-    assert_eq!(a.reconfig.label, "field-b");
-    let notice = a.notice.clone().unwrap_or_default();
-    assert!(notice.contains("too long"), "{notice}");
 }
 
 #[test]

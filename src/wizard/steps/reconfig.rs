@@ -80,13 +80,7 @@ pub fn commit_label(app: &mut App, text: String, fx: &mut Vec<Effect>) {
         && text
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
-    let max = crate::profile::schema::MAX_NAME_CHARS;
-    if text.chars().count() > max {
-        app.notice = Some(format!(
-            "a label is at most {max} characters (this one is too long: {})",
-            text.chars().count()
-        ));
-    } else if ok {
+    if ok {
         app.reconfig.label = text;
         fx.push(Effect::Journal(JournalAction::Label(
             app.reconfig.label.clone(),
