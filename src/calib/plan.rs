@@ -32,6 +32,12 @@ use crate::profile::Profile;
 use crate::profile::plan_file::{ClassSigmaFile, FORMAT, NoiseFile, PlanFile, PoseFile};
 use crate::rng::Rng;
 
+/// The most poses a plan may hold: more than any session would capture, and the jog-path
+/// ordering grows with the square of the count.
+pub const MAX_POSES: usize = 1000;
+/// The most candidate poses a plan draws: every candidate's information is kept in memory.
+pub const MAX_CANDIDATES: usize = 100_000;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanOptions {
     /// Poses to plan.
@@ -243,6 +249,16 @@ pub fn draw_candidates(
     layout: &Layout,
     options: &PlanOptions,
 ) -> Result<(Vec<Candidate>, usize), PlanError> {
+    draw_candidates_with_progress(profile, layout, options, &mut |_, _| {})
+}
+
+/// [`draw_candidates`], telling `progress(found, wanted)` as feasible candidates are found.
+fn draw_candidates_with_progress(
+    profile: &Profile,
+    layout: &Layout,
+    options: &PlanOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<(Vec<Candidate>, usize), PlanError> {
     let robot = &profile.robot;
     let clearance = options
         .clearance
@@ -269,6 +285,9 @@ pub fn draw_candidates(
     let budget = 50 * target.max(1);
     let mut drawn = 0;
     while out.len() < target && drawn < budget {
+        if drawn % 64 == 0 {
+            progress(out.len(), target);
+        }
         drawn += 1;
         let p = Vector3::new(
             rng.uniform(lo.x, hi.x),
@@ -605,10 +624,33 @@ pub fn platform_lever(robot: &Robot) -> f64 {
 
 /// Plan `options.poses` calibration poses for `profile` with free parameters `layout`.
 pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result<Plan, PlanError> {
+    plan_with_progress(profile, layout, options, &mut |_, _| {})
+}
+
+/// [`plan`], telling `progress(found, wanted)` while candidate poses are drawn (the long
+/// part of planning).
+pub fn plan_with_progress(
+    profile: &Profile,
+    layout: &Layout,
+    options: &PlanOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Plan, PlanError> {
     if options.poses == 0 {
         return Err(PlanError::BadRequest(
             "--poses: plan at least one pose".into(),
         ));
+    }
+    if options.poses > MAX_POSES {
+        return Err(PlanError::BadRequest(format!(
+            "--poses: at most {MAX_POSES} poses can be planned (asked for {})",
+            options.poses
+        )));
+    }
+    if options.candidates > MAX_CANDIDATES {
+        return Err(PlanError::BadRequest(format!(
+            "--candidates: at most {MAX_CANDIDATES} candidate poses can be drawn (asked for {})",
+            options.candidates
+        )));
     }
     if !(options.max_angle.is_finite() && options.max_angle >= 0.0) {
         return Err(PlanError::BadRequest(format!(
@@ -624,7 +666,7 @@ pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result
         ));
     }
     let robot = &profile.robot;
-    let (candidates, drawn) = draw_candidates(profile, layout, options)?;
+    let (candidates, drawn) = draw_candidates_with_progress(profile, layout, options, progress)?;
     if candidates.is_empty() {
         return Err(PlanError::NothingFeasible(nothing_feasible_message(
             robot,

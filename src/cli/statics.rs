@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use nalgebra::{Vector3, Vector6};
 use serde::Serialize;
 
-use super::{CliError, Output, load, name_width, to_json, value};
+use super::{CliError, Output, Progress, check_pose, load, name_width, to_json, value};
 use crate::model::statics::{Method, StaticsError, TensionSolver, platform_wrench};
-use crate::model::workspace::{GridOptions, nothing_feasible_message, sample_grid};
+use crate::model::workspace::{GridOptions, nothing_feasible_message, sample_grid_with_progress};
 use crate::model::{Pose, inverse_kinematics, jacobian};
 
 /// Tension distribution: the tensions that hold the platform at a pose, and their margins
@@ -20,7 +20,9 @@ use crate::model::{Pose, inverse_kinematics, jacobian};
                   as close as possible to the middle of the ranges. The closed-form method \
                   answers when it stays inside the limits, an exact QP otherwise.\n\n\
                   A pose outside the wrench-feasible workspace is an error (exit code 2), \
-                  never a wrong tension set. `--json` prints \
+                  never a wrong tension set, and so is a pose the robot cannot take (a \
+                  rotation of more than one turn, a position farther outside the anchors' \
+                  bounding box than its diagonal). `--json` prints \
                   {\"tensions\":[…],\"feasible\":true,\"margins\":[…],\"method\":…,\"wrench\":[…]}."
 )]
 pub struct TensionArgs {
@@ -47,7 +49,8 @@ pub struct TensionArgs {
                   wire's range less the margin hold the platform's weight and every platform \
                   point stays clear of its pulley's swivel axis and circle. Reports the \
                   feasible bounding box, the estimated volume and the feasible share of the \
-                  sampled region, and draws a top and a side view."
+                  sampled region, and draws a top and a side view. A progress line is shown \
+                  on stderr when it is a terminal."
 )]
 pub struct WorkspaceArgs {
     /// Robot profile (YAML, format wirecal-profile/1)
@@ -56,7 +59,7 @@ pub struct WorkspaceArgs {
     /// Tension margin, N: every tension at least this far inside its range
     #[arg(long, default_value_t = 0.0)]
     pub margin: f64,
-    /// Grid cells along the longest side of the anchors' bounding box
+    /// Grid cells along the longest side of the anchors' bounding box (at most 200)
     #[arg(long, default_value_t = 24)]
     pub cells: usize,
     /// Platform orientation "rx ry rz" (rotation vector, rad)
@@ -84,6 +87,7 @@ struct TensionJson {
 pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
     let profile = load(&args.profile)?;
     let pose = &args.pose;
+    check_pose(&profile, pose, "--pose")?;
     let r = &profile.robot;
     let ks = inverse_kinematics(r, pose)
         .map_err(|e| CliError::input(format!("pose cannot be reached: {e}")))?;
@@ -186,7 +190,11 @@ pub fn workspace(args: &WorkspaceArgs) -> Result<Output, CliError> {
         clearance: args.clearance,
     };
     let r = &profile.robot;
-    let ws = sample_grid(r, &options).map_err(CliError::input)?;
+    let mut progress = Progress::new("sampling the workspace, layer");
+    let ws =
+        sample_grid_with_progress(r, &options, &mut |done, total| progress.update(done, total))
+            .map_err(CliError::input)?;
+    drop(progress);
     if ws.feasible_count() == 0 {
         return Err(CliError::input(nothing_feasible_message(
             r,
