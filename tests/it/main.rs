@@ -6,6 +6,7 @@ mod common;
 mod link_util;
 mod wizard_util;
 
+mod bad_input;
 mod calibration;
 mod calibration_setup;
 mod cli;

@@ -2,12 +2,10 @@
 //! profiles, overlong names, escape sequences, YAML oddities and unbounded requests are all
 //! refused with a reason (exit 2), never answered with a wrong result or a panic.
 
-mod common;
-
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use common::{repo_path, shipped_profile};
+use crate::common::{repo_path, shipped_profile};
 use wirecal::model::{Pose, cable_lengths};
 use wirecal::profile::Profile;
 
