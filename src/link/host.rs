@@ -1,7 +1,9 @@
 //! The host side of the link, as the wizard uses it: one or more ports (a port per node, or
 //! one shared bus), a worker thread per port that decodes frames and turns them into
 //! [`LinkEvent`]s on one channel, a timer thread for heartbeats and request retries, and a
-//! cloneable [`LinkHandle`] to send commands.
+//! cloneable [`LinkHandle`] to send commands. Kept in one file: the port workers, the
+//! timer and the handle are one mechanism around the shared table of pending requests and
+//! its locking, which none of them makes sense without.
 //!
 //! Requests are matched to answers by sequence number (and the answering node). A request
 //! that is not answered within [`LinkConfig::request_timeout`] is sent again with the same
@@ -13,10 +15,6 @@
 //! Given a [`Recorder`] (the session journal), the link records every frame as it passes,
 //! in both directions, and whatever its owner asks it to record in between (actions,
 //! captured samples), in the one order the frames and records happened.
-//!
-//! Kept in one file: the port workers, the timer and the handle are one mechanism around
-//! the shared table of pending requests and its locking, which none of them makes sense
-//! without.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU16, Ordering};
