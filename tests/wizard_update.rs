@@ -24,7 +24,7 @@ fn has(fx: &[Effect], pred: impl Fn(&Effect) -> bool) -> bool {
 }
 
 #[test]
-fn space_stops_every_winch_from_every_step_and_screen() {
+fn f12_stops_every_winch_from_every_step_and_screen_and_space_too_outside_text() {
     for step in Step::ALL {
         for screen in ["plain", "help", "quit", "typing"] {
             let mut a = app();
@@ -40,16 +40,30 @@ fn space_stops_every_winch_from_every_step_and_screen() {
                 }
                 _ => {}
             }
-            let fx = send(&mut a, [ch(' ')]);
+            let mut b = app();
+            b.step = a.step;
+            b.overlay = a.overlay;
+            b.input = a.input.clone();
+            let fx = send(&mut a, [key(KeyCode::F(12))]);
             assert!(
                 has(&fx, |e| matches!(e, Effect::Estop)),
                 "{step:?} {screen}: {fx:?}"
             );
             assert!(a.estop.engaged, "{step:?} {screen}");
             assert!(!a.quit);
-            // Typing is not disturbed: Space never becomes text.
+            // Typing is not disturbed: F12 never becomes text.
             if let Some(i) = &a.input {
                 assert_eq!(i.text, "x");
+            }
+            // Space stops too, except in a text field, where it is a space.
+            let fx = send(&mut b, [ch(' ')]);
+            let stopped = has(&fx, |e| matches!(e, Effect::Estop));
+            match &b.input {
+                Some(i) => {
+                    assert!(!stopped && !b.estop.engaged, "{step:?} {screen}");
+                    assert_eq!(i.text, "x ");
+                }
+                None => assert!(stopped && b.estop.engaged, "{step:?} {screen}"),
             }
         }
     }
@@ -450,8 +464,16 @@ fn a_held_pose_is_captured_after_settling_with_the_sensor_pose() {
         "captured after {} s",
         t - still_from
     );
-    // Redo: the sample goes, the plan comes back to it.
+    // Redo asks first: any key but y keeps the sample.
     let fx = send(&mut a, [ch('d')]);
+    assert!(fx.is_empty(), "{fx:?}");
+    assert!(a.notice.as_deref().unwrap().contains("discard p1"));
+    send(&mut a, [ch('n')]);
+    assert_eq!(a.poses.captured.len(), 1);
+    assert_eq!(a.notice.as_deref(), Some("the sample is kept"));
+    // y: the sample goes, the plan comes back to it.
+    send(&mut a, [ch('d')]);
+    let fx = send(&mut a, [ch('y')]);
     assert!(a.poses.captured.is_empty());
     assert_eq!(a.poses.index, 0);
     assert!(has(
@@ -721,7 +743,8 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
             wirecal::calib::Stage::Joint
         ])
     );
-    assert!(a.attach.pretensioned);
+    // The journal says the wires were pretensioned; only the rig can say they still are.
+    assert!(!a.attach.pretensioned);
     assert!(has(
         &fx,
         |e| matches!(e, Effect::Journal(t) if t.to_string().starts_with("wizard.resumed"))
@@ -1152,4 +1175,338 @@ fn keys_wait_for_a_jog_being_checked_but_the_estop_does_not() {
     let fx = update(&mut c, Msg::JogChecked(check_jog(&request)));
     assert!(fx.is_empty(), "{fx:?}");
     assert_eq!(c.poses.motion, Motion::Idle);
+}
+
+fn jog_refused(a: &mut wirecal::wizard::App, t: f64) -> bool {
+    let fx = send(a, [key(KeyCode::Right), Msg::Tick(t)]);
+    let moved = has(&fx, |e| {
+        matches!(e, Effect::Positions(_) | Effect::CheckJog(_))
+    });
+    !moved && a.poses.motion != Motion::Jogging
+}
+
+fn wizard_step4_journal() -> JournalContents {
+    JournalContents {
+        records: vec![
+            record(
+                0.0,
+                Entry::Action {
+                    text: "wizard.step 3".into(),
+                },
+            ),
+            record(
+                0.1,
+                Entry::Action {
+                    text: "wizard.pretensioned".into(),
+                },
+            ),
+            record(
+                0.2,
+                Entry::Action {
+                    text: "wizard.step 4".into(),
+                },
+            ),
+        ],
+        truncated_last_line: false,
+    }
+}
+
+/// Resumed at step 4, the journal says "pretensioned" but every winch reports IDLE at
+/// about 50 N: no jog until `t` re-tensions them and every winch reports holding.
+#[test]
+fn after_resume_the_rig_not_the_journal_says_whether_the_wires_hold() {
+    let mut a = app();
+    let fx = resume::restore(&mut a, resume::read(&wizard_step4_journal()));
+    plan_now(&mut a, &fx);
+    assert_eq!(a.step, Step::Poses);
+    assert!(a.notice.as_deref().unwrap().contains("t re-tensions"));
+    let centre = scenario().start_pose;
+    rig_at(&mut a, &centre, 50.0, Mode::Idle);
+    send(&mut a, [Msg::Tick(0.1)]);
+    assert_eq!(a.not_holding().len(), 8);
+    assert!(jog_refused(&mut a, 0.15));
+    let n = a.notice.clone().unwrap();
+    assert!(
+        n.starts_with("refused: re-tension the wires first (t)"),
+        "{n}"
+    );
+    assert!(n.contains("w1 (IDLE 50 N)"), "{n}");
+    // Enter does not hold (and so tension) the platform either.
+    let fx = send(&mut a, [key(KeyCode::Enter)]);
+    assert!(!has(&fx, |e| matches!(e, Effect::SolveHold(_))));
+    // t re-tensions every wire from step 4 …
+    let fx = send(&mut a, [ch('t')]);
+    assert!(has(&fx, |e| matches!(
+        e,
+        Effect::Mode {
+            mode: Message::Tension { .. },
+            ..
+        }
+    )));
+    assert!(a.attach.pretensioned);
+    // … but until the winches report holding, the jog is still refused.
+    assert!(jog_refused(&mut a, 0.2));
+    rig_at(&mut a, &centre, 50.0, Mode::Tension);
+    let fx = send(&mut a, [key(KeyCode::Right)]);
+    assert!(
+        has(&fx, |e| matches!(e, Effect::CheckJog(_))),
+        "{:?}",
+        a.notice
+    );
+    assert_eq!(a.poses.motion, Motion::Jogging);
+}
+
+/// After an E-stop, staying in step 4: no jog (nor `goto`'s next pose) until the wires are
+/// re-tensioned and hold again; during the E-stop it is refused outright.
+#[test]
+fn after_an_estop_step_4_jogs_only_once_every_wire_holds_again() {
+    let mut a = app_on_poses();
+    send(&mut a, [key(KeyCode::F(12))]);
+    assert!(a.estop.engaged);
+    // The script's `goto pose` is the wizard's `g`: refused with a reason.
+    send(&mut a, [ch('g')]);
+    assert_ne!(a.poses.motion, Motion::Jogging);
+    assert!(
+        a.notice
+            .as_deref()
+            .unwrap()
+            .starts_with("refused: the emergency stop")
+    );
+    send(&mut a, [ch('R'), ch('y')]);
+    assert!(!a.estop.engaged);
+    assert!(a.notice.as_deref().unwrap().contains("t re-tensions"));
+    // The controllers went IDLE; even reporting tension, nothing moves before t.
+    let centre = scenario().start_pose;
+    rig_at(&mut a, &centre, 50.0, Mode::Idle);
+    assert!(jog_refused(&mut a, 0.2));
+    send(&mut a, [ch('g')]);
+    assert_ne!(a.poses.motion, Motion::Jogging);
+    assert!(
+        a.notice
+            .as_deref()
+            .unwrap()
+            .starts_with("refused: re-tension")
+    );
+    // A rig that still says Tension (telemetry in flight) does not stand in for t.
+    rig_at(&mut a, &centre, 50.0, Mode::Tension);
+    assert!(jog_refused(&mut a, 0.3));
+    send(&mut a, [ch('t')]);
+    assert!(a.attach.pretensioned);
+    let fx = send(&mut a, [ch('g')]);
+    assert!(
+        has(&fx, |e| matches!(e, Effect::CheckJog(_))),
+        "{:?}",
+        a.notice
+    );
+    // And a wire that stops holding mid-session stops the next jog again.
+    a.poses.motion = Motion::Idle;
+    let r4 = a.wires[4].reading;
+    send(&mut a, [telemetry(4, r4, 0.0, 2.0, Mode::Tension)]);
+    assert!(jog_refused(&mut a, 0.4));
+    assert!(
+        a.notice.as_deref().unwrap().contains("w5 (TEN 2 N)"),
+        "{:?}",
+        a.notice
+    );
+}
+
+/// A watchdog that fired or a port that came back: the wizard no longer knows what the
+/// winches hold, and asks for `t` again.
+#[test]
+fn a_watchdog_or_a_reconnect_asks_for_re_tensioning() {
+    for event in ["watchdog", "reconnect"] {
+        let mut a = app_on_poses();
+        let msg = match event {
+            "watchdog" => Msg::Link(wirecal::link::LinkEvent::Telemetry {
+                port: 0,
+                node: wirecal::link::protocol::Address(2),
+                seq: 1,
+                telemetry: wirecal::link::protocol::Telemetry {
+                    time_us: 0,
+                    length: a.wires[1].reading,
+                    speed: 0.0,
+                    tension: Some(50.0),
+                    mode: Mode::Hold,
+                    faults: wirecal::link::protocol::Faults::WATCHDOG,
+                },
+            }),
+            _ => Msg::Link(wirecal::link::LinkEvent::PortReconnected { port: 0 }),
+        };
+        send(&mut a, [msg]);
+        assert!(!a.attach.pretensioned, "{event}");
+        assert!(
+            a.notice.as_deref().unwrap().contains("t re-tensions"),
+            "{event}"
+        );
+        assert!(jog_refused(&mut a, 0.3), "{event}");
+    }
+}
+
+/// Resuming a session that was exported and pushed: nothing is "not exported yet".
+#[test]
+fn a_resumed_session_that_was_exported_and_pushed_quits_without_asking() {
+    let a0 = app();
+    let samples = true_samples(&a0, 2);
+    let mut records = wizard_step4_journal().records;
+    for s in &samples {
+        records.push(record(
+            1.0,
+            Entry::Sample {
+                id: s.id.clone(),
+                readings: s.readings.clone(),
+                tensions: None,
+                external: None,
+            },
+        ));
+    }
+    let exported = |t: &str| record(2.0, Entry::Action { text: t.to_owned() });
+    records.push(exported("wizard.step 6"));
+    records.push(exported(
+        "wizard.exported profiles/lab-8x4m/20261213T120000Z-recommissioning.yaml",
+    ));
+    records.push(exported("wizard.pushed ok=true"));
+    let contents = JournalContents {
+        records: records.clone(),
+        truncated_last_line: false,
+    };
+    let mut a = app();
+    let fx = resume::restore(&mut a, resume::read(&contents));
+    plan_now(&mut a, &fx);
+    assert_eq!(a.poses.captured.len(), 2);
+    assert!(!a.has_unexported());
+    send(&mut a, [ch('q')]);
+    assert!(a.quit, "asked: {:?}", a.overlay);
+    // A sample captured after the export is unexported again.
+    records.push(record(
+        3.0,
+        Entry::Sample {
+            id: "p9".into(),
+            readings: samples[0].readings.clone(),
+            tensions: None,
+            external: None,
+        },
+    ));
+    let mut a = app();
+    let fx = resume::restore(
+        &mut a,
+        resume::read(&JournalContents {
+            records,
+            truncated_last_line: false,
+        }),
+    );
+    plan_now(&mut a, &fx);
+    assert!(a.has_unexported());
+}
+
+/// A label with a space: the space is typed, no E-stop; F12 stops while typing.
+#[test]
+fn a_text_field_takes_spaces_and_f12_still_stops() {
+    let mut a = app();
+    a.input = Some(TextInput {
+        target: Editing::Label,
+        text: String::new(),
+    });
+    let fx = send(&mut a, "newcomer 80x24".chars().map(ch));
+    assert!(!has(&fx, |e| matches!(e, Effect::Estop)));
+    assert!(!a.estop.engaged);
+    let fx = send(&mut a, [key(KeyCode::Enter)]);
+    // It names the file: the space is typed, and the file name has `-` for it.
+    assert_eq!(a.reconfig.label, "newcomer-80x24");
+    assert!(has(
+        &fx,
+        |e| matches!(e, Effect::Journal(t) if t.to_string() == "wizard.label newcomer-80x24")
+    ));
+    assert!(a.notice.as_deref().unwrap().contains("a space becomes -"));
+    a.input = Some(TextInput {
+        target: Editing::Label,
+        text: "x".into(),
+    });
+    let fx = send(&mut a, [key(KeyCode::F(12))]);
+    assert!(has(&fx, |e| matches!(e, Effect::Estop)));
+    assert!(a.estop.engaged);
+    // The key bar and the help name both keys.
+    assert!(
+        wirecal::wizard::steps::global_rows()
+            .iter()
+            .any(|(k, what)| *k == "Space/F12" && *what == "EMERGENCY STOP")
+    );
+}
+
+/// A jog that arrives says so; Enter pressed on the way says the capture is queued, and
+/// nothing is said captured until it is.
+#[test]
+fn arrival_is_announced_and_an_early_enter_is_queued() {
+    let mut a = app_on_poses();
+    send(&mut a, [ch('g')]);
+    assert_eq!(a.poses.motion, Motion::Jogging);
+    send(&mut a, [Msg::Tick(0.15)]);
+    assert!(!a.poses.arrived());
+    send(&mut a, [key(KeyCode::Enter)]);
+    let n = a.notice.clone().unwrap();
+    assert!(n.starts_with("capture queued"), "{n}");
+    assert!(a.poses.captured.is_empty());
+    // Without Enter: arrived, and the status says what to do.
+    let mut b = app_on_poses();
+    send(&mut b, [ch('g')]);
+    let mut t = 0.1;
+    while !b.poses.arrived() && t < 60.0 {
+        t += 0.1;
+        send(&mut b, [Msg::Tick(t)]);
+    }
+    assert!(b.poses.arrived());
+    assert_eq!(b.notice.as_deref(), Some("arrived — Enter captures"));
+    assert_eq!(b.poses.motion, Motion::Jogging);
+}
+
+/// `i` on a pretensioned wire asks before making it slack; y does and says the wires are no
+/// longer pretensioned.
+#[test]
+fn impedance_on_a_pretensioned_wire_asks_first() {
+    let mut a = app_on_poses();
+    a.step = Step::Attachment;
+    a.notice = Some("pretensioned: Tab goes on to the poses".into());
+    let fx = send(&mut a, [ch('i')]);
+    assert!(fx.is_empty(), "{fx:?}");
+    assert!(a.notice.as_deref().unwrap().contains("w1 is pretensioned"));
+    send(&mut a, [ch('n')]);
+    assert!(a.attach.pretensioned);
+    assert_eq!(a.attach.phase[0], AttachPhase::Attached);
+    assert_eq!(a.notice.as_deref(), Some("w1 stays pretensioned"));
+    send(&mut a, [ch('i')]);
+    let fx = send(&mut a, [ch('y')]);
+    assert!(has(&fx, |e| matches!(
+        e,
+        Effect::Mode {
+            wire: 0,
+            mode: Message::Impedance { .. }
+        }
+    )));
+    assert!(!a.attach.pretensioned);
+    assert_eq!(a.attach.phase[0], AttachPhase::Impedance);
+    assert!(
+        a.notice
+            .as_deref()
+            .unwrap()
+            .contains("no longer pretensioned")
+    );
+}
+
+/// Faults are named, not a hex number.
+#[test]
+fn faults_are_decoded_by_name() {
+    use wirecal::link::protocol::Faults;
+    use wirecal::wizard::app::fault_names;
+    assert_eq!(fault_names(Faults::ESTOP), "ESTOP");
+    assert_eq!(fault_names(Faults::ESTOP | Faults::SLACK), "ESTOP+SLACK");
+    assert_eq!(fault_names(Faults(0x8001)), "ESTOP+0x8000");
+    let mut a = app_on_poses();
+    send(
+        &mut a,
+        [Msg::Link(wirecal::link::LinkEvent::Faults {
+            node: wirecal::link::protocol::Address(3),
+            faults: Faults::ESTOP | Faults::OVERTENSION,
+            previous: Faults::NONE,
+        })],
+    );
+    assert_eq!(a.notice.as_deref(), Some("w3: faults ESTOP+OVERTENSION"));
 }

@@ -168,12 +168,53 @@ impl Default for WinchLive {
     }
 }
 
+/// A controller's fault bits by name, `+`-joined (`ESTOP+SLACK`); `none` without any.
+pub fn fault_names(faults: Faults) -> String {
+    const NAMES: [(Faults, &str); 11] = [
+        (Faults::ESTOP, "ESTOP"),
+        (Faults::WATCHDOG, "WATCHDOG"),
+        (Faults::OVERTENSION, "OVERTENSION"),
+        (Faults::SLACK, "SLACK"),
+        (Faults::OVERSPEED, "OVERSPEED"),
+        (Faults::DRIVE, "DRIVE"),
+        (Faults::ENCODER, "ENCODER"),
+        (Faults::BRAKE, "BRAKE"),
+        (Faults::OVERTEMP, "OVERTEMP"),
+        (Faults::TRAVEL, "TRAVEL"),
+        (Faults::TENSION_SENSOR, "TENSION-SENSOR"),
+    ];
+    let mut names: Vec<String> = NAMES
+        .iter()
+        .filter(|(f, _)| faults.contains(*f))
+        .map(|(_, n)| (*n).to_owned())
+        .collect();
+    let unknown = faults.0 & !Faults::ALL.0;
+    if unknown != 0 {
+        names.push(format!("{unknown:#06x}"));
+    }
+    if names.is_empty() {
+        "none".into()
+    } else {
+        names.join("+")
+    }
+}
+
 /// The emergency-stop latch. Engaging is one key; clearing takes two (arm, then confirm).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Estop {
     pub engaged: bool,
     /// The operator asked to clear; the next `y` clears, any other key cancels.
     pub clear_armed: bool,
+}
+
+/// An action that undoes the operator's work, waiting for `y` (any other key keeps things
+/// as they are).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Confirm {
+    /// Wire `i` is pretensioned: make it slack again in impedance?
+    Slacken(usize),
+    /// Discard the last captured sample?
+    Discard,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -331,6 +372,18 @@ pub struct PoseState {
     pub pending_sample: Option<Captured>,
 }
 
+impl PoseState {
+    /// Jogging, and the commanded pose is at the (real, not a via) target: the ramp holds
+    /// the platform there until a capture's hold begins.
+    pub fn arrived(&self) -> bool {
+        if self.motion != Motion::Jogging || self.then.is_some() {
+            return false;
+        }
+        let d = self.commanded.difference(&self.target);
+        d.fixed_rows::<3>(0).norm() < 1e-6 && d.fixed_rows::<3>(3).norm() < 1e-6
+    }
+}
+
 /// Jog step sizes: translation m per key press and rotation rad per key press.
 pub const JOG_STEPS: [(f64, f64); 4] = [(0.001, 0.001), (0.01, 0.005), (0.05, 0.02), (0.2, 0.05)];
 
@@ -369,6 +422,10 @@ pub fn auto_stages(external: bool) -> Vec<Stage> {
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct ExportState {
     pub written: Option<PathBuf>,
+    /// The profile exported from these very samples before the session was resumed (and
+    /// whether its push verified): they are not "unexported". A sample captured or
+    /// discarded since clears it.
+    pub earlier: Option<(PathBuf, Option<bool>)>,
     pub error: Option<String>,
     pub pushing: bool,
     pub pushed: Option<Vec<String>>,
@@ -407,6 +464,8 @@ pub struct App {
     pub winch_speed_max: Option<f64>,
     pub estop: Estop,
     pub overlay: Overlay,
+    /// An undoing action asked about: the next key answers it.
+    pub confirm: Option<Confirm>,
     pub input: Option<TextInput>,
     pub reconfig: ReconfigState,
     pub plan: PlanState,
@@ -452,6 +511,7 @@ impl App {
             winch_speed_max: None,
             estop: Estop::default(),
             overlay: Overlay::None,
+            confirm: None,
             input: None,
             plan: PlanState::Planning,
             plan_job: 0,
@@ -575,7 +635,9 @@ impl App {
 
     /// Captured samples not yet written into an exported profile.
     pub fn has_unexported(&self) -> bool {
-        !self.poses.captured.is_empty() && self.export.written.is_none()
+        !self.poses.captured.is_empty()
+            && self.export.written.is_none()
+            && self.export.earlier.is_none()
     }
 
     pub fn planned_count(&self) -> usize {
@@ -598,6 +660,92 @@ impl App {
             w.saturating_sub(6)
         };
         params.div_ceil(per_pose.max(1)).max(6)
+    }
+
+    /// Wires that do not hold their tension now, as their telemetry says: not attached,
+    /// never heard, silent, in a mode that does not hold the platform (IDLE after an
+    /// E-stop, IMP, VEL), below their minimum tension, or flagged SLACK or ESTOP. The journal
+    /// says what happened; this is what is true now.
+    pub fn not_holding(&self) -> Vec<usize> {
+        (0..self.wire_count())
+            .filter(|&i| {
+                let w = &self.wires[i];
+                let range = self.nominal.robot.wires[i].tension;
+                self.attach.phase[i] != AttachPhase::Attached
+                    || w.seen.is_none()
+                    || w.silent
+                    || !matches!(w.mode, Mode::Tension | Mode::Position | Mode::Hold)
+                    || w.tension.is_none_or(|t| t < range.min)
+                    || w.faults.contains(Faults::SLACK)
+                    || w.faults.contains(Faults::ESTOP)
+            })
+            .collect()
+    }
+
+    /// `w3 (IDLE 48 N), w5 (HOLD —)`: wires by name with their mode and tension.
+    pub fn wire_states(&self, wires: &[usize]) -> String {
+        wires
+            .iter()
+            .map(|&i| {
+                let w = &self.wires[i];
+                let tension = w
+                    .tension
+                    .map(|t| format!("{t:.0} N"))
+                    .unwrap_or_else(|| "— N".into());
+                let mode = if w.seen.is_none() {
+                    "not heard"
+                } else {
+                    w.mode.mnemonic()
+                };
+                format!("{} ({mode} {tension})", self.nominal.robot.wires[i].name)
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// Why the platform may not be moved now (a jog, a capture's hold), if it may not: the
+    /// E-stop, the wires not re-tensioned since a resume, reconnect, watchdog or E-stop,
+    /// or a wire that the rig says is not holding its tension. Starts with `refused:`.
+    pub fn motion_blocker(&self) -> Option<String> {
+        if self.estop.engaged {
+            return Some(
+                "refused: the emergency stop is engaged (R then y clears it, then t re-tensions)"
+                    .into(),
+            );
+        }
+        let loose = self.not_holding();
+        if loose.is_empty() && self.attach.pretensioned {
+            return None;
+        }
+        let mut text = "refused: re-tension the wires first (t)".to_owned();
+        if !loose.is_empty() {
+            const LISTED: usize = 3;
+            text.push_str(&format!(
+                "; not holding: {}",
+                self.wire_states(&loose[..loose.len().min(LISTED)])
+            ));
+            if loose.len() > LISTED {
+                text.push_str(&format!(" and {} more", loose.len() - LISTED));
+            }
+        }
+        Some(text)
+    }
+
+    /// The rig may have changed under the wizard (a reconnect, a watchdog): nothing moves
+    /// until the operator re-tensions the wires (`t`) and every wire holds again.
+    pub fn tension_lost(&mut self, why: &str) {
+        self.attach.pretensioned = false;
+        if self.poses.motion == Motion::Jogging || self.poses.motion == Motion::Settling {
+            self.poses.target = self.poses.commanded;
+        }
+        if self.poses.motion != Motion::AwaitingExternal {
+            self.poses.motion = Motion::Idle;
+        }
+        self.poses.capture_armed = false;
+        self.poses.then = None;
+        self.poses.base = None;
+        self.poses.window.clear();
+        self.notice = Some(format!("{why}: t re-tensions the wires before any jog"));
     }
 
     /// A wire is slack when it is not attached or reads less than its minimum tension.

@@ -204,6 +204,7 @@ pub fn commit_external(app: &mut App, text: String, fx: &mut Vec<Effect>) {
 }
 
 fn store_capture(app: &mut App, c: Captured, fx: &mut Vec<Effect>) {
+    app.export.earlier = None;
     fx.push(Effect::JournalSample(c.sample.clone()));
     // The dwell's statistics, for the pose table of a resumed session.
     fx.push(Effect::Journal(JournalAction::Captured {

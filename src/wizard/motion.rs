@@ -285,7 +285,8 @@ pub fn check_jog(req: &JogRequest) -> JogReply {
 /// Ask for a jog to `target`. Refused at once while the E-stop is engaged or a typed
 /// external pose is awaited; otherwise checked on a worker ([`on_jog_checked`] goes on).
 pub fn jog_to(app: &mut App, target: Pose, fx: &mut Vec<Effect>) {
-    if app.rig_blocked() {
+    if let Some(why) = app.motion_blocker() {
+        app.notice = Some(why);
         return;
     }
     if app.poses.motion == Motion::AwaitingExternal {
@@ -476,6 +477,7 @@ pub fn ramp(app: &mut App, dt: f64, fx: &mut Vec<Effect>) {
     let scale = ((speed.0 * dt) / lin.max(1e-12))
         .min((speed.1 * dt) / ang.max(1e-12))
         .min(1.0);
+    let was_there = app.poses.arrived();
     let reached = scale >= 1.0 || (lin < 1e-6 && ang < 1e-6);
     app.poses.commanded = if reached {
         app.poses.target
@@ -500,6 +502,8 @@ pub fn ramp(app: &mut App, dt: f64, fx: &mut Vec<Effect>) {
     }
     if reached && app.poses.capture_armed {
         begin_hold(app, fx);
+    } else if reached && !was_there {
+        app.notice = Some("arrived — Enter captures".into());
     }
 }
 

@@ -31,6 +31,10 @@ pub struct Restored {
     pub ran_stages: Option<Vec<Stage>>,
     /// Per sample id: the readings' spread over the dwell and the FK residual, m.
     pub quality: Vec<(String, f64, f64)>,
+    /// The profile last exported (`wizard.exported`), unless samples changed after it.
+    pub exported: Option<std::path::PathBuf>,
+    /// Whether the last push after that export verified (`wizard.pushed ok=`).
+    pub pushed: Option<bool>,
 }
 
 pub fn read(contents: &JournalContents) -> Restored {
@@ -43,7 +47,16 @@ pub fn read(contents: &JournalContents) -> Restored {
                 JournalAction::Profile(p) if !p.is_empty() => r.profile = Some(p),
                 JournalAction::Step(s) => r.step = Some(s),
                 JournalAction::External(e) => r.external = Some(e),
-                JournalAction::Discard(id) => r.samples.retain(|s| s.id != id),
+                JournalAction::Discard(id) => {
+                    r.samples.retain(|s| s.id != id);
+                    r.exported = None;
+                    r.pushed = None;
+                }
+                JournalAction::Exported(path) => {
+                    r.exported = Some(path);
+                    r.pushed = None;
+                }
+                JournalAction::Pushed { ok } if r.exported.is_some() => r.pushed = Some(ok),
                 JournalAction::Stages(stages) => r.stages = Some(stages),
                 JournalAction::Captured { id, spread, fk_rms } => {
                     r.quality.retain(|q| q.0 != id);
@@ -61,6 +74,8 @@ pub fn read(contents: &JournalContents) -> Restored {
                 tensions,
                 external,
             } => {
+                r.exported = None;
+                r.pushed = None;
                 r.samples.retain(|s| s.id != *id);
                 r.samples.push(Sample {
                     id: id.clone(),
@@ -95,6 +110,8 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
     if r.stages.is_some() {
         app.calib.stages = r.stages;
     }
+    // Samples exported (and pushed) before the stop are not "unexported" again.
+    let earlier = r.exported.map(|path| (path, r.pushed));
     match r
         .profile
         .and_then(|name| app.profiles.iter().position(|(n, _)| *n == name))
@@ -131,17 +148,24 @@ pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
         .collect();
     let step = r.step.unwrap_or(Step::Reconfiguration);
     if step >= Step::Poses {
-        // The rig was rigged when the session stopped; the operator sees the live tensions
-        // and the wizard still refuses to jog a faulted winch.
+        // The wires were attached when the session stopped; whether they still hold their
+        // tension is for the rig to say: nothing moves until they are re-tensioned (t) and
+        // every winch reports holding ([`App::motion_blocker`]).
         app.attach.phase = vec![AttachPhase::Attached; n];
-        app.attach.pretensioned = true;
+        app.attach.pretensioned = false;
     }
     let resume_at = step.min(Step::Calibration);
     enter_step(app, resume_at, &mut fx);
+    app.export.earlier = earlier;
     app.notice = Some(format!(
-        "resumed: {} of {total} journaled samples restored, at step {}",
+        "resumed: {} of {total} journaled samples restored, at step {}{}",
         app.poses.captured.len(),
-        resume_at.index() + 1
+        resume_at.index() + 1,
+        if step >= Step::Poses {
+            "; t re-tensions the wires before any jog"
+        } else {
+            ""
+        }
     ));
     fx.push(Effect::Journal(JournalAction::Resumed {
         samples: app.poses.captured.len(),

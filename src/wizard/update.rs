@@ -14,7 +14,8 @@ use crate::link::protocol::{Faults, Message, NakCode};
 use crate::link::{LinkEvent, LinkHealth};
 
 use super::app::{
-    App, Editing, Motion, Overlay, PlanState, SILENT_AFTER, SensedPose, Step, TextInput,
+    App, Confirm, Editing, Motion, Overlay, PlanState, SILENT_AFTER, SensedPose, Step, TextInput,
+    fault_names,
 };
 use super::capture::{self, DWELL};
 use super::motion;
@@ -22,7 +23,7 @@ use super::msg::JournalAction;
 pub use super::msg::{CalibMsg, Effect, Msg};
 use super::plan::Plan;
 pub use super::steps::reconfig::reconfig_action;
-use super::steps::{self, Action, GLOBAL, Global, attach, calibrate, placement, reconfig};
+use super::steps::{self, Action, GLOBAL, Global, attach, calibrate, placement, poses, reconfig};
 
 /// Apply one message. Returns what the runtime should do, in order.
 pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
@@ -31,7 +32,7 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
         Msg::Key(key) if key.kind == KeyEventKind::Release => {}
         // While a motion worker's answer is awaited the operator's keys wait their turn,
         // the E-stop excepted.
-        Msg::Key(key) if app.awaiting.is_some() && key.code != KeyCode::Char(' ') => {
+        Msg::Key(key) if app.awaiting.is_some() && !is_estop_key(app, key) => {
             app.deferred.push_back(Msg::Key(key));
         }
         Msg::Action(a) if app.awaiting.is_some() => app.deferred.push_back(Msg::Action(a)),
@@ -96,13 +97,28 @@ fn take_deferred(app: &mut App, fx: &mut Vec<Effect>) {
 // Keys
 // ---------------------------------------------------------------------------------------------
 
+/// The emergency stop's keys: F12 everywhere, text fields included; Space wherever no text
+/// is typed (in a text field it is a space).
+pub fn is_estop_key(app: &App, key: KeyEvent) -> bool {
+    match key.code {
+        KeyCode::F(12) => true,
+        KeyCode::Char(' ') => app.input.is_none(),
+        _ => false,
+    }
+}
+
 fn on_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
-    let global = steps::find(GLOBAL, key.code, true);
     // The emergency stop comes first, whatever else is open.
-    if global == Some(Global::Estop) {
-        engage_estop(app, fx, "operator pressed Space");
+    if is_estop_key(app, key) {
+        let which = if key.code == KeyCode::F(12) {
+            "F12"
+        } else {
+            "Space"
+        };
+        engage_estop(app, fx, &format!("operator pressed {which}"));
         return;
     }
+    let global = steps::find(GLOBAL, key.code, true);
     let ctrl = key.modifiers.contains(KeyModifiers::CONTROL);
     if ctrl && key.code == KeyCode::Char('c') {
         if app.overlay == Overlay::QuitConfirm || !app.has_unexported() {
@@ -116,11 +132,30 @@ fn on_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
         app.estop.clear_armed = false;
         if key.code == KeyCode::Char('y') {
             app.estop.engaged = false;
-            app.notice = Some("emergency stop cleared: the winches are idle".into());
+            app.notice = Some(
+                "emergency stop cleared: the winches are idle; t re-tensions them before any jog"
+                    .into(),
+            );
             fx.push(Effect::ClearFaults);
             fx.push(Effect::Journal(JournalAction::EstopCleared));
         } else {
             app.notice = Some("emergency stop stays engaged".into());
+        }
+        return;
+    }
+    if let Some(c) = app.confirm.take() {
+        if key.code == KeyCode::Char('y') {
+            match c {
+                Confirm::Slacken(i) => attach::impedance(app, i, fx),
+                Confirm::Discard => poses::discard_last(app, fx),
+            }
+        } else {
+            app.notice = Some(match c {
+                Confirm::Slacken(i) => {
+                    format!("{} stays pretensioned", app.nominal.robot.wires[i].name)
+                }
+                Confirm::Discard => "the sample is kept".into(),
+            });
         }
         return;
     }
@@ -178,6 +213,8 @@ fn on_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
 /// A step's action sent without its key: it meets what a key meets (an armed E-stop clear
 /// is cancelled, an open overlay or text field takes it) and counts only in its own step.
 fn on_action(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
+    // A question asked of the operator is not answered by a script's action.
+    app.confirm = None;
     if app.estop.clear_armed {
         app.estop.clear_armed = false;
         app.notice = Some("emergency stop stays engaged".into());
@@ -419,6 +456,15 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
                 let name = app.nominal.robot.wires[i].name.clone();
                 engage_estop(app, fx, &format!("controller of {name} reports ESTOP"));
             }
+            // A watchdog that fired left the winch holding by itself: the wizard no longer
+            // knows the tensions it holds.
+            if telemetry.faults.contains(Faults::WATCHDOG)
+                && !previous.contains(Faults::WATCHDOG)
+                && app.attach.pretensioned
+            {
+                let name = app.nominal.robot.wires[i].name.clone();
+                app.tension_lost(&format!("the watchdog of {name} fired"));
+            }
             attach::detect_attachment(app, i);
         }
         LinkEvent::Pose { reading, .. } => {
@@ -446,7 +492,12 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
         }
         LinkEvent::Faults { node, faults, .. } => {
             if !faults.is_empty() {
-                app.notice = Some(format!("node {node}: faults {:#06x}", faults.0));
+                let who = usize::from(node.0)
+                    .checked_sub(1)
+                    .and_then(|i| app.nominal.robot.wires.get(i))
+                    .map(|w| w.name.clone())
+                    .unwrap_or_else(|| format!("node {node}"));
+                app.notice = Some(format!("{who}: faults {}", fault_names(faults)));
             }
         }
         // Parameter reads (the speed limits, the push's plan) report their own failures.
@@ -473,8 +524,12 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
         }
         LinkEvent::PortReconnected { port } => {
             app.notice = Some(format!("port {port} is back"));
-            // The controllers may have been power-cycled with other limits.
+            // The controllers may have been power-cycled with other limits, and may no longer
+            // hold the tensions they held.
             fx.push(Effect::QueryWinchLimits(app.wire_count()));
+            if app.attach.pretensioned {
+                app.tension_lost(&format!("port {port} is back"));
+            }
         }
         LinkEvent::Unmatched { .. } | LinkEvent::BadFrame { .. } => {}
     }

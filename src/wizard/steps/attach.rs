@@ -10,7 +10,7 @@ use crossterm::event::KeyCode;
 
 use super::Binding;
 use crate::link::protocol::Message;
-use crate::wizard::app::{App, AttachPhase};
+use crate::wizard::app::{App, AttachPhase, Confirm, Step};
 use crate::wizard::motion::{HoldPurpose, believed_pose, command_tensions, request_hold};
 use crate::wizard::msg::{Effect, JournalAction};
 use crate::wizard::view::{Theme, bar, mm};
@@ -64,25 +64,15 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
         Action::Up => app.attach.selected = i.saturating_sub(1),
         Action::Down => app.attach.selected = (i + 1).min(n.saturating_sub(1)),
         Action::Impedance => {
-            if app.rig_blocked() {
+            if app.attach.pretensioned && app.attach.phase[i] == AttachPhase::Attached {
+                app.confirm = Some(Confirm::Slacken(i));
+                app.notice = Some(format!(
+                    "{} is pretensioned: make it slack in impedance? y does, any other key keeps it",
+                    app.nominal.robot.wires[i].name
+                ));
                 return;
             }
-            fx.push(Effect::Mode {
-                wire: i,
-                mode: Message::Impedance {
-                    stiffness: ATTACH_STIFFNESS,
-                    damping: ATTACH_DAMPING,
-                    pretension: ATTACH_PRETENSION,
-                },
-            });
-            app.attach.phase[i] = AttachPhase::Impedance;
-            app.attach.history[i].clear();
-            app.attach.reading_at_entry[i] = app.wires[i].reading;
-            app.attach.pulled[i] = false;
-            app.attach.pretensioned = false;
-            fx.push(Effect::Journal(JournalAction::Impedance(
-                app.nominal.robot.wires[i].name.clone(),
-            )));
+            impedance(app, i, fx);
         }
         // The table offers these only with a simulated operator; an action sent otherwise
         // does nothing.
@@ -118,20 +108,54 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
                 app.attach.selected = next;
             }
         }
-        Action::Pretension => {
-            if app.rig_blocked() {
-                return;
-            }
-            if let Some(k) = (0..n).find(|&k| app.attach.phase[k] != AttachPhase::Attached) {
-                app.notice = Some(format!(
-                    "attach every wire first ({} is not)",
-                    app.nominal.robot.wires[k].name
-                ));
-                return;
-            }
-            request_hold(app, believed_pose(app), HoldPurpose::Pretension, fx);
-        }
+        Action::Pretension => pretension(app, fx),
     }
+}
+
+/// Put wire `i` in impedance to attach it by hand (it goes slack: the pretension is gone).
+pub fn impedance(app: &mut App, i: usize, fx: &mut Vec<Effect>) {
+    if app.rig_blocked() {
+        return;
+    }
+    fx.push(Effect::Mode {
+        wire: i,
+        mode: Message::Impedance {
+            stiffness: ATTACH_STIFFNESS,
+            damping: ATTACH_DAMPING,
+            pretension: ATTACH_PRETENSION,
+        },
+    });
+    app.attach.phase[i] = AttachPhase::Impedance;
+    app.attach.history[i].clear();
+    app.attach.reading_at_entry[i] = app.wires[i].reading;
+    app.attach.pulled[i] = false;
+    if app.attach.pretensioned {
+        app.attach.pretensioned = false;
+        app.notice = Some(format!(
+            "{} in impedance: the wires are no longer pretensioned (t once it is attached)",
+            app.nominal.robot.wires[i].name
+        ));
+    }
+    fx.push(Effect::Journal(JournalAction::Impedance(
+        app.nominal.robot.wires[i].name.clone(),
+    )));
+}
+
+/// Pretension every wire to the tensions that hold the platform where it is (step 3's `t`,
+/// and step 4's after a resume, reconnect, watchdog or E-stop).
+pub fn pretension(app: &mut App, fx: &mut Vec<Effect>) {
+    if app.rig_blocked() {
+        return;
+    }
+    let n = app.wire_count();
+    if let Some(k) = (0..n).find(|&k| app.attach.phase[k] != AttachPhase::Attached) {
+        app.notice = Some(format!(
+            "attach every wire first ({} is not)",
+            app.nominal.robot.wires[k].name
+        ));
+        return;
+    }
+    request_hold(app, believed_pose(app), HoldPurpose::Pretension, fx);
 }
 
 /// The tensions that hold the platform where it is came back: pretension every wire to
@@ -141,7 +165,15 @@ pub fn pretensioned(app: &mut App, tensions: Vec<f64>, fx: &mut Vec<Effect>) {
     command_tensions(tensions, fx);
     app.attach.pretensioned = true;
     fx.push(Effect::Journal(JournalAction::Pretensioned));
-    app.notice = Some("pretensioned: Tab goes on to the poses".into());
+    if app.step == Step::Poses {
+        // Jogging starts again from the readings as they are now.
+        app.poses.base = None;
+        app.poses.target = believed_pose(app);
+        app.poses.commanded = app.poses.target;
+        app.notice = Some("re-tensioned: jogging goes on once every wire holds".into());
+    } else {
+        app.notice = Some("pretensioned: Tab goes on to the poses".into());
+    }
 }
 
 /// Watch wire `i`'s telemetry in impedance for the tension step of a wire hooked on.

@@ -68,10 +68,14 @@ pub enum Global {
 
 /// Keys that work in every step.
 pub const GLOBAL: &[Binding<Global>] = &[
+    // Space types a space in a text field; F12 stops there too (`update::is_estop_key`).
     Binding::new(
-        "Space",
+        "Space/F12",
         "EMERGENCY STOP",
-        &[(KeyCode::Char(' '), Global::Estop)],
+        &[
+            (KeyCode::Char(' '), Global::Estop),
+            (KeyCode::F(12), Global::Estop),
+        ],
     ),
     Binding::new(
         "R y",

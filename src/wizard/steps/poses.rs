@@ -9,9 +9,9 @@ use ratatui::widgets::{Block, Borders, Cell, Gauge, Paragraph, Row, Table};
 use crossterm::event::KeyCode;
 use nalgebra::Vector6;
 
-use super::Binding;
+use super::{Binding, attach};
 use crate::model::Pose;
-use crate::wizard::app::{App, ExternalSource, JOG_STEPS, Motion};
+use crate::wizard::app::{App, Confirm, ExternalSource, JOG_STEPS, Motion};
 use crate::wizard::capture::{DWELL, begin_hold};
 use crate::wizard::motion::{ensure_base, jog_to};
 use crate::wizard::msg::{Effect, JournalAction};
@@ -34,6 +34,8 @@ pub enum Action {
     External,
     Redo,
     Skip,
+    /// Pretension every wire again (after a resume, reconnect, watchdog or E-stop).
+    Retension,
 }
 
 const fn jog(axis: usize, sign: f64) -> Action {
@@ -82,6 +84,11 @@ pub const KEYS: &[Binding<Action>] = &[
     ),
     Binding::new("d", "redo last", &[(KeyCode::Char('d'), Action::Redo)]),
     Binding::new("s", "skip pose", &[(KeyCode::Char('s'), Action::Skip)]),
+    Binding::new(
+        "t",
+        "re-tension",
+        &[(KeyCode::Char('t'), Action::Retension)],
+    ),
 ];
 
 pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
@@ -107,18 +114,39 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
             Some(p) => jog_to(app, p, fx),
             None => app.notice = Some("every planned pose is done".into()),
         },
-        Action::Capture => {
-            if app.rig_blocked() {
+        Action::Retension => {
+            if app.poses.motion != Motion::Idle {
+                app.notice = Some("re-tension once the platform holds still".into());
                 return;
             }
+            attach::pretension(app, fx);
+        }
+        Action::Capture => {
             if app.poses.motion == Motion::AwaitingExternal {
+                return;
+            }
+            if let Some(why) = app.motion_blocker() {
+                app.notice = Some(why);
                 return;
             }
             ensure_base(app);
             app.poses.capture_armed = true;
-            if app.poses.motion == Motion::Idle {
-                app.poses.target = app.poses.commanded;
-                begin_hold(app, fx);
+            match app.poses.motion {
+                Motion::Idle => {
+                    app.poses.target = app.poses.commanded;
+                    begin_hold(app, fx);
+                }
+                Motion::Jogging if !app.poses.arrived() => {
+                    app.notice = Some(format!(
+                        "capture queued: it is taken once the platform is there and settled{}",
+                        if app.poses.then.is_some() {
+                            " (going round by a pose that is clear)"
+                        } else {
+                            ""
+                        }
+                    ));
+                }
+                _ => {}
             }
         }
         Action::External => {
@@ -136,14 +164,26 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
         }
         Action::Skip => {}
         Action::Redo => {
-            if let Some(c) = app.poses.captured.pop() {
-                fx.push(Effect::Journal(JournalAction::Discard(c.sample.id.clone())));
-                if let Some(k) = c.planned {
-                    app.poses.index = k;
-                }
-                app.notice = Some(format!("discarded {}: capture it again", c.sample.id));
+            if let Some(c) = app.poses.captured.last() {
+                app.notice = Some(format!(
+                    "discard {} to capture it again? y discards, any other key keeps it",
+                    c.sample.id
+                ));
+                app.confirm = Some(Confirm::Discard);
             }
         }
+    }
+}
+
+/// Discard the last captured sample (the operator said yes): the plan comes back to it.
+pub fn discard_last(app: &mut App, fx: &mut Vec<Effect>) {
+    if let Some(c) = app.poses.captured.pop() {
+        app.export.earlier = None;
+        fx.push(Effect::Journal(JournalAction::Discard(c.sample.id.clone())));
+        if let Some(k) = c.planned {
+            app.poses.index = k;
+        }
+        app.notice = Some(format!("discarded {}: capture it again", c.sample.id));
     }
 }
 
@@ -234,7 +274,19 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     .areas(right);
     let (step_t, step_r) = JOG_STEPS[app.poses.speed_step.min(JOG_STEPS.len() - 1)];
     let motion = match app.poses.motion {
+        Motion::Idle if app.estop.engaged => Span::styled("STOPPED (E-stop)", t.danger()),
+        Motion::Idle if !app.attach.pretensioned || !app.not_holding().is_empty() => {
+            Span::styled("not holding: t re-tensions", t.warn())
+        }
         Motion::Idle => Span::raw("idle (holding)"),
+        Motion::Jogging if app.poses.arrived() => Span::styled(
+            if app.poses.capture_armed {
+                "arrived — capture queued"
+            } else {
+                "arrived — Enter captures"
+            },
+            t.ok(),
+        ),
         Motion::Jogging => Span::styled("jogging", t.warn()),
         Motion::Settling => {
             let held = app

@@ -76,6 +76,9 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
 
 /// The label typed in: it names the profile file, so only letters, digits, `-`, `_`, `.`.
 pub fn commit_label(app: &mut App, text: String, fx: &mut Vec<Effect>) {
+    // The label names the profile's file: a space typed in it becomes `-`.
+    let spaced = text.contains(' ');
+    let text = text.trim().split_whitespace().collect::<Vec<_>>().join("-");
     let ok = !text.is_empty()
         && text
             .chars()
@@ -85,6 +88,12 @@ pub fn commit_label(app: &mut App, text: String, fx: &mut Vec<Effect>) {
         fx.push(Effect::Journal(JournalAction::Label(
             app.reconfig.label.clone(),
         )));
+        if spaced {
+            app.notice = Some(format!(
+                "label {} (a space becomes - in the file name)",
+                app.reconfig.label
+            ));
+        }
     } else {
         app.notice = Some("a label is letters, digits, - _ . (it names the file)".into());
     }
