@@ -162,3 +162,35 @@ fn the_winches_tell_their_speed_limit() {
     // The simulated winches' default speed.max.
     assert_eq!(limits, vec![Some(0.5); 8]);
 }
+
+/// Old shell text in cells the wizard leaves blank is gone once the screen is cleared (on
+/// start and on a resize); without the clear ratatui redraws only the cells it changes.
+#[test]
+fn a_cleared_frame_leaves_no_old_text_on_the_screen() {
+    use ratatui::Terminal;
+    use ratatui::backend::{Backend as _, TestBackend};
+    use ratatui::buffer::Cell;
+    use wirecal::wizard::runtime::draw_frame;
+    let app = wizard_util::app();
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    let screen = |t: &Terminal<TestBackend>| {
+        let b = t.backend().buffer();
+        (0..24)
+            .map(|y| (0..80).map(|x| b[(x, y)].symbol()).collect::<String>())
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    draw_frame(&mut terminal, &app, true).unwrap();
+    let clean = screen(&terminal);
+    // Text left by the shell in a blank cell of the last line.
+    let junk = Cell::new("X");
+    let scribble = || (70..79).map(|x| (x, 23, &junk)).collect::<Vec<_>>();
+    terminal.backend_mut().draw(scribble().into_iter()).unwrap();
+    draw_frame(&mut terminal, &app, false).unwrap();
+    assert!(
+        screen(&terminal).contains("XXXXXXXXX"),
+        "the test is not vacuous"
+    );
+    draw_frame(&mut terminal, &app, true).unwrap();
+    assert_eq!(screen(&terminal), clean);
+}

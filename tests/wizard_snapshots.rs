@@ -8,7 +8,8 @@ use crossterm::event::KeyCode;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use ratatui::style::Color;
-use wirecal::link::protocol::Mode;
+use wirecal::link::LinkEvent;
+use wirecal::link::protocol::{Address, Faults, Mode, Telemetry};
 use wirecal::wizard::app::{AttachPhase, Overlay};
 use wirecal::wizard::msg::Msg;
 use wirecal::wizard::{App, Step, view};
@@ -117,6 +118,75 @@ fn overlays_and_the_emergency_stop() {
     a.overlay = Overlay::None;
     send(&mut a, [ch(' ')]);
     insta::assert_snapshot!("estop-80x24", render(&a, 80, 24).0);
+    // The controllers report the stop: every stopped node with its faults by name, how to
+    // clear it, and the platform is not "idle (holding)".
+    let faults = (0..8).map(|i| {
+        let f = if i == 2 {
+            Faults::ESTOP | Faults::SLACK
+        } else {
+            Faults::ESTOP
+        };
+        winch_faults(i, f)
+    });
+    send(&mut a, faults);
+    let text = render(&a, 80, 24).0;
+    assert!(text.contains("R then y clears it"), "{text}");
+    assert!(
+        a.estop_banner()
+            .ends_with("w1,w2,w4,w5,w6,w7,w8: ESTOP; w3: ESTOP+SLACK"),
+        "{}",
+        a.estop_banner()
+    );
+    assert!(text.contains("w3: ESTOP+SLACK"), "{text}");
+    assert!(!text.contains("idle (holding)"), "{text}");
+    assert!(!text.contains("0x0001"), "{text}");
+    insta::assert_snapshot!("estop-faults-80x24", text);
+    insta::assert_snapshot!("estop-faults-160x48", render(&a, 160, 48).0);
+}
+
+fn winch_faults(wire: usize, faults: Faults) -> Msg {
+    Msg::Link(LinkEvent::Telemetry {
+        port: 0,
+        node: Address(wire as u8 + 1),
+        seq: 9,
+        telemetry: Telemetry {
+            time_us: 0,
+            length: 3.0,
+            speed: 0.0,
+            tension: Some(48.0),
+            mode: Mode::Idle,
+            faults,
+        },
+    })
+}
+
+/// After a resume (or an E-stop cleared) the winches report IDLE: step 4 shows each one's
+/// mode and tension and says the wires must be re-tensioned.
+#[test]
+fn step_4_shows_each_winch_mode_and_tension() {
+    let mut a = app_at(Step::Poses, true);
+    a.attach.pretensioned = false;
+    send(&mut a, (0..8).map(|i| winch_faults(i, Faults::NONE)));
+    for (w, h) in SIZES {
+        let text = render(&a, w, h).0;
+        for i in 1..=8 {
+            assert!(text.contains(&format!("w{i} IDLE 48")), "{w}x{h}: {text}");
+        }
+        assert!(text.contains("not holding: t re-tensions"), "{text}");
+        assert!(!text.contains("idle (holding)"), "{text}");
+    }
+    insta::assert_snapshot!("4-poses-not-holding-80x24", render(&a, 80, 24).0);
+}
+
+/// Typing a label: the key bar says F12 is the E-stop (Space is a space).
+#[test]
+fn the_key_bar_names_the_estop_key_while_typing() {
+    let mut a = app_at(Step::Reconfiguration, true);
+    send(&mut a, [ch('l')]);
+    assert!(a.input.is_some());
+    let text = render(&a, 80, 24).0;
+    let bar = text.lines().nth(22).unwrap();
+    assert!(bar.contains("F12 E-STOP"), "{bar}");
 }
 
 #[test]

@@ -127,6 +127,18 @@ impl Step {
         }
     }
 
+    /// [`Step::purpose`] for a narrow screen (fits 80 columns after the step's title).
+    pub fn short_purpose(self) -> &'static str {
+        match self {
+            Step::Reconfiguration => "Say what changed: free parameters, poses, accuracy.",
+            Step::Placement => "Check the surveyed winch geometry and its uncertainty.",
+            Step::Attachment => "Attach each wire under impedance, then pretension all.",
+            Step::Poses => "Jog to each pose and hold it; captured once settled.",
+            Step::Calibration => "Identify the geometry stage by stage; accept a good fit.",
+            Step::Export => "Write the profile and push it to the controllers.",
+        }
+    }
+
     pub fn next(self) -> Option<Step> {
         Step::ALL.get(self.index() + 1).copied()
     }
@@ -680,6 +692,32 @@ impl App {
                     || w.faults.contains(Faults::ESTOP)
             })
             .collect()
+    }
+
+    /// The E-stop banner's text: every stopped winch with its faults by name (winches with
+    /// the same faults together), and how to clear it.
+    pub fn estop_banner(&self) -> String {
+        let mut groups: Vec<(String, Vec<&str>)> = Vec::new();
+        for (w, spec) in self.wires.iter().zip(&self.nominal.robot.wires) {
+            if w.faults.is_empty() {
+                continue;
+            }
+            let names = fault_names(w.faults);
+            match groups.iter_mut().find(|g| g.0 == names) {
+                Some(g) => g.1.push(&spec.name),
+                None => groups.push((names, vec![&spec.name])),
+            }
+        }
+        let stopped = if groups.is_empty() {
+            "every winch commanded to stop; no controller reports a fault yet".to_owned()
+        } else {
+            groups
+                .iter()
+                .map(|(f, names)| format!("{}: {f}", names.join(",")))
+                .collect::<Vec<_>>()
+                .join("; ")
+        };
+        format!("E-STOP · R then y clears it, then t re-tensions · {stopped}")
     }
 
     /// `w3 (IDLE 48 N), w5 (HOLD —)`: wires by name with their mode and tension.

@@ -280,17 +280,22 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
     }
 }
 
+/// The terminal was resized since the last frame: the next one clears the screen first.
+static RESIZED: AtomicBool = AtomicBool::new(false);
+
 fn input_thread(tx: Sender<Msg>, stop: Arc<AtomicBool>) {
     std::thread::spawn(move || {
         while !stop.load(Ordering::Relaxed) {
             match event::poll(Duration::from_millis(50)) {
-                Ok(true) => {
-                    if let Ok(Event::Key(k)) = event::read()
-                        && tx.send(Msg::Key(k)).is_err()
-                    {
-                        break;
+                Ok(true) => match event::read() {
+                    Ok(Event::Key(k)) => {
+                        if tx.send(Msg::Key(k)).is_err() {
+                            break;
+                        }
                     }
-                }
+                    Ok(Event::Resize(..)) => RESIZED.store(true, Ordering::Relaxed),
+                    _ => {}
+                },
                 Ok(false) => {}
                 Err(_) => break,
             }
@@ -316,6 +321,9 @@ pub fn run(mut app: App, backend: &mut dyn Backend, initial: Vec<Effect>) -> io:
         }
     }
     let mut terminal = ratatui::init();
+    // Whatever the shell (or a crashed session) left on the screen goes before the first
+    // frame: ratatui only redraws the cells it changes.
+    terminal.clear()?;
     let stop = Arc::new(AtomicBool::new(false));
     input_thread(tx.clone(), Arc::clone(&stop));
     let result = main_loop(&mut app, backend, &mut terminal, &tx, &rx);
@@ -361,7 +369,21 @@ fn main_loop(
         }
         if last_draw.elapsed() >= FRAME {
             last_draw = Instant::now();
-            terminal.draw(|f| view::draw(f, app))?;
+            draw_frame(terminal, app, RESIZED.swap(false, Ordering::Relaxed))?;
         }
     }
+}
+
+/// Draw one frame; `clear`: clear the screen first (after a resize), so that no cell keeps
+/// what was there before.
+pub fn draw_frame<B: ratatui::backend::Backend>(
+    terminal: &mut ratatui::Terminal<B>,
+    app: &App,
+    clear: bool,
+) -> io::Result<()> {
+    if clear {
+        terminal.clear()?;
+    }
+    terminal.draw(|f| view::draw(f, app))?;
+    Ok(())
 }

@@ -274,12 +274,28 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     let stages = Span::raw(format!("stages {} (1-4) ", stage_list(&chosen_stages(app))));
     // Per-wire residuals.
     let bar_w = if wide { 16 } else { 6 };
-    let visible = wires_area.height.saturating_sub(3) as usize;
+    let rows_room = wires_area.height.saturating_sub(3) as usize;
+    // Wires past the box: the last row says which are shown and that ↑↓ scrolls.
+    let scrolls = names.len() > rows_room.max(1);
+    let visible = if scrolls {
+        rows_room.saturating_sub(1).max(1)
+    } else {
+        rows_room
+    };
+    let first_wire = c.scroll.min(names.len().saturating_sub(visible.max(1)));
+    let wire_hint = (c.last.is_some() && scrolls).then(|| {
+        format!(
+            "↑↓ scrolls: {}–{} of {}",
+            names[first_wire],
+            names[(first_wire + visible.max(1)).min(names.len()) - 1],
+            names.len()
+        )
+    });
     let rows: Vec<Row> = match &c.last {
         Some(it) => {
             let worst = it.wire_max.iter().cloned().fold(1e-12, f64::max);
             (0..names.len())
-                .skip(c.scroll.min(names.len().saturating_sub(visible.max(1))))
+                .skip(first_wire)
                 .take(visible.max(1))
                 .map(|i| {
                     Row::new(vec![
@@ -315,6 +331,17 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         ),
         wires_area,
     );
+    if let Some(hint) = wire_hint
+        && wires_area.height >= 4
+    {
+        let row = Rect::new(
+            wires_area.x + 1,
+            wires_area.y + wires_area.height - 2,
+            wires_area.width.saturating_sub(2),
+            1,
+        );
+        frame.render_widget(Paragraph::new(Span::styled(hint, t.dim())), row);
+    }
     // Per-pose residuals; outliers (beyond 3× the median) highlighted.
     let mut pose_lines = Vec::new();
     if let Some(it) = &c.last {
@@ -377,11 +404,15 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         spark_area,
     );
     // Parameters and identifiability.
-    let [params_area, warn_area] = Layout::horizontal([
-        Constraint::Percentage(if wide { 65 } else { 100 }),
-        Constraint::Percentage(if wide { 35 } else { 0 }),
-    ])
-    .areas(bottom);
+    // On a narrow screen the identifiability panel keeps what the parameter table leaves.
+    let show_id = area.width >= 80;
+    let [params_area, warn_area] = if wide {
+        Layout::horizontal([Constraint::Percentage(65), Constraint::Percentage(35)]).areas(bottom)
+    } else if show_id {
+        Layout::horizontal([Constraint::Length(56), Constraint::Fill(1)]).areas(bottom)
+    } else {
+        Layout::horizontal([Constraint::Fill(1), Constraint::Length(0)]).areas(bottom)
+    };
     let parameters = c
         .result
         .as_ref()
@@ -422,7 +453,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 Constraint::Length(10),
                 Constraint::Length(10),
                 Constraint::Length(9),
-                Constraint::Length(8),
+                Constraint::Length(7),
             ],
         )
         .header(
@@ -431,7 +462,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         .block(Block::default().borders(Borders::ALL).title(" Parameters ")),
         params_area,
     );
-    if wide {
+    if show_id {
         let mut lines = Vec::new();
         if let Some(r) = &c.result {
             let id = &r.summary.identifiability;

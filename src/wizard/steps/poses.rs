@@ -187,6 +187,48 @@ pub fn discard_last(app: &mut App, fx: &mut Vec<Effect>) {
     }
 }
 
+/// A planned pose's name, as the journal and the script have it: `p1`, `p2`, … (0-based
+/// index `k`).
+pub fn pose_id(k: usize) -> String {
+    format!("p{}", k + 1)
+}
+
+/// Each winch's mode and tension, as many to a line as fit in `width`: the ones not holding
+/// their tension stand out.
+fn wire_lines(app: &App, width: u16, t: Theme) -> Vec<Line<'static>> {
+    const CELL: usize = 11;
+    let per_line = (usize::from(width) / CELL).max(1);
+    let loose = app.not_holding();
+    let cells: Vec<Span<'static>> = (0..app.wire_count())
+        .map(|i| {
+            let w = &app.wires[i];
+            let mode = if w.seen.is_none() {
+                "—"
+            } else {
+                w.mode.mnemonic()
+            };
+            let tension = w
+                .tension
+                .map(|v| format!("{v:.0}"))
+                .unwrap_or_else(|| "—".into());
+            let text = format!(
+                "{:<CELL$}",
+                format!("{} {mode} {tension}", app.nominal.robot.wires[i].name)
+            );
+            if loose.contains(&i) {
+                Span::styled(text, t.warn())
+            } else {
+                Span::raw(text)
+            }
+        })
+        .collect();
+    cells
+        .chunks(per_line)
+        .enumerate()
+        .map(|(_, chunk)| Line::from(chunk.to_vec()))
+        .collect()
+}
+
 fn pose_text(p: &Pose) -> String {
     let a = p.to_array();
     format!(
@@ -201,8 +243,13 @@ fn pose_text(p: &Pose) -> String {
 }
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
-    let [left, right] =
-        Layout::horizontal([Constraint::Percentage(38), Constraint::Percentage(62)]).areas(area);
+    // On a narrow screen the plan gets just what its x y z need, the platform the rest.
+    let narrow = area.width < 110;
+    let [left, right] = if narrow {
+        Layout::horizontal([Constraint::Length(32), Constraint::Fill(1)]).areas(area)
+    } else {
+        Layout::horizontal([Constraint::Percentage(38), Constraint::Percentage(62)]).areas(area)
+    };
     // The plan, the next pose highlighted with its offset from the live pose.
     let live = app.sensed_pose().or(app.poses.fk_estimate);
     let planned: &[Pose] = app.plan.ready().map(|p| p.poses.as_slice()).unwrap_or(&[]);
@@ -240,7 +287,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 Style::default()
             };
             Row::new(vec![
-                Cell::from(format!("p{}", k + 1)),
+                Cell::from(pose_id(k)),
                 Cell::from(format!(
                     "{:5.2} {:5.2} {:5.2}",
                     p.position.x, p.position.y, p.position.z
@@ -251,24 +298,38 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             .style(style)
         })
         .collect();
+    // More poses than rows: the title says which are shown.
+    let shown = visible.max(1).min(planned.len());
+    let title = if planned.len() > shown {
+        format!(
+            " Plan {}–{} of {} ",
+            first + 1,
+            first + shown,
+            planned.len()
+        )
+    } else {
+        " Plan ".to_owned()
+    };
     frame.render_widget(
         Table::new(
             rows,
             [
                 Constraint::Length(4),
                 Constraint::Length(17),
-                Constraint::Length(9),
+                Constraint::Length(if narrow { 6 } else { 9 }),
                 Constraint::Fill(1),
             ],
         )
         .header(Row::new(vec!["pose", "x y z (m)", "sample", "offset"]).style(t.title()))
-        .block(Block::default().borders(Borders::ALL).title(" Plan ")),
+        .block(Block::default().borders(Borders::ALL).title(title)),
         left,
     );
 
+    // A short screen folds the sample count into the quality box's title.
+    let short = area.height < 30;
     let [info, progress, quality] = Layout::vertical([
         Constraint::Min(7),
-        Constraint::Length(3),
+        Constraint::Length(if short { 0 } else { 3 }),
         Constraint::Length(4),
     ])
     .areas(right);
@@ -329,7 +390,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Line::from(vec![
             Span::styled("jog    ", t.dim()),
             Span::raw(format!(
-                "{} {} mm/{:.1}° · ",
+                "{} {} mm/{:.1}°",
                 if app.poses.rotate {
                     "rotate"
                 } else {
@@ -338,8 +399,8 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 step_t * 1000.0,
                 step_r.to_degrees()
             )),
-            motion,
         ]),
+        Line::from(vec![Span::styled("motion ", t.dim()), motion]),
         Line::from(vec![
             Span::styled("ext    ", t.dim()),
             Span::raw(app.poses.external.label()),
@@ -350,29 +411,40 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             }),
         ]),
     ];
-    if app.estop.engaged {
-        lines.push(Line::from(Span::styled(
-            "E-STOP engaged: no motion",
-            t.danger(),
-        )));
+    if let (Some(p), Some(l)) = (app.next_planned(), live) {
+        lines.push(Line::from(vec![
+            Span::styled("next   ", t.dim()),
+            Span::raw(format!(
+                "{} is {} mm away",
+                pose_id(app.poses.index),
+                mm((p.position - l.position).norm())
+            )),
+        ]));
     }
+    lines.extend(wire_lines(app, info.width.saturating_sub(2), t));
     frame.render_widget(
         Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Platform ")),
         info,
     );
     let done = app.poses.captured.len();
     let total = app.planned_count().max(1);
+    let count = format!(
+        "{done} of {total} (at least {} to calibrate)",
+        app.minimum_samples()
+    );
     frame.render_widget(
         Gauge::default()
             .block(Block::default().borders(Borders::ALL).title(" Samples "))
             .gauge_style(t.ok())
             .ratio((done as f64 / total as f64).clamp(0.0, 1.0))
-            .label(format!(
-                "{done} of {total} (at least {} to calibrate)",
-                app.minimum_samples()
-            )),
+            .label(count.clone()),
         progress,
     );
+    let quality_title = if short {
+        format!(" Samples {count} ")
+    } else {
+        " Quality ".to_owned()
+    };
     let last = app.poses.captured.last().map(|c| {
         Line::from(format!(
             "last {}: readings ±{} mm over the dwell, FK residual {} mm, {}",
@@ -389,7 +461,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     frame.render_widget(
         Paragraph::new(last.into_iter().collect::<Vec<_>>())
             .wrap(ratatui::widgets::Wrap { trim: true })
-            .block(Block::default().borders(Borders::ALL).title(" Quality ")),
+            .block(Block::default().borders(Borders::ALL).title(quality_title)),
         quality,
     );
 }

@@ -171,11 +171,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         lines.push(Line::from(Span::styled(text, style)));
     }
     frame.render_widget(
-        Paragraph::new(lines).block(
-            Block::default()
-                .borders(Borders::ALL)
-                .title(" Reconfiguration "),
-        ),
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: false })
+            .block(
+                Block::default()
+                    .borders(Borders::ALL)
+                    .title(" Reconfiguration "),
+            ),
         left,
     );
     let mut lines = Vec::new();
@@ -221,7 +223,9 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         ))),
     }
     frame.render_widget(
-        Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Plan ")),
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: false })
+            .block(Block::default().borders(Borders::ALL).title(" Plan ")),
         right,
     );
 }

@@ -75,9 +75,11 @@ pub fn theme(app: &App) -> Theme {
 pub fn draw(frame: &mut Frame, app: &App) {
     let t = theme(app);
     let area = frame.area();
+    // During an E-stop the purpose line gives way to a banner of two lines.
+    let banner_h = if app.estop.engaged { 2 } else { 1 };
     let [bar, purpose, body, notice, keys_area, status] = Layout::vertical([
         Constraint::Length(1),
-        Constraint::Length(1),
+        Constraint::Length(banner_h),
         Constraint::Min(3),
         Constraint::Length(1),
         Constraint::Length(1),
@@ -85,16 +87,31 @@ pub fn draw(frame: &mut Frame, app: &App) {
     ])
     .areas(area);
     step_bar(frame, bar, app, t);
-    frame.render_widget(
-        Paragraph::new(Line::from(vec![
-            Span::styled(
-                format!(" {}. {}: ", app.step.index() + 1, app.step.title()),
-                t.title(),
-            ),
-            Span::raw(app.step.purpose()),
-        ])),
-        purpose,
-    );
+    if app.estop.engaged {
+        frame.render_widget(
+            Paragraph::new(Line::from(Span::styled(
+                format!(" {} ", app.estop_banner()),
+                t.danger(),
+            )))
+            .wrap(Wrap { trim: false }),
+            purpose,
+        );
+    } else {
+        let title = format!(" {}. {}: ", app.step.index() + 1, app.step.title());
+        let full = app.step.purpose();
+        let text = if title.chars().count() + full.chars().count() <= usize::from(area.width) {
+            full
+        } else {
+            app.step.short_purpose()
+        };
+        frame.render_widget(
+            Paragraph::new(Line::from(vec![
+                Span::styled(title, t.title()),
+                Span::raw(text),
+            ])),
+            purpose,
+        );
+    }
     steps::draw(frame, body, app, t);
     notice_line(frame, notice, app, t);
     key_bar(frame, keys_area, app, t);
@@ -154,7 +171,7 @@ fn notice_line(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             Span::styled(format!(" {what}: "), t.key()),
             Span::raw(input.text.clone()),
             Span::styled("█", t.dim()),
-            Span::styled("  Enter ok, Esc cancel", t.dim()),
+            Span::styled("  Enter ok, Esc cancel, F12 E-STOP", t.dim()),
         ])
     } else if let Some(n) = &app.notice {
         let style = if app.estop.engaged {
@@ -170,10 +187,32 @@ fn notice_line(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
 }
 
 fn key_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
-    // As many of the step's keys as fit; `?` (always shown) lists the rest.
-    let room = usize::from(area.width).saturating_sub(12);
+    if app.input.is_some() {
+        // Typing: Space is a space; F12 is the E-stop.
+        let spans = vec![
+            Span::styled(" F12", t.key()),
+            Span::raw(" E-STOP"),
+            Span::styled("  Enter", t.key()),
+            Span::raw(" ok"),
+            Span::styled("  Esc", t.key()),
+            Span::raw(" cancel"),
+        ];
+        frame.render_widget(Paragraph::new(Line::from(spans)), area);
+        return;
+    }
+    // The E-stop's keys, then as many of the step's keys as fit; `?` (always shown) lists
+    // the rest.
+    let stop = if area.width < 110 {
+        "Space"
+    } else {
+        "Space/F12"
+    };
+    let room = usize::from(area.width).saturating_sub(12 + stop.len() + 7);
     let mut used = 0;
-    let mut spans = Vec::new();
+    let mut spans = vec![
+        Span::styled(format!(" {stop}"), t.key()),
+        Span::raw(" E-STOP"),
+    ];
     let keys = steps::rows(app.step, app.session.simulated);
     let mut shown = 0;
     for (k, what) in &keys {
@@ -216,29 +255,30 @@ fn status_bar(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     } else {
         Span::styled(" RUN ", t.ok().add_modifier(Modifier::REVERSED))
     }];
+    // What matters most first: the backend's name, which can be long, comes last.
+    let narrow = area.width < 110;
     spans.push(Span::raw(format!(
-        " step {}/6 {} │ {} │ {} fr/s │ {} bad │ ",
+        " {}{}/6 {} │ {} samples │ {} fr/s │ {} bad │ ",
+        if narrow { "" } else { "step " },
         app.step.index() + 1,
         short_title(app.step),
-        app.session.backend,
+        app.poses.captured.len(),
         fps,
         bad
     )));
+    let wd = if narrow { "wd" } else { "watchdog" };
     if watchdog.is_empty() {
-        spans.push(Span::styled("watchdog ok", t.ok()));
+        spans.push(Span::styled(format!("{wd} ok"), t.ok()));
     } else {
         spans.push(Span::styled(
-            format!("watchdog {}", watchdog.join(",")),
+            format!("{wd} {}", watchdog.join(",")),
             t.warn(),
         ));
     }
     if !connected {
         spans.push(Span::styled(" │ PORT LOST", t.warn()));
     }
-    spans.push(Span::raw(format!(
-        " │ {} samples",
-        app.poses.captured.len()
-    )));
+    spans.push(Span::raw(format!(" │ {}", app.session.backend)));
     frame.render_widget(Paragraph::new(Line::from(spans)), area);
 }
 
