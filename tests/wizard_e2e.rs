@@ -124,8 +124,9 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
         socket: format!("wirecal-e2e-{}", std::process::id()),
         session: "wizard".into(),
     };
+    // exec: the pane's process is the wizard (killed with -9 below).
     t.start(&format!(
-        "{bin} wizard --out-dir {} 2>{}",
+        "exec {bin} wizard --out-dir {} 2>{}",
         out.display(),
         out.join("stderr").display()
     ));
@@ -143,7 +144,52 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.wait_for("8 of 8 attached, pretensioned", 30);
     t.keys(&["Tab"]);
     t.wait_for("4. Pose sequence", 30);
-    for p in 1..=12 {
+    for p in 1..=6 {
+        t.keys(&["g", "Enter"]);
+        t.wait_for(&format!("captured p{p} "), 60);
+        if p == 3 {
+            // An E-stop mid-jog: once cleared, nothing moves until the wires are
+            // re-tensioned.
+            t.keys(&["g", "Space"]);
+            t.wait_for("E-STOP · R then y clears it", 30);
+            t.keys(&["R", "y"]);
+            t.wait_for("emergency stop cleared", 30);
+            t.keys(&["g"]);
+            t.wait_for("refused: re-tension the wires first (t)", 30);
+            t.keys(&["t"]);
+            t.wait_for("re-tensioned", 30);
+            t.wait_for("idle (holding)", 30);
+        }
+    }
+    // A crash (kill -9) after six samples, and --resume: the journal says the wires were
+    // pretensioned, the rig (a new simulator: every winch IDLE) says they are not.
+    let pid = t.run(&["display-message", "-p", "-t", &t.session, "#{pane_pid}"]);
+    let killed = Command::new("kill")
+        .args(["-9", pid.trim()])
+        .status()
+        .unwrap();
+    assert!(killed.success(), "kill -9 {pid}");
+    t.wait_gone(20);
+    let journal = std::fs::read_dir(out.join("sessions"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .next()
+        .unwrap();
+    t.start(&format!(
+        "exec {bin} wizard --out-dir {} --resume {} 2>>{}",
+        out.display(),
+        journal.display(),
+        out.join("stderr").display()
+    ));
+    t.wait_for("resumed: 6 of 6 journaled samples restored, at step 4", 20);
+    t.wait_for("w1 IDLE", 20);
+    t.wait_for("next   p7", 60);
+    t.keys(&["g"]);
+    t.wait_for("refused: re-tension the wires first (t)", 30);
+    t.keys(&["t"]);
+    t.wait_for("re-tensioned", 30);
+    t.wait_for("idle (holding)", 30);
+    for p in 7..=12 {
         t.keys(&["g", "Enter"]);
         t.wait_for(&format!("captured p{p} "), 60);
     }
@@ -195,6 +241,22 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     assert_eq!(journals.len(), 1);
     let samples = samples_from_journal(&journals[0]).unwrap();
     assert_eq!(samples.len(), 12);
+    // Its size: the nodes' streamed frames are thinned (before: 4 to 5 MB a minute). This
+    // session jogs nearly all the time, and every host frame (POS to each winch at 20 Hz)
+    // and its ACK is kept: about 1.4 MB a minute here, 0.4 MB a minute idle.
+    let bytes = std::fs::metadata(&journals[0]).unwrap().len() as f64;
+    let contents = wirecal::session::journal::read_journal(&journals[0]).unwrap();
+    let seconds: f64 = contents
+        .records
+        .windows(2)
+        .map(|w| (w[1].1.t - w[0].1.t).max(0.0))
+        .sum();
+    let per_minute = bytes / seconds.max(1.0) * 60.0 / 1e6;
+    eprintln!(
+        "journal: {:.2} MB over {seconds:.0} s of session: {per_minute:.2} MB/min",
+        bytes / 1e6
+    );
+    assert!(per_minute < 2.0, "{per_minute:.2} MB/min");
 
     // --resume: the session comes back at the calibration with its 12 samples.
     t.start(&format!(

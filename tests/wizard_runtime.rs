@@ -133,20 +133,16 @@ fn stored_profiles_are_never_overwritten() {
     let first = store_profile(&p, &dir, None).unwrap();
     assert!(first.starts_with(dir.join("lab-8x4m")));
     assert!(first.to_string_lossy().ends_with("-field-b.yaml"));
-    // Within the same second the same name comes up: refused, the first stays.
+    // Within the same second the same name comes up (a replay run twice): the next gets
+    // `-2`, `-3`; the first stays as it was.
     let before = std::fs::read(&first).unwrap();
-    let mut refused = false;
-    for _ in 0..3 {
-        match store_profile(&p, &dir, None) {
-            Err(e) => {
-                assert!(e.contains("never overwritten"), "{e}");
-                refused = true;
-                break;
-            }
-            Ok(other) => assert_ne!(other, first),
-        }
-    }
-    assert!(refused || std::fs::read_dir(dir.join("lab-8x4m")).unwrap().count() > 1);
+    let now = std::time::UNIX_EPOCH + Duration::from_secs(1_800_000_000);
+    let a = wirecal::profile::store::store(&p, &dir, now, None).unwrap();
+    let b = wirecal::profile::store::store(&p, &dir, now, None).unwrap();
+    let c = wirecal::profile::store::store(&p, &dir, now, None).unwrap();
+    assert!(a.to_string_lossy().ends_with("-field-b.yaml"), "{a:?}");
+    assert!(b.to_string_lossy().ends_with("-field-b-2.yaml"), "{b:?}");
+    assert!(c.to_string_lossy().ends_with("-field-b-3.yaml"), "{c:?}");
     assert_eq!(std::fs::read(&first).unwrap(), before);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -85,11 +85,19 @@ pub enum PlanError {
     },
     #[error("{0}")]
     BadRequest(String),
-    #[error(
-        "the planned poses cannot determine {}: {hint}",
-        names.join(", ")
-    )]
+    #[error("{}", unobservable(names, hint))]
     Unobservable { names: Vec<String>, hint: String },
+}
+
+/// What cannot be determined, in one sentence: a few names, or how many and the first.
+fn unobservable(names: &[String], hint: &str) -> String {
+    let what = match names {
+        [] => "every parameter".to_owned(),
+        [one] => one.clone(),
+        _ if names.len() <= 4 => names.join(", "),
+        _ => format!("{} of the free parameters ({}, …)", names.len(), names[0]),
+    };
+    format!("the planned poses cannot determine {what}: {hint}")
 }
 
 /// A feasible pose to choose from, with its tensions and information factor.
@@ -653,7 +661,7 @@ pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result
         .collect();
     if !undetermined.is_empty() {
         let hint = if options.pose_sigma.is_none() {
-            "cable lengths alone cannot fix the world frame; give --pose-sigma (an external pose measurement at each held pose) or anchor_sigma survey priors in the profile, or plan more poses"
+            "cable lengths alone cannot fix the world frame, however many poses are held; give --pose-sigma (an external pose measured at each held pose) or anchor_sigma survey priors in the profile"
         } else {
             "plan more poses or free fewer parameters"
         };
@@ -665,12 +673,12 @@ pub fn plan(profile: &Profile, layout: &Layout, options: &PlanOptions) -> Result
     let start = options.start.unwrap_or_else(|| robot.workspace_centre());
     let poses: Vec<Pose> = chosen.iter().map(|&j| candidates[j].pose).collect();
     let (order, path_length) = order_path(&start, &poses, platform_lever(robot));
-    let width = order.len().to_string().len().max(2);
     let planned = order
         .iter()
         .enumerate()
         .map(|(k, &i)| PlannedPose {
-            id: format!("p{:0width$}", k + 1),
+            // The wizard's and the journals' style: p1, p2, … (files with p01 still read).
+            id: format!("p{}", k + 1),
             pose: poses[i],
             tensions: candidates[chosen[i]].tensions.clone(),
         })

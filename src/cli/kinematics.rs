@@ -192,8 +192,10 @@ pub fn fk(args: &FkArgs) -> Result<Output, CliError> {
         );
         let _ = writeln!(
             out,
-            "rotation  rx {:.9}  ry {:.9}  rz {:.9} rad",
-            p[3], p[4], p[5]
+            "rotation  rx {:.6}  ry {:.6}  rz {:.6} °",
+            p[3].to_degrees(),
+            p[4].to_degrees(),
+            p[5].to_degrees()
         );
         let _ = writeln!(
             out,

@@ -129,15 +129,22 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         let _ = writeln!(
             s,
             "{:<5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>10}",
-            "pose", "x m", "y m", "z m", "rx", "ry", "rz", "min T N"
+            "pose", "x m", "y m", "z m", "rx °", "ry °", "rz °", "min T N"
         );
         for q in &p.poses {
             let a = q.pose.to_array();
             let tmin = q.tensions.iter().cloned().fold(f64::INFINITY, f64::min);
             let _ = writeln!(
                 s,
-                "{:<5} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}  {:>10.1}",
-                q.id, a[0], a[1], a[2], a[3], a[4], a[5], tmin
+                "{:<5} {:>8.3} {:>8.3} {:>8.3} {:>8.2} {:>8.2} {:>8.2}  {:>10.1}",
+                q.id,
+                a[0],
+                a[1],
+                a[2],
+                a[3].to_degrees(),
+                a[4].to_degrees(),
+                a[5].to_degrees(),
+                tmin
             );
         }
         let _ = writeln!(s, "predicted 1σ (Cramér–Rao bound)");

@@ -199,8 +199,14 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
                 "different".to_owned()
             }
             Err(_) => {
+                // The path is the live session's machine's (often a temporary directory):
+                // named by its file only.
+                let name = Path::new(live)
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| live.clone());
                 text.push_str(&format!(
-                    "the live session's {live} is not here: not compared\n"
+                    "the live session's profile ({name}) is not on this machine: not compared\n"
                 ));
                 "not found".to_owned()
             }

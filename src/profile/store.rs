@@ -86,7 +86,16 @@ pub fn store(
     })?;
     let previous = stored_files(&dir)?.last().map(|p| p.display().to_string());
     let (stamp, created) = utc_stamp(now);
-    let path = dir.join(format!("{stamp}-{}.yaml", file_safe(&profile.label)));
+    // Two stores within one second (a replay run twice) get `-2`, `-3`, …: never over an
+    // earlier one, never an error for it.
+    let label = file_safe(&profile.label);
+    let path = (1..1000)
+        .map(|k| match k {
+            1 => dir.join(format!("{stamp}-{label}.yaml")),
+            _ => dir.join(format!("{stamp}-{label}-{k}.yaml")),
+        })
+        .find(|p| !p.exists())
+        .unwrap_or_else(|| dir.join(format!("{stamp}-{label}.yaml")));
     if path.exists() {
         return Err(StoreError::Exists(path));
     }

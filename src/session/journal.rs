@@ -1,11 +1,14 @@
-//! The session journal: every frame in both directions, the operator's actions and each
-//! captured sample, appended as JSON Lines (`wirecal-session(5)`).
+//! The session journal: every frame the host sends and every reply, the nodes' streamed
+//! telemetry and poses thinned to [`STREAM_EVERY`] (and every change of mode or faults),
+//! the operator's actions and each captured sample, appended as JSON Lines
+//! (`wirecal-session(5)`).
 //!
 //! One record per line: `{"t": <s since the session started>, "kind": ..., ...}`. Frames are
 //! buffered; a captured sample is flushed and `fsync`ed at once, so a crash or a power cut
 //! loses no captured sample (at worst the frames since the last sample, and a truncated last
 //! line, which [`read_journal`] tolerates).
 
+use std::collections::HashMap;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -142,6 +145,55 @@ pub struct Journal {
     file: BufWriter<File>,
     start: Instant,
     frames: bool,
+    streamed: StreamThinner,
+}
+
+/// Thins the nodes' streamed frames (see [`STREAM_EVERY`]).
+#[derive(Debug, Default)]
+pub struct StreamThinner {
+    /// Per (port, node, kind): when the last was kept and the state it carried.
+    kept: HashMap<(usize, String, String), (f64, String)>,
+}
+
+impl StreamThinner {
+    /// Whether received frame `line` of `port`, at `now` s, is kept: any but a streamed
+    /// one, and a streamed one once per [`STREAM_EVERY`] per node, or when its mode or
+    /// faults changed.
+    pub fn keep(&mut self, port: usize, line: &str, now: f64) -> bool {
+        let Some((node, kind, state)) = streamed_frame(line) else {
+            return true;
+        };
+        let key = (port, node, kind);
+        let keep = match self.kept.get(&key) {
+            Some((at, last)) => now - at >= STREAM_EVERY || *last != state,
+            None => true,
+        };
+        if keep {
+            self.kept.insert(key, (now, state));
+        }
+        keep
+    }
+}
+
+/// A node streams telemetry (TLM) and poses (POSE) at tens of hertz, nearly all of a
+/// journal's size: one of each per node is kept per this many seconds, and every one whose
+/// mode or faults differ from the last kept. Host frames, replies and everything else are
+/// kept whole.
+pub const STREAM_EVERY: f64 = 0.2;
+
+/// The node, the kind and the state (mode and faults) of a streamed frame's line
+/// (`$dst,src,seq,TLM,time,length,speed,tension,mode,faults*crc`); `None` for any other.
+fn streamed_frame(line: &str) -> Option<(String, String, String)> {
+    let body = line.strip_prefix('$')?;
+    let body = body.split_once('*').map_or(body, |(b, _)| b);
+    let fields: Vec<&str> = body.split(',').collect();
+    let kind = *fields.get(3)?;
+    let node = fields.get(1)?.to_string();
+    match kind {
+        "TLM" => Some((node, kind.into(), fields.get(8..)?.join(","))),
+        "POSE" => Some((node, kind.into(), String::new())),
+        _ => None,
+    }
 }
 
 impl Journal {
@@ -161,6 +213,7 @@ impl Journal {
             file: BufWriter::new(file),
             start: Instant::now(),
             frames: true,
+            streamed: StreamThinner::default(),
         };
         let unix_time = SystemTime::now()
             .duration_since(UNIX_EPOCH)
@@ -201,6 +254,9 @@ impl Journal {
             return Ok(());
         }
         let line = line.trim_end_matches(['\n', '\r']).to_owned();
+        if direction == Direction::Rx && !self.streamed.keep(port, &line, self.elapsed()) {
+            return Ok(());
+        }
         self.append(match direction {
             Direction::Tx => Entry::Tx { port, line },
             Direction::Rx => Entry::Rx { port, line },
