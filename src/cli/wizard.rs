@@ -57,17 +57,22 @@ pub fn builtin_scenario() -> Result<Scenario, BuiltinError> {
                   the binary (fixtures/sim/lab-moved.yaml). Every frame, action and sample \
                   goes to a session journal (wirecal-session(5)) under OUT_DIR/sessions; \
                   --resume continues a session that stopped, even after a crash.\n\n\
-                  Keys in every step: Space EMERGENCY STOP (every winch at once); R then y \
-                  clears it; Tab next step; Shift-Tab back; ? help; q quit (asks first while \
+                  Keys in every step: Space or F12 EMERGENCY STOP (every winch at once; in a \
+                  text field Space is a space and F12 stops); R then y clears it, then t \
+                  re-tensions the wires; Tab next step; Shift-Tab back; ? help; q quit (asks first while \
                   captured samples are not exported); Ctrl-C quit.\n\
                   1: Up/Down choose, Enter or x tick, l edit the label, p pick the starting \
                   profile (the one given, or one of the robot's stored profiles).\n\
                   2: arrows move between cells, Enter edit, Esc cancel.\n\
                   3: Up/Down wire, i impedance, p pull and a hook on (simulated rig), Enter \
-                  confirm the detected attachment, t pretension all.\n\
+                  confirm the detected attachment, t pretension all (i on a pretensioned \
+                  wire asks first).\n\
                   4: arrows jog x/y, PgUp/PgDn z, r rotate mode, +/- step size, g go to the \
                   next planned pose, Enter hold and capture, e external pose source (sensor, \
-                  typed, none), d redo the last sample, s skip a pose.\n\
+                  typed, none), d redo the last sample (asks first), s skip a pose, t \
+                  re-tension. After --resume, a reconnect, a watchdog or an E-stop nothing \
+                  moves until t re-tensioned the wires and every winch reports holding its \
+                  tension (mode and tension of each winch are shown).\n\
                   5: a accept, r run again, 1-4 choose the stages (explicit, pose, loop, \
                   joint), Up/Down scroll.\n\
                   6: w write the profile, p push to the controllers.\n\n\

@@ -288,11 +288,7 @@ fn input_thread(tx: Sender<Msg>, stop: Arc<AtomicBool>) {
         while !stop.load(Ordering::Relaxed) {
             match event::poll(Duration::from_millis(50)) {
                 Ok(true) => match event::read() {
-                    Ok(Event::Key(k)) => {
-                        if tx.send(Msg::Key(k)).is_err() {
-                            break;
-                        }
-                    }
+                    Ok(Event::Key(k)) if tx.send(Msg::Key(k)).is_err() => break,
                     Ok(Event::Resize(..)) => RESIZED.store(true, Ordering::Relaxed),
                     _ => {}
                 },

@@ -224,8 +224,7 @@ fn wire_lines(app: &App, width: u16, t: Theme) -> Vec<Line<'static>> {
         .collect();
     cells
         .chunks(per_line)
-        .enumerate()
-        .map(|(_, chunk)| Line::from(chunk.to_vec()))
+        .map(|chunk| Line::from(chunk.to_vec()))
         .collect()
 }
 

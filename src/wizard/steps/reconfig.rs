@@ -78,7 +78,7 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
 pub fn commit_label(app: &mut App, text: String, fx: &mut Vec<Effect>) {
     // The label names the profile's file: a space typed in it becomes `-`.
     let spaced = text.contains(' ');
-    let text = text.trim().split_whitespace().collect::<Vec<_>>().join("-");
+    let text = text.split_whitespace().collect::<Vec<_>>().join("-");
     let ok = !text.is_empty()
         && text
             .chars()
