@@ -23,6 +23,23 @@ fn text(o: &Output) -> String {
     )
 }
 
+/// `plan` of 12 poses on the lab robot, with `extra` arguments.
+fn plan(extra: &[&str]) -> Output {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("plan.yaml");
+    let mut args = vec![
+        "plan",
+        "--profile",
+        "profiles/lab-8x4m.yaml",
+        "--poses",
+        "12",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    wirecal(&args)
+}
+
 #[test]
 fn the_fk_table_gives_the_rotation_in_degrees() {
     let profile = Profile::load(std::path::Path::new(concat!(
@@ -50,19 +67,7 @@ fn the_fk_table_gives_the_rotation_in_degrees() {
 
 #[test]
 fn the_plan_table_is_in_degrees_with_the_wizards_pose_names() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("plan.yaml");
-    let o = wirecal(&[
-        "plan",
-        "--profile",
-        "profiles/lab-8x4m.yaml",
-        "--poses",
-        "12",
-        "--pose-sigma",
-        "0.0005,0.001",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = plan(&["--pose-sigma", "0.0005,0.001"]);
     let all = text(&o);
     assert_eq!(o.status.code(), Some(0), "{all}");
     assert!(all.contains("rx °"), "{all}");
@@ -72,17 +77,7 @@ fn the_plan_table_is_in_degrees_with_the_wizards_pose_names() {
 
 #[test]
 fn plan_without_an_external_pose_says_why_in_one_sentence() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("plan.yaml");
-    let o = wirecal(&[
-        "plan",
-        "--profile",
-        "profiles/lab-8x4m.yaml",
-        "--poses",
-        "12",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = plan(&[]);
     let all = text(&o);
     assert_ne!(o.status.code(), Some(0), "{all}");
     assert!(all.contains("cannot fix the world frame"), "{all}");

@@ -204,9 +204,16 @@ fn store_never_overwrites_and_history_lists_in_time_order() {
         "{}",
         first.display()
     );
-    // The same second and label again: refused, the first file untouched.
-    let err = store(&nominal, &root, t0, None).unwrap_err().to_string();
-    assert!(err.contains("never overwritten"), "{err}");
+    // The same second and label again (a replay run twice): `-2`, the first file untouched.
+    let before = std::fs::read(&first).unwrap();
+    let again = store(&nominal, &root, t0, None).unwrap();
+    assert!(
+        again.ends_with("lab-8x4m/20261213T234500Z-nominal-2.yaml"),
+        "{}",
+        again.display()
+    );
+    assert_eq!(std::fs::read(&first).unwrap(), before);
+    std::fs::remove_file(&again).unwrap();
     let mut moved = calibrated(&nominal);
     moved.label = "winches moved".into();
     let second = store(

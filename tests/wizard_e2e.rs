@@ -69,6 +69,16 @@ impl Tmux {
         }
     }
 
+    /// Step 4 after an E-stop or a resume: a jog is refused until `t` re-tensions the wires
+    /// and they hold.
+    fn retension(&self) {
+        self.keys(&["g"]);
+        self.wait_for("refused: re-tension the wires first (t)", 30);
+        self.keys(&["t"]);
+        self.wait_for("re-tensioned", 30);
+        self.wait_for("idle (holding)", 30);
+    }
+
     fn wait_gone(&self, seconds: u64) {
         let start = Instant::now();
         while Command::new("tmux")
@@ -154,11 +164,7 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
             t.wait_for("E-STOP · R then y clears it", 30);
             t.keys(&["R", "y"]);
             t.wait_for("emergency stop cleared", 30);
-            t.keys(&["g"]);
-            t.wait_for("refused: re-tension the wires first (t)", 30);
-            t.keys(&["t"]);
-            t.wait_for("re-tensioned", 30);
-            t.wait_for("idle (holding)", 30);
+            t.retension();
         }
     }
     // A crash (kill -9) after six samples, and --resume: the journal says the wires were
@@ -184,11 +190,7 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.wait_for("resumed: 6 of 6 journaled samples restored, at step 4", 20);
     t.wait_for("w1 IDLE", 20);
     t.wait_for("next   p7", 60);
-    t.keys(&["g"]);
-    t.wait_for("refused: re-tension the wires first (t)", 30);
-    t.keys(&["t"]);
-    t.wait_for("re-tensioned", 30);
-    t.wait_for("idle (holding)", 30);
+    t.retension();
     for p in 7..=12 {
         t.keys(&["g", "Enter"]);
         t.wait_for(&format!("captured p{p} "), 60);
@@ -258,7 +260,8 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     );
     assert!(per_minute < 2.0, "{per_minute:.2} MB/min");
 
-    // --resume: the session comes back at the calibration with its 12 samples.
+    // --resume: the session comes back at the calibration with its 12 samples; they were
+    // exported and pushed, so quitting does not ask about unexported samples.
     t.start(&format!(
         "{bin} wizard --out-dir {} --resume {} 2>>{}",
         out.display(),
@@ -268,8 +271,6 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.wait_for("resumed: 12 of 12 journaled samples restored", 20);
     t.wait_for("a accepts", 180);
     t.keys(&["q"]);
-    t.wait_for("Quit?", 30);
-    t.keys(&["y"]);
     t.wait_gone(20);
     assert_eq!(
         profiles_in(&out.join("lab-8x4m")).len(),

@@ -8,8 +8,7 @@ use crossterm::event::KeyCode;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use ratatui::style::Color;
-use wirecal::link::LinkEvent;
-use wirecal::link::protocol::{Address, Faults, Mode, Telemetry};
+use wirecal::link::protocol::{Faults, Mode};
 use wirecal::wizard::app::{AttachPhase, Overlay};
 use wirecal::wizard::msg::Msg;
 use wirecal::wizard::{App, Step, view};
@@ -145,19 +144,7 @@ fn overlays_and_the_emergency_stop() {
 }
 
 fn winch_faults(wire: usize, faults: Faults) -> Msg {
-    Msg::Link(LinkEvent::Telemetry {
-        port: 0,
-        node: Address(wire as u8 + 1),
-        seq: 9,
-        telemetry: Telemetry {
-            time_us: 0,
-            length: 3.0,
-            speed: 0.0,
-            tension: Some(48.0),
-            mode: Mode::Idle,
-            faults,
-        },
-    })
+    telemetry_faulted(wire, 3.0, 0.0, 48.0, Mode::Idle, faults)
 }
 
 /// After a resume (or an E-stop cleared) the winches report IDLE: step 4 shows each one's

@@ -1185,6 +1185,14 @@ fn jog_refused(a: &mut wirecal::wizard::App, t: f64) -> bool {
     !moved && a.poses.motion != Motion::Jogging
 }
 
+/// `g` (the script's `goto`) does not jog, and says why.
+fn go_refused(a: &mut wirecal::wizard::App, why: &str) {
+    send(a, [ch('g')]);
+    assert_ne!(a.poses.motion, Motion::Jogging);
+    let notice = a.notice.clone().unwrap_or_default();
+    assert!(notice.starts_with(why), "{notice}");
+}
+
 fn wizard_step4_journal() -> JournalContents {
     JournalContents {
         records: vec![
@@ -1264,14 +1272,7 @@ fn after_an_estop_step_4_jogs_only_once_every_wire_holds_again() {
     send(&mut a, [key(KeyCode::F(12))]);
     assert!(a.estop.engaged);
     // The script's `goto pose` is the wizard's `g`: refused with a reason.
-    send(&mut a, [ch('g')]);
-    assert_ne!(a.poses.motion, Motion::Jogging);
-    assert!(
-        a.notice
-            .as_deref()
-            .unwrap()
-            .starts_with("refused: the emergency stop")
-    );
+    go_refused(&mut a, "refused: the emergency stop");
     send(&mut a, [ch('R'), ch('y')]);
     assert!(!a.estop.engaged);
     assert!(a.notice.as_deref().unwrap().contains("t re-tensions"));
@@ -1279,14 +1280,7 @@ fn after_an_estop_step_4_jogs_only_once_every_wire_holds_again() {
     let centre = scenario().start_pose;
     rig_at(&mut a, &centre, 50.0, Mode::Idle);
     assert!(jog_refused(&mut a, 0.2));
-    send(&mut a, [ch('g')]);
-    assert_ne!(a.poses.motion, Motion::Jogging);
-    assert!(
-        a.notice
-            .as_deref()
-            .unwrap()
-            .starts_with("refused: re-tension")
-    );
+    go_refused(&mut a, "refused: re-tension");
     // A rig that still says Tension (telemetry in flight) does not stand in for t.
     rig_at(&mut a, &centre, 50.0, Mode::Tension);
     assert!(jog_refused(&mut a, 0.3));

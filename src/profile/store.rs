@@ -141,7 +141,8 @@ fn stored_files(dir: &Path) -> Result<Vec<PathBuf>, StoreError> {
                     .is_some_and(|n| n.len() > 17 && n.as_bytes()[8] == b'T' && !n.starts_with('.'))
         })
         .collect();
-    files.sort();
+    // By name without `.yaml`: `…Z-label.yaml` comes before `…Z-label-2.yaml`.
+    files.sort_by_key(|p| p.with_extension(""));
     Ok(files)
 }
 

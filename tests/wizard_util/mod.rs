@@ -99,6 +99,18 @@ pub fn send(app: &mut App, msgs: impl IntoIterator<Item = Msg>) -> Vec<Effect> {
 }
 
 pub fn telemetry(wire: usize, reading: f64, speed: f64, tension: f64, mode: Mode) -> Msg {
+    telemetry_faulted(wire, reading, speed, tension, mode, Faults::NONE)
+}
+
+/// Telemetry of wire `wire` (0-based) reporting `faults`.
+pub fn telemetry_faulted(
+    wire: usize,
+    reading: f64,
+    speed: f64,
+    tension: f64,
+    mode: Mode,
+    faults: Faults,
+) -> Msg {
     Msg::Link(LinkEvent::Telemetry {
         port: 0,
         node: Address(wire as u8 + 1),
@@ -109,7 +121,7 @@ pub fn telemetry(wire: usize, reading: f64, speed: f64, tension: f64, mode: Mode
             speed,
             tension: Some(tension),
             mode,
-            faults: Faults::NONE,
+            faults,
         },
     })
 }
