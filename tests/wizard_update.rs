@@ -1483,6 +1483,12 @@ fn impedance_on_a_pretensioned_wire_asks_first() {
             .unwrap()
             .contains("no longer pretensioned")
     );
+    // An E-stop voids a question: R then y clears the stop, not the question.
+    let mut b = app_on_poses();
+    b.step = Step::Attachment;
+    send(&mut b, [ch('i'), ch(' '), ch('R'), ch('y')]);
+    assert!(!b.estop.engaged);
+    assert_eq!(b.attach.phase[0], AttachPhase::Attached);
 }
 
 /// Faults are named, not a hex number.

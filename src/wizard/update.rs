@@ -245,6 +245,8 @@ pub fn engage_estop(app: &mut App, fx: &mut Vec<Effect>, why: &str) {
     }
     app.estop.engaged = true;
     app.estop.clear_armed = false;
+    // A question asked before the stop is void: R (then y) goes to the clear.
+    app.confirm = None;
     app.poses.motion = Motion::Idle;
     app.poses.capture_armed = false;
     app.poses.then = None;
