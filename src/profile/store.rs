@@ -86,7 +86,16 @@ pub fn store(
     })?;
     let previous = stored_files(&dir)?.last().map(|p| p.display().to_string());
     let (stamp, created) = utc_stamp(now);
-    let path = dir.join(format!("{stamp}-{}.yaml", file_safe(&profile.label)));
+    // Two stores within one second (a replay run twice) get `-2`, `-3`, …: never over an
+    // earlier one, never an error for it.
+    let label = file_safe(&profile.label);
+    let path = (1..1000)
+        .map(|k| match k {
+            1 => dir.join(format!("{stamp}-{label}.yaml")),
+            _ => dir.join(format!("{stamp}-{label}-{k}.yaml")),
+        })
+        .find(|p| !p.exists())
+        .unwrap_or_else(|| dir.join(format!("{stamp}-{label}.yaml")));
     if path.exists() {
         return Err(StoreError::Exists(path));
     }
@@ -138,7 +147,8 @@ pub fn yaml_files(dir: &Path, keep: impl Fn(&str) -> bool) -> Result<Vec<PathBuf
                     .is_some_and(|n| !n.starts_with('.') && keep(n))
         })
         .collect();
-    files.sort();
+    // By name without `.yaml`: `…Z-label.yaml` comes before `…Z-label-2.yaml`.
+    files.sort_by_key(|p| p.with_extension(""));
     Ok(files)
 }
 

@@ -175,20 +175,16 @@ fn stored_profiles_are_never_overwritten() {
     let first = store_profile(&p, &dir, None).unwrap();
     assert!(first.starts_with(dir.join("lab-8x4m")));
     assert!(first.to_string_lossy().ends_with("-field-b.yaml"));
-    // Within the same second the same name comes up: refused, the first stays.
+    // Within the same second the same name comes up (a replay run twice): the next gets
+    // `-2`, `-3`; the first stays as it was.
     let before = std::fs::read(&first).unwrap();
-    let mut refused = false;
-    for _ in 0..3 {
-        match store_profile(&p, &dir, None) {
-            Err(e) => {
-                assert!(e.contains("never overwritten"), "{e}");
-                refused = true;
-                break;
-            }
-            Ok(other) => assert_ne!(other, first),
-        }
-    }
-    assert!(refused || std::fs::read_dir(dir.join("lab-8x4m")).unwrap().count() > 1);
+    let now = std::time::UNIX_EPOCH + Duration::from_secs(1_800_000_000);
+    let a = wirecal::profile::store::store(&p, &dir, now, None).unwrap();
+    let b = wirecal::profile::store::store(&p, &dir, now, None).unwrap();
+    let c = wirecal::profile::store::store(&p, &dir, now, None).unwrap();
+    assert!(a.to_string_lossy().ends_with("-field-b.yaml"), "{a:?}");
+    assert!(b.to_string_lossy().ends_with("-field-b-2.yaml"), "{b:?}");
+    assert!(c.to_string_lossy().ends_with("-field-b-3.yaml"), "{c:?}");
     assert_eq!(std::fs::read(&first).unwrap(), before);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -203,4 +199,36 @@ fn the_winches_tell_their_speed_limit() {
     };
     // The simulated winches' default speed.max.
     assert_eq!(limits, vec![Some(0.5); 8]);
+}
+
+/// Old shell text in cells the wizard leaves blank is gone once the screen is cleared (on
+/// start and on a resize); without the clear ratatui redraws only the cells it changes.
+#[test]
+fn a_cleared_frame_leaves_no_old_text_on_the_screen() {
+    use ratatui::Terminal;
+    use ratatui::backend::{Backend as _, TestBackend};
+    use ratatui::buffer::Cell;
+    use wirecal::wizard::runtime::draw_frame;
+    let app = crate::wizard_util::app();
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    let screen = |t: &Terminal<TestBackend>| {
+        let b = t.backend().buffer();
+        (0..24)
+            .map(|y| (0..80).map(|x| b[(x, y)].symbol()).collect::<String>())
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    draw_frame(&mut terminal, &app, true).unwrap();
+    let clean = screen(&terminal);
+    // Text left by the shell in a blank cell of the last line.
+    let junk = Cell::new("X");
+    let scribble = || (70..79).map(|x| (x, 23, &junk)).collect::<Vec<_>>();
+    terminal.backend_mut().draw(scribble().into_iter()).unwrap();
+    draw_frame(&mut terminal, &app, false).unwrap();
+    assert!(
+        screen(&terminal).contains("XXXXXXXXX"),
+        "the test is not vacuous"
+    );
+    draw_frame(&mut terminal, &app, true).unwrap();
+    assert_eq!(screen(&terminal), clean);
 }

@@ -9,9 +9,9 @@ use ratatui::widgets::{Block, Borders, Cell, Gauge, Paragraph, Row, Table};
 use crossterm::event::KeyCode;
 use nalgebra::Vector6;
 
-use super::Binding;
+use super::{Binding, attach};
 use crate::model::Pose;
-use crate::wizard::app::{App, ExternalSource, JOG_STEPS, Motion};
+use crate::wizard::app::{App, Confirm, ExternalSource, JOG_STEPS, Motion};
 use crate::wizard::capture::{DWELL, begin_hold};
 use crate::wizard::motion::{ensure_base, jog_to};
 use crate::wizard::msg::{Effect, JournalAction};
@@ -34,6 +34,8 @@ pub enum Action {
     External,
     Redo,
     Skip,
+    /// Pretension every wire again (after a resume, reconnect, watchdog or E-stop).
+    Retension,
 }
 
 const fn jog(axis: usize, sign: f64) -> Action {
@@ -82,6 +84,11 @@ pub const KEYS: &[Binding<Action>] = &[
     ),
     Binding::new("d", "redo last", &[(KeyCode::Char('d'), Action::Redo)]),
     Binding::new("s", "skip pose", &[(KeyCode::Char('s'), Action::Skip)]),
+    Binding::new(
+        "t",
+        "re-tension",
+        &[(KeyCode::Char('t'), Action::Retension)],
+    ),
 ];
 
 pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
@@ -107,18 +114,39 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
             Some(p) => jog_to(app, p, fx),
             None => app.notice = Some("every planned pose is done".into()),
         },
-        Action::Capture => {
-            if app.rig_blocked() {
+        Action::Retension => {
+            if app.poses.motion != Motion::Idle {
+                app.notice = Some("re-tension once the platform holds still".into());
                 return;
             }
+            attach::pretension(app, fx);
+        }
+        Action::Capture => {
             if app.poses.motion == Motion::AwaitingExternal {
+                return;
+            }
+            if let Some(why) = app.motion_blocker() {
+                app.notice = Some(why);
                 return;
             }
             ensure_base(app);
             app.poses.capture_armed = true;
-            if app.poses.motion == Motion::Idle {
-                app.poses.target = app.poses.commanded;
-                begin_hold(app, fx);
+            match app.poses.motion {
+                Motion::Idle => {
+                    app.poses.target = app.poses.commanded;
+                    begin_hold(app, fx);
+                }
+                Motion::Jogging if !app.poses.arrived() => {
+                    app.notice = Some(format!(
+                        "capture queued: it is taken once the platform is there and settled{}",
+                        if app.poses.then.is_some() {
+                            " (going round by a pose that is clear)"
+                        } else {
+                            ""
+                        }
+                    ));
+                }
+                _ => {}
             }
         }
         Action::External => {
@@ -136,15 +164,68 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
         }
         Action::Skip => {}
         Action::Redo => {
-            if let Some(c) = app.poses.captured.pop() {
-                fx.push(Effect::Journal(JournalAction::Discard(c.sample.id.clone())));
-                if let Some(k) = c.planned {
-                    app.poses.index = k;
-                }
-                app.notice = Some(format!("discarded {}: capture it again", c.sample.id));
+            if let Some(c) = app.poses.captured.last() {
+                app.notice = Some(format!(
+                    "discard {} to capture it again? y discards, any other key keeps it",
+                    c.sample.id
+                ));
+                app.confirm = Some(Confirm::Discard);
             }
         }
     }
+}
+
+/// Discard the last captured sample (the operator said yes): the plan comes back to it.
+pub fn discard_last(app: &mut App, fx: &mut Vec<Effect>) {
+    if let Some(c) = app.poses.captured.pop() {
+        app.export.earlier = None;
+        fx.push(Effect::Journal(JournalAction::Discard(c.sample.id.clone())));
+        if let Some(k) = c.planned {
+            app.poses.index = k;
+        }
+        app.notice = Some(format!("discarded {}: capture it again", c.sample.id));
+    }
+}
+
+/// A planned pose's name, as the journal and the script have it: `p1`, `p2`, … (0-based
+/// index `k`).
+pub fn pose_id(k: usize) -> String {
+    format!("p{}", k + 1)
+}
+
+/// Each winch's mode and tension, as many to a line as fit in `width`: the ones not holding
+/// their tension stand out.
+fn wire_lines(app: &App, width: u16, t: Theme) -> Vec<Line<'static>> {
+    const CELL: usize = 11;
+    let per_line = (usize::from(width) / CELL).max(1);
+    let loose = app.not_holding();
+    let cells: Vec<Span<'static>> = (0..app.wire_count())
+        .map(|i| {
+            let w = &app.wires[i];
+            let mode = if w.seen.is_none() {
+                "—"
+            } else {
+                w.mode.mnemonic()
+            };
+            let tension = w
+                .tension
+                .map(|v| format!("{v:.0}"))
+                .unwrap_or_else(|| "—".into());
+            let text = format!(
+                "{:<CELL$}",
+                format!("{} {mode} {tension}", app.nominal.robot.wires[i].name)
+            );
+            if loose.contains(&i) {
+                Span::styled(text, t.warn())
+            } else {
+                Span::raw(text)
+            }
+        })
+        .collect();
+    cells
+        .chunks(per_line)
+        .map(|chunk| Line::from(chunk.to_vec()))
+        .collect()
 }
 
 fn pose_text(p: &Pose) -> String {
@@ -161,8 +242,13 @@ fn pose_text(p: &Pose) -> String {
 }
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
-    let [left, right] =
-        Layout::horizontal([Constraint::Percentage(38), Constraint::Percentage(62)]).areas(area);
+    // On a narrow screen the plan gets just what its x y z need, the platform the rest.
+    let narrow = area.width < 110;
+    let [left, right] = if narrow {
+        Layout::horizontal([Constraint::Length(32), Constraint::Fill(1)]).areas(area)
+    } else {
+        Layout::horizontal([Constraint::Percentage(38), Constraint::Percentage(62)]).areas(area)
+    };
     // The plan, the next pose highlighted with its offset from the live pose.
     let live = app.sensed_pose().or(app.poses.fk_estimate);
     let planned: &[Pose] = app.plan.ready().map(|p| p.poses.as_slice()).unwrap_or(&[]);
@@ -200,7 +286,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 Style::default()
             };
             Row::new(vec![
-                Cell::from(format!("p{}", k + 1)),
+                Cell::from(pose_id(k)),
                 Cell::from(format!(
                     "{:5.2} {:5.2} {:5.2}",
                     p.position.x, p.position.y, p.position.z
@@ -211,30 +297,56 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             .style(style)
         })
         .collect();
+    // More poses than rows: the title says which are shown.
+    let shown = visible.max(1).min(planned.len());
+    let title = if planned.len() > shown {
+        format!(
+            " Plan {}–{} of {} ",
+            first + 1,
+            first + shown,
+            planned.len()
+        )
+    } else {
+        " Plan ".to_owned()
+    };
     frame.render_widget(
         Table::new(
             rows,
             [
                 Constraint::Length(4),
                 Constraint::Length(17),
-                Constraint::Length(9),
+                Constraint::Length(if narrow { 6 } else { 9 }),
                 Constraint::Fill(1),
             ],
         )
         .header(Row::new(vec!["pose", "x y z (m)", "sample", "offset"]).style(t.title()))
-        .block(Block::default().borders(Borders::ALL).title(" Plan ")),
+        .block(Block::default().borders(Borders::ALL).title(title)),
         left,
     );
 
+    // A short screen folds the sample count into the quality box's title.
+    let short = area.height < 30;
     let [info, progress, quality] = Layout::vertical([
         Constraint::Min(7),
-        Constraint::Length(3),
+        Constraint::Length(if short { 0 } else { 3 }),
         Constraint::Length(4),
     ])
     .areas(right);
     let (step_t, step_r) = JOG_STEPS[app.poses.speed_step.min(JOG_STEPS.len() - 1)];
     let motion = match app.poses.motion {
+        Motion::Idle if app.estop.engaged => Span::styled("STOPPED (E-stop)", t.danger()),
+        Motion::Idle if !app.attach.pretensioned || !app.not_holding().is_empty() => {
+            Span::styled("not holding: t re-tensions", t.warn())
+        }
         Motion::Idle => Span::raw("idle (holding)"),
+        Motion::Jogging if app.poses.arrived() => Span::styled(
+            if app.poses.capture_armed {
+                "arrived — capture queued"
+            } else {
+                "arrived — Enter captures"
+            },
+            t.ok(),
+        ),
         Motion::Jogging => Span::styled("jogging", t.warn()),
         Motion::Settling => {
             let held = app
@@ -277,7 +389,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Line::from(vec![
             Span::styled("jog    ", t.dim()),
             Span::raw(format!(
-                "{} {} mm/{:.1}° · ",
+                "{} {} mm/{:.1}°",
                 if app.poses.rotate {
                     "rotate"
                 } else {
@@ -286,8 +398,8 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 step_t * 1000.0,
                 step_r.to_degrees()
             )),
-            motion,
         ]),
+        Line::from(vec![Span::styled("motion ", t.dim()), motion]),
         Line::from(vec![
             Span::styled("ext    ", t.dim()),
             Span::raw(app.poses.external.label()),
@@ -298,29 +410,40 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             }),
         ]),
     ];
-    if app.estop.engaged {
-        lines.push(Line::from(Span::styled(
-            "E-STOP engaged: no motion",
-            t.danger(),
-        )));
+    if let (Some(p), Some(l)) = (app.next_planned(), live) {
+        lines.push(Line::from(vec![
+            Span::styled("next   ", t.dim()),
+            Span::raw(format!(
+                "{} is {} mm away",
+                pose_id(app.poses.index),
+                mm((p.position - l.position).norm())
+            )),
+        ]));
     }
+    lines.extend(wire_lines(app, info.width.saturating_sub(2), t));
     frame.render_widget(
         Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Platform ")),
         info,
     );
     let done = app.poses.captured.len();
     let total = app.planned_count().max(1);
+    let count = format!(
+        "{done} of {total} (at least {} to calibrate)",
+        app.minimum_samples()
+    );
     frame.render_widget(
         Gauge::default()
             .block(Block::default().borders(Borders::ALL).title(" Samples "))
             .gauge_style(t.ok())
             .ratio((done as f64 / total as f64).clamp(0.0, 1.0))
-            .label(format!(
-                "{done} of {total} (at least {} to calibrate)",
-                app.minimum_samples()
-            )),
+            .label(count.clone()),
         progress,
     );
+    let quality_title = if short {
+        format!(" Samples {count} ")
+    } else {
+        " Quality ".to_owned()
+    };
     let last = app.poses.captured.last().map(|c| {
         Line::from(format!(
             "last {}: readings ±{} mm over the dwell, FK residual {} mm, {}",
@@ -337,7 +460,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     frame.render_widget(
         Paragraph::new(last.into_iter().collect::<Vec<_>>())
             .wrap(ratatui::widgets::Wrap { trim: true })
-            .block(Block::default().borders(Borders::ALL).title(" Quality ")),
+            .block(Block::default().borders(Borders::ALL).title(quality_title)),
         quality,
     );
 }

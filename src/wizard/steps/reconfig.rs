@@ -76,6 +76,9 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
 
 /// The label typed in: it names the profile file, so only letters, digits, `-`, `_`, `.`.
 pub fn commit_label(app: &mut App, text: String, fx: &mut Vec<Effect>) {
+    // The label names the profile's file: a space typed in it becomes `-`.
+    let spaced = text.contains(' ');
+    let text = text.split_whitespace().collect::<Vec<_>>().join("-");
     let ok = !text.is_empty()
         && text
             .chars()
@@ -85,6 +88,12 @@ pub fn commit_label(app: &mut App, text: String, fx: &mut Vec<Effect>) {
         fx.push(Effect::Journal(JournalAction::Label(
             app.reconfig.label.clone(),
         )));
+        if spaced {
+            app.notice = Some(format!(
+                "label {} (a space becomes - in the file name)",
+                app.reconfig.label
+            ));
+        }
     } else {
         app.notice = Some("a label is letters, digits, - _ . (it names the file)".into());
     }
@@ -162,11 +171,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         lines.push(Line::from(Span::styled(text, style)));
     }
     frame.render_widget(
-        Paragraph::new(lines).block(
-            Block::default()
-                .borders(Borders::ALL)
-                .title(" Reconfiguration "),
-        ),
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: false })
+            .block(
+                Block::default()
+                    .borders(Borders::ALL)
+                    .title(" Reconfiguration "),
+            ),
         left,
     );
     let mut lines = Vec::new();
@@ -212,7 +223,9 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         ))),
     }
     frame.render_widget(
-        Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" Plan ")),
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: false })
+            .block(Block::default().borders(Borders::ALL).title(" Plan ")),
         right,
     );
 }
