@@ -72,7 +72,7 @@ fn samples_survive_reopening_a_crash_mid_line_and_are_read_back_exactly() {
     drop(f);
 
     let contents = read_journal(&path).unwrap();
-    assert!(contents.truncated_last_line);
+    assert!(contents.truncated_last_line());
     let kinds: Vec<&str> = contents
         .records
         .iter()

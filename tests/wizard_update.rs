@@ -668,7 +668,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
                 },
             ),
         ],
-        truncated_last_line: true,
+        cut: None,
     };
     let r = resume::read(&contents);
     assert_eq!(r.samples.len(), 2);
@@ -710,7 +710,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
                     .into(),
             },
         )],
-        truncated_last_line: false,
+        cut: None,
     };
     let r = resume::read(&auto);
     assert_eq!(r.stages, None);

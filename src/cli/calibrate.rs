@@ -5,14 +5,16 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::value::{self, Stages};
-use super::{CliError, Output, exit, load, to_json};
+use super::{
+    CliError, Output, check_output, check_output_dir, exit, load, read_journal_noting, to_json,
+};
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::samples::read_csv;
 use crate::calib::{
     CalibError, Layout, Loss, Options, PoseSigma, Problem, Summary, Termination, solve,
 };
 use crate::profile::Profile;
-use crate::session::read_journal;
+use crate::session::journal::JOURNAL_LIMIT;
 use crate::wizard::headless::{journal_calibration, recorded};
 
 /// Calibrate the robot's geometry from held poses and write the calibrated profile
@@ -69,9 +71,13 @@ pub struct Args {
     /// Print the reports as JSON instead of tables
     #[arg(long)]
     pub json: bool,
-    /// Where to write the calibrated profile
+    /// Where to write the calibrated profile: a regular file, not one of the inputs;
+    /// an existing one only with --force
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace the --out file if it exists
+    #[arg(long, requires = "out")]
+    pub force: bool,
     /// Instead of --out: keep it in the profile store under this directory, as
     /// <robot>/<UTC time>-<label>.yaml, never overwriting (see `wirecal profile`)
     #[arg(long, value_name = "DIR")]
@@ -85,7 +91,24 @@ struct Json<'a> {
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
-    let bytes = std::fs::read(&args.samples)
+    // Where the profile goes is checked before the work: never a device, a FIFO, a link or
+    // an input, and an existing file only with --force.
+    if let Some(out) = &args.out {
+        let samples = format!("--samples {}", args.samples.display());
+        let profile = args
+            .profile
+            .as_ref()
+            .map(|p| format!("--profile {}", p.display()));
+        let mut inputs = vec![(samples.as_str(), args.samples.as_path())];
+        if let (Some(name), Some(path)) = (&profile, &args.profile) {
+            inputs.push((name.as_str(), path.as_path()));
+        }
+        check_output("--out", out, &inputs, args.force)?;
+    }
+    if let Some(root) = &args.store {
+        check_output_dir("--store", root)?;
+    }
+    let bytes = crate::fsutil::read_regular(&args.samples, JOURNAL_LIMIT)
         .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
     let text = String::from_utf8(bytes.clone())
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
@@ -93,7 +116,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // A session journal (JSON Lines) or a CSV file.
     let from_journal = text.trim_start().starts_with('{');
     let contents = if from_journal {
-        Some(read_journal(&args.samples).map_err(CliError::input)?)
+        Some(read_journal_noting(&args.samples)?)
     } else {
         None
     };

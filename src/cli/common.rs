@@ -5,7 +5,9 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use crate::fsutil;
 use crate::profile::Profile;
+use crate::session::journal::{JournalContents, read_journal};
 
 /// Exit codes, stable for scripts.
 pub mod exit {
@@ -88,4 +90,31 @@ pub(crate) fn to_json<T: Serialize>(v: &T) -> String {
     let mut s = serde_json::to_string(v).unwrap_or_default();
     s.push('\n');
     s
+}
+
+/// Read a session journal; a partial last line it skipped (a crash mid-write) is said on
+/// stderr, naming the file and the byte offset (wirecal-session(5)).
+pub(crate) fn read_journal_noting(path: &Path) -> Result<JournalContents, CliError> {
+    let contents = read_journal(path).map_err(CliError::input)?;
+    if let Some(w) = contents.cut_warning(path) {
+        eprintln!("wirecal: warning: {w}");
+    }
+    Ok(contents)
+}
+
+/// Check an output path before the command writes it ([`fsutil::check_output`]): a regular
+/// file or nothing, none of `inputs`, and an existing file only when `replace`. Bad input
+/// (exit 2) otherwise, saying what the path is.
+pub(crate) fn check_output(
+    flag: &str,
+    path: &Path,
+    inputs: &[(&str, &Path)],
+    replace: bool,
+) -> Result<(), CliError> {
+    fsutil::check_output(path, inputs, replace).map_err(|e| CliError::input(format!("{flag} {e}")))
+}
+
+/// Check a directory the command writes into: a directory or nothing.
+pub(crate) fn check_output_dir(flag: &str, path: &Path) -> Result<(), CliError> {
+    fsutil::check_output_dir(path).map_err(|e| CliError::input(format!("{flag} {e}")))
 }

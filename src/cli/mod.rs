@@ -19,7 +19,9 @@ pub mod wizard;
 use clap::{Parser, Subcommand};
 
 pub use common::{CliError, Output, exit};
-pub(crate) use common::{load, name_width, to_json};
+pub(crate) use common::{
+    check_output, check_output_dir, load, name_width, read_journal_noting, to_json,
+};
 
 #[derive(Debug, Parser)]
 #[command(

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{CliError, Output, load, to_json, value};
+use super::{CliError, Output, check_output, load, to_json, value};
 use crate::calib::Layout;
 use crate::calib::plan::{ClassSigma, PlanError, PlanOptions, plan};
 use crate::model::Pose;
@@ -79,6 +79,15 @@ struct Json<'a> {
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
+    if let Some(out) = &args.out {
+        let profile = format!("--profile {}", args.profile.display());
+        check_output(
+            "--out",
+            out,
+            &[(profile.as_str(), args.profile.as_path())],
+            true,
+        )?;
+    }
     let profile = load(&args.profile)?;
     let layout = Layout::parse(&args.free, &profile.robot)
         .map_err(|e| CliError::input(format!("--free: {e}")))?;

@@ -7,12 +7,15 @@ use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
-use super::{CliError, Output, exit, load, to_json, value};
+use super::{
+    CliError, Output, check_output, check_output_dir, exit, load, read_journal_noting, to_json,
+    value,
+};
 use crate::link::protocol::Message;
 use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec};
 use crate::profile::Profile;
-use crate::session::journal::{Journal, read_journal};
+use crate::session::journal::Journal;
 use crate::sim::{Scenario, SimRig, SimServer};
 use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
 use crate::wizard::runtime::{Backend, LinkBackend};
@@ -97,7 +100,8 @@ struct Summary {
     outliers: Vec<SetAside>,
     profile: Option<String>,
     live_profile: Option<String>,
-    /// `same`, `different`, `not found` or `none` (the session wrote none).
+    /// `same`, `different`, `not found`, `refused` (not a regular file of a profile's
+    /// size, or not a profile) or `none` (the session wrote none).
     live_comparison: String,
     check: Option<String>,
     differences: Vec<Difference>,
@@ -120,7 +124,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
 }
 
 fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
-    let contents = read_journal(session).map_err(CliError::input)?;
+    check_output_dir("--out", &args.out)?;
+    let contents = read_journal_noting(session)?;
     let expected = args.check.as_deref().map(load).transpose()?;
     let r = replay_session(&contents, args.out.clone())
         .map_err(|e| CliError::input(format!("{}: cannot replay: {e}", session.display())))?;
@@ -184,9 +189,10 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
         Some(p) => text.push_str(&format!("profile: {}\n", p.display())),
         None => text.push_str("profile: none (the session did not write one)\n"),
     }
-    // The live session's profile, where the journal names it and it can be read.
+    // The live session's profile, where the journal names it and it can be read: only a
+    // regular file of a profile's size (the journal may name a device or a FIFO).
     let live_comparison = match (&r.recorded.exported, &written) {
-        (Some(live), Some(ours)) => match Profile::load(Path::new(live)) {
+        (Some(live), Some(ours)) => match read_live_profile(Path::new(live)) {
             Ok(theirs) if comparable_yaml(&theirs) == comparable_yaml(ours) => {
                 text.push_str(&format!(
                     "same as the live session's {live} (apart from provenance.created and .previous)\n"
@@ -198,11 +204,18 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
                 text.push_str(&format!("DIFFERS from the live session's {live}\n"));
                 "different".to_owned()
             }
-            Err(_) => {
+            Err(LiveProfile::Missing) => {
                 text.push_str(&format!(
                     "the live session's {live} is not here: not compared\n"
                 ));
                 "not found".to_owned()
+            }
+            Err(LiveProfile::Refused(why)) => {
+                eprintln!("wirecal: warning: the live session's profile {live}: {why}");
+                text.push_str(&format!(
+                    "the live session's {live} was refused ({why}): not compared\n"
+                ));
+                "refused".to_owned()
             }
         },
         _ => "none".to_owned(),
@@ -270,6 +283,29 @@ fn replay(session: &Path, args: &Args) -> Result<Output, CliError> {
     })
 }
 
+/// The largest profile `replay` reads back from where a journal says it was written.
+const LIVE_PROFILE_LIMIT: u64 = 64 << 20;
+
+/// Why the live session's profile was not compared.
+enum LiveProfile {
+    /// Not there (the journal was recorded elsewhere).
+    Missing,
+    /// There, but not a regular file of a profile's size, or not a profile.
+    Refused(String),
+}
+
+fn read_live_profile(path: &Path) -> Result<Profile, LiveProfile> {
+    let bytes =
+        crate::fsutil::read_regular(path, LIVE_PROFILE_LIMIT).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => LiveProfile::Missing,
+            _ => LiveProfile::Refused(e.to_string()),
+        })?;
+    let text =
+        String::from_utf8(bytes).map_err(|_| LiveProfile::Refused("not UTF-8 text".into()))?;
+    Profile::parse(&text, &path.display().to_string())
+        .map_err(|e| LiveProfile::Refused(e.to_string()))
+}
+
 fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| CliError::input(format!("{}: {e}", path.display())))?;
@@ -281,20 +317,34 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         ));
     };
     let scenario = Scenario::load(sim).map_err(CliError::input)?;
+    check_output_dir("--out", &args.out)?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::input(format!("{}: {e}", args.out.display())))?;
     let journal_path: PathBuf = args
         .journal
         .clone()
         .unwrap_or_else(|| args.out.join("session.jsonl"));
+    let script_input = format!("--script {}", path.display());
+    let sim_input = format!("--sim {}", sim.display());
+    check_output(
+        "--journal",
+        &journal_path,
+        &[
+            (script_input.as_str(), path),
+            (sim_input.as_str(), sim.as_path()),
+        ],
+        true,
+    )?;
     if journal_path.exists() {
         return Err(CliError::input(format!(
             "{} exists: a script session starts a new journal",
             journal_path.display()
         )));
     }
-    // Frames are left out of the journal: a replay needs the actions and the samples.
-    let journal = Journal::open(&journal_path)
+    // Frames are left out of the journal: a replay needs the actions and the samples. The
+    // journal is created exclusively: another session that took the name meanwhile is
+    // not appended to.
+    let journal = Journal::create(&journal_path)
         .map_err(CliError::input)?
         .record_frames(false);
     let (host_end, rig_end) = pipe_pair();
@@ -332,6 +382,8 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         crate::wizard::Effect::QueryWinchLimits(app.wire_count()),
     ];
     let mut driver = Driver::new(app, backend);
+    // A calibration that runs long ends in the line's timeout, not in a script that hangs.
+    driver.calibrate_on_worker = true;
     driver.run_effects(initial);
     let result = script::run(&mut driver, &lines);
     driver.backend.journal_action("wizard.quit script");

@@ -6,14 +6,14 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
-use super::{CliError, Output, exit, load};
+use super::{CliError, Output, check_output, check_output_dir, exit, load, read_journal_noting};
 use crate::link::protocol::Message;
 use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec, SerialConfig};
 use crate::profile::store::utc_stamp;
 use crate::profile::{Profile, ProfileError};
 use crate::session::ReplayTransport;
-use crate::session::journal::{Journal, read_journal};
+use crate::session::journal::{Journal, Resumed};
 use crate::sim::{Scenario, ScenarioError, SimRig, SimServer};
 use crate::wizard::runtime::LinkBackend;
 use crate::wizard::{App, Session, resume};
@@ -120,7 +120,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             .map(|p| p.display().to_string())
             .unwrap_or_default();
         if let Some(replay) = &args.replay {
-            let t = ReplayTransport::from_journal(replay, 0)
+            let contents = read_journal_noting(replay)?;
+            let t = ReplayTransport::from_contents(replay, &contents, 0)
                 .map_err(CliError::input)?
                 .paced();
             (
@@ -193,25 +194,43 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             source,
         )
     };
-    // The session journal: appended to when resuming, else a new one beside the profiles.
-    let journal_path = match &args.resume {
-        Some(p) => p.to_owned(),
+    // The session journal: appended to when resuming (after the journal's verdict on its
+    // samples, before anything is written to it), else a new one beside the profiles, its
+    // name unique.
+    check_output_dir("--out-dir", &args.out_dir)?;
+    let (restored, journal, set_aside) = match &args.resume {
+        Some(p) => {
+            check_output("--resume", p, &[], true)?;
+            let contents = read_journal_noting(p)?;
+            resume::check(&contents, profile.robot.wire_count())
+                .map_err(|e| CliError::input(format!("{}: {e}", p.display())))?;
+            let Resumed {
+                mut journal,
+                contents,
+                set_aside,
+            } = Journal::resume(p).map_err(CliError::input)?;
+            if let (Some(cut), Some(side)) = (&contents.cut, &set_aside) {
+                let said = format!(
+                    "the cut last line from byte {} of {} is kept in {}",
+                    cut.offset,
+                    p.display(),
+                    side.display()
+                );
+                eprintln!("wirecal: {said}");
+                journal.record_action(&said).map_err(CliError::input)?;
+            }
+            (Some(resume::read(&contents)), journal, set_aside)
+        }
         None => {
             let dir = args.out_dir.join("sessions");
             std::fs::create_dir_all(&dir)
                 .map_err(|e| CliError::input(format!("{}: {e}", dir.display())))?;
-            dir.join(format!(
-                "{}-{}.jsonl",
-                profile.robot_name,
-                utc_stamp(SystemTime::now()).0
-            ))
+            let stem = format!("{}-{}", profile.robot_name, utc_stamp(SystemTime::now()).0);
+            let journal = Journal::create_unique(&dir, &stem).map_err(CliError::input)?;
+            (None, journal, None)
         }
     };
-    let restored = match &args.resume {
-        Some(p) => Some(resume::read(&read_journal(p).map_err(CliError::input)?)),
-        None => None,
-    };
-    let journal = Journal::open(&journal_path).map_err(CliError::input)?;
+    let journal_path = journal.path().to_owned();
     // A serial adapter plugged in after the start is waited for: the wizard shows the port
     // as lost until it appears.
     let config = LinkConfig {
@@ -241,7 +260,17 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         }
     }
     let mut initial = match restored {
-        Some(r) => resume::restore(&mut app, r),
+        Some(r) => {
+            let fx = resume::restore(&mut app, r);
+            if let Some(side) = &set_aside {
+                app.notice = Some(format!(
+                    "{}; the journal's cut last line is kept in {}",
+                    app.notice.take().unwrap_or_default(),
+                    side.display()
+                ));
+            }
+            fx
+        }
         None => vec![
             crate::wizard::Effect::Journal(crate::wizard::JournalAction::JournalPath(
                 journal_path.display().to_string(),

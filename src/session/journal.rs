@@ -136,6 +136,45 @@ pub enum JournalError {
     },
 }
 
+fn io_at(path: &Path) -> impl Fn(std::io::Error) -> JournalError + '_ {
+    move |source| JournalError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// A journal continued by [`Journal::resume`].
+pub struct Resumed {
+    pub journal: Journal,
+    /// The complete records it held (`cut`: what was set aside).
+    pub contents: JournalContents,
+    /// Where the cut last line was kept, if there was one.
+    pub set_aside: Option<PathBuf>,
+}
+
+/// Keep `bytes` in a new file `<path>.cut-<n>` (the first free `n` from 1), on disk before
+/// the journal is cut.
+fn write_side_file(path: &Path, bytes: &[u8]) -> Result<PathBuf, JournalError> {
+    for n in 1..=10_000 {
+        let mut name = path.as_os_str().to_owned();
+        name.push(format!(".cut-{n}"));
+        let side = PathBuf::from(name);
+        match OpenOptions::new().write(true).create_new(true).open(&side) {
+            Ok(mut f) => {
+                f.write_all(bytes).map_err(io_at(&side))?;
+                f.sync_all().map_err(io_at(&side))?;
+                return Ok(side);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(io_at(&side)(e)),
+        }
+    }
+    Err(io_at(path)(std::io::Error::new(
+        std::io::ErrorKind::AlreadyExists,
+        "no free name for the side file of its cut last line",
+    )))
+}
+
 /// An open journal, appending.
 pub struct Journal {
     path: PathBuf,
@@ -147,15 +186,100 @@ pub struct Journal {
 impl Journal {
     /// Open (or create) the journal at `path` for appending, and write a `session` record.
     pub fn open(path: &Path) -> Result<Journal, JournalError> {
-        let io = |source| JournalError::Io {
-            path: path.to_owned(),
-            source,
-        };
         let file = OpenOptions::new()
             .create(true)
             .append(true)
             .open(path)
-            .map_err(io)?;
+            .map_err(io_at(path))?;
+        Journal::start(path, file)
+    }
+
+    /// Create a new journal at `path`, which must not exist (nothing is appended to, or
+    /// written through, what is there: a link is not followed).
+    pub fn create(path: &Path) -> Result<Journal, JournalError> {
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(io_at(path))?;
+        Journal::start(path, file)
+    }
+
+    /// Create a new journal in `dir` named `<stem>.jsonl`, or `<stem>-2.jsonl`, `-3`, …
+    /// where that exists: each file is created exclusively, so two sessions started in the
+    /// same second never share a journal.
+    pub fn create_unique(dir: &Path, stem: &str) -> Result<Journal, JournalError> {
+        const TRIES: usize = 10_000;
+        for k in 1..=TRIES {
+            let name = match k {
+                1 => format!("{stem}.jsonl"),
+                _ => format!("{stem}-{k}.jsonl"),
+            };
+            let path = dir.join(name);
+            match OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(file) => return Journal::start(&path, file),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(e) => return Err(io_at(&path)(e)),
+            }
+        }
+        Err(JournalError::Io {
+            path: dir.join(format!("{stem}-{TRIES}.jsonl")),
+            source: std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                format!("{TRIES} journals named {stem}… exist already"),
+            ),
+        })
+    }
+
+    /// Continue the journal at `path` (`--resume`): read it, set a partial last line (a
+    /// crash in the middle of a write) aside into `<path>.cut-<n>` and cut it off, end the
+    /// last complete record with its line feed if the crash took it, then append a
+    /// `session` record. Every complete record stays as it was. The file must be a regular
+    /// file (a link is not followed).
+    pub fn resume(path: &Path) -> Result<Resumed, JournalError> {
+        let io = io_at(path);
+        let mut options = OpenOptions::new();
+        options.read(true).append(true);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            options.custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK);
+        }
+        let mut file = options.open(path).map_err(&io)?;
+        if !file.metadata().map_err(&io)?.is_file() {
+            return Err(io(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "not a regular file",
+            )));
+        }
+        let mut bytes = Vec::new();
+        std::io::Read::read_to_end(&mut file, &mut bytes).map_err(&io)?;
+        let contents = parse_journal(path, &bytes)?;
+        let mut set_aside = None;
+        let keep = match &contents.cut {
+            Some(cut) => {
+                let side = write_side_file(path, &cut.bytes)?;
+                set_aside = Some(side);
+                cut.offset
+            }
+            None => bytes.len() as u64,
+        };
+        if keep < bytes.len() as u64 {
+            file.set_len(keep).map_err(&io)?;
+        }
+        if keep > 0 && bytes[keep as usize - 1] != b'\n' {
+            file.write_all(b"\n").map_err(&io)?;
+        }
+        file.sync_all().map_err(&io)?;
+        Ok(Resumed {
+            journal: Journal::start(path, file)?,
+            contents,
+            set_aside,
+        })
+    }
+
+    /// A journal on an open file: its first record is the `session` record.
+    fn start(path: &Path, file: File) -> Result<Journal, JournalError> {
         let mut journal = Journal {
             path: path.to_owned(),
             file: BufWriter::new(file),
@@ -302,54 +426,109 @@ impl Drop for Journal {
     }
 }
 
+/// The partial last line of a journal, cut short by a crash in the middle of a write (with
+/// any NUL padding the file system left after it).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Cut {
+    /// Byte offset in the file where it starts.
+    pub offset: u64,
+    /// Its bytes, to the end of the file.
+    pub bytes: Vec<u8>,
+}
+
 /// A journal as read back.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct JournalContents {
     /// Each record with its 1-based line number.
     pub records: Vec<(usize, Record)>,
-    /// The last line was cut short (a crash mid-write) and was left out.
-    pub truncated_last_line: bool,
+    /// The last line was cut short (a crash mid-write) and was left out: where and what.
+    pub cut: Option<Cut>,
 }
 
-/// Read a journal. A last line without its newline that does not parse is taken as cut
-/// short by a crash and skipped; any other line that does not parse is an error naming it.
+impl JournalContents {
+    /// Whether a partial last line was left out.
+    pub fn truncated_last_line(&self) -> bool {
+        self.cut.is_some()
+    }
+
+    /// What a reader says about a partial last line it skipped (wirecal-session(5)
+    /// promises that it says so), naming the file and the byte offset.
+    pub fn cut_warning(&self, path: &Path) -> Option<String> {
+        self.cut.as_ref().map(|c| {
+            format!(
+                "{}: the last line, from byte {} ({} bytes), is cut short (a crash in the \
+                 middle of a write): skipped",
+                path.display(),
+                c.offset,
+                c.bytes.len()
+            )
+        })
+    }
+}
+
+/// Read a journal. A last line without its newline that does not parse (or NUL padding at
+/// the end, which a crash can leave) is taken as cut short by a crash and skipped, with its
+/// place in [`JournalContents::cut`]; any other line that does not parse is an error naming
+/// it.
 pub fn read_journal(path: &Path) -> Result<JournalContents, JournalError> {
-    let text = std::fs::read(path).map_err(|source| JournalError::Io {
+    let bytes = crate::fsutil::read_regular(path, JOURNAL_LIMIT).map_err(io_at(path))?;
+    parse_journal(path, &bytes)
+}
+
+/// The largest journal read, bytes: far beyond a day's session with every frame.
+pub const JOURNAL_LIMIT: u64 = 4 << 30;
+
+fn parse_journal(path: &Path, bytes: &[u8]) -> Result<JournalContents, JournalError> {
+    let corrupt = |line: usize, message: String| JournalError::Corrupt {
         path: path.to_owned(),
-        source,
-    })?;
-    let text = String::from_utf8_lossy(&text);
-    let ends_with_newline = text.ends_with('\n');
-    let lines: Vec<&str> = text.lines().collect();
-    let mut records = Vec::with_capacity(lines.len());
-    let mut truncated_last_line = false;
-    for (k, line) in lines.iter().enumerate() {
-        if line.trim().is_empty() {
+        line,
+        message,
+    };
+    // `None`: a record whose time is not a finite number.
+    let parse =
+        |line: &[u8]| serde_json::from_slice::<Record>(line).map(|r| r.t.is_finite().then_some(r));
+    // NUL padding at the end is no part of any line.
+    let data_end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    let body = &bytes[..data_end];
+    let tail_start = body.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let mut records = Vec::new();
+    let mut k = 0;
+    for line in body[..tail_start].split(|&b| b == b'\n') {
+        k += 1;
+        if line.iter().all(u8::is_ascii_whitespace) {
             continue;
         }
-        match serde_json::from_str::<Record>(line) {
-            Ok(r) if r.t.is_finite() => records.push((k + 1, r)),
-            Ok(_) => {
-                return Err(JournalError::Corrupt {
-                    path: path.to_owned(),
-                    line: k + 1,
-                    message: "time `t` is not a finite number".into(),
-                });
-            }
-            Err(_) if k + 1 == lines.len() && !ends_with_newline => truncated_last_line = true,
-            Err(e) => {
-                return Err(JournalError::Corrupt {
-                    path: path.to_owned(),
-                    line: k + 1,
-                    message: e.to_string(),
-                });
-            }
+        match parse(line) {
+            Ok(Some(r)) => records.push((k, r)),
+            Ok(None) => return Err(corrupt(k, "time `t` is not a finite number".into())),
+            Err(e) => return Err(corrupt(k, e.to_string())),
         }
     }
-    Ok(JournalContents {
-        records,
-        truncated_last_line,
-    })
+    // `split` gives one empty piece after the last line feed; the tail is that line.
+    let tail = &body[tail_start..];
+    let padding = || {
+        (data_end < bytes.len()).then(|| Cut {
+            offset: data_end as u64,
+            bytes: bytes[data_end..].to_vec(),
+        })
+    };
+    let cut = if tail.iter().all(u8::is_ascii_whitespace) {
+        padding()
+    } else {
+        match parse(tail) {
+            // A last record whose line feed was lost is complete.
+            Ok(Some(r)) => {
+                records.push((k, r));
+                padding()
+            }
+            Ok(None) => return Err(corrupt(k, "time `t` is not a finite number".into())),
+            Err(_) => Some(Cut {
+                offset: tail_start as u64,
+                bytes: bytes[tail_start..].to_vec(),
+            }),
+        }
+    };
+    Ok(JournalContents { records, cut })
 }
 
 /// The captured samples of a journal, in order, for the calibration.

@@ -9,6 +9,7 @@ pub mod journal;
 pub mod replay;
 
 pub use journal::{
-    Journal, JournalError, Record, RecordSample, read_journal, samples_from_journal,
+    Cut, Journal, JournalContents, JournalError, Record, RecordSample, Resumed, read_journal,
+    samples_from_journal,
 };
 pub use replay::{Divergence, ReplayTransport};

@@ -17,7 +17,7 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use super::journal::{Entry, JournalError, read_journal};
+use super::journal::{Entry, JournalContents, JournalError, read_journal};
 use crate::link::protocol::{Decoder, Frame, Message};
 use crate::link::transport::{Transport, TransportError};
 
@@ -64,13 +64,23 @@ pub struct ReplayTransport {
 impl ReplayTransport {
     /// Load the frames of port `port` from a journal.
     pub fn from_journal(path: &Path, port: usize) -> Result<ReplayTransport, JournalError> {
-        let contents = read_journal(path)?;
+        ReplayTransport::from_contents(path, &read_journal(path)?, port)
+    }
+
+    /// Load the frames of port `port` from a journal read already (`path` names it in
+    /// errors).
+    pub fn from_contents(
+        path: &Path,
+        contents: &JournalContents,
+        port: usize,
+    ) -> Result<ReplayTransport, JournalError> {
         let mut steps = Vec::new();
         let mut seen_tx: Vec<Frame> = Vec::new();
-        for (line, record) in contents.records {
-            let (tx, text) = match record.entry {
-                Entry::Tx { port: p, line } if p == port => (true, line),
-                Entry::Rx { port: p, line } if p == port => (false, line),
+        for (line, record) in &contents.records {
+            let line = *line;
+            let (tx, text) = match &record.entry {
+                Entry::Tx { port: p, line } if *p == port => (true, line.clone()),
+                Entry::Rx { port: p, line } if *p == port => (false, line.clone()),
                 _ => continue,
             };
             let frame =

@@ -66,6 +66,9 @@ pub struct Driver<B: Backend> {
     /// `Some`: profiles are written with this journal hash (a replay reuses the live
     /// session's) instead of hashing the journal.
     pub session_sha256: Option<Option<String>>,
+    /// Run calibrations on a worker, as the live wizard does, instead of in this thread: a
+    /// script's wait for one then times out (naming its line) instead of blocking.
+    pub calibrate_on_worker: bool,
     events: Vec<LinkEvent>,
 }
 
@@ -80,6 +83,7 @@ impl<B: Backend> Driver<B> {
             start: Instant::now(),
             last_tick: Instant::now(),
             session_sha256: None,
+            calibrate_on_worker: false,
             events: Vec::new(),
         }
     }
@@ -108,6 +112,9 @@ impl<B: Backend> Driver<B> {
 
     fn execute(&mut self, effect: Effect, queue: &mut VecDeque<Msg>) {
         match effect {
+            e @ Effect::StartCalibration { .. } if self.calibrate_on_worker => {
+                execute(e, &mut self.backend, &self.tx)
+            }
             Effect::StartCalibration {
                 job,
                 problem,
@@ -333,6 +340,7 @@ fn restore_for_calibration(
         color: false,
     };
     let mut app = App::new(session, nominal);
+    super::resume::check(contents, app.wire_count())?;
     // The calibration weighs external poses by the sensor's 1σ, as the live session did.
     let centre = app.nominal.robot.workspace_centre().to_array();
     app.pose_sensor = Some(SensedPose {

@@ -79,8 +79,55 @@ pub fn read(contents: &JournalContents) -> Restored {
     r
 }
 
-/// Put what the journal holds back into `app`. Samples of the wrong wire count are left
-/// out (with a notice): they belong to another robot.
+/// The journal's verdict, the same for `--resume`, `wirecal replay` and `wirecal calibrate`
+/// (which all restore a session through here): a sample with other than `wires` readings,
+/// or a calibration record whose pose σ or stages do not parse, makes the journal unusable,
+/// with the journal line and the sample named. Nothing is left out quietly.
+pub fn check(contents: &JournalContents, wires: usize) -> Result<(), String> {
+    for (line, record) in &contents.records {
+        match &record.entry {
+            Entry::Sample { id, readings, .. } if readings.len() != wires => {
+                return Err(format!(
+                    "line {line}: sample `{id}` has {} readings but the robot has {wires} wires \
+                     (a sample of another robot?)",
+                    readings.len()
+                ));
+            }
+            Entry::Action { text } => {
+                if let Some(rest) = text.strip_prefix("wizard.calibrate ") {
+                    check_calibrate(rest).map_err(|e| format!("line {line}: `{text}`: {e}"))?;
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// The fields of a `wizard.calibrate` record that a replay uses: `sigma=P,O` (each a number
+/// > 0) and `stages=LIST`.
+fn check_calibrate(fields: &str) -> Result<(), String> {
+    for word in fields.split_whitespace() {
+        if let Some(sigma) = word.strip_prefix("sigma=") {
+            let ok = sigma.split_once(',').is_some_and(|(p, o)| {
+                [p, o]
+                    .iter()
+                    .all(|v| v.parse::<f64>().is_ok_and(|x| x.is_finite() && x > 0.0))
+            });
+            if !ok {
+                return Err(format!(
+                    "sigma=`{sigma}`: expected two numbers > 0, position (m) and orientation (rad)"
+                ));
+            }
+        } else if let Some(stages) = word.strip_prefix("stages=") {
+            Stage::parse_list(stages).map_err(|e| format!("stages=`{stages}`: {e}"))?;
+        }
+    }
+    Ok(())
+}
+
+/// Put what the journal holds back into `app` (after [`check`]). Samples of the wrong wire
+/// count, which [`check`] refuses, are left out and counted in the notice.
 pub fn restore(app: &mut App, r: Restored) -> Vec<Effect> {
     let mut fx = Vec::new();
     if let Some(changes) = r.changes {

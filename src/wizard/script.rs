@@ -70,6 +70,15 @@ pub fn parse(text: &str) -> Result<Vec<Line>, String> {
                 .filter(|v| v.is_finite() && *v >= 0.0)
                 .ok_or_else(|| bad("expected a number ≥ 0"))
         };
+        // A time or a distance beyond what a session can use is a typo, not a wait.
+        let at_most = |w: Option<&&str>, max: f64, unit: &str| -> Result<f64, String> {
+            let v = number(w)?;
+            if v > max {
+                return Err(bad(&format!("at most {max} {unit}")));
+            }
+            Ok(v)
+        };
+        let seconds = |w: Option<&&str>| at_most(w, MAX_SECONDS, "s");
         let index = |w: Option<&&str>| -> Result<usize, String> {
             w.and_then(|s| s.parse::<usize>().ok())
                 .filter(|v| *v >= 1)
@@ -126,7 +135,7 @@ pub fn parse(text: &str) -> Result<Vec<Line>, String> {
             ["push"] => Action::Push,
             ["estop"] => Action::Estop,
             ["clear"] => Action::Clear,
-            ["wait", s] => Action::Wait(number(Some(s))?),
+            ["wait", s] => Action::Wait(seconds(Some(s))?),
             ["fault", "corrupt", r] => {
                 let r = number(Some(r))?;
                 if r > 1.0 {
@@ -134,15 +143,20 @@ pub fn parse(text: &str) -> Result<Vec<Line>, String> {
                 }
                 Action::FaultCorrupt(r)
             }
-            ["fault", "silence", s] => Action::FaultSilence(number(Some(s))?),
-            ["fault", "dropout", w, s] => Action::FaultDropout(index(Some(w))?, number(Some(s))?),
-            ["fault", "outlier", m] => Action::FaultOutlier(number(Some(m))?),
+            ["fault", "silence", s] => Action::FaultSilence(seconds(Some(s))?),
+            ["fault", "dropout", w, s] => Action::FaultDropout(index(Some(w))?, seconds(Some(s))?),
+            ["fault", "outlier", m] => Action::FaultOutlier(at_most(Some(m), MAX_OUTLIER, "m")?),
             _ => return Err(bad("unknown action (see wirecal-script(5))")),
         };
         out.push((n, action));
     }
     Ok(out)
 }
+
+/// The longest `wait` or fault a script may ask for, s.
+pub const MAX_SECONDS: f64 = 3600.0;
+/// The largest outlier a script may plant, m.
+pub const MAX_OUTLIER: f64 = 100.0;
 
 /// How long an action may take before the script fails, s.
 const SHORT: f64 = 30.0;
@@ -170,6 +184,19 @@ fn wait(
                 .unwrap_or_default()
         ))
     }
+}
+
+/// The wizard did not do what the line asked (a key it refused): the script ends at once
+/// with the wizard's reason, when it gave one.
+fn refused(d: &ScriptDriver, n: usize, what: &str) -> String {
+    format!(
+        "script line {n}: the wizard refused {what}{}",
+        d.app
+            .notice
+            .as_ref()
+            .map(|m| format!(": {m}"))
+            .unwrap_or_default()
+    )
 }
 
 fn rig(d: &ScriptDriver, n: usize, f: impl FnOnce(&mut SimRig)) -> Result<(), String> {
@@ -206,7 +233,11 @@ fn capture(d: &mut ScriptDriver, n: usize) -> Result<(), String> {
     };
     let speed = super::motion::jog_speed(&d.app.nominal.robot, d.app.winch_speed_max);
     let timeout = CAPTURE + 2.0 * (lin / speed.0).max(ang / speed.1);
+    d.app.notice = None;
     d.act(Do::Poses(poses::Action::Capture));
+    if !d.app.poses.capture_armed && d.app.poses.captured.len() == before {
+        return Err(refused(d, n, "to capture"));
+    }
     wait(d, n, "the capture", timeout, |a| {
         a.poses.captured.len() > before
             || (a.poses.motion == Motion::Idle && !a.poses.capture_armed && a.estop.engaged)
@@ -299,8 +330,13 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
         }
         Action::Next => {
             let from = d.app.step;
+            d.app.notice = None;
             d.key(KeyCode::Tab);
-            wait(d, n, "the next step", SHORT, |a| a.step > from)
+            if d.app.step > from {
+                Ok(())
+            } else {
+                Err(refused(d, n, "the next step"))
+            }
         }
         Action::AttachAll => {
             step_is(d, Step::Attachment)?;
@@ -369,8 +405,23 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
             };
             match d.app.step {
                 Step::Poses => {
+                    // Stages the wizard would refuse for these samples end the line before
+                    // anything runs, with its reason.
+                    if let Some(why) = stages
+                        .as_ref()
+                        .and_then(|w| calibrate::stages_refused(&d.app, w))
+                    {
+                        return Err(format!(
+                            "script line {n}: the wizard refuses stages={}: {why}",
+                            stage_list(stages.as_deref().unwrap_or_default())
+                        ));
+                    }
                     // Entering the step runs the calibration with the current choice.
+                    d.app.notice = None;
                     d.key(KeyCode::Tab);
+                    if d.app.step != Step::Calibration {
+                        return Err(refused(d, n, "the calibration step"));
+                    }
                     wait(d, n, "the calibration", CALIBRATE, done)?;
                 }
                 Step::Calibration => {}
@@ -432,8 +483,13 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
         }
         Action::Accept => {
             step_is(d, Step::Calibration)?;
+            d.app.notice = None;
             d.act(Do::Calibrate(calibrate::Action::Accept));
-            wait(d, n, "the export step", SHORT, |a| a.step == Step::Export)
+            if d.app.step == Step::Export {
+                Ok(())
+            } else {
+                Err(refused(d, n, "to accept"))
+            }
         }
         Action::Export => {
             step_is(d, Step::Export)?;
@@ -448,7 +504,11 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
         }
         Action::Push => {
             step_is(d, Step::Export)?;
+            d.app.notice = None;
             d.act(Do::Export(export::Action::Push));
+            if !d.app.export.pushing && d.app.export.pushed.is_none() {
+                return Err(refused(d, n, "to push"));
+            }
             wait(d, n, "the push", 60.0, |a| {
                 a.export.pushed.is_some() && !a.export.pushing
             })

@@ -107,6 +107,32 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
     }
 }
 
+/// Why a calibration with `stages` would not start on the samples captured: the explicit
+/// and pose stages start from external poses (a script asks before it runs one).
+pub fn stages_refused(app: &App, stages: &[Stage]) -> Option<String> {
+    let external = any_external(app);
+    let needing: Vec<Stage> = stages
+        .iter()
+        .copied()
+        .filter(|s| matches!(s, Stage::Explicit | Stage::Pose))
+        .collect();
+    if external || needing.is_empty() {
+        return None;
+    }
+    let keys: Vec<String> = needing
+        .iter()
+        .map(|s| {
+            let k = Stage::ALL.iter().position(|x| x == s).unwrap_or(0) + 1;
+            format!("{k} drops {}", s.name())
+        })
+        .collect();
+    Some(format!(
+        "{} start from external poses and none was captured: {}",
+        stage_list(&needing),
+        keys.join(", ")
+    ))
+}
+
 /// Start a calibration of the captured samples on a worker (or say why not).
 pub fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
     let plan = match &app.plan {
@@ -136,24 +162,8 @@ pub fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         .stages
         .clone()
         .unwrap_or_else(|| auto_stages(external));
-    let needing: Vec<Stage> = stages
-        .iter()
-        .copied()
-        .filter(|s| matches!(s, Stage::Explicit | Stage::Pose))
-        .collect();
-    if !external && !needing.is_empty() {
-        let keys: Vec<String> = needing
-            .iter()
-            .map(|s| {
-                let k = Stage::ALL.iter().position(|x| x == s).unwrap_or(0) + 1;
-                format!("{k} drops {}", s.name())
-            })
-            .collect();
-        app.calib.error = Some(format!(
-            "{} start from external poses and none was captured: {}",
-            stage_list(&needing),
-            keys.join(", ")
-        ));
+    if let Some(why) = stages_refused(app, &stages) {
+        app.calib.error = Some(why);
         // Nothing from an earlier run may be accepted in its place.
         app.calib.result = None;
         return;
