@@ -455,11 +455,11 @@ fn cli_calibrates_the_paper_fixture() {
         .sum::<f64>()
         .sqrt();
     assert!(err < 0.05, "anchor error {err}");
-    // Bad input exits 2 with a message naming the problem.
-    let o = run(&["--free", "anchors,colours"]);
+    // Bad input exits 2 with a message naming the problem (--force: the output exists now).
+    let o = run(&["--free", "anchors,colours", "--force"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--free: unknown parameter class"));
-    let o = run(&["--pose-sigma", "0.1"]);
+    let o = run(&["--pose-sigma", "0.1", "--force"]);
     assert_eq!(o.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -260,26 +260,46 @@ fn journals_started_in_the_same_second_get_names_of_their_own() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The fixture with sample `p3`'s last reading dropped.
-fn short_sample_journal(dir: &Path) -> (PathBuf, usize) {
+/// The fixture with each record `edit` changes (returning true) written anew, to
+/// `dir/name`; and the (last) line number edited.
+fn edited_fixture(
+    dir: &Path,
+    name: &str,
+    edit: impl Fn(&mut serde_json::Value) -> bool,
+) -> (PathBuf, usize) {
     let mut line_no = 0;
     let text: String = fixture_lines()
         .into_iter()
         .enumerate()
         .map(|(k, l)| {
-            if l.contains("\"id\":\"p3\"") {
+            let mut v: serde_json::Value = serde_json::from_str(&l).unwrap();
+            if edit(&mut v) {
                 line_no = k + 1;
-                let mut v: serde_json::Value = serde_json::from_str(&l).unwrap();
-                v["readings"].as_array_mut().unwrap().pop();
                 format!("{}\n", serde_json::to_string(&v).unwrap())
             } else {
                 l
             }
         })
         .collect();
-    let path = dir.join("short.jsonl");
+    let path = dir.join(name);
     std::fs::write(&path, text).unwrap();
     (path, line_no)
+}
+
+/// Whether a record is an action whose text starts with `prefix`.
+fn is_action(v: &serde_json::Value, prefix: &str) -> bool {
+    v["kind"] == "action" && v["text"].as_str().is_some_and(|t| t.starts_with(prefix))
+}
+
+/// The fixture with sample `p3`'s last reading dropped.
+fn short_sample_journal(dir: &Path) -> (PathBuf, usize) {
+    edited_fixture(dir, "short.jsonl", |v| {
+        let p3 = v["kind"] == "sample" && v["id"] == "p3";
+        if p3 {
+            v["readings"].as_array_mut().unwrap().pop();
+        }
+        p3
+    })
 }
 
 #[test]
@@ -322,36 +342,20 @@ fn a_calibration_record_with_a_malformed_sigma_or_stage_list_is_refused() {
         ("sigma=nan,-1", "sigma=`nan,-1`"),
         ("stages=bogus", "unknown stage `bogus`"),
     ] {
-        let mut line_no = 0;
-        let text: String = fixture_lines()
-            .into_iter()
-            .enumerate()
-            .map(|(k, l)| {
-                if l.contains("wizard.calibrate ") {
-                    line_no = k + 1;
-                    let field = bad.split('=').next().unwrap();
-                    let mut v: serde_json::Value = serde_json::from_str(&l).unwrap();
-                    let text: Vec<String> = v["text"]
-                        .as_str()
-                        .unwrap()
-                        .split(' ')
-                        .map(|w| {
-                            if w.starts_with(&format!("{field}=")) {
-                                bad.to_owned()
-                            } else {
-                                w.to_owned()
-                            }
-                        })
-                        .collect();
-                    v["text"] = serde_json::Value::String(text.join(" "));
-                    format!("{}\n", serde_json::to_string(&v).unwrap())
-                } else {
-                    l
-                }
-            })
-            .collect();
-        let path = dir.join("bad.jsonl");
-        std::fs::write(&path, text).unwrap();
+        let field = format!("{}=", bad.split('=').next().unwrap());
+        let (path, line_no) = edited_fixture(&dir, "bad.jsonl", |v| {
+            if !is_action(v, "wizard.calibrate ") {
+                return false;
+            }
+            let text: Vec<&str> = v["text"]
+                .as_str()
+                .unwrap()
+                .split(' ')
+                .map(|w| if w.starts_with(&field) { bad } else { w })
+                .collect();
+            v["text"] = serde_json::Value::String(text.join(" "));
+            true
+        });
         let o = wirecal(&["replay", s(&path), "--out", s(&dir.join("out"))]);
         assert_eq!(o.status.code(), Some(2), "{bad}: {}", stdout(&o));
         let e = stderr(&o);
@@ -517,21 +521,14 @@ fn an_output_is_a_regular_file_or_nothing_never_an_input_never_replaced_unasked(
 
 /// The fixture with `wizard.exported` naming `path`.
 fn exported_as(dir: &Path, path: &Path) -> PathBuf {
-    let text: String = fixture_lines()
-        .into_iter()
-        .map(|l| {
-            if l.contains("wizard.exported ") {
-                let mut v: serde_json::Value = serde_json::from_str(&l).unwrap();
-                v["text"] = serde_json::Value::String(format!("wizard.exported {}", s(path)));
-                format!("{}\n", serde_json::to_string(&v).unwrap())
-            } else {
-                l
-            }
-        })
-        .collect();
-    let journal = dir.join("exported.jsonl");
-    std::fs::write(&journal, text).unwrap();
-    journal
+    edited_fixture(dir, "exported.jsonl", |v| {
+        let exported = is_action(v, "wizard.exported ");
+        if exported {
+            v["text"] = serde_json::Value::String(format!("wizard.exported {}", s(path)));
+        }
+        exported
+    })
+    .0
 }
 
 #[test]
@@ -644,18 +641,17 @@ fn malformed_script_values_are_refused_with_the_line() {
 #[test]
 fn a_broken_journal_nominal_is_named_once() {
     let dir = scratch("nominal");
-    let text: String = fixture_lines()
-        .into_iter()
-        .map(|l| {
-            if l.contains("wizard.nominal-profile ") {
-                l.replacen("radius: ", "radius: -", 1)
-            } else {
-                l
-            }
-        })
-        .collect();
-    let path = dir.join("nominal.jsonl");
-    std::fs::write(&path, text).unwrap();
+    let (path, _) = edited_fixture(&dir, "nominal.jsonl", |v| {
+        let nominal = is_action(v, "wizard.nominal-profile ");
+        if nominal {
+            let text = v["text"]
+                .as_str()
+                .unwrap()
+                .replacen("radius: ", "radius: -", 1);
+            v["text"] = serde_json::Value::String(text);
+        }
+        nominal
+    });
     for args in [
         vec!["replay", s(&path), "--out", s(&dir.join("out"))],
         vec![

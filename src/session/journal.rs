@@ -152,27 +152,38 @@ pub struct Resumed {
     pub set_aside: Option<PathBuf>,
 }
 
+/// How many names [`create_first_free`] tries.
+const NAME_TRIES: usize = 10_000;
+
+/// Create exclusively the first of `name(1)`, `name(2)`, … that does not exist (a link
+/// there counts as existing and is not followed).
+fn create_first_free(name: impl Fn(usize) -> PathBuf) -> Result<(PathBuf, File), JournalError> {
+    for k in 1..=NAME_TRIES {
+        let path = name(k);
+        match OpenOptions::new().write(true).create_new(true).open(&path) {
+            Ok(file) => return Ok((path, file)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(io_at(&path)(e)),
+        }
+    }
+    let last = name(NAME_TRIES);
+    Err(io_at(&last)(std::io::Error::new(
+        std::io::ErrorKind::AlreadyExists,
+        format!("{NAME_TRIES} files of this name exist already"),
+    )))
+}
+
 /// Keep `bytes` in a new file `<path>.cut-<n>` (the first free `n` from 1), on disk before
 /// the journal is cut.
 fn write_side_file(path: &Path, bytes: &[u8]) -> Result<PathBuf, JournalError> {
-    for n in 1..=10_000 {
+    let (side, mut f) = create_first_free(|n| {
         let mut name = path.as_os_str().to_owned();
         name.push(format!(".cut-{n}"));
-        let side = PathBuf::from(name);
-        match OpenOptions::new().write(true).create_new(true).open(&side) {
-            Ok(mut f) => {
-                f.write_all(bytes).map_err(io_at(&side))?;
-                f.sync_all().map_err(io_at(&side))?;
-                return Ok(side);
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(e) => return Err(io_at(&side)(e)),
-        }
-    }
-    Err(io_at(path)(std::io::Error::new(
-        std::io::ErrorKind::AlreadyExists,
-        "no free name for the side file of its cut last line",
-    )))
+        PathBuf::from(name)
+    })?;
+    f.write_all(bytes).map_err(io_at(&side))?;
+    f.sync_all().map_err(io_at(&side))?;
+    Ok(side)
 }
 
 /// An open journal, appending.
@@ -209,26 +220,11 @@ impl Journal {
     /// where that exists: each file is created exclusively, so two sessions started in the
     /// same second never share a journal.
     pub fn create_unique(dir: &Path, stem: &str) -> Result<Journal, JournalError> {
-        const TRIES: usize = 10_000;
-        for k in 1..=TRIES {
-            let name = match k {
-                1 => format!("{stem}.jsonl"),
-                _ => format!("{stem}-{k}.jsonl"),
-            };
-            let path = dir.join(name);
-            match OpenOptions::new().write(true).create_new(true).open(&path) {
-                Ok(file) => return Journal::start(&path, file),
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-                Err(e) => return Err(io_at(&path)(e)),
-            }
-        }
-        Err(JournalError::Io {
-            path: dir.join(format!("{stem}-{TRIES}.jsonl")),
-            source: std::io::Error::new(
-                std::io::ErrorKind::AlreadyExists,
-                format!("{TRIES} journals named {stem}… exist already"),
-            ),
-        })
+        let (path, file) = create_first_free(|k| match k {
+            1 => dir.join(format!("{stem}.jsonl")),
+            _ => dir.join(format!("{stem}-{k}.jsonl")),
+        })?;
+        Journal::start(&path, file)
     }
 
     /// Continue the journal at `path` (`--resume`): read it, set a partial last line (a
