@@ -302,6 +302,23 @@ fn short_sample_journal(dir: &Path) -> (PathBuf, usize) {
     })
 }
 
+/// `replay` and `calibrate` both refuse the journal as bad input: their messages.
+fn refusals_of_replay_and_calibrate(dir: &Path, journal: &Path) -> Vec<String> {
+    let out = dir.join("out");
+    let profile = dir.join("c.yaml");
+    [
+        vec!["replay", s(journal), "--out", s(&out)],
+        vec!["calibrate", "--samples", s(journal), "--out", s(&profile)],
+    ]
+    .iter()
+    .map(|args| {
+        let o = wirecal(args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stdout(&o));
+        stderr(&o)
+    })
+    .collect()
+}
+
 #[test]
 fn a_sample_with_the_wrong_number_of_readings_is_refused_by_every_reader() {
     let dir = scratch("count");
@@ -314,19 +331,7 @@ fn a_sample_with_the_wrong_number_of_readings_is_refused_by_every_reader() {
         "{e}"
     );
     resume::check(&read_journal(Path::new(FIXTURE)).unwrap(), 8).unwrap();
-    for args in [
-        vec!["replay", s(&path), "--out", s(&dir.join("out"))],
-        vec![
-            "calibrate",
-            "--samples",
-            s(&path),
-            "--out",
-            s(&dir.join("c.yaml")),
-        ],
-    ] {
-        let o = wirecal(&args);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stdout(&o));
-        let e = stderr(&o);
+    for e in refusals_of_replay_and_calibrate(&dir, &path) {
         assert!(
             e.contains("`p3` has 7 readings") && e.contains(&format!("line {line}")),
             "{e}"
@@ -652,19 +657,7 @@ fn a_broken_journal_nominal_is_named_once() {
         }
         nominal
     });
-    for args in [
-        vec!["replay", s(&path), "--out", s(&dir.join("out"))],
-        vec![
-            "calibrate",
-            "--samples",
-            s(&path),
-            "--out",
-            s(&dir.join("c.yaml")),
-        ],
-    ] {
-        let o = wirecal(&args);
-        assert_eq!(o.status.code(), Some(2));
-        let e = stderr(&o);
+    for e in refusals_of_replay_and_calibrate(&dir, &path) {
         assert_eq!(e.matches("the journal's nominal profile").count(), 1, "{e}");
         assert!(e.contains("the journal's nominal profile:"), "{e}");
     }
