@@ -19,7 +19,10 @@ pub mod wizard;
 use clap::{Parser, Subcommand};
 
 pub use common::{CliError, Output, exit};
-pub(crate) use common::{Progress, check_pose, load, name_width, to_json};
+pub(crate) use common::{
+    Progress, check_output, check_output_dir, check_pose, load, name_width, read_journal_noting,
+    to_json,
+};
 
 #[derive(Debug, Parser)]
 #[command(

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{CliError, Output, Progress, check_pose, load, to_json, value};
+use super::{CliError, Output, Progress, check_output, check_pose, load, to_json, value};
 use crate::calib::Layout;
 use crate::calib::plan::{ClassSigma, PlanError, PlanOptions, plan_with_progress};
 use crate::model::Pose;
@@ -82,6 +82,15 @@ struct Json<'a> {
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
+    if let Some(out) = &args.out {
+        let profile = format!("--profile {}", args.profile.display());
+        check_output(
+            "--out",
+            out,
+            &[(profile.as_str(), args.profile.as_path())],
+            true,
+        )?;
+    }
     let profile = load(&args.profile)?;
     if let Some(start) = &args.start {
         check_pose(&profile, start, "--start")?;

@@ -688,7 +688,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
                 },
             ),
         ],
-        truncated_last_line: true,
+        cut: None,
     };
     let r = resume::read(&contents);
     assert_eq!(r.samples.len(), 2);
@@ -730,7 +730,7 @@ fn resume_restores_choices_samples_and_step_from_the_journal() {
                     .into(),
             },
         )],
-        truncated_last_line: false,
+        cut: None,
     };
     let r = resume::read(&auto);
     assert_eq!(r.stages, None);
@@ -1213,7 +1213,7 @@ fn wizard_step4_journal() -> JournalContents {
                 },
             ),
         ],
-        truncated_last_line: false,
+        cut: None,
     }
 }
 
@@ -1359,7 +1359,7 @@ fn a_resumed_session_that_was_exported_and_pushed_quits_without_asking() {
     records.push(exported("wizard.pushed ok=true"));
     let contents = JournalContents {
         records: records.clone(),
-        truncated_last_line: false,
+        cut: None,
     };
     let mut a = app();
     let fx = resume::restore(&mut a, resume::read(&contents));
@@ -1381,10 +1381,7 @@ fn a_resumed_session_that_was_exported_and_pushed_quits_without_asking() {
     let mut a = app();
     let fx = resume::restore(
         &mut a,
-        resume::read(&JournalContents {
-            records,
-            truncated_last_line: false,
-        }),
+        resume::read(&JournalContents { records, cut: None }),
     );
     plan_now(&mut a, &fx);
     assert!(a.has_unexported());
