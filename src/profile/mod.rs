@@ -130,6 +130,9 @@ pub enum ProfileError {
     },
 }
 
+/// The largest profile file read (a profile of 64 wires is a few tens of kilobytes).
+pub const MAX_PROFILE_BYTES: u64 = 64 << 20;
+
 impl Profile {
     /// Read and validate a profile file.
     pub fn load(path: &Path) -> Result<Profile, ProfileError> {
@@ -139,10 +142,15 @@ impl Profile {
     /// Read and validate a profile file, with warnings about values that were accepted but
     /// adjusted (an axis normalised from a norm of 0.9998, say).
     pub fn load_with_warnings(path: &Path) -> Result<(Profile, Vec<String>), ProfileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ProfileError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        // Only a regular file, and not without bound: a FIFO or a device named as a profile
+        // is refused at once instead of blocking or growing.
+        let bytes =
+            fsutil::read_regular(path, MAX_PROFILE_BYTES).map_err(|source| ProfileError::Io {
+                path: path.to_owned(),
+                source,
+            })?;
+        let text = String::from_utf8(bytes)
+            .map_err(|_| ProfileError::Invalid(format!("{}: not UTF-8 text", path.display())))?;
         Profile::parse_with_warnings(&text, &path.display().to_string())
     }
 

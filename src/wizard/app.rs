@@ -227,6 +227,8 @@ pub enum Confirm {
     Slacken(usize),
     /// Discard the last captured sample?
     Discard,
+    /// Push the written profile into the controllers?
+    Push,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -364,8 +364,9 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
                 d.act(Do::Attach(attach::Action::Confirm));
             }
             d.act(Do::Attach(attach::Action::Pretension));
+            // Pretensioned as the wizard judges it before any jog: every winch holding.
             wait(d, n, "the pretension", SHORT, |a| {
-                a.attach.pretensioned && a.slack_wires().is_empty()
+                a.attach.pretensioned && a.slack_wires().is_empty() && a.motion_blocker().is_none()
             })
         }
         Action::GotoNext | Action::GotoPose(_) => {
@@ -512,6 +513,10 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
             step_is(d, Step::Export)?;
             d.app.notice = None;
             d.act(Do::Export(export::Action::Push));
+            // The wizard shows what will change and asks; the script says yes.
+            if d.app.confirm == Some(crate::wizard::app::Confirm::Push) {
+                d.key(KeyCode::Char('y'));
+            }
             if !d.app.export.pushing && d.app.export.pushed.is_none() {
                 return Err(refused(d, n, "to push"));
             }

@@ -23,7 +23,9 @@ use super::msg::JournalAction;
 pub use super::msg::{CalibMsg, Effect, Msg};
 use super::plan::Plan;
 pub use super::steps::reconfig::reconfig_action;
-use super::steps::{self, Action, GLOBAL, Global, attach, calibrate, placement, poses, reconfig};
+use super::steps::{
+    self, Action, GLOBAL, Global, attach, calibrate, export, placement, poses, reconfig,
+};
 
 /// Apply one message. Returns what the runtime should do, in order.
 pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
@@ -148,6 +150,7 @@ fn on_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
             match c {
                 Confirm::Slacken(i) => attach::impedance(app, i, fx),
                 Confirm::Discard => poses::discard_last(app, fx),
+                Confirm::Push => export::push(app, fx),
             }
         } else {
             app.notice = Some(match c {
@@ -155,6 +158,7 @@ fn on_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
                     format!("{} stays pretensioned", app.nominal.robot.wires[i].name)
                 }
                 Confirm::Discard => "the sample is kept".into(),
+                Confirm::Push => "not pushed: the controllers are unchanged".into(),
             });
         }
         return;

@@ -663,3 +663,27 @@ fn a_broken_journal_nominal_is_named_once() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A profile is read only from a regular file: a FIFO or a device named as `--profile`
+/// (or to `check`) is refused at once instead of blocking or reading without end.
+#[test]
+fn a_profile_is_read_only_from_a_regular_file() {
+    let dir = scratch("profile-fifo");
+    let fifo = dir.join("profile.yaml");
+    mkfifo(&fifo);
+    for args in [
+        vec!["check", s(&fifo)],
+        vec!["check", "/dev/zero"],
+        vec!["ik", "--profile", s(&fifo), "--pose", "0 0 1.3 0 0 0"],
+    ] {
+        // A reader that opened the FIFO would block here for ever (nobody writes to it).
+        let o = wirecal(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("not a regular file"),
+            "{args:?}: {}",
+            stderr(&o)
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

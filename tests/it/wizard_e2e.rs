@@ -201,6 +201,8 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.keys(&["w"]);
     t.wait_for("written ", 20);
     t.keys(&["p"]);
+    t.wait_for("push into the controllers?", 30);
+    t.keys(&["y"]);
     t.wait_for("pushed to every controller and verified", 30);
     // An emergency stop and its clear, on the way out.
     t.keys(&["Space"]);

@@ -601,7 +601,18 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
         ))],
     );
     assert!(!a.has_unexported());
+    // `p` shows what will change on which controller and asks first.
     let fx = send(&mut a, [ch('p')]);
+    assert!(!has(&fx, |e| matches!(e, Effect::Push(_))), "{fx:?}");
+    let question = a.notice.clone().unwrap_or_default();
+    assert!(
+        question.contains("push into the controllers?") && question.contains("(1): anchor"),
+        "{question}"
+    );
+    let fx = send(&mut a, [ch('n')]);
+    assert!(!has(&fx, |e| matches!(e, Effect::Push(_))) && !a.export.pushing);
+    send(&mut a, [ch('p')]);
+    let fx = send(&mut a, [ch('y')]);
     assert!(has(&fx, |e| matches!(e, Effect::Push(_))));
     assert!(a.export.pushing);
     send(

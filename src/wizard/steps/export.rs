@@ -11,7 +11,7 @@ use super::Binding;
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::samples::write_csv;
 use crate::profile::Profile;
-use crate::wizard::app::App;
+use crate::wizard::app::{App, Confirm};
 use crate::wizard::msg::Effect;
 use crate::wizard::view::{Theme, mm};
 
@@ -55,10 +55,65 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
                 return;
             }
             if let Some(profile) = exported_profile(app) {
-                app.export.pushing = true;
-                fx.push(Effect::Push(Box::new(profile)));
+                app.notice = Some(format!(
+                    "push into the controllers? {} — then only what differs from what each \
+                     holds is written, after the rig check and a backup. y pushes, any other \
+                     key keeps them as they are",
+                    push_changes(&app.nominal, &profile)
+                ));
+                app.confirm = Some(Confirm::Push);
             }
         }
+    }
+}
+
+/// Push the written profile (the operator said yes).
+pub fn push(app: &mut App, fx: &mut Vec<Effect>) {
+    if app.export.pushing {
+        return;
+    }
+    if let Some(profile) = exported_profile(app) {
+        app.export.pushing = true;
+        fx.push(Effect::Push(Box::new(profile)));
+    }
+}
+
+/// What the push changes on which controller (wire i's controller at address i+1), against
+/// the nominal the session started from: `w1 (1): anchor 132.1 mm, offset 0.4 mm; …`.
+pub fn push_changes(nominal: &Profile, profile: &Profile) -> String {
+    let mut out = Vec::new();
+    for (i, (n, w)) in nominal
+        .robot
+        .wires
+        .iter()
+        .zip(&profile.robot.wires)
+        .enumerate()
+    {
+        let mut parts = Vec::new();
+        let moved = |what: &str, d: f64, parts: &mut Vec<String>| {
+            if d.abs() >= 5e-5 {
+                parts.push(format!("{what} {:.1} mm", d * 1e3));
+            }
+        };
+        moved("anchor", (w.anchor - n.anchor).norm(), &mut parts);
+        moved(
+            "attachment",
+            (w.attachment - n.attachment).norm(),
+            &mut parts,
+        );
+        moved("radius", w.radius - n.radius, &mut parts);
+        moved("offset", w.offset - n.offset, &mut parts);
+        if (w.axis.into_inner() - n.axis.into_inner()).norm() >= 1e-5 {
+            parts.push("axis".into());
+        }
+        if !parts.is_empty() {
+            out.push(format!("{} ({}): {}", w.name, i + 1, parts.join(", ")));
+        }
+    }
+    if out.is_empty() {
+        "no parameter differs from the nominal".into()
+    } else {
+        out.join("; ")
     }
 }
 
