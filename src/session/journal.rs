@@ -593,25 +593,32 @@ impl JournalContents {
     pub fn samples(&self) -> Vec<Sample> {
         self.records
             .iter()
-            .filter_map(|(_, r)| match &r.entry {
-                Entry::Sample {
-                    id,
-                    readings,
-                    tensions,
-                    external,
-                } => Some(Sample {
-                    id: id.clone(),
-                    readings: readings.clone(),
-                    tensions: tensions.clone(),
-                    external: external.as_ref().map(|e| ExternalPose {
-                        pose: e.to_pose(),
-                        sigma_position: e.sigma_position,
-                        sigma_orientation: e.sigma_orientation,
-                    }),
-                }),
-                _ => None,
-            })
+            .filter_map(|(_, r)| r.entry.to_sample())
             .collect()
+    }
+}
+
+impl Entry {
+    /// The captured sample this record holds, if it is one.
+    pub fn to_sample(&self) -> Option<Sample> {
+        match self {
+            Entry::Sample {
+                id,
+                readings,
+                tensions,
+                external,
+            } => Some(Sample {
+                id: id.clone(),
+                readings: readings.clone(),
+                tensions: tensions.clone(),
+                external: external.as_ref().map(|e| ExternalPose {
+                    pose: e.to_pose(),
+                    sigma_position: e.sigma_position,
+                    sigma_orientation: e.sigma_orientation,
+                }),
+            }),
+            _ => None,
+        }
     }
 }
 

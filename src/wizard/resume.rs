@@ -2,7 +2,7 @@
 //! that stopped (or crashed) goes on where it was. Pure: it reads the journal's records.
 
 use crate::calib::Stage;
-use crate::model::{ExternalPose, Sample};
+use crate::model::Sample;
 use crate::session::journal::{Entry, JournalContents};
 
 use super::app::{App, AttachPhase, Captured, ExternalSource, Step};
@@ -68,25 +68,13 @@ pub fn read(contents: &JournalContents) -> Restored {
                 } => r.ran_stages = Some(stages),
                 _ => {}
             },
-            Entry::Sample {
-                id,
-                readings,
-                tensions,
-                external,
-            } => {
+            Entry::Sample { .. } => {
                 r.exported = None;
                 r.pushed = None;
-                r.samples.retain(|s| s.id != *id);
-                r.samples.push(Sample {
-                    id: id.clone(),
-                    readings: readings.clone(),
-                    tensions: tensions.clone(),
-                    external: external.as_ref().map(|e| ExternalPose {
-                        pose: e.to_pose(),
-                        sigma_position: e.sigma_position,
-                        sigma_orientation: e.sigma_orientation,
-                    }),
-                });
+                if let Some(sample) = record.entry.to_sample() {
+                    r.samples.retain(|s| s.id != sample.id);
+                    r.samples.push(sample);
+                }
             }
             _ => {}
         }

@@ -2,31 +2,12 @@
 //! profiles, overlong names, escape sequences, YAML oddities and unbounded requests are all
 //! refused with a reason (exit 2), never answered with a wrong result or a panic.
 
+use crate::common::{lab, stderr, stdout, wirecal};
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
 use crate::common::{repo_path, shipped_profile};
 use wirecal::model::{Pose, cable_lengths};
 use wirecal::profile::Profile;
-
-fn wirecal(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_wirecal"))
-        .args(args)
-        .output()
-        .expect("run wirecal")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn lab() -> String {
-    repo_path("profiles/lab-8x4m.yaml").display().to_string()
-}
 
 fn lab_text() -> String {
     std::fs::read_to_string(lab()).unwrap()

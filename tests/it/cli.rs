@@ -1,28 +1,9 @@
 //! The `wirecal` binary: outputs checked against the library, JSON shapes, exit codes.
 
-use std::process::{Command, Output};
+use crate::common::{lab, stderr, stdout, wirecal};
 
 use crate::common::{repo_path, shipped_profile};
 use wirecal::model::{Pose, cable_lengths, inverse_kinematics};
-
-fn wirecal(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_wirecal"))
-        .args(args)
-        .output()
-        .expect("run wirecal")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn lab() -> String {
-    repo_path("profiles/lab-8x4m.yaml").display().to_string()
-}
 
 #[test]
 fn check_summarises_each_shipped_profile() {

@@ -4,6 +4,7 @@
 //! outputs are regular files or nothing, never an input, never replaced without --force;
 //! replay reads only regular files a journal names; scripts end at the wizard's refusal.
 
+use crate::common::{stderr, stdout, wirecal};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -12,21 +13,6 @@ use wirecal::wizard::resume;
 
 const FIXTURE: &str = "fixtures/sessions/lab-moved.jsonl";
 const PROFILE: &str = "profiles/lab-8x4m.yaml";
-
-fn wirecal(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_wirecal"))
-        .args(args)
-        .output()
-        .expect("run wirecal")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("wirecal-lost-{name}-{}", std::process::id()));

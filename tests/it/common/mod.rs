@@ -1,6 +1,7 @@
 //! Shared helpers for the integration tests: a seeded generator and random geometry.
 
 use std::path::PathBuf;
+use std::process::{Command, Output};
 
 use nalgebra::{Unit, Vector3};
 use wirecal::model::{Pose, TensionRange, Wire};
@@ -122,3 +123,24 @@ pub fn workspace_region(name: &str) -> (Vector3<f64>, Vector3<f64>, f64) {
 }
 
 pub const SHIPPED: [&str; 3] = ["agri-8x100m", "lab-8x4m", "crane-7"];
+
+/// Run the wirecal binary with `args`.
+pub fn wirecal(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_wirecal"))
+        .args(args)
+        .output()
+        .expect("run wirecal")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The shipped lab profile's path, as an argument.
+pub fn lab() -> String {
+    repo_path("profiles/lab-8x4m.yaml").display().to_string()
+}
