@@ -37,6 +37,8 @@ use crate::rng::Rng;
 pub const MAX_POSES: usize = 1000;
 /// The most candidate poses a plan draws: every candidate's information is kept in memory.
 pub const MAX_CANDIDATES: usize = 100_000;
+/// The memory the candidates' information factors may take, bytes.
+pub const MAX_FACTOR_BYTES: usize = 1 << 30;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanOptions {
@@ -658,6 +660,22 @@ pub fn plan_with_progress(
         return Err(PlanError::BadRequest(format!(
             "--candidates: at most {MAX_CANDIDATES} candidate poses can be drawn (asked for {})",
             options.candidates
+        )));
+    }
+    // Each candidate keeps a free-parameters × readings information factor (twice, while
+    // the selection runs): bound the whole, so that a large robot with everything free
+    // cannot ask for tens of gigabytes.
+    let per_candidate = 2 * 8 * layout.count * (profile.robot.wire_count() + 6);
+    if options.candidates.saturating_mul(per_candidate) > MAX_FACTOR_BYTES {
+        return Err(PlanError::BadRequest(format!(
+            "--candidates: {} candidates for {} free parameters of {} wires would need {:.1} GiB \
+             of information factors (at most {} GiB): draw at most {}, or free fewer parameters",
+            options.candidates,
+            layout.count,
+            profile.robot.wire_count(),
+            (options.candidates as f64 * per_candidate as f64) / f64::from(1u32 << 30),
+            MAX_FACTOR_BYTES >> 30,
+            MAX_FACTOR_BYTES / per_candidate.max(1)
         )));
     }
     if !(options.max_angle.is_finite() && options.max_angle >= 0.0) {

@@ -422,6 +422,21 @@ fn requests_beyond_the_limits_are_refused_naming_the_limit() {
             "at most 100000 candidate poses",
         ),
         (&["workspace", "--cells", "100000"], "at most 200 cells"),
+        // Every class free: 80 parameters, 100 000 candidates would need 1.7 GiB.
+        (
+            &[
+                "plan",
+                "--poses",
+                "12",
+                "--free",
+                "anchors,attachments,axes,radii,offsets",
+                "--candidates",
+                "100000",
+                "--pose-sigma",
+                "0.001,0.002",
+            ],
+            "GiB of information factors (at most 1 GiB): draw at most",
+        ),
     ];
     for (args, expect) in cases {
         let mut full = vec![args[0], "--profile"];
