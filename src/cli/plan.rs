@@ -21,7 +21,7 @@ use crate::model::Pose;
                   jog path from the start pose, and report the predicted 1σ per parameter \
                   class. The plan file (format wirecal-plan/1, see wirecal-plan(5)) is what \
                   the wizard's jog-and-hold step follows.\n\n\
-                  Limits: at most 1000 poses and 100000 candidates (exit code 2 beyond). \
+                  Limits: at most 1000 poses and 100000 candidates, and at most 1 GiB of candidate information factors (fewer candidates when many parameters are free; exit code 2 beyond). \
                   While candidates are drawn, a progress line is shown on stderr when it is \
                   a terminal."
 )]
