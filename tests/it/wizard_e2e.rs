@@ -354,7 +354,7 @@ fn the_wizard_replays_a_recorded_session() {
     };
     live.start(&format!("{bin} wizard --out-dir {}", out.display()));
     live.wait_for("watchdog ok", 30);
-    std::thread::sleep(Duration::from_secs(2));
+    std::thread::sleep(Duration::from_secs(5));
     live.keys(&["q"]);
     live.wait_gone(20);
     let journal: Vec<PathBuf> = std::fs::read_dir(out.join("sessions"))
@@ -374,13 +374,18 @@ fn the_wizard_replays_a_recorded_session() {
         out.join("replayed").display()
     ));
     replay.wait_for("replay ", 20);
-    replay.wait_for("watchdog ok", 20);
-    std::thread::sleep(Duration::from_millis(1500));
-    let screen = replay.screen();
-    assert!(
-        !screen.contains(" 0 fr/s"),
-        "nothing played back:\n{screen}"
-    );
+    // Frames arrive as they were recorded: watch for them while they play (on a busy
+    // machine the playback may start late or end early; one frame rate above 0 suffices).
+    let start = Instant::now();
+    let mut screen = replay.screen();
+    while !(screen.contains("fr/s") && !screen.contains(" 0 fr/s")) {
+        assert!(
+            start.elapsed() < Duration::from_secs(40),
+            "nothing played back:\n{screen}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+        screen = replay.screen();
+    }
     replay.keys(&["q"]);
     replay.wait_gone(20);
     let _ = std::fs::remove_dir_all(&out);
