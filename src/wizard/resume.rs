@@ -3,6 +3,7 @@
 
 use crate::calib::Stage;
 use crate::model::Sample;
+use crate::profile::schema::MAX_NAME_CHARS;
 use crate::session::journal::{Entry, JournalContents};
 
 use super::app::{App, AttachPhase, Captured, ExternalSource, Step};
@@ -94,6 +95,19 @@ pub fn check(contents: &JournalContents, wires: usize) -> Result<(), String> {
                     "line {line}: sample `{id}` has {} readings but the robot has {wires} wires \
                      (a sample of another robot?)",
                     readings.len()
+                ));
+            }
+            // A sample id names a pose on the wizard's screen and in profiles: no control
+            // characters (an escape sequence from an edited journal) and not without end.
+            Entry::Sample { id, .. }
+                if id.chars().count() > MAX_NAME_CHARS || id.chars().any(char::is_control) =>
+            {
+                return Err(format!(
+                    "line {line}: sample `{}`: a sample id is at most {MAX_NAME_CHARS} characters \
+                     without control characters",
+                    crate::text::sanitize_for_terminal(
+                        &id.chars().take(MAX_NAME_CHARS).collect::<String>()
+                    )
                 ));
             }
             Entry::Action { text } => {

@@ -673,3 +673,29 @@ fn a_profile_is_read_only_from_a_regular_file() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A sample id with an escape sequence (an edited journal) never reaches the wizard's
+/// screen or a profile: every reader refuses it, naming the line, with the id made visible.
+#[test]
+fn a_sample_id_with_control_characters_is_refused_by_every_reader() {
+    let dir = scratch("escape-id");
+    let (path, line) = edited_fixture(&dir, "escape.jsonl", |v| {
+        let p3 = v["kind"] == "sample" && v["id"] == "p3";
+        if p3 {
+            v["id"] = "p3\u{1b}]0;owned\u{7}".into();
+        }
+        p3
+    });
+    let e = resume::check(&read_journal(&path).unwrap(), 8).unwrap_err();
+    assert!(
+        e.contains(&format!("line {line}")) && !e.contains('\u{1b}'),
+        "{e}"
+    );
+    for e in refusals_of_replay_and_calibrate(&dir, &path) {
+        assert!(
+            e.contains("control characters") && !e.contains('\u{1b}'),
+            "{e}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
