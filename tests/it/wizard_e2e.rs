@@ -378,7 +378,7 @@ fn the_wizard_replays_a_recorded_session() {
     // machine the playback may start late or end early; one frame rate above 0 suffices).
     let start = Instant::now();
     let mut screen = replay.screen();
-    while !(screen.contains("fr/s") && !screen.contains(" 0 fr/s")) {
+    while !screen.contains("fr/s") || screen.contains(" 0 fr/s") {
         assert!(
             start.elapsed() < Duration::from_secs(40),
             "nothing played back:\n{screen}"
