@@ -1,6 +1,7 @@
 //! Calibration pose planning: choose N poses from the wrench-feasible workspace that
 //! minimise the predicted uncertainty of the free parameters, and order them into a short
-//! jog path.
+//! jog path. Kept in one file: drawing, selection, ordering and the prediction all work on
+//! the same candidate factors and their limits.
 //!
 //! Objective. The Cramér–Rao bound with the poses as nuisance parameters (as
 //! [`super::cramer_rao`]): pose `j` contributes the reduced information

@@ -1,5 +1,7 @@
 //! The wizard's state: one owner (the runtime's loop), changed only by
-//! [`update`](super::update::update).
+//! [`update`](super::update::update). Kept in one file: the state is one tree of plain
+//! types that every step reads together, and its small queries (what blocks motion, what
+//! is unexported) belong beside the fields they read.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
