@@ -1,7 +1,7 @@
 //! One calibration set-up for every caller: `wirecal calibrate --samples JOURNAL` solves the
 //! problem the wizard (and so `wirecal replay`) solved, stretch correction included.
 
-use crate::common::repo_path;
+use crate::common::{repo_path, stderr, wirecal};
 use wirecal::profile::Profile;
 use wirecal::session::read_journal;
 use wirecal::wizard::headless::{compare, replay_session};
@@ -15,20 +15,14 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 
 /// `wirecal calibrate --samples JOURNAL --out OUT`, nothing else; the profile written.
 fn calibrate_journal(journal: &std::path::Path, out: &std::path::Path) -> Profile {
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wirecal"))
-        .arg("calibrate")
-        .arg("--samples")
-        .arg(journal)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .unwrap();
-    assert_eq!(
-        o.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let o = wirecal(&[
+        "calibrate",
+        "--samples",
+        journal.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     Profile::load(out).unwrap()
 }
 
