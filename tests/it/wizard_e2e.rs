@@ -11,10 +11,14 @@ use std::time::{Duration, Instant};
 use wirecal::profile::Profile;
 use wirecal::session::samples_from_journal;
 
-/// A private tmux server (its own socket), killed when the test ends.
+/// A private tmux server (its own socket), killed when the test ends. One per wizard run:
+/// a server whose last session just ended may still be exiting, and a session started on
+/// it then can vanish with it (an empty screen for the whole wait on a loaded CI machine).
 struct Tmux {
     socket: String,
     session: String,
+    /// Where the wizard's stderr goes, shown when a wait fails.
+    stderr: Option<PathBuf>,
 }
 
 impl Tmux {
@@ -40,6 +44,32 @@ impl Tmux {
             "48",
             command,
         ]);
+        let start = Instant::now();
+        while !self.alive() {
+            if start.elapsed() > Duration::from_secs(10) {
+                panic!("tmux did not start `{command}`{}", self.stderr_text());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn alive(&self) -> bool {
+        Command::new("tmux")
+            .args(["-L", &self.socket, "has-session", "-t", &self.session])
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    }
+
+    fn stderr_text(&self) -> String {
+        match &self.stderr {
+            Some(p) => format!(
+                "\nthe wizard's stderr ({}):\n{}",
+                p.display(),
+                std::fs::read_to_string(p).unwrap_or_default()
+            ),
+            None => String::new(),
+        }
     }
 
     fn keys(&self, keys: &[&str]) {
@@ -61,7 +91,11 @@ impl Tmux {
                 return;
             }
             if start.elapsed() > Duration::from_secs(seconds) {
-                panic!("waited {seconds} s for `{text}`; the screen:\n{screen}");
+                panic!(
+                    "waited {seconds} s for `{text}`; the wizard is {}; the screen:\n{screen}{}",
+                    if self.alive() { "running" } else { "gone" },
+                    self.stderr_text()
+                );
             }
             std::thread::sleep(Duration::from_millis(200));
         }
@@ -79,12 +113,7 @@ impl Tmux {
 
     fn wait_gone(&self, seconds: u64) {
         let start = Instant::now();
-        while Command::new("tmux")
-            .args(["-L", &self.socket, "has-session", "-t", &self.session])
-            .stderr(std::process::Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-        {
+        while self.alive() {
             if start.elapsed() > Duration::from_secs(seconds) {
                 panic!("the wizard did not exit:\n{}", self.screen());
             }
@@ -128,10 +157,12 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     let _ = std::fs::remove_dir_all(&out);
     std::fs::create_dir_all(&out).unwrap();
     let bin = env!("CARGO_BIN_EXE_wirecal");
-    let t = Tmux {
-        socket: format!("wirecal-e2e-{}", std::process::id()),
+    let tmux = |run: &str| Tmux {
+        socket: format!("wirecal-e2e-{run}-{}", std::process::id()),
         session: "wizard".into(),
+        stderr: Some(out.join("stderr")),
     };
+    let t = tmux("first");
     // exec: the pane's process is the wizard (killed with -9 below).
     t.start(&format!(
         "exec {bin} wizard --out-dir {} 2>{}",
@@ -179,13 +210,14 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .next()
         .unwrap();
+    let t = tmux("resumed");
     t.start(&format!(
         "exec {bin} wizard --out-dir {} --resume {} 2>>{}",
         out.display(),
         journal.display(),
         out.join("stderr").display()
     ));
-    t.wait_for("resumed: 6 of 6 journaled samples restored, at step 4", 20);
+    t.wait_for("resumed: 6 of 6 journaled samples restored, at step 4", 60);
     t.wait_for("w1 IDLE", 20);
     t.wait_for("next   p7", 60);
     t.retension();
@@ -262,13 +294,14 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
 
     // --resume: the session comes back at the calibration with its 12 samples; they were
     // exported and pushed, so quitting does not ask about unexported samples.
+    let t = tmux("again");
     t.start(&format!(
         "{bin} wizard --out-dir {} --resume {} 2>>{}",
         out.display(),
         journals[0].display(),
         out.join("stderr").display()
     ));
-    t.wait_for("resumed: 12 of 12 journaled samples restored", 20);
+    t.wait_for("resumed: 12 of 12 journaled samples restored", 60);
     t.wait_for("a accepts", 180);
     t.keys(&["q"]);
     t.wait_gone(20);
@@ -310,6 +343,7 @@ fn the_wizard_drives_a_rig_over_a_serial_port() {
     let t = Tmux {
         socket: format!("wirecal-e2e-port-{}", std::process::id()),
         session: "wizard".into(),
+        stderr: None,
     };
     t.start(&format!(
         "{bin} wizard --port {port} --profile {} --out-dir {}",
@@ -351,6 +385,7 @@ fn the_wizard_replays_a_recorded_session() {
     let live = Tmux {
         socket: format!("wirecal-e2e-rec-{}", std::process::id()),
         session: "wizard".into(),
+        stderr: None,
     };
     live.start(&format!("{bin} wizard --out-dir {}", out.display()));
     live.wait_for("watchdog ok", 30);
@@ -366,6 +401,7 @@ fn the_wizard_replays_a_recorded_session() {
     let replay = Tmux {
         socket: format!("wirecal-e2e-replay-{}", std::process::id()),
         session: "wizard".into(),
+        stderr: None,
     };
     replay.start(&format!(
         "{bin} wizard --replay {} --profile {} --out-dir {}",
