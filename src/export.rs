@@ -237,6 +237,54 @@ pub fn rig_mismatches(
     out
 }
 
+/// What a push will write, read from the controllers before the operator is asked: who
+/// they are and what they hold now ([`ControllerState`], kept for the backup) and, per
+/// controller, what differs from the profile. Carried out by [`apply`] after
+/// [`write_backup`], with no second read: the values the operator saw are the ones written.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PushPlan {
+    pub robot: String,
+    pub states: Vec<ControllerState>,
+    pub plans: Vec<WinchPlan>,
+}
+
+impl PushPlan {
+    /// How many values change, over every controller.
+    pub fn changed_values(&self) -> usize {
+        self.plans
+            .iter()
+            .map(|p| p.changes.len() + p.names.len())
+            .sum()
+    }
+
+    /// One line per controller: `w1 (1): anchor.x 2.0000 -> 2.1321, …` or
+    /// `w2 (2): already current`.
+    pub fn describe(&self) -> Vec<String> {
+        self.plans
+            .iter()
+            .map(|p| {
+                if p.is_empty() {
+                    return format!("{} ({}): already current", p.wire, p.node);
+                }
+                let mut parts: Vec<String> = p
+                    .changes
+                    .iter()
+                    .map(|c| format!("{} {:.4} -> {:.4}", c.key, c.current, c.target))
+                    .collect();
+                parts.extend(p.names.iter().map(|n| {
+                    format!(
+                        "{} {} -> {}",
+                        n.key,
+                        n.current.as_deref().unwrap_or("(none)"),
+                        n.target.as_deref().unwrap_or("(none)")
+                    )
+                }));
+                format!("{} ({}): {}", p.wire, p.node, parts.join(", "))
+            })
+            .collect()
+    }
+}
+
 /// The directory of a robot's controller backups in the profile store.
 pub fn backup_dir(store: &Path, robot: &str) -> PathBuf {
     robot_dir(store, robot).join("controllers")

@@ -75,7 +75,8 @@ pub fn builtin_scenario() -> Result<Scenario, BuiltinError> {
                   tension (mode and tension of each winch are shown).\n\
                   5: a accept, r run again, 1-4 choose the stages (explicit, pose, loop, \
                   joint), Up/Down scroll.\n\
-                  6: w write the profile, p push to the controllers.\n\n\
+                  6: w write the profile, p push to the controllers (it reads them, lists what changes on \
+                  each and asks y/n first).\n\n\
                   Works down to 80x24; NO_COLOR turns colours off.",
     group(clap::ArgGroup::new("backend").args(["sim", "ports", "replay"]))
 )]

@@ -8,7 +8,9 @@
 //!
 //! What depends on wall-clock timing is not compared: heartbeats (`HB`) on either side are
 //! skipped, and so are recorded retries (a host frame repeating an earlier one with the same
-//! sequence number). Since heartbeats take sequence numbers too, the host's sequence numbers
+//! sequence number), and so are repeated position setpoints (a `POS` to a node with the
+//! same length as the last `POS` to it: the wizard repeats unchanged setpoints on a timer).
+//! Since heartbeats take sequence numbers too, the host's sequence numbers
 //! may differ from the recorded ones: they are compared as a mapping (the first host frame
 //! matched to a recorded one fixes it), and recorded answers are renumbered to the host's.
 
@@ -18,7 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use super::journal::{Entry, JournalContents, JournalError, read_journal};
-use crate::link::protocol::{Decoder, Frame, Message};
+use crate::link::protocol::{Address, Decoder, Frame, Message};
 use crate::link::transport::{Transport, TransportError};
 
 /// The host sent something other than what the recording holds.
@@ -55,6 +57,8 @@ pub struct ReplayTransport {
     seq_map: HashMap<u16, u16>,
     outbox: Vec<u8>,
     divergence: Arc<Mutex<Option<Divergence>>>,
+    /// The last position setpoint the host sent to each node (its repeats are skipped).
+    host_setpoints: HashMap<Address, Message>,
     /// With pacing, received frames come out no earlier than they came in, counted from the
     /// first read: the host's clock-driven logic (settling, dwell times) then sees the
     /// session as it was. Without, as fast as the host reads.
@@ -76,6 +80,7 @@ impl ReplayTransport {
     ) -> Result<ReplayTransport, JournalError> {
         let mut steps = Vec::new();
         let mut seen_tx: Vec<Frame> = Vec::new();
+        let mut setpoints: HashMap<Address, Message> = HashMap::new();
         for (line, record) in &contents.records {
             let line = *line;
             let (tx, text) = match &record.entry {
@@ -94,7 +99,7 @@ impl ReplayTransport {
                     continue;
                 }
                 // A retry repeats an earlier frame exactly.
-                if seen_tx.contains(&frame) {
+                if seen_tx.contains(&frame) || repeats_setpoint(&mut setpoints, &frame) {
                     continue;
                 }
                 seen_tx.push(frame);
@@ -114,6 +119,7 @@ impl ReplayTransport {
             seq_map: HashMap::new(),
             outbox: Vec::new(),
             divergence: Arc::new(Mutex::new(None)),
+            host_setpoints: HashMap::new(),
             paced_from: None,
         })
     }
@@ -212,6 +218,15 @@ impl ReplayTransport {
     }
 }
 
+/// Whether `frame` is a position setpoint equal to the last one to its node (and note it
+/// as the last one).
+fn repeats_setpoint(last: &mut HashMap<Address, Message>, frame: &Frame) -> bool {
+    if !matches!(frame.body, Message::Position { .. }) {
+        return false;
+    }
+    last.insert(frame.dst, frame.body) == Some(frame.body)
+}
+
 impl Transport for ReplayTransport {
     fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, TransportError> {
         if let Some(d) = self
@@ -244,6 +259,9 @@ impl Transport for ReplayTransport {
                 .rev()
                 .any(|s| s.tx && self.seq_map.get(&s.frame.seq) == Some(&frame.seq))
             {
+                continue;
+            }
+            if repeats_setpoint(&mut self.host_setpoints, &frame) {
                 continue;
             }
             self.check_sent(frame)?;

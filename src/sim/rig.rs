@@ -294,8 +294,12 @@ impl SimRig {
         if !(dt.is_finite() && dt > 0.0) {
             return;
         }
+        // The watchdog is judged at the time the step starts: frames read just before it
+        // were stamped with that time, though they came in while the server's thread was
+        // held up (a loaded machine); a stall of the simulator's own thread is then not
+        // blamed on the host. A host that is really silent trips it one step later.
+        let before = self.time;
         self.time += dt;
-        let now = self.time;
         let alpha = (dt / LENGTH_TIME_CONSTANT).min(1.0);
         for w in &mut self.winches {
             let timeout = w.param(keys::WATCHDOG_TIMEOUT);
@@ -303,7 +307,7 @@ impl SimRig {
                 w.mode,
                 Mode::Impedance | Mode::Tension | Mode::Velocity | Mode::Position
             );
-            if guarded && now - w.last_host > timeout {
+            if guarded && before - w.last_host > timeout {
                 w.mode = Mode::Hold;
                 w.target = w.length;
                 w.faults = w.faults | Faults::WATCHDOG;
@@ -352,7 +356,7 @@ impl SimRig {
                 }
             }
         }
-        self.stream(now);
+        self.stream(self.time);
     }
 
     // ---- what the sensors read ----

@@ -384,7 +384,10 @@ pub struct PoseState {
     pub captured: Vec<Captured>,
     /// Forward kinematics of the live readings on the nominal profile.
     pub fk_estimate: Option<Pose>,
-    pub last_setpoint: Option<f64>,
+    /// The position setpoints last sent while jogging and when (wizard time, s): the same
+    /// setpoints are sent again only after [`super::motion::SETPOINT_REPEAT`], so that a platform held at
+    /// an arrived pose does not fill the journal with 20 frames a second per winch.
+    pub sent: Option<(Vec<f64>, f64)>,
     pub pending_sample: Option<Captured>,
 }
 
@@ -443,6 +446,10 @@ pub struct ExportState {
     /// discarded since clears it.
     pub earlier: Option<(PathBuf, Option<bool>)>,
     pub error: Option<String>,
+    /// The controllers are being read for what a push would change (`p` was pressed).
+    pub reading: bool,
+    /// What a push would change, read from the controllers, while the operator is asked.
+    pub planned: Option<Box<crate::export::PushPlan>>,
     pub pushing: bool,
     pub pushed: Option<Vec<String>>,
 }
@@ -558,7 +565,7 @@ impl App {
                 external: ExternalSource::Sensor,
                 captured: Vec::new(),
                 fk_estimate: None,
-                last_setpoint: None,
+                sent: None,
                 pending_sample: None,
             },
             calib: CalibState::default(),

@@ -13,6 +13,7 @@ use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
 use crate::calib::report::Event as CalibEvent;
 use crate::calib::{Options, PoseSigma, Problem, solve};
+use crate::export::PushPlan;
 use crate::link::LinkEvent;
 use crate::link::protocol::Message;
 use crate::model::Sample;
@@ -46,7 +47,10 @@ impl Backend for NullBackend {
     fn journal_sample(&mut self, _: &Sample) -> Result<(), String> {
         Ok(())
     }
-    fn push(&mut self, _: Profile, reply: Sender<Msg>) {
+    fn plan_push(&mut self, _: Profile, reply: Sender<Msg>) {
+        let _ = reply.send(Msg::PushPlanned(Err(vec!["no link in a replay".into()])));
+    }
+    fn push(&mut self, _: PushPlan, reply: Sender<Msg>) {
         let _ = reply.send(Msg::Pushed {
             lines: vec!["no link in a replay".into()],
             ok: false,

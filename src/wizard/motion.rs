@@ -354,6 +354,7 @@ pub fn on_jog_checked(app: &mut App, reply: JogReply) {
     app.poses.motion = Motion::Jogging;
     app.poses.capture_armed = false;
     app.poses.hold_since = None;
+    app.poses.sent = None;
 }
 
 /// A new motion request: its job, now the one awaited.
@@ -467,6 +468,10 @@ pub fn setpoints(robot: &Robot, base: &(Vec<f64>, Pose), pose: &Pose) -> Option<
     )
 }
 
+/// How often unchanged position setpoints are sent again while the platform is held at a
+/// jog's target, s.
+pub const SETPOINT_REPEAT: f64 = 1.0;
+
 /// One tick of the jog ramp: the commanded pose moves towards the target (on to the real
 /// target from a via pose), the winches get its setpoints, and an armed capture begins its
 /// hold once the target is reached.
@@ -498,7 +503,17 @@ pub fn ramp(app: &mut App, dt: f64, fx: &mut Vec<Effect>) {
     if let Some(base) = &app.poses.base
         && let Some(sp) = setpoints(&app.nominal.robot, base, &app.poses.commanded)
     {
-        fx.push(Effect::Positions(sp));
+        // Unchanged setpoints (arrived, or a via point reached) are repeated once a second
+        // only: should one frame have been lost, the winch still gets it.
+        let repeat = app
+            .poses
+            .sent
+            .as_ref()
+            .is_some_and(|(last, at)| *last == sp && app.now - at < SETPOINT_REPEAT);
+        if !repeat {
+            app.poses.sent = Some((sp.clone(), app.now));
+            fx.push(Effect::Positions(sp));
+        }
     }
     if reached && app.poses.capture_armed {
         begin_hold(app, fx);

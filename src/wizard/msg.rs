@@ -11,6 +11,7 @@ use crossterm::event::KeyEvent;
 use crate::calib::Options;
 use crate::calib::report::{IterationReport, StageReport};
 use crate::calib::{Problem, Solution, Stage};
+use crate::export::PushPlan;
 use crate::link::LinkEvent;
 use crate::link::protocol::Message;
 use crate::model::Sample;
@@ -37,6 +38,8 @@ pub enum Msg {
     },
     /// The profile was written (its path), or why not.
     Exported(Result<PathBuf, String>),
+    /// What a push would change on each controller (read from them), or why it is refused.
+    PushPlanned(Result<Box<PushPlan>, Vec<String>>),
     /// The push to the controllers finished: one line per winch, and whether all verified.
     Pushed {
         lines: Vec<String>,
@@ -105,8 +108,11 @@ pub enum Effect {
         dir: PathBuf,
         journal: Option<PathBuf>,
     },
-    /// Push the profile to the winch controllers and verify.
-    Push(Box<Profile>),
+    /// Read the winch controllers and what pushing the profile would change on each; answer
+    /// with [`Msg::PushPlanned`].
+    PlanPush(Box<Profile>),
+    /// Carry out a push the operator confirmed (backup, write, verify).
+    Push(Box<PushPlan>),
     /// Plan the poses on a worker thread; answer with [`Msg::Planned`].
     Plan(Box<PlanRequest>),
     /// Check a jog's target and way (and find a way round) on a worker thread; answer with

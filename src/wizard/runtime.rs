@@ -19,6 +19,7 @@ use ratatui::DefaultTerminal;
 use crate::calib::Options;
 use crate::calib::report::Event as CalibEvent;
 use crate::calib::{Problem, solve};
+use crate::export::PushPlan;
 use crate::link::LinkHandle;
 use crate::link::protocol::{Address, Faults, Message};
 use crate::link::{Link, LinkEvent};
@@ -56,8 +57,11 @@ pub trait Backend {
     fn sim_attach(&mut self, wire: usize);
     fn journal_action(&mut self, text: &str);
     fn journal_sample(&mut self, sample: &Sample) -> Result<(), String>;
-    /// Push a profile to the controllers on a thread; answer with [`Msg::Pushed`].
-    fn push(&mut self, profile: Profile, reply: Sender<Msg>);
+    /// Read the controllers and what pushing the profile changes, on a thread; answer with
+    /// [`Msg::PushPlanned`].
+    fn plan_push(&mut self, profile: Profile, reply: Sender<Msg>);
+    /// Carry out a confirmed push on a thread; answer with [`Msg::Pushed`].
+    fn push(&mut self, plan: PushPlan, reply: Sender<Msg>);
     /// Link events that arrived since the last call.
     fn drain(&mut self, out: &mut Vec<LinkEvent>);
     /// Ask `wires` winches their `speed.max` on a thread; answer with [`Msg::WinchLimits`].
@@ -116,11 +120,18 @@ impl Backend for LinkBackend {
     fn journal_sample(&mut self, sample: &Sample) -> Result<(), String> {
         self.link.record_sample(sample).map_err(|e| e.to_string())
     }
-    fn push(&mut self, profile: Profile, reply: Sender<Msg>) {
+    fn plan_push(&mut self, profile: Profile, reply: Sender<Msg>) {
         let handle = self.link.handle();
         let store = self.store.clone();
         std::thread::spawn(move || {
-            let _ = reply.send(push(&handle, &profile, &store));
+            let _ = reply.send(plan_push(&handle, &profile, &store));
+        });
+    }
+    fn push(&mut self, plan: PushPlan, reply: Sender<Msg>) {
+        let handle = self.link.handle();
+        let store = self.store.clone();
+        std::thread::spawn(move || {
+            let _ = reply.send(push(&handle, &plan, &store));
         });
     }
     fn query_limits(&mut self, wires: usize, reply: Sender<Msg>) {
@@ -146,16 +157,14 @@ impl Backend for LinkBackend {
     }
 }
 
-/// Push a profile to the controllers with the export command's checks and
-/// backup-plan-write-verify ([`crate::export`]), as a message for the wizard: one line per
-/// winch. Controllers that do not belong to the profile's robot are refused, writing
-/// nothing (only `wirecal export --force` goes past that); what they hold is kept in the
-/// profile store under `store` before the first write.
-pub fn push(link: &LinkHandle, profile: &Profile, store: &Path) -> Msg {
-    let refused = |lines: Vec<String>| Msg::Pushed { lines, ok: false };
+/// Read what the controllers hold and what pushing `profile` would change on each, with the
+/// export command's checks ([`crate::export`]), as a message for the wizard, which shows it
+/// and asks before anything is written. Controllers that do not belong to the profile's
+/// robot are refused (only `wirecal export --force` goes past that).
+pub fn plan_push(link: &LinkHandle, profile: &Profile, store: &Path) -> Msg {
     let (states, extra) = match crate::export::read_rig(link, profile) {
         Ok(r) => r,
-        Err(e) => return refused(vec![e.to_string()]),
+        Err(e) => return Msg::PushPlanned(Err(vec![e.to_string()])),
     };
     let last = crate::export::latest_backup(store, &profile.robot_name)
         .ok()
@@ -168,23 +177,40 @@ pub fn push(link: &LinkHandle, profile: &Profile, store: &Path) -> Msg {
             "if these controllers are {}'s: wirecal export --force {}",
             profile.robot_name, profile.robot_name
         ));
-        return refused(lines);
+        return Msg::PushPlanned(Err(lines));
     }
     let plans = crate::export::plan_from(profile, &states);
-    let backup = if plans.iter().any(|p| !p.is_empty()) {
+    Msg::PushPlanned(Ok(Box::new(PushPlan {
+        robot: profile.robot_name.clone(),
+        states,
+        plans,
+    })))
+}
+
+/// Carry out a push the operator confirmed: what the controllers held is kept in the
+/// profile store under `store` before the first write, then write-verify
+/// ([`crate::export::apply`]); one line per winch.
+pub fn push(link: &LinkHandle, plan: &PushPlan, store: &Path) -> Msg {
+    let backup = if plan.plans.iter().any(|p| !p.is_empty()) {
         match crate::export::write_backup(
             store,
-            &profile.robot_name,
-            &states,
+            &plan.robot,
+            &plan.states,
             std::time::SystemTime::now(),
         ) {
             Ok(path) => Some(path),
-            Err(e) => return refused(vec![format!("{e}; nothing was written")]),
+            Err(e) => {
+                return Msg::Pushed {
+                    lines: vec![format!("{e}; nothing was written")],
+                    ok: false,
+                };
+            }
         }
     } else {
         None
     };
-    let outcome = crate::export::apply(link, &plans);
+    let plans = &plan.plans;
+    let outcome = crate::export::apply(link, plans);
     let mut lines: Vec<String> = plans
         .iter()
         .map(|p| {
@@ -293,7 +319,8 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
             }
             let _ = tx.send(Msg::Exported(result));
         }
-        Effect::Push(profile) => backend.push(*profile, tx.clone()),
+        Effect::PlanPush(profile) => backend.plan_push(*profile, tx.clone()),
+        Effect::Push(plan) => backend.push(*plan, tx.clone()),
         Effect::Plan(request) => {
             let tx = tx.clone();
             std::thread::spawn(move || {

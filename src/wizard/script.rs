@@ -513,12 +513,14 @@ fn run_one(d: &mut ScriptDriver, n: usize, action: &Action) -> Result<(), String
             step_is(d, Step::Export)?;
             d.app.notice = None;
             d.act(Do::Export(export::Action::Push));
-            // The wizard shows what will change and asks; the script says yes.
+            if !d.app.export.reading && d.app.export.pushed.is_none() {
+                return Err(refused(d, n, "to push"));
+            }
+            // The wizard reads the controllers, shows what will change and asks; the script
+            // says yes.
+            wait(d, n, "the controllers read", 60.0, |a| !a.export.reading)?;
             if d.app.confirm == Some(crate::wizard::app::Confirm::Push) {
                 d.key(KeyCode::Char('y'));
-            }
-            if !d.app.export.pushing && d.app.export.pushed.is_none() {
-                return Err(refused(d, n, "to push"));
             }
             wait(d, n, "the push", 60.0, |a| {
                 a.export.pushed.is_some() && !a.export.pushing

@@ -72,6 +72,7 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
                 on_planned(app, result, &mut fx);
             }
         }
+        Msg::PushPlanned(plan) => export::planned(app, plan, &mut fx),
         Msg::Pushed { lines, ok } => {
             app.export.pushing = false;
             app.notice = Some(if ok {
@@ -158,7 +159,10 @@ fn on_key(app: &mut App, key: KeyEvent, fx: &mut Vec<Effect>) {
                     format!("{} stays pretensioned", app.nominal.robot.wires[i].name)
                 }
                 Confirm::Discard => "the sample is kept".into(),
-                Confirm::Push => "not pushed: the controllers are unchanged".into(),
+                Confirm::Push => {
+                    app.export.planned = None;
+                    "not pushed: the controllers are unchanged".into()
+                }
             });
         }
         return;
@@ -424,6 +428,21 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
 // ---------------------------------------------------------------------------------------------
 
 fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
+    // A question waiting for y/n stays on screen: what the link reports meanwhile is added
+    // to it, so that the operator never answers a question that is no longer shown.
+    let asked = app.confirm.is_some().then(|| app.notice.clone()).flatten();
+    on_link_event(app, event, fx);
+    if let Some(question) = asked
+        && app.notice.as_ref() != Some(&question)
+    {
+        app.notice = Some(match app.notice.take() {
+            Some(news) => format!("{question} (meanwhile: {news})"),
+            None => question,
+        });
+    }
+}
+
+fn on_link_event(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
     match event {
         LinkEvent::Telemetry {
             node, telemetry, ..
@@ -506,8 +525,10 @@ fn on_link(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
                 app.notice = Some(format!("{who}: faults {}", fault_names(faults)));
             }
         }
-        // Parameter reads (the speed limits, the push's plan) report their own failures.
-        LinkEvent::Timeout { request } if matches!(request.body, Message::Get { .. }) => {}
+        // Parameter reads (the speed limits, the push's plan) and HELLOs (the push's check
+        // for a winch beyond the profile's last wire) report their own failures.
+        LinkEvent::Timeout { request }
+            if matches!(request.body, Message::Get { .. } | Message::Hello { .. }) => {}
         LinkEvent::Timeout { request } => {
             app.notice = Some(format!(
                 "node {} did not answer {}",

@@ -292,3 +292,54 @@ fn paced_replay_hands_out_frames_no_earlier_than_recorded() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Repeated position setpoints (the wizard repeats unchanged ones on a timer) are timing:
+/// skipped on both sides, so a recording with more or fewer repeats than the host sends
+/// replays; a changed setpoint is still compared.
+#[test]
+fn repeated_setpoints_are_not_compared_but_changed_ones_are() {
+    use wirecal::link::Transport;
+    use wirecal::link::protocol::Frame;
+    let pos = |seq: u16, length: f64| {
+        Frame {
+            dst: Address(1),
+            src: Address(0),
+            seq,
+            body: Message::Position { length },
+        }
+        .to_line()
+        .unwrap()
+    };
+    let dir = tempdir("setpoint-repeats");
+    let path = dir.join("s.jsonl");
+    let line = |t: f64, frame: &str| {
+        format!(
+            "{{\"t\":{t},\"kind\":\"tx\",\"port\":0,\"line\":{}}}\n",
+            serde_json::to_string(frame.trim_end()).unwrap()
+        )
+    };
+    // Recorded: 2.0 three times (repeats), then 2.1.
+    let text = [
+        line(0.0, &pos(1, 2.0)),
+        line(0.05, &pos(2, 2.0)),
+        line(1.05, &pos(3, 2.0)),
+        line(1.1, &pos(4, 2.1)),
+    ]
+    .concat();
+    std::fs::write(&path, text).unwrap();
+    // The host sends 2.0 once, then 2.0 five times more, then 2.1.
+    let mut t = ReplayTransport::from_journal(&path, 0).unwrap();
+    for seq in 10..16 {
+        t.write_all(pos(seq, 2.0).as_bytes()).unwrap();
+    }
+    t.write_all(pos(16, 2.1).as_bytes()).unwrap();
+    assert!(t.finished());
+    assert_eq!(*t.divergence().lock().unwrap(), None);
+    // A host that sends another length diverges, naming the recorded frame.
+    let mut t = ReplayTransport::from_journal(&path, 0).unwrap();
+    t.write_all(pos(10, 2.0).as_bytes()).unwrap();
+    assert!(t.write_all(pos(11, 2.2).as_bytes()).is_err());
+    let d = t.divergence().lock().unwrap().clone().expect("divergence");
+    assert_eq!(d.line, 4, "{d:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

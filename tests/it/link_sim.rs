@@ -89,3 +89,44 @@ fn refusals_come_back_as_naks() {
         Err(LinkError::Timeout { .. })
     ));
 }
+
+/// The simulated watchdog is judged at the start of each step: frames read after the
+/// server's own thread was held up (a loaded machine) do not trip it, a host that is really
+/// silent does.
+#[test]
+fn a_stalled_simulator_does_not_blame_the_host_but_a_silent_host_trips_the_watchdog() {
+    use wirecal::link::protocol::{Address, Faults, Frame, Message, Mode};
+    let scenario = wirecal::sim::Scenario::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/sim/lab-moved.yaml"),
+    )
+    .unwrap();
+    let mut rig = SimRig::new(&scenario);
+    let frame = |seq: u16, body: Message| {
+        Frame {
+            dst: Address(1),
+            src: Address(0),
+            seq,
+            body,
+        }
+        .to_line()
+        .unwrap()
+    };
+    let length = rig.winch_state(0).unwrap().length;
+    rig.receive(frame(1, Message::Position { length }).as_bytes());
+    rig.step(0.01);
+    assert_eq!(rig.winch_state(0).unwrap().mode, Mode::Position);
+    // Half a second without a step (the simulator's thread held up), the host's frame read
+    // at its end: no watchdog.
+    rig.receive(frame(2, Message::Heartbeat).as_bytes());
+    rig.step(0.5);
+    let w = rig.winch_state(0).unwrap();
+    assert!(!w.faults.contains(Faults::WATCHDOG), "{w:?}");
+    assert_eq!(w.mode, Mode::Position);
+    // Then the host is silent for longer than the 0.25 s timeout: it trips.
+    for _ in 0..40 {
+        rig.step(0.01);
+    }
+    let w = rig.winch_state(0).unwrap();
+    assert!(w.faults.contains(Faults::WATCHDOG), "{w:?}");
+    assert_eq!(w.mode, Mode::Hold);
+}

@@ -11,6 +11,9 @@ use std::time::{Duration, Instant};
 use wirecal::profile::Profile;
 use wirecal::session::samples_from_journal;
 
+/// How many times longer than the figure given a wait may take (see [`Tmux::wait_for`]).
+const PATIENCE: u64 = 4;
+
 /// A private tmux server (its own socket), killed when the test ends. One per wizard run:
 /// a server whose last session just ended may still be exiting, and a session started on
 /// it then can vanish with it (an empty screen for the whole wait on a loaded CI machine).
@@ -83,7 +86,12 @@ impl Tmux {
         self.run(&["capture-pane", "-p", "-t", &self.session])
     }
 
+    /// Wait until the screen shows `text`. The time allowed is `seconds` × [`PATIENCE`]: the
+    /// figures in the calls are what an idle machine needs with room to spare; a CI machine
+    /// running the whole suite in a debug build can be many times slower, and waiting longer
+    /// costs nothing when the text comes.
     fn wait_for(&self, text: &str, seconds: u64) {
+        let seconds = seconds * PATIENCE;
         let start = Instant::now();
         loop {
             let screen = self.screen();

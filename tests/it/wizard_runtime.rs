@@ -116,7 +116,34 @@ fn the_push_writes_saves_and_verifies_every_controller() {
     profile.robot.wires[5].offset = 0.35;
     profile.robot.wires[0].anchor += Vector3::new(0.12, -0.05, 0.0);
     let (tx, rx) = mpsc::channel();
-    execute(Effect::Push(Box::new(profile.clone())), &mut b, &tx);
+    // First what the controllers hold and what changes, read from the rig.
+    execute(Effect::PlanPush(Box::new(profile.clone())), &mut b, &tx);
+    let Ok(Msg::PushPlanned(Ok(plan))) = rx.recv_timeout(Duration::from_secs(20)) else {
+        panic!("no plan of the push");
+    };
+    let described = plan.describe();
+    let nominal_x = scenario().nominal.robot.wires[0].anchor.x;
+    assert!(
+        described[0].starts_with(&format!(
+            "w1 (1): anchor.x {nominal_x:.4} -> {:.4}",
+            profile.robot.wires[0].anchor.x
+        )),
+        "{described:?}"
+    );
+    assert!(described[5].contains("encoder.offset"), "{described:?}");
+    assert_eq!(described[2], "w3 (3): already current", "{described:?}");
+    assert!(plan.changed_values() >= 3, "{described:?}");
+    // Nothing was written by reading.
+    assert_eq!(
+        b.rig
+            .as_ref()
+            .unwrap()
+            .lock()
+            .unwrap()
+            .saved_parameter(0, keys::ANCHOR_X),
+        Some(nominal_x)
+    );
+    execute(Effect::Push(plan), &mut b, &tx);
     let Ok(Msg::Pushed { lines, ok }) = rx.recv_timeout(Duration::from_secs(20)) else {
         panic!("no answer from the push");
     };
@@ -146,11 +173,10 @@ fn the_push_refuses_another_robots_profile_and_writes_nothing() {
     profile.robot_name = "crane-7".into();
     profile.robot.wires[0].anchor += Vector3::new(0.12, -0.05, 0.0);
     let (tx, rx) = mpsc::channel();
-    execute(Effect::Push(Box::new(profile)), &mut b, &tx);
-    let Ok(Msg::Pushed { lines, ok }) = rx.recv_timeout(Duration::from_secs(20)) else {
-        panic!("no answer from the push");
+    execute(Effect::PlanPush(Box::new(profile)), &mut b, &tx);
+    let Ok(Msg::PushPlanned(Err(lines))) = rx.recv_timeout(Duration::from_secs(20)) else {
+        panic!("no refusal of the push");
     };
-    assert!(!ok);
     assert!(lines[0].starts_with("refused"), "{lines:?}");
     assert!(
         lines

@@ -601,19 +601,97 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
         ))],
     );
     assert!(!a.has_unexported());
-    // `p` shows what will change on which controller and asks first.
+    // `p` reads what the controllers hold, shows what will change on which and asks first.
     let fx = send(&mut a, [ch('p')]);
+    let Some(Effect::PlanPush(pushed_profile)) =
+        fx.iter().find(|e| matches!(e, Effect::PlanPush(_)))
+    else {
+        panic!("{fx:?}")
+    };
     assert!(!has(&fx, |e| matches!(e, Effect::Push(_))), "{fx:?}");
+    assert!(a.export.reading);
+    // What controller 1 holds: the nominal's anchor.x, and everything else as the profile.
+    let plan = |anchor_x: f64| {
+        let target = pushed_profile.robot.wires[0].anchor.x;
+        wirecal::export::PushPlan {
+            robot: "lab-8x4m".into(),
+            states: Vec::new(),
+            plans: vec![
+                wirecal::export::WinchPlan {
+                    wire: "w1".into(),
+                    node: 1,
+                    changes: if anchor_x == target {
+                        vec![]
+                    } else {
+                        vec![wirecal::export::ParameterChange {
+                            key: "anchor.x".into(),
+                            current: anchor_x,
+                            target,
+                        }]
+                    },
+                    names: vec![],
+                },
+                wirecal::export::WinchPlan {
+                    wire: "w2".into(),
+                    node: 2,
+                    changes: vec![],
+                    names: vec![],
+                },
+            ],
+        }
+    };
+    let held = plan(1.875);
+    send(&mut a, [Msg::PushPlanned(Ok(Box::new(held.clone())))]);
+    assert!(!a.export.reading);
     let question = a.notice.clone().unwrap_or_default();
     assert!(
-        question.contains("push into the controllers?") && question.contains("(1): anchor"),
+        question.contains("push into the controllers?")
+            && question.contains("1 values change on 1 of 2"),
         "{question}"
+    );
+    let described = held.describe();
+    assert!(
+        described[0].starts_with("w1 (1): anchor.x 1.8750 -> ")
+            && described[1] == "w2 (2): already current",
+        "{described:?}"
+    );
+    // What the link says meanwhile does not take the question off the screen; the push's
+    // own HELLO to a ninth winch that does not exist says nothing.
+    use wirecal::link::LinkEvent;
+    use wirecal::link::protocol::{Address, Faults, Frame};
+    send(
+        &mut a,
+        [
+            Msg::Link(LinkEvent::Timeout {
+                request: Frame {
+                    dst: Address(9),
+                    src: Address(0),
+                    seq: 7,
+                    body: Message::Hello { protocol: 1 },
+                },
+            }),
+            Msg::Link(LinkEvent::Faults {
+                node: Address(3),
+                faults: Faults::OVERTENSION,
+                previous: Faults::NONE,
+            }),
+        ],
+    );
+    let shown = a.notice.clone().unwrap_or_default();
+    assert!(
+        shown.starts_with(&question)
+            && shown.contains("meanwhile: w3: faults")
+            && !shown.contains("HELLO"),
+        "{shown}"
     );
     let fx = send(&mut a, [ch('n')]);
     assert!(!has(&fx, |e| matches!(e, Effect::Push(_))) && !a.export.pushing);
+    assert!(a.export.planned.is_none());
+    // Asked again, and yes: the push writes exactly what was shown.
     send(&mut a, [ch('p')]);
+    send(&mut a, [Msg::PushPlanned(Ok(Box::new(held.clone())))]);
     let fx = send(&mut a, [ch('y')]);
-    assert!(has(&fx, |e| matches!(e, Effect::Push(_))));
+    assert!(has(&fx, |e| matches!(e, Effect::Push(p) if **p == held)));
     assert!(a.export.pushing);
     send(
         &mut a,
@@ -621,6 +699,37 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
             lines: vec!["w1 ok".into()],
             ok: true,
         }],
+    );
+    assert!(!a.export.pushing);
+    // Controllers that already hold the profile: nothing to ask.
+    send(&mut a, [ch('p')]);
+    let fx = send(
+        &mut a,
+        [Msg::PushPlanned(Ok(Box::new(plan(
+            pushed_profile.robot.wires[0].anchor.x,
+        ))))],
+    );
+    assert!(a.confirm.is_none() && !has(&fx, |e| matches!(e, Effect::Push(_))));
+    assert!(
+        a.notice.as_deref() == Some("every controller already holds this profile"),
+        "{:?}",
+        a.notice
+    );
+    // A rig that is not this robot's: refused, and said so.
+    send(&mut a, [ch('p')]);
+    send(
+        &mut a,
+        [Msg::PushPlanned(Err(vec![
+            "refused, nothing was written:".into(),
+            "controller 1 (w1) belongs to robot `crane-7`".into(),
+        ]))],
+    );
+    assert!(a.confirm.is_none());
+    assert!(
+        a.export
+            .pushed
+            .as_ref()
+            .is_some_and(|l| l[1].contains("crane-7"))
     );
     assert!(!a.export.pushing);
     // Going back to add poses reruns the calibration on the new sample set.
@@ -1515,4 +1624,38 @@ fn faults_are_decoded_by_name() {
         })],
     );
     assert_eq!(a.notice.as_deref(), Some("w3: faults ESTOP+OVERTENSION"));
+}
+
+/// While the platform moves every tick sends setpoints; once it has arrived, unchanged
+/// setpoints go out once a second only (a held platform does not fill the journal).
+#[test]
+fn unchanged_setpoints_are_repeated_once_a_second() {
+    let mut a = app_on_poses();
+    send(&mut a, [ch('g')]);
+    assert_eq!(a.poses.motion, Motion::Jogging);
+    let mut t = a.now;
+    let (mut moving, mut ticks) = (0, 0);
+    while !a.poses.arrived() {
+        t += 0.05;
+        ticks += 1;
+        assert!(ticks < 2000, "never arrived");
+        let fx = send(&mut a, [Msg::Tick(t)]);
+        moving += fx
+            .iter()
+            .filter(|e| matches!(e, Effect::Positions(_)))
+            .count();
+    }
+    assert!(ticks > 5, "{ticks}");
+    assert_eq!(moving, ticks, "one set of setpoints per tick while moving");
+    let mut held = Vec::new();
+    for _ in 0..60 {
+        t += 0.05;
+        if has(&send(&mut a, [Msg::Tick(t)]), |e| {
+            matches!(e, Effect::Positions(_))
+        }) {
+            held.push(t);
+        }
+    }
+    assert!((2..=4).contains(&held.len()), "3 s held: {held:?}");
+    assert!(held.windows(2).all(|w| w[1] - w[0] >= 0.99), "{held:?}");
 }

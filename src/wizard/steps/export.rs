@@ -10,9 +10,10 @@ use crossterm::event::KeyCode;
 use super::Binding;
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::samples::write_csv;
+use crate::export::PushPlan;
 use crate::profile::Profile;
 use crate::wizard::app::{App, Confirm};
-use crate::wizard::msg::Effect;
+use crate::wizard::msg::{Effect, JournalAction};
 use crate::wizard::view::{Theme, mm};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,69 +52,58 @@ pub fn perform(app: &mut App, action: Action, fx: &mut Vec<Effect>) {
                 app.notice = Some("write the profile first (w)".into());
                 return;
             }
-            if app.rig_blocked() || app.export.pushing {
+            if app.rig_blocked() || app.export.pushing || app.export.reading {
                 return;
             }
             if let Some(profile) = exported_profile(app) {
-                app.notice = Some(format!(
-                    "push into the controllers? {} — then only what differs from what each \
-                     holds is written, after the rig check and a backup. y pushes, any other \
-                     key keeps them as they are",
-                    push_changes(&app.nominal, &profile)
-                ));
-                app.confirm = Some(Confirm::Push);
+                app.export.reading = true;
+                app.export.planned = None;
+                app.export.pushed = None;
+                app.notice = Some("reading what the controllers hold…".into());
+                fx.push(Effect::PlanPush(Box::new(profile)));
             }
         }
     }
 }
 
-/// Push the written profile (the operator said yes).
+/// What the controllers hold was read: show what a push changes on each and ask, or say why
+/// it is refused. Nothing to change: the controllers already hold the profile.
+pub fn planned(app: &mut App, plan: Result<Box<PushPlan>, Vec<String>>, fx: &mut Vec<Effect>) {
+    app.export.reading = false;
+    match plan {
+        Err(lines) => {
+            app.notice = Some("not pushed: see the table".into());
+            fx.push(Effect::Journal(JournalAction::Pushed { ok: false }));
+            app.export.pushed = Some(lines);
+        }
+        Ok(plan) if plan.changed_values() == 0 => {
+            app.notice = Some("every controller already holds this profile".into());
+            fx.push(Effect::Journal(JournalAction::Pushed { ok: true }));
+            app.export.pushed = Some(plan.describe());
+        }
+        Ok(plan) => {
+            let changing = plan.plans.iter().filter(|p| !p.is_empty()).count();
+            app.notice = Some(format!(
+                "push into the controllers? {} values change on {changing} of {} (listed \
+                 above); they are backed up first. y pushes, any other key keeps them as \
+                 they are",
+                plan.changed_values(),
+                plan.plans.len()
+            ));
+            app.export.planned = Some(plan);
+            app.confirm = Some(Confirm::Push);
+        }
+    }
+}
+
+/// Push what the operator saw (the operator said yes).
 pub fn push(app: &mut App, fx: &mut Vec<Effect>) {
     if app.export.pushing {
         return;
     }
-    if let Some(profile) = exported_profile(app) {
+    if let Some(plan) = app.export.planned.take() {
         app.export.pushing = true;
-        fx.push(Effect::Push(Box::new(profile)));
-    }
-}
-
-/// What the push changes on which controller (wire i's controller at address i+1), against
-/// the nominal the session started from: `w1 (1): anchor 132.1 mm, offset 0.4 mm; …`.
-pub fn push_changes(nominal: &Profile, profile: &Profile) -> String {
-    let mut out = Vec::new();
-    for (i, (n, w)) in nominal
-        .robot
-        .wires
-        .iter()
-        .zip(&profile.robot.wires)
-        .enumerate()
-    {
-        let mut parts = Vec::new();
-        let moved = |what: &str, d: f64, parts: &mut Vec<String>| {
-            if d.abs() >= 5e-5 {
-                parts.push(format!("{what} {:.1} mm", d * 1e3));
-            }
-        };
-        moved("anchor", (w.anchor - n.anchor).norm(), &mut parts);
-        moved(
-            "attachment",
-            (w.attachment - n.attachment).norm(),
-            &mut parts,
-        );
-        moved("radius", w.radius - n.radius, &mut parts);
-        moved("offset", w.offset - n.offset, &mut parts);
-        if (w.axis.into_inner() - n.axis.into_inner()).norm() >= 1e-5 {
-            parts.push("axis".into());
-        }
-        if !parts.is_empty() {
-            out.push(format!("{} ({}): {}", w.name, i + 1, parts.join(", ")));
-        }
-    }
-    if out.is_empty() {
-        "no parameter differs from the nominal".into()
-    } else {
-        out.join("; ")
+        fx.push(Effect::Push(plan));
     }
 }
 
@@ -142,7 +132,11 @@ pub fn exported_profile(app: &App) -> Option<Profile> {
 }
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
-    let push_h = if app.export.pushed.is_some() { 5 } else { 3 };
+    let push_h = match &app.export.planned {
+        Some(plan) => (plan.plans.len() as u16 + 3).min(area.height / 2),
+        None if app.export.pushed.is_some() => 5,
+        None => 3,
+    };
     let [head, diff, push] = Layout::vertical([
         Constraint::Length(3),
         Constraint::Min(3),
@@ -225,8 +219,22 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     if app.export.pushing {
         lines.push(Line::from(Span::styled("pushing…", t.warn())));
     }
+    if app.export.reading {
+        lines.push(Line::from(Span::styled(
+            "reading what the controllers hold…",
+            t.warn(),
+        )));
+    }
+    if let Some(plan) = &app.export.planned {
+        lines.push(Line::from(Span::styled(
+            "a push writes (y pushes, any other key keeps them):",
+            t.warn(),
+        )));
+        lines.extend(plan.describe().into_iter().map(Line::from));
+    }
     match &app.export.pushed {
-        Some(pushed) => lines.push(Line::from(pushed.join(" · "))),
+        Some(pushed) if app.export.planned.is_none() => lines.push(Line::from(pushed.join(" · "))),
+        Some(_) => {}
         None if app.export.written.is_some() => {
             lines.push(Line::from("p pushes the profile to every winch controller"))
         }
