@@ -49,6 +49,7 @@ fn robot32() -> Robot {
                     max: 5000.0,
                 },
                 stiffness: None,
+                mass_per_length: 0.0,
             });
         }
     }

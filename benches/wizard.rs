@@ -42,6 +42,7 @@ fn robot32() -> Robot {
                 attachment,
                 offset: 0.0,
                 stiffness: None,
+                mass_per_length: 0.0,
                 tension: TensionRange {
                     min: 10.0,
                     max: 1500.0,

@@ -13,6 +13,11 @@ pub type WireJacobian = OMatrix<f64, Dyn, U6>;
 pub enum KinematicsError {
     #[error("wire {wire}: {reason}")]
     Singular { wire: String, reason: Singularity },
+    #[error("wire {wire}: {reason}")]
+    Sagging {
+        wire: String,
+        reason: super::catenary::CatenaryError,
+    },
 }
 
 /// One wire's inverse kinematics at a pose, with the world lever arm `b = R b̃` that the

@@ -2,6 +2,7 @@
 //! its rate, parameter sensitivities, and forward kinematics; the calibration samples (held
 //! poses) as plain data.
 
+pub mod catenary;
 pub mod forward;
 pub mod kinematics;
 pub mod pose;
@@ -12,6 +13,7 @@ pub mod sensitivity;
 pub mod statics;
 pub mod workspace;
 
+pub use catenary::{CatenaryError, SagDerivatives, SaggingState, sagging_state};
 pub use forward::{ForwardError, ForwardOptions, ForwardSolution, forward_kinematics};
 pub use kinematics::{
     KinematicsError, WireJacobian, WireKinematics, cable_lengths, inverse_kinematics, jacobian,
@@ -21,4 +23,7 @@ pub use pose::Pose;
 pub use pulley::{Singularity, WireState, wire_state};
 pub use robot::{GeometryProblems, Platform, Robot, TensionRange, Wire, axis_frame};
 pub use sample::{Excluded, ExternalPose, Sample, SampleSet};
-pub use sensitivity::{WireSensitivity, sensitivities, wire_sensitivity};
+pub use sensitivity::{
+    WireReading, WireSensitivity, reading_length, sagging, sensitivities, wire_reading,
+    wire_sensitivity,
+};

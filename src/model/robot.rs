@@ -29,6 +29,9 @@ pub struct Wire {
     /// Axial stiffness `EA` of the cable, N, when known: under tension `T` a cable of
     /// unstretched length `l₀` spans `l₀ (1 + T/EA)`.
     pub stiffness: Option<f64>,
+    /// Mass of the cable per unit unstretched length, kg/m; 0 is a weightless cable, whose
+    /// free span is straight (DESIGN.md §7). Invariant: finite, `≥ 0`.
+    pub mass_per_length: f64,
 }
 
 impl Wire {

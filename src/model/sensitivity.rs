@@ -4,6 +4,7 @@
 
 use nalgebra::{Vector2, Vector3, Vector6};
 
+use super::catenary::{CatenaryError, SaggingState, sagging_state};
 use super::kinematics::{KinematicsError, WireKinematics, wire_kinematics};
 use super::pose::Pose;
 use super::robot::{Robot, Wire};
@@ -41,6 +42,89 @@ pub fn wire_sensitivity(wire: &Wire, pose: &Pose, k: &WireKinematics) -> WireSen
         radius: s.wrap - (r * s.h + s.d * s.free_length) / s.c2,
         offset: 1.0,
     }
+}
+
+/// One wire's reading model at a pose: the straight cable (`mass_per_length` 0: exactly
+/// [`wire_kinematics`]'s length and [`wire_sensitivity`]) or the sagging one at the measured
+/// winch tension (DESIGN.md §7), which reads unstretched cable.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WireReading {
+    /// The reading without the offset, m: the cable length (straight) or the unstretched
+    /// cable paid out (sagging).
+    pub length: f64,
+    pub sensitivity: WireSensitivity,
+    /// `∂m/∂T`, the measured tension (0 for the straight model, whose readings are mapped
+    /// to geometric lengths before they meet the model).
+    pub tension: f64,
+}
+
+/// The reading's value only (no derivatives): what residuals need.
+pub fn reading_length(
+    wire: &Wire,
+    pose: &Pose,
+    tension: Option<f64>,
+    gravity: &Vector3<f64>,
+) -> Result<f64, KinematicsError> {
+    if wire.mass_per_length > 0.0 {
+        sagging(wire, pose, tension, gravity).map(|s| s.length)
+    } else {
+        wire_kinematics(wire, pose).map(|k| k.state.length)
+    }
+}
+
+/// The sagging span of `wire` at `pose` under the measured `tension`.
+pub fn sagging(
+    wire: &Wire,
+    pose: &Pose,
+    tension: Option<f64>,
+    gravity: &Vector3<f64>,
+) -> Result<SaggingState, KinematicsError> {
+    let err = |reason| KinematicsError::Sagging {
+        wire: wire.name.clone(),
+        reason,
+    };
+    let t = tension.ok_or(err(CatenaryError::NoTension))?;
+    let b = pose.position + pose.rotation * wire.attachment;
+    sagging_state(wire, &b, t, gravity).map_err(err)
+}
+
+/// The reading model of one wire with its derivatives.
+pub fn wire_reading(
+    wire: &Wire,
+    pose: &Pose,
+    tension: Option<f64>,
+    gravity: &Vector3<f64>,
+) -> Result<WireReading, KinematicsError> {
+    if wire.mass_per_length <= 0.0 {
+        let k = wire_kinematics(wire, pose)?;
+        return Ok(WireReading {
+            length: k.state.length,
+            sensitivity: wire_sensitivity(wire, pose, &k),
+            tension: 0.0,
+        });
+    }
+    let s = sagging(wire, pose, tension, gravity)?;
+    let d = s.derivatives(wire, gravity);
+    let lever = pose.rotation * wire.attachment;
+    let span = pose.position + lever - wire.anchor;
+    let q = d.point;
+    let m = lever.cross(&q);
+    let (k1, k2) = wire.axis_frame();
+    // Tilting the axis by θ about k through the anchor is, seen from the pulley, turning the
+    // platform point and gravity by −θ about k.
+    let tilt = |k: &Vector3<f64>| -q.dot(&k.cross(&span)) - d.gravity.dot(&k.cross(gravity));
+    Ok(WireReading {
+        length: s.length,
+        sensitivity: WireSensitivity {
+            pose: Vector6::new(q.x, q.y, q.z, m.x, m.y, m.z),
+            anchor: -q,
+            attachment: pose.rotation.inverse() * q,
+            tilt: Vector2::new(tilt(&k1), tilt(&k2)),
+            radius: d.radius,
+            offset: 1.0,
+        },
+        tension: d.tension,
+    })
 }
 
 /// Sensitivities of every wire at `pose`, in profile order.

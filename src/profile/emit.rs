@@ -43,6 +43,9 @@ pub fn profile(p: &Profile) -> String {
         if let Some(ea) = w.stiffness {
             let _ = writeln!(out, "    ea: {}", number(ea));
         }
+        if w.mass_per_length > 0.0 {
+            let _ = writeln!(out, "    mass_per_length: {}", number(w.mass_per_length));
+        }
         if let Some(u) = p.uncertainty.get(i) {
             uncertainty(&mut out, u);
         }

@@ -227,6 +227,7 @@ impl Profile {
                     max: w.tension.0[1],
                 },
                 stiffness: w.ea.map(|e| e.0),
+                mass_per_length: w.mass_per_length.map_or(0.0, |m| m.0),
             });
         }
         Profile {

@@ -73,6 +73,10 @@ pub struct WireFile {
     /// Axial stiffness `EA` of the cable, N.
     #[serde(default)]
     pub ea: Option<Positive>,
+    /// Mass of the cable per unit unstretched length, kg/m; absent or 0 is a weightless
+    /// (straight) cable.
+    #[serde(default)]
+    pub mass_per_length: Option<NonNegative>,
     #[serde(default)]
     pub anchor_sigma: Option<Sigma3>,
     #[serde(default)]

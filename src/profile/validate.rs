@@ -14,6 +14,8 @@ pub const MAX_LENGTH: f64 = 1e5;
 pub const MAX_MASS: f64 = 1e7;
 /// The largest tension limit and cable stiffness `EA`, N.
 pub const MAX_FORCE: f64 = 1e12;
+/// The heaviest cable, kg/m (the heaviest steel ropes weigh some 100 kg/m).
+pub const MAX_MASS_PER_LENGTH: f64 = 1e4;
 /// The largest gravity component, m/s².
 pub const MAX_GRAVITY: f64 = 1e3;
 /// Anchors closer than this fraction of the anchors' extent count as one point, or as on
@@ -97,6 +99,14 @@ fn magnitude_problem(p: &Profile) -> Option<String> {
             .or_else(|| {
                 w.stiffness
                     .and_then(|ea| too_big(&f("ea"), ea, MAX_FORCE, "N"))
+            })
+            .or_else(|| {
+                too_big(
+                    &f("mass_per_length"),
+                    w.mass_per_length,
+                    MAX_MASS_PER_LENGTH,
+                    "kg/m",
+                )
             });
         if found.is_some() {
             break;

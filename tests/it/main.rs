@@ -9,6 +9,7 @@ mod wizard_util;
 mod bad_input;
 mod calibration;
 mod calibration_setup;
+mod catenary;
 mod cli;
 mod consistency;
 mod export;

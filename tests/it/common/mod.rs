@@ -66,6 +66,7 @@ pub fn wire(
             max: 100.0,
         },
         stiffness: None,
+        mass_per_length: 0.0,
     }
 }
 
