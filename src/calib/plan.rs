@@ -28,7 +28,7 @@ use super::params::{self, Class, Layout};
 use crate::model::workspace::{
     Checker, WorkspaceError, default_clearance, nothing_feasible_message, way_step,
 };
-use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
+use crate::model::{KinematicsError, Pose, Robot, wire_reading};
 use crate::profile::Profile;
 use crate::profile::plan_file::{ClassSigmaFile, FORMAT, NoiseFile, PlanFile, PoseFile};
 use crate::rng::Rng;
@@ -169,6 +169,7 @@ pub fn information_factor(
     length_sigma: &[f64],
     pose_sigma: Option<(f64, f64)>,
     pose: &Pose,
+    tensions: Option<&[f64]>,
 ) -> Result<DMatrix<f64>, KinematicsError> {
     let n = robot.wire_count();
     let p = layout.count;
@@ -176,8 +177,10 @@ pub fn information_factor(
     // Per wire: its free parameters' whitened sensitivities.
     let mut a: Vec<[f64; params::LOCAL]> = Vec::with_capacity(n);
     for (i, wire) in robot.wires.iter().enumerate() {
-        let k = wire_kinematics(wire, pose)?;
-        let s = wire_sensitivity(wire, pose, &k);
+        // The same measurement model as the calibration: sagging cables at the tensions the
+        // pose will be held at.
+        let t = tensions.and_then(|t| t.get(i).copied());
+        let s = wire_reading(wire, pose, t, &robot.platform.gravity)?.sensitivity;
         let inv = 1.0 / length_sigma[i];
         for d in 0..6 {
             g[(i, d)] = s.pose[d] * inv;
@@ -320,9 +323,14 @@ fn draw_candidates_with_progress(
         {
             continue;
         }
-        let Ok(factor) =
-            information_factor(robot, layout, &length_sigma, options.pose_sigma, &pose)
-        else {
+        let Ok(factor) = information_factor(
+            robot,
+            layout,
+            &length_sigma,
+            options.pose_sigma,
+            &pose,
+            Some(&d.tensions),
+        ) else {
             continue;
         };
         out.push(Candidate {
@@ -801,7 +809,8 @@ impl Plan {
     }
 }
 
-/// Convenience for tests and benchmarks: `U` for each of `poses` (errors at singular poses).
+/// Convenience for tests and benchmarks: `U` for each of `poses` (errors at singular poses;
+/// without tensions, also for a profile whose cables sag).
 pub fn factors_at(
     profile: &Profile,
     layout: &Layout,
@@ -811,6 +820,6 @@ pub fn factors_at(
     let ls = length_sigmas(profile);
     poses
         .iter()
-        .map(|p| information_factor(&profile.robot, layout, &ls, pose_sigma, p))
+        .map(|p| information_factor(&profile.robot, layout, &ls, pose_sigma, p, None))
         .collect()
 }

@@ -16,17 +16,18 @@ pub(crate) fn readings_pose(
     j: usize,
     start: &Pose,
 ) -> Option<(Pose, nalgebra::Matrix6<f64>, f64)> {
-    let readings = &problem.samples[j].readings;
+    let sample = &problem.samples[j];
+    let readings = &sample.readings;
     // Normal matrix, gradient and largest whitened residual of the readings at `pose`.
     let normal = |pose: &Pose| -> Option<(nalgebra::Matrix6<f64>, Vector6<f64>, f64)> {
         let mut h = nalgebra::Matrix6::<f64>::zeros();
         let mut g = Vector6::zeros();
         let mut worst = 0.0f64;
         for (i, w) in robot.wires.iter().enumerate() {
-            let k = crate::model::wire_kinematics(w, pose).ok()?;
+            let k = problem::model_reading(sample, i, w, pose, &robot.platform.gravity).ok()?;
             let inv = 1.0 / problem.length_sigma[i];
-            let z = (k.state.length + w.offset - readings[i]) * inv;
-            let row = k.jacobian_row() * inv;
+            let z = (k.length + w.offset - readings[i]) * inv;
+            let row = k.sensitivity.pose * inv;
             h += row * row.transpose();
             g += row * z;
             worst = worst.max(z.abs());
@@ -65,6 +66,14 @@ pub(crate) fn fk_pose(
     let sigma = problem.length_sigma.iter().cloned().fold(0.0, f64::max);
     let plausible = (IMPLAUSIBLE_SHARE * mean).max(20.0 * sigma);
     match forward_kinematics(robot, &lengths, start, &ForwardOptions::default()) {
+        // Sagging cables: the straight model's pose is centimetres off; Gauss–Newton on the
+        // sag model from there.
+        Ok(sol) if sol.converged && sol.rms_residual() <= plausible && sags(robot) => {
+            place_pose(problem, robot, j, &sol.pose).ok_or_else(|| {
+                "forward kinematics with cable sag does not settle from the straight model's pose"
+                    .to_owned()
+            })
+        }
         Ok(sol) if sol.converged && sol.rms_residual() <= plausible => Ok(sol.pose),
         Ok(sol) if sol.converged => Err(format!(
             "forward kinematics cannot place this pose: the readings match no pose (RMS residual {:.3} m)",
@@ -76,6 +85,10 @@ pub(crate) fn fk_pose(
         )),
         Err(e) => Err(format!("forward kinematics cannot place this pose: {e}")),
     }
+}
+
+fn sags(robot: &Robot) -> bool {
+    robot.wires.iter().any(|w| w.mass_per_length > 0.0)
 }
 
 /// Readings whose best pose leaves an RMS residual above this share of the mean cable length
@@ -92,14 +105,15 @@ pub(crate) fn pose_step(
     pose: &Pose,
     with_prior: bool,
 ) -> Result<Option<Vector6<f64>>, KinematicsError> {
-    let readings = &problem.samples[j].readings;
+    let sample = &problem.samples[j];
+    let readings = &sample.readings;
     let mut h = nalgebra::Matrix6::<f64>::zeros();
     let mut g = Vector6::zeros();
     for (i, w) in robot.wires.iter().enumerate() {
-        let k = crate::model::wire_kinematics(w, pose)?;
+        let k = problem::model_reading(sample, i, w, pose, &robot.platform.gravity)?;
         let inv = 1.0 / problem.length_sigma[i];
-        let z = (k.state.length + w.offset - readings[i]) * inv;
-        let row = k.jacobian_row() * inv;
+        let z = (k.length + w.offset - readings[i]) * inv;
+        let row = k.sensitivity.pose * inv;
         let weight = problem.loss.weight(z);
         h += row * row.transpose() * weight;
         g += row * (weight * z);

@@ -6,7 +6,9 @@ use nalgebra::{Vector3, Vector6};
 use super::params::{self, LOCAL, Layout};
 use crate::model::pose::rotation_vector;
 use crate::model::{Excluded, Sample, SampleSet};
-use crate::model::{KinematicsError, Pose, Robot, wire_kinematics, wire_sensitivity};
+use crate::model::{
+    KinematicsError, Pose, Robot, WireReading, reading_length, wire_kinematics, wire_reading,
+};
 use crate::profile::Profile;
 
 /// A robust loss on whitened reading residuals `z`, so that a badly captured reading cannot
@@ -209,7 +211,12 @@ impl<'a> ProblemBuilder<'a> {
             .filter(|e| !set.samples.iter().any(|s| s.id == e.id))
             .collect();
         excluded.append(&mut set.excluded);
-        // Readings taken under tension on elastic cables: map them to geometric lengths.
+        // A sagging cable's shape depends on its tension: the sag model needs it measured.
+        if let Some(problem) = missing_tensions(&profile.robot, &set.samples) {
+            return Err(super::CalibError::Samples(problem));
+        }
+        // Readings taken under tension on elastic straight cables: map them to geometric
+        // lengths (the sagging model reads unstretched cable itself).
         super::stretch::correct_samples(&profile.robot, &mut set.samples);
         let layout = match self.layout {
             Some(l) => l,
@@ -231,6 +238,26 @@ impl<'a> ProblemBuilder<'a> {
             loss: self.loss,
         })
     }
+}
+
+/// Why the samples cannot be fitted with the sagging model, if they cannot: a sample without
+/// a tension for a wire with `mass_per_length` (its shape, hence its reading, depends on it).
+fn missing_tensions(robot: &Robot, samples: &[Sample]) -> Option<String> {
+    samples.iter().find_map(|s| {
+        let (i, w) = robot.wires.iter().enumerate().find(|(i, w)| {
+            w.mass_per_length > 0.0 && tension(s, *i).is_none_or(|t| !(t > 0.0 && t.is_finite()))
+        })?;
+        Some(format!(
+            "sample {}: no positive tension t{} for wire {}, whose cable sags (mass_per_length \
+             {} kg/m): the sag model needs the measured winch tensions t1 … t{} in every \
+             sample (remove mass_per_length from the profile to fit the straight model)",
+            s.id,
+            i + 1,
+            w.name,
+            w.mass_per_length,
+            robot.wire_count()
+        ))
+    })
 }
 
 impl Problem {
@@ -340,14 +367,44 @@ pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Residuals, AtSampl
                 .wires
                 .iter()
                 .zip(&s.readings)
-                .map(|(w, m)| {
-                    wire_kinematics(w, pose)
-                        .map(|k| k.state.length + w.offset - m)
+                .enumerate()
+                .map(|(i, (w, m))| {
+                    model_length(s, i, w, pose, &est.robot.platform.gravity)
+                        .map(|l| l + w.offset - m)
                         .map_err(|e| (j, e))
                 })
                 .collect()
         })
         .collect()
+}
+
+/// The measurement model of wire `i`'s reading in `sample` at `pose`, without the offset:
+/// the straight cable (readings already mapped to geometric lengths at build) or, for a wire
+/// with `mass_per_length`, the sagging one at the sample's measured tension. Every stage,
+/// the covariance and the pose fits evaluate readings through this and [`model_reading`].
+pub(crate) fn model_length(
+    sample: &Sample,
+    i: usize,
+    wire: &crate::model::Wire,
+    pose: &Pose,
+    gravity: &Vector3<f64>,
+) -> Result<f64, KinematicsError> {
+    reading_length(wire, pose, tension(sample, i), gravity)
+}
+
+/// [`model_length`] with its derivatives.
+pub(crate) fn model_reading(
+    sample: &Sample,
+    i: usize,
+    wire: &crate::model::Wire,
+    pose: &Pose,
+    gravity: &Vector3<f64>,
+) -> Result<WireReading, KinematicsError> {
+    wire_reading(wire, pose, tension(sample, i), gravity)
+}
+
+fn tension(sample: &Sample, i: usize) -> Option<f64> {
+    sample.tensions.as_ref().and_then(|t| t.get(i).copied())
 }
 
 pub fn pose_prior(problem: &Problem, j: usize, pose: &Pose) -> Option<PosePrior> {
@@ -370,10 +427,11 @@ pub fn linearise(problem: &Problem, est: &Estimate) -> Result<Linearisation, AtS
     let mut rows = Vec::with_capacity(problem.samples.len() * n);
     for (j, (sample, pose)) in problem.samples.iter().zip(&est.poses).enumerate() {
         for (i, wire) in est.robot.wires.iter().enumerate() {
-            let k = wire_kinematics(wire, pose).map_err(|e| (j, e))?;
-            let sens = wire_sensitivity(wire, pose, &k);
+            let reading = model_reading(sample, i, wire, pose, &est.robot.platform.gravity)
+                .map_err(|e| (j, e))?;
+            let sens = reading.sensitivity;
             let inv = 1.0 / problem.length_sigma[i];
-            let z = (k.state.length + wire.offset - sample.readings[i]) * inv;
+            let z = (reading.length + wire.offset - sample.readings[i]) * inv;
             let local = [
                 sens.anchor.x,
                 sens.anchor.y,

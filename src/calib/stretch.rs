@@ -27,7 +27,8 @@ pub fn correct_samples(robot: &Robot, samples: &mut [Sample]) -> usize {
         let Some(t) = &s.tensions else { continue };
         let mut any = false;
         for ((m, t), w) in s.readings.iter_mut().zip(t).zip(&robot.wires) {
-            if w.stiffness.is_some() {
+            // A sagging cable's model reads unstretched cable (DESIGN.md §7).
+            if w.stiffness.is_some() && w.mass_per_length == 0.0 {
                 *m = geometric_reading(w, *m, *t);
                 any = true;
             }

@@ -7,7 +7,9 @@
 
 use nalgebra::Vector3;
 
-use crate::model::{ExternalPose, KinematicsError, Pose, Robot, Sample, cable_lengths};
+use crate::model::{
+    ExternalPose, KinematicsError, Pose, Robot, Sample, cable_lengths, reading_length,
+};
 use crate::rng::Rng;
 
 /// Encoder readings `s + offset` of `robot` at `pose`, without noise.
@@ -17,6 +19,51 @@ pub fn readings(robot: &Robot, pose: &Pose) -> Result<Vec<f64>, KinematicsError>
         .zip(&robot.wires)
         .map(|(s, w)| s + w.offset)
         .collect())
+}
+
+/// What the encoders read at `pose` when the wires hold `tensions`, without noise: the
+/// unstretched cable paid out plus the offset — for a wire with `mass_per_length` the sagging
+/// span's (DESIGN.md §7), else the straight cable's `s / (1 + T/EA)`.
+pub fn readings_under_tension(
+    robot: &Robot,
+    pose: &Pose,
+    tensions: &[f64],
+) -> Result<Vec<f64>, KinematicsError> {
+    robot
+        .wires
+        .iter()
+        .zip(tensions)
+        .map(|(w, &t)| {
+            let g = &robot.platform.gravity;
+            let length = if w.mass_per_length > 0.0 {
+                reading_length(w, pose, Some(t), g)?
+            } else {
+                w.unstretched_length(reading_length(w, pose, None, g)?, t)
+            };
+            Ok(length + w.offset)
+        })
+        .collect()
+}
+
+/// A sample of `truth` at `pose` held at `tensions` (recorded with the sample, exact), with
+/// Gaussian noise on the readings and the external pose as in [`sample`].
+pub fn sample_under_tension(
+    truth: &Robot,
+    id: &str,
+    pose: &Pose,
+    tensions: &[f64],
+    noise: &Noise,
+    rng: &mut Rng,
+) -> Result<Sample, KinematicsError> {
+    let mut s = sample(truth, id, pose, noise, rng)?;
+    let exact = readings(truth, pose)?;
+    let under = readings_under_tension(truth, pose, tensions)?;
+    for ((m, e), u) in s.readings.iter_mut().zip(&exact).zip(&under) {
+        // Keep the noise drawn by `sample`, move the reading to the loaded cable.
+        *m += u - e;
+    }
+    s.tensions = Some(tensions.to_vec());
+    Ok(s)
 }
 
 /// Noise applied to synthetic samples.

@@ -126,11 +126,7 @@ fn span(h: f64, v: f64, s: f64, w: f64, k: f64) -> Span {
     // for a, b of one sign.
     let g = if a * b >= 0.0 {
         let den = a * (1.0 + b * b).sqrt() + b * (1.0 + a * a).sqrt();
-        let ratio = if den == 0.0 {
-            1.0
-        } else {
-            (a + b) / den
-        };
+        let ratio = if den == 0.0 { 1.0 } else { (a + b) / den };
         let arg = (w * s / ha) * ratio;
         (s / ha) * ratio * asinhc(arg)
     } else {
@@ -382,9 +378,8 @@ impl SaggingState {
         let mu = wire.mass_per_length;
         let m_gravity = (pl.u_hat * m_weight.x + pl.e * m_weight.y) * mu;
         // ∂û/∂B = n nᵀ/ρ changes the in-plane weight W.x = μ g·û.
-        let m_point = pl.u_hat * m_rho
-            + pl.e * m_h
-            + pl.n * (mu * m_weight.x * gravity.dot(&pl.n) / pl.rho);
+        let m_point =
+            pl.u_hat * m_rho + pl.e * m_h + pl.n * (mu * m_weight.x * gravity.dot(&pl.n) / pl.rho);
         SagDerivatives {
             point: m_point,
             gravity: m_gravity,

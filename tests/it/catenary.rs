@@ -72,7 +72,10 @@ fn catenary_matches_a_chain_of_short_elastic_links_on_a_70_m_span() {
             let u_hat = (u - e * e.dot(&u)).normalize();
             let centre = wire.anchor + u_hat * wire.radius;
             let f0 = s.departure_force();
-            assert!(((s.departure - centre).norm() - wire.radius).abs() < 1e-12, "{tag}");
+            assert!(
+                ((s.departure - centre).norm() - wire.radius).abs() < 1e-12,
+                "{tag}"
+            );
             assert!((s.departure - centre).dot(&f0).abs() < 1e-9 * t, "{tag}");
             assert!((f0.norm() - t).abs() < 1e-9 * t, "{tag}");
             assert!(e.cross(&u_hat).dot(&f0).abs() < 1e-9 * t, "{tag}");

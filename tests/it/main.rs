@@ -28,6 +28,7 @@ mod plan;
 mod profile;
 mod protocol;
 mod replay;
+mod sag_calibration;
 mod statics;
 mod stretch;
 mod wizard_e2e;
