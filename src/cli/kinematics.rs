@@ -25,8 +25,9 @@ pub struct IkArgs {
     /// Platform pose "x y z rx ry rz": position in m, rotation vector (axis × angle) in rad
     #[arg(long, allow_hyphen_values = true, value_parser = value::pose)]
     pub pose: Pose,
-    /// Measured tensions "t1 … tn" in N: also report each cable's unstretched length
-    /// (for wires whose profile gives the stiffness `ea`)
+    /// Measured tensions "t1 … tn" in N (at the winch): also report each cable's unstretched
+    /// length (stretch by the profile's `ea`; with `mass_per_length`, the sagging span's,
+    /// and its sag)
     #[arg(long, allow_hyphen_values = true, value_parser = value::numbers)]
     pub tensions: Option<Numbers>,
     /// Print JSON in SI units (radians) instead of a table
@@ -82,6 +83,9 @@ struct IkWireJson<'a> {
     swivel: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     unstretched_length: Option<f64>,
+    /// The largest distance between the sagging cable and its chord, m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sag: Option<f64>,
 }
 
 pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
@@ -107,13 +111,28 @@ pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
             )));
         }
     }
-    let unstretched: Vec<Option<f64>> = r
-        .wires
-        .iter()
-        .zip(&ks)
-        .enumerate()
-        .map(|(i, (w, k))| tensions.map(|t| w.unstretched_length(k.state.length, t[i])))
-        .collect();
+    // Per wire with tensions: the unstretched cable paid out (sag and stretch included) and,
+    // for a cable with mass_per_length, its sag.
+    let loaded: Vec<(Option<f64>, Option<f64>)> = match tensions {
+        None => vec![(None, None); r.wire_count()],
+        Some(t) => r
+            .wires
+            .iter()
+            .zip(&ks)
+            .enumerate()
+            .map(|(i, (w, k))| {
+                if w.mass_per_length > 0.0 {
+                    let s = model::sagging(w, &args.pose, Some(t[i]), &r.platform.gravity)
+                        .map_err(|e| CliError::input(format!("--tensions: {e}")))?;
+                    Ok((Some(s.length), Some(s.sag)))
+                } else {
+                    Ok((Some(w.unstretched_length(k.state.length, t[i])), None))
+                }
+            })
+            .collect::<Result<_, CliError>>()?,
+    };
+    let unstretched: Vec<Option<f64>> = loaded.iter().map(|l| l.0).collect();
+    let sags: Vec<Option<f64>> = loaded.iter().map(|l| l.1).collect();
     if args.json {
         let doc = IkJson {
             wires: r
@@ -121,13 +140,15 @@ pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
                 .iter()
                 .zip(&ks)
                 .zip(&unstretched)
-                .map(|((w, k), u)| IkWireJson {
+                .zip(&sags)
+                .map(|(((w, k), u), sag)| IkWireJson {
                     name: &w.name,
                     length: k.state.length,
                     free_length: k.state.free_length,
                     wrap: k.state.wrap,
                     swivel: k.state.swivel(w),
                     unstretched_length: *u,
+                    sag: *sag,
                 })
                 .collect(),
         };
@@ -143,8 +164,12 @@ pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
     if tensions.is_some() {
         let _ = write!(out, "  {:>14}", "unstretched m");
     }
+    let any_sag = sags.iter().any(Option::is_some);
+    if any_sag {
+        let _ = write!(out, "  {:>9}", "sag m");
+    }
     let _ = writeln!(out);
-    for ((w, k), u) in r.wires.iter().zip(&ks).zip(&unstretched) {
+    for (((w, k), u), sag) in r.wires.iter().zip(&ks).zip(&unstretched).zip(&sags) {
         let _ = write!(
             out,
             "{:<width$}  {:>12.6}  {:>12.6}  {:>9.3}  {:>9.3}",
@@ -156,6 +181,15 @@ pub fn ik(args: &IkArgs) -> Result<Output, CliError> {
         );
         if let Some(u) = u {
             let _ = write!(out, "  {u:>14.6}");
+        }
+        match sag {
+            Some(sag) => {
+                let _ = write!(out, "  {sag:>9.4}");
+            }
+            None if any_sag => {
+                let _ = write!(out, "  {:>9}", "-");
+            }
+            None => {}
         }
         let _ = writeln!(out);
     }

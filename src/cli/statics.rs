@@ -7,7 +7,9 @@ use nalgebra::{Vector3, Vector6};
 use serde::Serialize;
 
 use super::{CliError, Output, Progress, check_pose, load, name_width, to_json, value};
-use crate::model::statics::{Method, StaticsError, TensionSolver, platform_wrench};
+use crate::model::statics::{
+    Distribution, Method, StaticsError, TensionSolver, platform_wrench, sagging_distribution,
+};
 use crate::model::workspace::{GridOptions, nothing_feasible_message, sample_grid_with_progress};
 use crate::model::{Pose, inverse_kinematics, jacobian};
 
@@ -82,6 +84,10 @@ struct TensionJson {
     margins: Vec<f64>,
     method: Method,
     wrench: [f64; 6],
+    /// With sagging cables: the tension at the platform end of each wire, N (`tensions` are
+    /// at the winch).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    platform_tensions: Option<Vec<f64>>,
 }
 
 pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
@@ -93,8 +99,24 @@ pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
         .map_err(|e| CliError::input(format!("pose cannot be reached: {e}")))?;
     let j = jacobian(&ks);
     let wrench = platform_wrench(r, pose, args.wrench.as_ref());
-    let mut solver = TensionSolver::new(r).map_err(CliError::input)?;
-    let d = match solver.solve(&j, &wrench) {
+    // With sagging cables the platform feels the spans' end forces, not the winch tensions.
+    let sags = r.wires.iter().any(|w| w.mass_per_length > 0.0);
+    let solved = if sags {
+        sagging_distribution(r, pose, &wrench).map(|s| {
+            (
+                Distribution {
+                    tensions: s.winch,
+                    method: s.method,
+                },
+                Some(s.platform),
+            )
+        })
+    } else {
+        TensionSolver::new(r)
+            .and_then(|mut solver| solver.solve(&j, &wrench))
+            .map(|d| (d, None))
+    };
+    let (d, platform) = match solved {
         Ok(d) => d,
         Err(e @ StaticsError::Infeasible { .. }) => {
             return Err(CliError::input(format!(
@@ -121,6 +143,7 @@ pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
             margins,
             method: d.method,
             wrench: w,
+            platform_tensions: platform,
         })
         .into());
     }
@@ -140,16 +163,31 @@ pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
             Method::Qp => "QP (closed form left the limits)",
         }
     );
-    let _ = writeln!(
+    let _ = write!(
         out,
         "{:<width$}  {:>12}  {:>10}  {:>10}  {:>10}",
         "wire", "tension N", "min N", "max N", "margin N"
     );
-    for ((w, t), m) in r.wires.iter().zip(&d.tensions).zip(&margins) {
-        let _ = writeln!(
+    if platform.is_some() {
+        let _ = write!(out, "  {:>12}", "platform N");
+    }
+    let _ = writeln!(out);
+    for (i, ((w, t), m)) in r.wires.iter().zip(&d.tensions).zip(&margins).enumerate() {
+        let _ = write!(
             out,
             "{:<width$}  {:>12.3}  {:>10.1}  {:>10.1}  {:>10.3}",
             w.name, t, w.tension.min, w.tension.max, m
+        );
+        if let Some(p) = &platform {
+            let _ = write!(out, "  {:>12.3}", p[i]);
+        }
+        let _ = writeln!(out);
+    }
+    if platform.is_some() {
+        let _ = writeln!(
+            out,
+            "tension at the winch (what it measures, within its limits) and at the platform: \
+             the sagging spans carry their own weight"
         );
     }
     Ok(out.into())

@@ -97,6 +97,10 @@ pub enum StaticsError {
     Singular,
     #[error("the QP solver failed to set up: {0}")]
     Solver(String),
+    #[error("{0}")]
+    Sagging(super::kinematics::KinematicsError),
+    #[error("the tensions with the cables' weight did not settle in {0} iterations")]
+    NotSettled(usize),
 }
 
 /// Relative tolerance on the limits when accepting a distribution (of the range's scale).
@@ -485,4 +489,93 @@ fn polish(j: &WireJacobian, wrench: &Vector6<f64>, limits: &[TensionRange], t: &
 /// A wrench `[f; m]` from its force and moment.
 pub fn wrench(force: Vector3<f64>, moment: Vector3<f64>) -> Vector6<f64> {
     Vector6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z)
+}
+
+/// Tensions that hold the platform with the cables' own weight (DESIGN.md §7).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SaggingDistribution {
+    /// At the winch (the departure point on the pulley): what the winch measures and what
+    /// its limits bound, N.
+    pub winch: Vec<f64>,
+    /// At the platform, N: it differs from the winch's by the weight the span carries.
+    pub platform: Vec<f64>,
+    /// How the last distribution (of the platform-end tensions) was found.
+    pub method: Method,
+    /// Fixed-point iterations.
+    pub iterations: usize,
+}
+
+const SAG_ITERATIONS: usize = 50;
+
+/// The tension distribution at `pose` for `wrench` when some cables sag: the platform-end
+/// forces of the catenaries hold the wrench and the winch tensions lie in their limits, as
+/// near their middle as possible. A fixed point from the straight cables' distribution: at
+/// the current winch tensions each span gives its pull on the platform (direction and size)
+/// and how much the span itself carries (`Δ = T_winch − T_platform`); the distribution of
+/// the platform-end tensions with those directions, in the limits shifted by `Δ`, gives the
+/// next winch tensions. Wires without `mass_per_length` are straight (`Δ = 0`).
+pub fn sagging_distribution(
+    robot: &Robot,
+    pose: &Pose,
+    wrench: &Vector6<f64>,
+) -> Result<SaggingDistribution, StaticsError> {
+    let ks = super::kinematics::inverse_kinematics(robot, pose).map_err(StaticsError::Sagging)?;
+    let mut solver = TensionSolver::new(robot)?;
+    let first = solver.solve(&super::kinematics::jacobian(&ks), wrench)?;
+    let mut winch = first.tensions;
+    let n = robot.wire_count();
+    let scale = winch.iter().fold(1.0f64, |m, t| m.max(t.abs()));
+    for iteration in 1..=SAG_ITERATIONS {
+        let mut j = WireJacobian::zeros(n);
+        let mut carried = vec![0.0; n];
+        let mut platform = winch.clone();
+        for (i, (w, k)) in robot.wires.iter().zip(&ks).enumerate() {
+            let dir = if w.mass_per_length > 0.0 {
+                let s =
+                    super::sensitivity::sagging(w, pose, Some(winch[i]), &robot.platform.gravity)
+                        .map_err(StaticsError::Sagging)?;
+                platform[i] = s.platform_tension();
+                carried[i] = winch[i] - platform[i];
+                -s.platform_force / platform[i]
+            } else {
+                k.state.direction
+            };
+            let m = k.lever.cross(&dir);
+            j.set_row(
+                i,
+                &Vector6::new(dir.x, dir.y, dir.z, m.x, m.y, m.z).transpose(),
+            );
+        }
+        let limits: Vec<TensionRange> = robot
+            .wires
+            .iter()
+            .zip(&carried)
+            .map(|(w, c)| TensionRange {
+                min: (w.tension.min - c).max(0.0),
+                max: (w.tension.max - c).max(0.0),
+            })
+            .collect();
+        let d = TensionSolver::with_limits(limits)?.solve(&j, wrench)?;
+        let next: Vec<f64> = d
+            .tensions
+            .iter()
+            .zip(&carried)
+            .map(|(t, c)| t + c)
+            .collect();
+        let change = next
+            .iter()
+            .zip(&winch)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        winch = next;
+        if change <= 1e-9 * scale {
+            let platform = winch.iter().zip(&carried).map(|(t, c)| t - c).collect();
+            return Ok(SaggingDistribution {
+                winch,
+                platform,
+                method: d.method,
+                iterations: iteration,
+            });
+        }
+    }
+    Err(StaticsError::NotSettled(SAG_ITERATIONS))
 }

@@ -280,3 +280,99 @@ fn sagging_span_without_a_solution_is_a_typed_error() {
         }
     }
 }
+
+/// The agricultural robot with steel rope on every wire, held at 1–5 kN.
+fn steel_agri() -> wirecal::profile::Profile {
+    let mut p = shipped_profile("agri-8x100m");
+    for w in &mut p.robot.wires {
+        *w = steel(w.clone());
+        w.tension.min = 1000.0;
+    }
+    p
+}
+
+/// With sagging cables the platform is held by the spans' end forces: each span's pull at
+/// the winch tensions found, summed with the weight, leaves no net wrench; the winch
+/// tensions lie in their limits and differ from the platform's by the span's weight share.
+#[test]
+fn sagging_statics_hold_the_platform_with_the_spans_end_forces() {
+    use wirecal::model::statics::{platform_wrench, sagging_distribution};
+    let p = steel_agri();
+    let r = &p.robot;
+    let mut rng = Rng::new(16);
+    let mut held = 0;
+    for _ in 0..20 {
+        let pose = rng.pose(
+            Vector3::new(0.0, 0.0, 11.5),
+            Vector3::new(5.0, 5.0, 1.5),
+            0.02,
+        );
+        let wrench = platform_wrench(r, &pose, None);
+        // Some poses are outside the wrench-feasible workspace at 1–5 kN.
+        // Some poses are outside the wrench-feasible workspace at 1–5 kN.
+        let Ok(d) = sagging_distribution(r, &pose, &wrench) else {
+            continue;
+        };
+        held += 1;
+        let mut force = Vector3::new(wrench[0], wrench[1], wrench[2]);
+        let mut moment = Vector3::new(wrench[3], wrench[4], wrench[5]);
+        for (i, w) in r.wires.iter().enumerate() {
+            assert!(d.winch[i] >= w.tension.min - 1e-6 && d.winch[i] <= w.tension.max + 1e-6);
+            let b = pose.transform_point(&w.attachment);
+            let s = sagging_state(w, &b, d.winch[i], &r.platform.gravity).unwrap();
+            assert!((s.platform_tension() - d.platform[i]).abs() < 1e-6 * d.winch[i]);
+            // A span of about 70 m of 2.45 N/m rope: the ends differ by less than its weight.
+            assert!((d.winch[i] - d.platform[i]).abs() < 0.25 * 9.81 * 80.0);
+            force += s.platform_force;
+            moment += (b - pose.position).cross(&s.platform_force);
+        }
+        assert!(force.norm() < 1e-6 * 5000.0, "net force {force}");
+        assert!(moment.norm() < 1e-5 * 5000.0, "net moment {moment}");
+    }
+    assert!(held >= 15, "only {held} of 20 poses held");
+}
+
+/// `ik --tensions` reports the sagging span's unstretched length and sag; `tension` the
+/// tensions at the winch and at the platform.
+#[test]
+fn ik_and_tension_commands_report_sag() {
+    use crate::common::{stdout, wirecal};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("steel.yaml");
+    let p = steel_agri();
+    p.save(&path).unwrap();
+    let profile = path.to_str().unwrap();
+    let pose = "0 0 12.5 0 0 0";
+    let o = wirecal(&[
+        "ik",
+        "--profile",
+        profile,
+        "--pose",
+        pose,
+        "--tensions",
+        "2500,2500,2500,2500,2500,2500,2500,2500",
+        "--json",
+    ]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let w1 = &v["wires"][0];
+    let b = Pose::from_array([0.0, 0.0, 12.5, 0.0, 0.0, 0.0])
+        .transform_point(&p.robot.wires[0].attachment);
+    let s = sagging_state(&p.robot.wires[0], &b, 2500.0, &G).unwrap();
+    assert_eq!(w1["unstretched_length"].as_f64().unwrap(), s.length);
+    assert_eq!(w1["sag"].as_f64().unwrap(), s.sag);
+    // 14 mm more cable than the straight-plus-stretch model.
+    let straight = w1["length"].as_f64().unwrap() / (1.0 + 2500.0 / STEEL_EA);
+    let more = s.length - straight;
+    assert!((0.005..0.03).contains(&more), "{more}");
+    let o = wirecal(&["tension", "--profile", profile, "--pose", pose, "--json"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let winch: Vec<f64> = serde_json::from_value(v["tensions"].clone()).unwrap();
+    let platform: Vec<f64> = serde_json::from_value(v["platform_tensions"].clone()).unwrap();
+    // Upper wires carry the span's weight up to the pulley, lower ones let it down.
+    assert!(
+        winch[0] > platform[0] && winch[4] < platform[4],
+        "{winch:?} {platform:?}"
+    );
+}
