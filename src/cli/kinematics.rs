@@ -61,6 +61,11 @@ pub struct FkArgs {
     /// Start pose "x y z rx ry rz" (default: the workspace centre)
     #[arg(long, allow_hyphen_values = true, value_parser = value::pose)]
     pub start: Option<Pose>,
+    /// Measured winch tensions "t1 … tn" in N: the lengths are then the cable paid out
+    /// (unstretched), stretched by each wire's `ea` and, with `mass_per_length`, hung as a
+    /// sagging catenary
+    #[arg(long, allow_hyphen_values = true, value_parser = value::numbers)]
+    pub tensions: Option<Numbers>,
     /// Give up after this many Levenberg–Marquardt iterations (exit code 1)
     #[arg(long, default_value_t = ForwardOptions::default().max_iterations)]
     pub max_iterations: usize,
@@ -271,8 +276,17 @@ pub fn fk(args: &FkArgs) -> Result<Output, CliError> {
         ..ForwardOptions::default()
     };
     let r = &profile.robot;
-    let mut sol = model::forward_kinematics(r, &lengths, args.start.as_ref(), &options)
-        .map_err(CliError::input)?;
+    let mut sol = match &args.tensions {
+        Some(t) => model::forward_kinematics_under_tension(
+            r,
+            &lengths,
+            &t.0,
+            args.start.as_ref(),
+            &options,
+        ),
+        None => model::forward_kinematics(r, &lengths, args.start.as_ref(), &options),
+    }
+    .map_err(CliError::input)?;
     let solver_converged = sol.converged;
     let noise = noise_rms(&profile, &sol.residuals);
     sol.converged &= noise <= FK_NOISE_FACTOR;

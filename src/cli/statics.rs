@@ -101,8 +101,9 @@ pub fn tension(args: &TensionArgs) -> Result<Output, CliError> {
     let wrench = platform_wrench(r, pose, args.wrench.as_ref());
     // With sagging cables the platform feels the spans' end forces, not the winch tensions.
     let sags = r.wires.iter().any(|w| w.mass_per_length > 0.0);
+    let limits: Vec<_> = r.wires.iter().map(|w| w.tension).collect();
     let solved = if sags {
-        sagging_distribution(r, pose, &wrench).map(|s| {
+        sagging_distribution(r, pose, &wrench, &limits).map(|s| {
             (
                 Distribution {
                     tensions: s.winch,

@@ -6,6 +6,7 @@ use nalgebra::{Matrix6, Vector6};
 use super::kinematics::{KinematicsError, inverse_kinematics};
 use super::pose::Pose;
 use super::robot::Robot;
+use super::sensitivity::wire_reading;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ForwardError {
@@ -15,6 +16,8 @@ pub enum ForwardError {
     UnderConstrained { wires: usize },
     #[error("expected {expected} cable lengths (one per wire), got {got}")]
     LengthCount { expected: usize, got: usize },
+    #[error("expected {expected} tensions (one per wire), got {got}")]
+    TensionCount { expected: usize, got: usize },
     #[error("cable length {index} is not a finite number")]
     NonFinite { index: usize },
     #[error("cannot start forward kinematics: {0}")]
@@ -66,6 +69,45 @@ pub fn forward_kinematics(
     start: Option<&Pose>,
     options: &ForwardOptions,
 ) -> Result<ForwardSolution, ForwardError> {
+    solve(robot, lengths, None, start, options)
+}
+
+/// Forward kinematics from the cable the winches paid out (offsets removed: unstretched
+/// lengths) under the measured winch `tensions`: straight wires stretch by their `ea`, wires
+/// with `mass_per_length` hang as catenaries (DESIGN.md §7). Residuals are in the measured
+/// quantity (geometric length for straight wires, paid-out cable for sagging ones).
+pub fn forward_kinematics_under_tension(
+    robot: &Robot,
+    paid_out: &[f64],
+    tensions: &[f64],
+    start: Option<&Pose>,
+    options: &ForwardOptions,
+) -> Result<ForwardSolution, ForwardError> {
+    if tensions.len() != robot.wire_count() {
+        return Err(ForwardError::TensionCount {
+            expected: robot.wire_count(),
+            got: tensions.len(),
+        });
+    }
+    let measured: Vec<f64> = robot
+        .wires
+        .iter()
+        .zip(paid_out.iter().zip(tensions))
+        .map(|(w, (l, t))| match w.stiffness {
+            Some(ea) if w.mass_per_length == 0.0 => l * (1.0 + t / ea),
+            _ => *l,
+        })
+        .collect();
+    solve(robot, &measured, Some(tensions), start, options)
+}
+
+fn solve(
+    robot: &Robot,
+    lengths: &[f64],
+    tensions: Option<&[f64]>,
+    start: Option<&Pose>,
+    options: &ForwardOptions,
+) -> Result<ForwardSolution, ForwardError> {
     let n = robot.wire_count();
     if n < 6 {
         return Err(ForwardError::UnderConstrained { wires: n });
@@ -80,11 +122,12 @@ pub fn forward_kinematics(
         return Err(ForwardError::NonFinite { index: index + 1 });
     }
 
+    let lm = |start: Pose| levenberg_marquardt(robot, lengths, tensions, start, options);
     if let Some(start) = start {
-        return levenberg_marquardt(robot, lengths, *start, options);
+        return lm(*start);
     }
     let centre = robot.workspace_centre();
-    let mut best = levenberg_marquardt(robot, lengths, centre, options)?;
+    let mut best = lm(centre)?;
     let exact =
         |sol: &ForwardSolution| sol.rms_residual() <= 1e-9 * (1.0 + sol.pose.position.norm());
     if exact(&best) {
@@ -94,8 +137,7 @@ pub fn forward_kinematics(
         for sign in [-1.0, 1.0] {
             let mut turn = Vector6::zeros();
             turn[3 + axis] = sign * 0.3;
-            let Ok(sol) = levenberg_marquardt(robot, lengths, centre.perturbed(&turn), options)
-            else {
+            let Ok(sol) = lm(centre.perturbed(&turn)) else {
                 continue;
             };
             let better = (sol.converged && !best.converged)
@@ -115,11 +157,13 @@ pub fn forward_kinematics(
 fn levenberg_marquardt(
     robot: &Robot,
     lengths: &[f64],
+    tensions: Option<&[f64]>,
     start: Pose,
     options: &ForwardOptions,
 ) -> Result<ForwardSolution, ForwardError> {
     let mut pose = start;
-    let mut lin = Linearisation::at(robot, lengths, &pose).map_err(ForwardError::Start)?;
+    let mut lin =
+        Linearisation::at(robot, lengths, tensions, &pose).map_err(ForwardError::Start)?;
 
     let mut lambda = 1e-6;
     let mut converged = false;
@@ -137,7 +181,7 @@ fn levenberg_marquardt(
         };
         let step = -chol.solve(&lin.jtr);
         let candidate = pose.perturbed(&step);
-        match Linearisation::at(robot, lengths, &candidate) {
+        match Linearisation::at(robot, lengths, tensions, &candidate) {
             Ok(next) if next.cost <= lin.cost => {
                 pose = candidate;
                 lin = next;
@@ -190,14 +234,32 @@ struct Linearisation {
 }
 
 impl Linearisation {
-    fn at(robot: &Robot, lengths: &[f64], pose: &Pose) -> Result<Self, KinematicsError> {
-        let ks = inverse_kinematics(robot, pose)?;
+    fn at(
+        robot: &Robot,
+        lengths: &[f64],
+        tensions: Option<&[f64]>,
+        pose: &Pose,
+    ) -> Result<Self, KinematicsError> {
         let mut lin = Linearisation {
             jtj: Matrix6::zeros(),
             jtr: Vector6::zeros(),
             cost: 0.0,
             residuals: Vec::with_capacity(lengths.len()),
         };
+        if let Some(t) = tensions {
+            // Under measured tensions: the reading model (sagging where the profile says).
+            for ((w, s), t) in robot.wires.iter().zip(lengths).zip(t) {
+                let r = wire_reading(w, pose, Some(*t), &robot.platform.gravity)?;
+                let row = r.sensitivity.pose;
+                let res = r.length - s;
+                lin.jtj += row * row.transpose();
+                lin.jtr += row * res;
+                lin.cost += res * res;
+                lin.residuals.push(res);
+            }
+            return Ok(lin);
+        }
+        let ks = inverse_kinematics(robot, pose)?;
         for (k, s) in ks.iter().zip(lengths) {
             let row = k.jacobian_row();
             let res = k.state.length - s;

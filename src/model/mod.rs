@@ -14,7 +14,10 @@ pub mod statics;
 pub mod workspace;
 
 pub use catenary::{CatenaryError, SagDerivatives, SaggingState, sagging_state};
-pub use forward::{ForwardError, ForwardOptions, ForwardSolution, forward_kinematics};
+pub use forward::{
+    ForwardError, ForwardOptions, ForwardSolution, forward_kinematics,
+    forward_kinematics_under_tension,
+};
 pub use kinematics::{
     KinematicsError, WireJacobian, WireKinematics, cable_lengths, inverse_kinematics, jacobian,
     jacobian_rate, wire_kinematics,

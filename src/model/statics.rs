@@ -518,9 +518,10 @@ pub fn sagging_distribution(
     robot: &Robot,
     pose: &Pose,
     wrench: &Vector6<f64>,
+    limits: &[TensionRange],
 ) -> Result<SaggingDistribution, StaticsError> {
     let ks = super::kinematics::inverse_kinematics(robot, pose).map_err(StaticsError::Sagging)?;
-    let mut solver = TensionSolver::new(robot)?;
+    let mut solver = TensionSolver::with_limits(limits.to_vec())?;
     let first = solver.solve(&super::kinematics::jacobian(&ks), wrench)?;
     let mut winch = first.tensions;
     let n = robot.wire_count();
@@ -546,16 +547,23 @@ pub fn sagging_distribution(
                 &Vector6::new(dir.x, dir.y, dir.z, m.x, m.y, m.z).transpose(),
             );
         }
-        let limits: Vec<TensionRange> = robot
-            .wires
+        let shifted: Vec<TensionRange> = limits
             .iter()
             .zip(&carried)
-            .map(|(w, c)| TensionRange {
-                min: (w.tension.min - c).max(0.0),
-                max: (w.tension.max - c).max(0.0),
+            .map(|(l, c)| TensionRange {
+                min: (l.min - c).max(0.0),
+                max: (l.max - c).max(0.0),
             })
             .collect();
-        let d = TensionSolver::with_limits(limits)?.solve(&j, wrench)?;
+        // The closed form answers inside the limits; only a distribution at a limit needs
+        // the QP (set up for the shifted limits).
+        let d = match closed_form(&j, wrench, &shifted) {
+            Some((tensions, true)) => Distribution {
+                tensions,
+                method: Method::ClosedForm,
+            },
+            _ => TensionSolver::with_limits(shifted)?.solve(&j, wrench)?,
+        };
         let next: Vec<f64> = d
             .tensions
             .iter()

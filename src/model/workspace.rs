@@ -9,7 +9,9 @@ use nalgebra::Vector3;
 use super::kinematics::{KinematicsError, inverse_kinematics, jacobian};
 use super::pose::Pose;
 use super::robot::{Robot, TensionRange};
-use super::statics::{Distribution, StaticsError, TensionSolver, platform_wrench};
+use super::statics::{
+    Distribution, StaticsError, TensionSolver, platform_wrench, sagging_distribution,
+};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WorkspaceError {
@@ -139,10 +141,19 @@ impl Checker {
                 });
             }
         }
+        let wrench = platform_wrench(robot, pose, None);
+        // Sagging cables: the spans' end forces hold the platform, the winch tensions are
+        // what the limits bound.
+        if robot.wires.iter().any(|w| w.mass_per_length > 0.0) {
+            return sagging_distribution(robot, pose, &wrench, self.solver.limits())
+                .map(|d| Distribution {
+                    tensions: d.winch,
+                    method: d.method,
+                })
+                .map_err(Rejection::Wrench);
+        }
         let j = jacobian(&ks);
-        self.solver
-            .solve(&j, &platform_wrench(robot, pose, None))
-            .map_err(Rejection::Wrench)
+        self.solver.solve(&j, &wrench).map_err(Rejection::Wrench)
     }
 }
 

@@ -310,7 +310,8 @@ fn sagging_statics_hold_the_platform_with_the_spans_end_forces() {
         let wrench = platform_wrench(r, &pose, None);
         // Some poses are outside the wrench-feasible workspace at 1–5 kN.
         // Some poses are outside the wrench-feasible workspace at 1–5 kN.
-        let Ok(d) = sagging_distribution(r, &pose, &wrench) else {
+        let limits: Vec<_> = r.wires.iter().map(|w| w.tension).collect();
+        let Ok(d) = sagging_distribution(r, &pose, &wrench, &limits) else {
             continue;
         };
         held += 1;
