@@ -25,7 +25,11 @@ use crate::model::{Pose, inverse_kinematics, jacobian};
                   never a wrong tension set, and so is a pose the robot cannot take (a \
                   rotation of more than one turn, a position farther outside the anchors' \
                   bounding box than its diagonal). `--json` prints \
-                  {\"tensions\":[…],\"feasible\":true,\"margins\":[…],\"method\":…,\"wrench\":[…]}."
+                  {\"tensions\":[…],\"feasible\":true,\"margins\":[…],\"method\":…,\"wrench\":[…]}.\n\n\
+                  With wires whose profile gives `mass_per_length` the cables' own weight \
+                  is held too: each span hangs as a catenary, the tensions (and their \
+                  limits) are at the winch, and `platform_tensions` (a table column) gives \
+                  each wire's tension where it meets the platform."
 )]
 pub struct TensionArgs {
     /// Robot profile (YAML, format wirecal-profile/1)

@@ -63,6 +63,7 @@ pub struct SaggingState {
     /// Solution: departure angle φ on the pulley, tension components at departure `(H, V)`.
     phi: f64,
     hv: Vector2<f64>,
+    span: Span,
     /// `(∂m/∂φ, ∂m/∂L₀) J⁻¹`: the adjoint that turns a residual derivative into a reading
     /// derivative (implicit function theorem).
     adjoint: Vector2<f64>,
@@ -90,7 +91,7 @@ struct Plane {
 }
 
 /// The catenary's end point and its partial derivatives, in `(ĥ, v̂)` components.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Span {
     x: f64,
     z: f64,
@@ -246,11 +247,13 @@ pub fn sagging_state(
     let mut l0 = straight.free_length / stretch;
     let mut solved = None;
     let mut miss = f64::INFINITY;
+    if plane.hv(phi, tension).x.abs() <= 1e-12 * tension {
+        return Err(CatenaryError::Vertical);
+    }
+    // The residual at the current point: computed once, by the line search that accepted it.
+    let mut current = plane.residual(phi, l0, tension);
     for _ in 0..MAX_ITERATIONS {
-        if plane.hv(phi, tension).x.abs() <= 1e-12 * tension {
-            return Err(CatenaryError::Vertical);
-        }
-        let (r, sp, jac) = plane.residual(phi, l0, tension);
+        let (r, sp, jac) = current;
         miss = r.norm();
         if !miss.is_finite() {
             break;
@@ -269,9 +272,10 @@ pub fn sagging_state(
         for _ in 0..30 {
             let (p, l) = (phi + alpha * step.x, l0 + alpha * step.y);
             if l > 0.0 && plane.hv(p, tension).x.abs() > 1e-12 * tension {
-                let (r2, _, _) = plane.residual(p, l, tension);
-                if r2.norm() < miss {
+                let trial = plane.residual(p, l, tension);
+                if trial.0.norm() < miss {
                     (phi, l0) = (p, l);
+                    current = trial;
                     accepted = true;
                     break;
                 }
@@ -309,6 +313,7 @@ pub fn sagging_state(
         plane,
         phi,
         hv,
+        span: sp,
         adjoint,
     })
 }
@@ -350,9 +355,8 @@ impl SaggingState {
     pub fn derivatives(&self, wire: &Wire, gravity: &Vector3<f64>) -> SagDerivatives {
         let pl = &self.plane;
         let lam = self.adjoint;
-        let l0 = self.unstretched_span;
         let (h, v) = (self.hv.x, self.hv.y);
-        let sp = span(h, v, l0, pl.w, pl.compliance);
+        let sp = &self.span;
         let stretch = 1.0 + self.tension * pl.compliance;
         // R = departure + span − (ρ, h): ∂R/∂ρ = −x̂, ∂R/∂h = −ŷ.
         let m_rho = lam.x;
