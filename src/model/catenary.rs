@@ -158,7 +158,7 @@ fn span(h: f64, v: f64, s: f64, w: f64, k: f64) -> Span {
 
 impl Plane {
     /// Plane coordinates of a `(ĥ, v̂)` vector.
-    fn from_hv(&self, c: Vector2<f64>) -> Vector2<f64> {
+    fn hv_to_plane(&self, c: Vector2<f64>) -> Vector2<f64> {
         self.horizontal * c.x + self.up * c.y
     }
 
@@ -187,13 +187,13 @@ impl Plane {
         let (d, _) = self.departure(phi);
         let hv = self.hv(phi, t);
         let sp = span(hv.x, hv.y, l0, self.w, self.compliance);
-        let r = d + self.from_hv(Vector2::new(sp.x, sp.z)) - Vector2::new(self.rho, self.h);
+        let r = d + self.hv_to_plane(Vector2::new(sp.x, sp.z)) - Vector2::new(self.rho, self.h);
         let (sn, cs) = phi.sin_cos();
         let dd = Vector2::new(-sn, cs) * self.radius;
         let dtangent = Vector2::new(cs, sn) * t;
         let dhv = Vector2::new(dtangent.dot(&self.horizontal), dtangent.dot(&self.up));
-        let d_phi = dd + self.from_hv(sp.dhv * dhv);
-        let d_l0 = self.from_hv(sp.ds);
+        let d_phi = dd + self.hv_to_plane(sp.dhv * dhv);
+        let d_l0 = self.hv_to_plane(sp.ds);
         (r, sp, Matrix2::from_columns(&[d_phi, d_l0]))
     }
 }
@@ -301,7 +301,7 @@ pub fn sagging_state(
         .ok_or(CatenaryError::NoSolution { tension, miss })?;
     let chord = Vector2::new(plane.rho, plane.h) - dep;
     let sag = sag_of(&plane, hv, l0, chord);
-    let end = plane.from_hv(sp.end_force);
+    let end = plane.hv_to_plane(sp.end_force);
     Ok(SaggingState {
         length: wire.radius * wrap / stretch + l0,
         unstretched_span: l0,
@@ -364,15 +364,15 @@ impl SaggingState {
         let (sn, cs) = self.phi.sin_cos();
         let m_r = self.wrap / stretch - lam.dot(&Vector2::new(1.0 + cs, sn));
         // Tension scales (H, V).
-        let d_t = pl.from_hv(sp.dhv * (self.hv / self.tension));
+        let d_t = pl.hv_to_plane(sp.dhv * (self.hv / self.tension));
         let m_t = -wire.radius * self.wrap * pl.compliance / (stretch * stretch) - lam.dot(&d_t);
         // Weight W (plane coordinates): its direction turns the (ĥ, v̂) frame by ψ with
         // dψ = ĥ·dW/w, its size is dw = −v̂·dW.
         let m_weight = if pl.w > 0.0 {
             // ∂P/∂ψ with dĥ = v̂ dψ, dv̂ = −ĥ dψ, dH = V dψ, dV = −H dψ.
             let d_hv = sp.dhv * Vector2::new(v, -h);
-            let p_psi = pl.up * sp.x - pl.horizontal * sp.z + pl.from_hv(d_hv);
-            let p_w = pl.from_hv(sp.dw);
+            let p_psi = pl.up * sp.x - pl.horizontal * sp.z + pl.hv_to_plane(d_hv);
+            let p_w = pl.hv_to_plane(sp.dw);
             let m_psi = -lam.dot(&p_psi);
             let m_w = -lam.dot(&p_w);
             pl.horizontal * (m_psi / pl.w) - pl.up * m_w
@@ -401,7 +401,7 @@ impl SaggingState {
             .map(|k| {
                 let s = self.unstretched_span * k as f64 / count.max(1) as f64;
                 let p = span(self.hv.x, self.hv.y, s, pl.w, pl.compliance);
-                wire.anchor + pl.world(dep + pl.from_hv(Vector2::new(p.x, p.z)))
+                wire.anchor + pl.world(dep + pl.hv_to_plane(Vector2::new(p.x, p.z)))
             })
             .collect()
     }
@@ -414,7 +414,7 @@ impl SaggingState {
     /// The tension vector at the departure point (along the cable, towards the platform),
     /// world frame.
     pub fn departure_force(&self) -> Vector3<f64> {
-        self.plane.world(self.plane.from_hv(self.hv))
+        self.plane.world(self.plane.hv_to_plane(self.hv))
     }
 
     /// The in-plane weight per unstretched length, world frame (what the model hangs the
