@@ -377,3 +377,44 @@ fn ik_and_tension_commands_report_sag() {
         "{winch:?} {platform:?}"
     );
 }
+
+/// `mass_per_length` is read, validated and written back: a negative or absurd value is
+/// bad input naming the field and line; a saved profile keeps it.
+#[test]
+fn mass_per_length_is_validated_and_round_trips() {
+    use crate::common::{stderr, wirecal};
+    let dir = tempfile::tempdir().unwrap();
+    let p = steel_agri();
+    let good = dir.path().join("steel.yaml");
+    p.save(&good).unwrap();
+    let back = wirecal::profile::Profile::load(&good).unwrap();
+    assert!(
+        back.robot
+            .wires
+            .iter()
+            .all(|w| w.mass_per_length == STEEL_MASS)
+    );
+    let text = std::fs::read_to_string(&good).unwrap();
+    for (value, says) in [
+        ("-0.25", "must not be negative"),
+        ("2e6", "beyond any robot"),
+    ] {
+        let bad = dir.path().join("bad.yaml");
+        std::fs::write(
+            &bad,
+            text.replacen(
+                "mass_per_length: 0.25",
+                &format!("mass_per_length: {value}"),
+                1,
+            ),
+        )
+        .unwrap();
+        let o = wirecal(&["check", bad.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2));
+        let e = stderr(&o);
+        assert!(
+            e.contains("wires[0].mass_per_length") && e.contains(says),
+            "{e}"
+        );
+    }
+}
