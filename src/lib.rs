@@ -9,6 +9,7 @@
 //! - [`session`]: the session journal and its replay.
 //! - [`wizard`]: the interactive commissioning wizard (terminal UI).
 //! - [`export`]: writing a profile into the winch controllers.
+//! - [`report`]: the commissioning report, one self-contained HTML file.
 //! - [`cli`]: the command-line interface.
 //! - [`text`]: text bound for a terminal or a message: escapes made visible, long tokens cut.
 
@@ -19,6 +20,7 @@ pub mod fsutil;
 pub mod link;
 pub mod model;
 pub mod profile;
+pub mod report;
 pub mod rng;
 pub mod session;
 pub mod sim;

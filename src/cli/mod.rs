@@ -11,6 +11,7 @@ pub mod kinematics;
 pub mod plan;
 pub mod profile;
 pub mod replay;
+pub mod report;
 pub mod sim;
 pub mod statics;
 pub mod value;
@@ -52,6 +53,7 @@ pub enum Command {
     Calibrate(calibrate::Args),
     Wizard(wizard::Args),
     Replay(replay::Args),
+    Report(report::Args),
     Sim(sim::Args),
     Profile(profile::Args),
     Export(export::Args),
@@ -70,6 +72,7 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
         Command::Calibrate(args) => calibrate::run(args),
         Command::Wizard(args) => wizard::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Report(args) => report::run(args),
         Command::Sim(args) => sim::run(args),
         Command::Profile(args) => profile::run(args),
         Command::Export(args) => export::run(args),

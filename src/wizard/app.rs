@@ -445,6 +445,8 @@ pub struct ExportState {
     pub error: Option<String>,
     pub pushing: bool,
     pub pushed: Option<Vec<String>>,
+    /// The commissioning report beside the profile, or why it was not written.
+    pub report: Option<Result<PathBuf, String>>,
 }
 
 /// How the wizard was started (fixed for the session).

@@ -37,6 +37,8 @@ pub enum Msg {
     },
     /// The profile was written (its path), or why not.
     Exported(Result<PathBuf, String>),
+    /// The commissioning report was written (its path), or why not.
+    Reported(Result<PathBuf, String>),
     /// The push to the controllers finished: one line per winch, and whether all verified.
     Pushed {
         lines: Vec<String>,
@@ -53,6 +55,36 @@ pub enum Msg {
     JogChecked(JogReply),
     /// The tensions of a hold, solved on a worker ([`Effect::SolveHold`]).
     HoldSolved(HoldReply),
+}
+
+/// What the export step's report is made of: the written profile (read back, with the
+/// provenance the store gave it) and the session's own calibration.
+#[derive(Debug, Clone)]
+pub struct ReportRequest {
+    pub profile: PathBuf,
+    pub nominal: Profile,
+    pub solution: Solution,
+    /// The plan's predicted 1σ, in layout order.
+    pub predicted: Option<Vec<Option<f64>>>,
+    pub export: Vec<String>,
+}
+
+impl ReportRequest {
+    /// Read the profile back and write its report beside it.
+    pub fn write(self) -> Result<PathBuf, String> {
+        let calibrated = Profile::load(&self.profile).map_err(|e| e.to_string())?;
+        let report = crate::report::Report::from_wizard(
+            calibrated,
+            self.nominal,
+            self.solution,
+            self.predicted,
+            self.export,
+        );
+        let out = crate::report::beside(&self.profile);
+        crate::fsutil::write_atomic(&out, report.html().as_bytes())
+            .map_err(|e| format!("{}: {e}", out.display()))?;
+        Ok(out)
+    }
 }
 
 /// What the calibration worker reports.
@@ -105,6 +137,9 @@ pub enum Effect {
         dir: PathBuf,
         journal: Option<PathBuf>,
     },
+    /// Write the commissioning report beside the written profile (`.html`); answer with
+    /// [`Msg::Reported`].
+    WriteReport(Box<ReportRequest>),
     /// Push the profile to the winch controllers and verify.
     Push(Box<Profile>),
     /// Plan the poses on a worker thread; answer with [`Msg::Planned`].

@@ -293,6 +293,10 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
             }
             let _ = tx.send(Msg::Exported(result));
         }
+        // Rendering the report takes about a millisecond: no worker needed.
+        Effect::WriteReport(request) => {
+            let _ = tx.send(Msg::Reported(request.write()));
+        }
         Effect::Push(profile) => backend.push(*profile, tx.clone()),
         Effect::Plan(request) => {
             let tx = tx.clone();

@@ -57,9 +57,11 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
                 app.notice = Some(format!("wrote {}", path.display()));
                 app.export.written = Some(path);
                 app.export.error = None;
+                fx.extend(export::report(app));
             }
             Err(e) => app.export.error = Some(e),
         },
+        Msg::Reported(result) => app.export.report = Some(result),
         Msg::WinchLimits(limits) => {
             app.winch_speed_max = limits
                 .into_iter()
@@ -81,6 +83,8 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
             });
             fx.push(Effect::Journal(JournalAction::Pushed { ok }));
             app.export.pushed = Some(lines);
+            // The report says what reached the controllers.
+            fx.extend(export::report(app));
         }
     }
     fx

@@ -12,7 +12,7 @@ use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::samples::write_csv;
 use crate::profile::Profile;
 use crate::wizard::app::{App, Confirm};
-use crate::wizard::msg::Effect;
+use crate::wizard::msg::{Effect, ReportRequest};
 use crate::wizard::view::{Theme, mm};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -76,6 +76,29 @@ pub fn push(app: &mut App, fx: &mut Vec<Effect>) {
         app.export.pushing = true;
         fx.push(Effect::Push(Box::new(profile)));
     }
+}
+
+/// Write the commissioning report beside the written profile: at the write, and again
+/// when a push has finished, so that it says what reached the controllers.
+pub fn report(app: &App) -> Option<Effect> {
+    let profile = app.export.written.clone()?;
+    let solution = app.calib.result.as_deref()?.clone();
+    let predicted = app.plan.ready().map(|p| p.predicted.clone());
+    let mut export = vec![format!("profile written: {}", profile.display())];
+    match &app.export.pushed {
+        Some(lines) => {
+            export.push("pushed to the controllers (rig check, backup, read-write-save-verify):".into());
+            export.extend(lines.iter().cloned());
+        }
+        None => export.push("not pushed to the controllers yet".into()),
+    }
+    Some(Effect::WriteReport(Box::new(ReportRequest {
+        profile,
+        nominal: app.nominal.clone(),
+        solution,
+        predicted,
+        export,
+    })))
 }
 
 /// What the push changes on which controller (wire i's controller at address i+1), against
@@ -153,6 +176,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         (Some(p), _) => Line::from(vec![
             Span::styled("written ", t.ok()),
             Span::raw(p.display().to_string()),
+            match &app.export.report {
+                Some(Ok(_)) => Span::raw(" + report .html"),
+                Some(Err(e)) => Span::styled(format!(" (report not written: {e})"), t.warn()),
+                None => Span::raw(""),
+            },
         ]),
         (None, Some(e)) => Line::from(Span::styled(format!("not written: {e}"), t.warn())),
         (None, None) => Line::from(format!(
