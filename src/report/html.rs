@@ -159,6 +159,7 @@ fn geometry(o: &mut String, r: &Report) {
                 j + 1
             );
         }
+        let mut labels: Vec<(f64, f64)> = Vec::new();
         for (w, wire) in cal.wires.iter().enumerate() {
             let (cx, cy) = (f.px(wire.anchor[a]), f.py(wire.anchor[b]));
             if let Some(s) = anchor_sigma(&r.calibrated, w) {
@@ -187,7 +188,17 @@ fn geometry(o: &mut String, r: &Report) {
                 o,
                 r#"<circle cx="{cx:.1}" cy="{cy:.1}" r="2" fill="{CALIBRATED}"/>"#
             );
-            svg::text(o, cx + 5.0, cy - 5.0, "start", &wire.name);
+            // Anchors above one another in this view share a spot: their names stack.
+            let (mut lx, mut ly) = (cx + 5.0, cy - 5.0);
+            while labels
+                .iter()
+                .any(|(x, y): &(f64, f64)| (x - lx).abs() < 16.0 && (y - ly).abs() < 9.0)
+            {
+                ly += 10.0;
+                lx = cx + 5.0;
+            }
+            labels.push((lx, ly));
+            svg::text(o, lx, ly, "start", &wire.name);
         }
         svg::close(o);
         let _ = write!(
@@ -251,7 +262,8 @@ fn residuals(o: &mut String, r: &Report) {
             .map(|v| v * 1e3)
             .fold(FLOOR_MM * 10.0, f64::max);
         let top = 10f64.powf(hi.log10().ceil());
-        let f = Frame::log(760.0, 240.0, (0.0, names.len() as f64), (FLOOR_MM, top));
+        let f = Frame::log(760.0, 240.0, (0.0, names.len() as f64), (FLOOR_MM, top))
+            .categorical();
         o.push_str("<figure>");
         f.open(o, "RMS reading residual per wire and stage", "wire", "RMS residual (mm, log)");
         let group = (f.px(1.0) - f.px(0.0)) * 0.8;

@@ -268,10 +268,28 @@ fn pushes(contents: &crate::session::journal::JournalContents) -> Vec<String> {
     }
 }
 
-/// The creation time of the profile the session wrote, if it is still there.
+/// The creation time of the profile the session wrote: its provenance if it is still
+/// there, else the UTC stamp the profile store put in its name.
 fn exported_date(exported: Option<&str>) -> Option<String> {
-    let p = Profile::load(Path::new(exported?)).ok()?;
-    p.provenance.map(|v| v.created)
+    let path = Path::new(exported?);
+    if let Ok(p) = Profile::load(path) {
+        return p.provenance.map(|v| v.created);
+    }
+    let name = path.file_name()?.to_str()?;
+    let stamp = name.get(..16)?;
+    let b = stamp.as_bytes();
+    let digits = |r: std::ops::Range<usize>| b[r].iter().all(u8::is_ascii_digit);
+    (digits(0..8) && b[8] == b'T' && digits(9..15) && b[15] == b'Z').then(|| {
+        format!(
+            "{}-{}-{}T{}:{}:{}Z (from the profile's file name)",
+            &stamp[..4],
+            &stamp[4..6],
+            &stamp[6..8],
+            &stamp[9..11],
+            &stamp[11..13],
+            &stamp[13..15]
+        )
+    })
 }
 
 /// The Cramér–Rao 1σ at the nominal geometry for the poses the calibration found: what a
@@ -309,6 +327,16 @@ pub fn beside(profile: &Path) -> std::path::PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_date_comes_from_the_store_stamp_when_the_profile_is_gone() {
+        assert_eq!(
+            exported_date(Some("/nowhere/20261214T023833Z-lab-moved.yaml")).as_deref(),
+            Some("2026-12-14T02:38:33Z (from the profile's file name)")
+        );
+        assert_eq!(exported_date(Some("/nowhere/lab.yaml")), None);
+        assert_eq!(exported_date(None), None);
+    }
 
     #[test]
     fn escapes_markup_and_control_characters() {

@@ -17,6 +17,8 @@ pub struct Frame {
     x: (f64, f64),
     y: (f64, f64),
     log_y: bool,
+    /// Categories along x (wires): no numeric ticks, the caller labels them.
+    categorical: bool,
 }
 
 impl Frame {
@@ -33,6 +35,7 @@ impl Frame {
             x,
             y,
             log_y: false,
+            categorical: false,
         };
         if equal {
             let sx = f.plot_w() / (x.1 - x.0).max(1e-9);
@@ -51,6 +54,12 @@ impl Frame {
         let mut f = Frame::new(w, h, x, (y.0.log10(), y.1.log10()), false);
         f.log_y = true;
         f
+    }
+
+    /// The same frame with categories along x instead of numeric ticks.
+    pub fn categorical(mut self) -> Frame {
+        self.categorical = true;
+        self
     }
 
     fn plot_w(&self) -> f64 {
@@ -96,7 +105,12 @@ impl Frame {
             x1 - x0,
             y1 - y0
         );
-        for v in ticks(self.x.0, self.x.1, 6) {
+        let x_ticks = if self.categorical {
+            Vec::new()
+        } else {
+            ticks(self.x.0, self.x.1, 6)
+        };
+        for v in x_ticks {
             let x = self.px(v);
             let _ = write!(
                 out,

@@ -27,6 +27,7 @@ mod plan;
 mod profile;
 mod protocol;
 mod replay;
+mod report;
 mod statics;
 mod stretch;
 mod wizard_e2e;
