@@ -386,6 +386,8 @@ pub struct PoseState {
     pub fk_estimate: Option<Pose>,
     pub last_setpoint: Option<f64>,
     pub pending_sample: Option<Captured>,
+    /// The tensions the capture hold commands, N (the plots' target lines).
+    pub hold_target: Option<Vec<f64>>,
 }
 
 impl PoseState {
@@ -411,8 +413,10 @@ pub struct CalibState {
     pub running: bool,
     pub stage: Option<Stage>,
     pub last: Option<IterationReport>,
-    /// Cost of every iteration so far, for the sparkline.
+    /// Cost of every iteration so far, for the convergence plot.
     pub costs: Vec<f64>,
+    /// RMS reading residual over every wire at each iteration so far, m.
+    pub rms: Vec<f64>,
     pub finished: Vec<StageReport>,
     pub result: Option<Box<Solution>>,
     pub error: Option<String>,
@@ -494,6 +498,8 @@ pub struct App {
     pub poses: PoseState,
     pub calib: CalibState,
     pub export: ExportState,
+    /// The last 30 s of tensions and readings, for the live plots.
+    pub history: super::history::History,
     /// Wizard time, s (from ticks).
     pub now: f64,
     /// The latest notice for the operator (errors, confirmations).
@@ -562,8 +568,10 @@ impl App {
                 fk_estimate: None,
                 last_setpoint: None,
                 pending_sample: None,
+                hold_target: None,
             },
             calib: CalibState::default(),
+            history: Default::default(),
             export: ExportState::default(),
             reconfig,
             profiles: vec![(session_source.clone(), nominal.clone())],

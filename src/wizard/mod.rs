@@ -10,6 +10,7 @@
 //!   runner in one), what its actions do, and its view.
 //! - [`motion`]: the jog's checks (run on a worker), its ramp and setpoints, hold tensions.
 //! - [`capture`]: settling and capture.
+//! - [`history`]: the last 30 s of every wire's tension and reading, for the live plots.
 //! - [`view`]: `draw(frame, &App)`, pure: the frame, the bars, the overlays, shared helpers.
 //! - [`runtime`]: the terminal, the input thread, the loop, and the [`runtime::Backend`]
 //!   that carries out effects on the link; the calibration, the planner and the jog checks
@@ -22,6 +23,7 @@
 pub mod app;
 pub mod capture;
 pub mod headless;
+pub mod history;
 pub mod motion;
 pub mod msg;
 pub mod plan;

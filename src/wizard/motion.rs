@@ -415,7 +415,10 @@ pub fn on_hold_solved(app: &mut App, reply: HoldReply, fx: &mut Vec<Effect>) {
     }
     app.awaiting = None;
     match reply.purpose {
-        HoldPurpose::Capture => command_tensions(reply.tensions, fx),
+        HoldPurpose::Capture => {
+            app.poses.hold_target = Some(reply.tensions.clone());
+            command_tensions(reply.tensions, fx)
+        }
         HoldPurpose::Pretension => attach::pretensioned(app, reply.tensions, fx),
     }
 }

@@ -395,6 +395,7 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
     // so a loop that stalled (frames queued meanwhile) does not make every winch silent.
     let previous = app.now;
     app.now = now;
+    app.history.record(now, &app.wires);
     motion::update_fk(app);
     for i in 0..app.wire_count() {
         let w = &mut app.wires[i];

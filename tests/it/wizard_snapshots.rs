@@ -51,6 +51,20 @@ fn app_at(step: Step, color: bool) -> App {
             a.attach.selected = 2;
             a.attach.pretensioned = false;
             update_all(&mut a, [telemetry(3, 3.1, 0.0, 21.0, Mode::Impedance)]);
+            // Half a minute of w3 being pulled out and hooked on, for the live plots.
+            let start = a.now;
+            for k in 0..300 {
+                let s = k as f64 * 0.1;
+                let tension = if s < 20.0 { 5.0 } else { 50.0 };
+                let reading = 2.4 + 0.3 * (s / 20.0).min(1.0);
+                update_all(
+                    &mut a,
+                    [
+                        telemetry(2, reading, 0.0, tension, Mode::Tension),
+                        Msg::Tick(start + s),
+                    ],
+                );
+            }
         }
         Step::Poses => {
             let samples = true_samples(&a, 3);

@@ -13,7 +13,9 @@ use crate::link::protocol::Message;
 use crate::wizard::app::{App, AttachPhase, Confirm, Step};
 use crate::wizard::motion::{HoldPurpose, believed_pose, command_tensions, request_hold};
 use crate::wizard::msg::{Effect, JournalAction};
-use crate::wizard::view::{Theme, bar, mm};
+use crate::wizard::history::Quantity;
+use crate::wizard::view::plots::{Reference, gauge, time_series};
+use crate::wizard::view::{Theme, mm};
 
 /// Impedance for attaching: soft enough to pull out by hand.
 pub const ATTACH_STIFFNESS: f64 = 50.0;
@@ -205,9 +207,17 @@ pub fn detect_attachment(app: &mut App, i: usize) {
 }
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
-    let [table_area, help] =
-        Layout::vertical([Constraint::Min(4), Constraint::Length(3)]).areas(area);
     let n = app.wire_count();
+    // The table first (every wire when it fits), then the live plots; the hint only when
+    // the screen is tall (the key bar has the keys).
+    let help_h = if area.height >= 30 { 3 } else { 0 };
+    let table_h = (n as u16 + 3).min((area.height.saturating_sub(help_h) * 3 / 5).max(4));
+    let [table_area, plots_area, help] = Layout::vertical([
+        Constraint::Length(table_h),
+        Constraint::Min(0),
+        Constraint::Length(help_h),
+    ])
+    .areas(area);
     let visible = table_area.height.saturating_sub(3) as usize;
     let first = app
         .attach
@@ -222,12 +232,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             let w = &app.wires[i];
             let spec = &app.nominal.robot.wires[i];
             let tension = w.tension.unwrap_or(0.0);
-            let hold = app
-                .attach
-                .hold
-                .as_ref()
-                .and_then(|h| h.get(i).copied())
-                .unwrap_or(50.0);
+            let hold = app.attach.hold.as_ref().and_then(|h| h.get(i).copied());
             let phase = match app.attach.phase[i] {
                 AttachPhase::Waiting => Span::styled("waiting", t.dim()),
                 AttachPhase::Impedance => Span::styled("impedance: pull + hook", t.warn()),
@@ -256,8 +261,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 Cell::from(spec.name.clone()),
                 Cell::from(w.mode.mnemonic()),
                 Cell::from(format!("{tension:7.1}")),
-                Cell::from(bar(tension / (2.0 * hold).max(1.0), gauge_w)),
-                Cell::from(format!("{hold:6.0}")),
+                Cell::from(gauge(tension, spec.tension.max, hold, gauge_w)),
+                Cell::from(
+                    hold.map(|h| format!("{h:6.0}"))
+                        .unwrap_or_else(|| "     —".into()),
+                ),
                 Cell::from(paid),
                 Cell::from(Line::from(phase)),
                 Cell::from(Line::from(state)),
@@ -265,6 +273,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             .style(style)
         })
         .collect();
+    let top = app
+        .nominal
+        .robot
+        .wires
+        .iter()
+        .map(|w| w.tension.max)
+        .fold(0.0, f64::max);
     let table = Table::new(
         rows,
         [
@@ -280,7 +295,15 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     )
     .header(
         Row::new(vec![
-            "wire", "mode", "N", "tension", "hold N", "out mm", "phase", "state",
+            "wire".to_owned(),
+            "mode".to_owned(),
+            "N".to_owned(),
+            // The gauge's scale: zero to the wire's maximum; ┃ the hold target.
+            format!("0–{top:.0} N ┃hold"),
+            "hold N".to_owned(),
+            "out mm".to_owned(),
+            "phase".to_owned(),
+            "state".to_owned(),
         ])
         .style(t.title()),
     )
@@ -299,15 +322,58 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         }
     )));
     frame.render_widget(table, table_area);
-    let text = if app.session.simulated {
-        "i: impedance (soft: pull it by hand) · p: pull out (sim) · a: hook on (sim) · Enter: confirm · t: pretension all"
+    live_plots(frame, plots_area, app, app.attach.selected, app.attach.hold.as_deref(), &[], t);
+    if help_h > 0 {
+        let text = if app.session.simulated {
+            "i: impedance (soft: pull it by hand) · p: pull out (sim) · a: hook on (sim) · Enter: confirm · t: pretension all"
+        } else {
+            "i: impedance (soft: pull it out by hand and hook it on) · Enter: confirm the detected attachment · t: pretension all"
+        };
+        frame.render_widget(
+            Paragraph::new(vec![Line::from(text)])
+                .wrap(ratatui::widgets::Wrap { trim: true })
+                .block(Block::default().borders(Borders::TOP)),
+            help,
+        );
+    }
+}
+
+/// The tension and reading plots of steps 3 and 4 side by side (tension alone on a narrow
+/// screen): wire `selected` highlighted, its tension range and `target` (if any) drawn, and
+/// `extra` lines (the settle band).
+pub fn live_plots(
+    frame: &mut Frame,
+    area: Rect,
+    app: &App,
+    selected: usize,
+    target: Option<&[f64]>,
+    extra: &[Reference],
+    t: Theme,
+) {
+    let n = app.wire_count();
+    if n == 0 || area.height < 6 {
+        return;
+    }
+    let selected = selected.min(n - 1);
+    let range = app.nominal.robot.wires[selected].tension;
+    let mut refs = vec![
+        Reference::range(
+            &format!("▄ {:.0}–{:.0} N", range.min, range.max),
+            range.min,
+        ),
+        Reference::range("", range.max),
+    ];
+    if let Some(v) = target.and_then(|h| h.get(selected)) {
+        refs.push(Reference::target(format!("• target {v:.0} N"), *v));
+    }
+    for r in extra {
+        refs.push(Reference::target(r.name.clone(), r.value));
+    }
+    let [tension, reading] = if area.width >= 100 {
+        Layout::horizontal([Constraint::Percentage(55), Constraint::Percentage(45)]).areas(area)
     } else {
-        "i: impedance (soft: pull it out by hand and hook it on) · Enter: confirm the detected attachment · t: pretension all"
+        Layout::horizontal([Constraint::Fill(1), Constraint::Length(0)]).areas(area)
     };
-    frame.render_widget(
-        Paragraph::new(vec![Line::from(text)])
-            .wrap(ratatui::widgets::Wrap { trim: true })
-            .block(Block::default().borders(Borders::TOP)),
-        help,
-    );
+    time_series(frame, tension, app, Quantity::Tension, Some(selected), &refs, t);
+    time_series(frame, reading, app, Quantity::Reading, Some(selected), &[], t);
 }

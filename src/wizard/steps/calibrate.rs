@@ -5,7 +5,7 @@ use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::Style;
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Sparkline, Table};
+use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table};
 
 use crossterm::event::KeyCode;
 
@@ -15,6 +15,7 @@ use crate::model::Sample;
 use crate::profile::Profile;
 use crate::wizard::app::{App, PlanState, Step, auto_stages};
 use crate::wizard::msg::{CalibMsg, Effect, JournalAction, stage_list};
+use crate::wizard::view::plots::convergence;
 use crate::wizard::view::{Theme, bar, mm};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -174,6 +175,7 @@ pub fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
     app.calib.stage = None;
     app.calib.last = None;
     app.calib.costs.clear();
+    app.calib.rms.clear();
     app.calib.finished.clear();
     app.calib.result = None;
     app.calib.error = None;
@@ -225,6 +227,10 @@ pub fn on_progress(app: &mut App, job: u64, event: CalibMsg, fx: &mut Vec<Effect
         CalibMsg::Iteration(s, it) => {
             app.calib.stage = Some(s);
             app.calib.costs.push(it.cost);
+            let n = it.wire_rms.len().max(1) as f64;
+            app.calib
+                .rms
+                .push((it.wire_rms.iter().map(|r| r * r).sum::<f64>() / n).sqrt());
             app.calib.last = Some(it);
         }
         CalibMsg::StageFinished(r) => app.calib.finished.push(r),
@@ -388,31 +394,8 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         ),
         poses_area,
     );
-    // Convergence: log cost, scaled to integers.
-    let data: Vec<u64> = c
-        .costs
-        .iter()
-        .map(|v| ((v.max(1e-12)).log10() * 100.0 + 1300.0).max(0.0) as u64)
-        .collect();
-    let tail = &data[data
-        .len()
-        .saturating_sub(spark_area.width.saturating_sub(2) as usize)..];
-    let last_cost = c
-        .costs
-        .last()
-        .map(|v| format!(" cost {v:.3e} "))
-        .unwrap_or_default();
-    frame.render_widget(
-        Sparkline::default()
-            .block(
-                Block::default()
-                    .borders(Borders::ALL)
-                    .title(format!(" Convergence{last_cost}")),
-            )
-            .style(t.ok())
-            .data(tail),
-        spark_area,
-    );
+    // Convergence: cost and RMS per iteration on a log axis.
+    convergence(frame, spark_area, &c.costs, &c.rms, t);
     // Parameters and identifiability.
     // On a narrow screen the identifiability panel keeps what the parameter table leaves.
     let show_id = area.width >= 80;

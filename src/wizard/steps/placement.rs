@@ -2,7 +2,7 @@
 
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
-use ratatui::style::{Color, Style};
+use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols::Marker;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::canvas::{Canvas, Line as CLine, Points};
@@ -247,7 +247,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             t.warn(),
         ))),
         PlanState::Ready(p) => problems.push(Line::from(format!(
-            "feasible workspace: {:.0} % of the frame (grey)",
+            "feasible workspace: {:.0} % of the frame (dotted); 1…n planned poses in jog order, P platform",
             100.0 * p.workspace_share
         ))),
         other => problems.push(Line::from(format!(
@@ -275,8 +275,9 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     }
 }
 
-/// One projection of anchors (points), cables to the platform (lines), the platform
-/// outline and the planned poses.
+/// One projection, labelled: anchors by name (anchors over one another in this view share
+/// one label), cables to the platform (lines), the platform as `P`, the planned poses by
+/// their number in jog order, the wrench-feasible workspace as dots; axes in metres.
 fn view(
     frame: &mut Frame,
     area: Rect,
@@ -293,9 +294,72 @@ fn view(
         pick(Color::Green),
         pick(Color::Yellow),
     );
+    let block = Block::default()
+        .borders(Borders::ALL)
+        .title(title.to_owned());
+    let inner = block.inner(area);
+    frame.render_widget(block, area);
+    if inner.width < 12 || inner.height < 4 {
+        return;
+    }
     let robot = &app.nominal.robot;
     let (lo, hi) = robot.anchor_bounds();
     let pad = 0.1 * (hi - lo).max() + 0.1;
+    let (x0, x1) = (lo[a] - pad, hi[a] + pad);
+    let (y0, y1) = (lo[b] - pad, hi[b] + pad);
+    // Axes: the y labels in a left column, the x labels in the bottom row.
+    let label_w = 6u16;
+    let plot = Rect::new(
+        inner.x + label_w,
+        inner.y,
+        inner.width - label_w,
+        inner.height - 1,
+    );
+    let axis = ["x", "y", "z"];
+    let num = |v: f64| format!("{v:.1}");
+    for (row, v) in [(plot.y, y1), (plot.y + plot.height - 1, y0)] {
+        frame.render_widget(
+            Paragraph::new(format!("{:>5}", num(v))).style(t.dim()),
+            Rect::new(inner.x, row, label_w, 1),
+        );
+    }
+    frame.render_widget(
+        Paragraph::new(format!("{:>4}m", axis[b])).style(t.dim()),
+        Rect::new(inner.x, plot.y + plot.height / 2, label_w, 1),
+    );
+    let bottom = inner.y + inner.height - 1;
+    let x_text = format!("{} m", axis[a]);
+    let left = num(x0);
+    let right = num(x1);
+    let gap = usize::from(plot.width)
+        .saturating_sub(left.len() + right.len() + x_text.len())
+        / 2;
+    frame.render_widget(
+        Paragraph::new(format!(
+            "{left}{}{x_text}{}{right}",
+            " ".repeat(gap),
+            " ".repeat(gap)
+        ))
+        .style(t.dim()),
+        Rect::new(plot.x, bottom, plot.width, 1),
+    );
+    // Anchors within one character cell of each other share a label.
+    let cell = ((x1 - x0) / f64::from(plot.width)).max((y1 - y0) / f64::from(plot.height));
+    let mut groups: Vec<((f64, f64), Vec<&str>)> = Vec::new();
+    for w in &robot.wires {
+        let p = (w.anchor[a], w.anchor[b]);
+        match groups
+            .iter_mut()
+            .find(|(q, _)| (q.0 - p.0).abs() < 2.0 * cell && (q.1 - p.1).abs() < 2.0 * cell)
+        {
+            Some((_, names)) => names.push(&w.name),
+            None => groups.push((p, vec![&w.name])),
+        }
+    }
+    let labels: Vec<((f64, f64), String)> = groups
+        .into_iter()
+        .map(|(p, names)| (p, names.join(",")))
+        .collect();
     let anchors: Vec<(f64, f64)> = robot
         .wires
         .iter()
@@ -309,6 +373,7 @@ fn view(
             (p[a], p[b])
         })
         .collect();
+    let platform = (pose.position[a], pose.position[b]);
     let planned: Vec<(f64, f64)> = app
         .plan
         .ready()
@@ -325,14 +390,9 @@ fn view(
         .map(|p| p.workspace.iter().map(|q| (q[a], q[b])).collect())
         .unwrap_or_default();
     let canvas = Canvas::default()
-        .block(
-            Block::default()
-                .borders(Borders::ALL)
-                .title(title.to_owned()),
-        )
         .marker(Marker::Braille)
-        .x_bounds([lo[a] - pad, hi[a] + pad])
-        .y_bounds([lo[b] - pad, hi[b] + pad])
+        .x_bounds([x0, x1])
+        .y_bounds([y0, y1])
         .paint(move |ctx| {
             ctx.draw(&Points {
                 coords: &workspace,
@@ -347,15 +407,26 @@ fn view(
                     color: blue,
                 });
             }
-            ctx.draw(&Points {
-                coords: &planned,
-                color: green,
-            });
             ctx.layer();
-            ctx.draw(&Points {
-                coords: &anchors,
-                color: yellow,
-            });
+            for (k, &(x, y)) in planned.iter().enumerate() {
+                ctx.print(
+                    x,
+                    y,
+                    Span::styled(format!("{}", k + 1), Style::default().fg(green)),
+                );
+            }
+            ctx.print(
+                platform.0,
+                platform.1,
+                Span::styled("P", Style::default().fg(yellow).add_modifier(Modifier::BOLD)),
+            );
+            for ((x, y), name) in &labels {
+                ctx.print(
+                    *x,
+                    *y,
+                    Span::styled(name.clone(), Style::default().fg(yellow)),
+                );
+            }
         });
-    frame.render_widget(canvas, area);
+    frame.render_widget(canvas, plot);
 }

@@ -12,7 +12,8 @@ use nalgebra::Vector6;
 use super::{Binding, attach};
 use crate::model::Pose;
 use crate::wizard::app::{App, Confirm, ExternalSource, JOG_STEPS, Motion};
-use crate::wizard::capture::{DWELL, begin_hold};
+use crate::wizard::capture::{DWELL, SETTLE_SPEED, SETTLE_TENSION_SD, SETTLE_TENSION_SHARE, begin_hold};
+use crate::wizard::view::plots::Reference;
 use crate::wizard::motion::{ensure_base, jog_to};
 use crate::wizard::msg::{Effect, JournalAction};
 use crate::wizard::view::{Theme, mm};
@@ -241,7 +242,55 @@ fn pose_text(p: &Pose) -> String {
     )
 }
 
+/// The wire the step-4 plots highlight: while holding, the one furthest from settled
+/// (its tension's distance from the hold target against its settle limit); otherwise the
+/// one selected in step 3.
+fn highlighted(app: &App) -> usize {
+    let Some(target) = &app.poses.hold_target else {
+        return app.attach.selected;
+    };
+    (0..app.wire_count())
+        .map(|i| {
+            let off = app.wires[i].tension.zip(target.get(i)).map(|(v, t)| (v - t).abs());
+            (i, off.unwrap_or(0.0) / settle_limit(app, i))
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
+        .unwrap_or(app.attach.selected)
+}
+
+/// The tension spread over the dwell that still counts as settled for wire `i`, N.
+fn settle_limit(app: &App, i: usize) -> f64 {
+    SETTLE_TENSION_SD.max(SETTLE_TENSION_SHARE * app.nominal.robot.wires[i].tension.max)
+}
+
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
+    // Tall screens: the live plots under the poses and the platform.
+    let plots_h = if area.height >= 28 { area.height / 3 } else { 0 };
+    let [area, plots] =
+        Layout::vertical([Constraint::Min(0), Constraint::Length(plots_h)]).areas(area);
+    if plots_h > 0 {
+        let w = highlighted(app);
+        let holding = matches!(app.poses.motion, Motion::Settling);
+        let target = app
+            .poses
+            .hold_target
+            .as_deref()
+            .filter(|_| holding)
+            .or(app.attach.hold.as_deref());
+        // While settling, the band the tension must stay in (±1σ limit about the target).
+        let band: Vec<Reference> = match target.and_then(|h| h.get(w)) {
+            Some(v) if holding => {
+                let l = settle_limit(app, w);
+                vec![
+                    Reference::target(format!("• settle band ±{l:.0} N for {DWELL:.0} s"), v + l),
+                    Reference::target(String::new(), v - l),
+                ]
+            }
+            _ => Vec::new(),
+        };
+        attach::live_plots(frame, plots, app, w, target, &band, t);
+    }
     // On a narrow screen the plan gets just what its x y z need, the platform the rest.
     let narrow = area.width < 110;
     let [left, right] = if narrow {
@@ -356,7 +405,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 .zip(app.poses.window.front())
                 .map(|(b, a)| b.t - a.t)
                 .unwrap_or(0.0);
-            Span::styled(format!("settling {held:.1}/{DWELL:.1} s"), t.warn())
+            Span::styled(
+                format!(
+                    "settling {held:.1}/{DWELL:.1} s (every winch < {:.0} mm/s, tension steady)",
+                    SETTLE_SPEED * 1e3
+                ),
+                t.warn(),
+            )
         }
         Motion::AwaitingExternal => Span::styled("type the external pose", t.warn()),
     };

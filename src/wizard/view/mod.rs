@@ -16,6 +16,8 @@ use ratatui::widgets::{Block, Borders, Clear, Paragraph, Wrap};
 use super::app::{App, Editing, Overlay, PLACEMENT_COLUMNS, Step};
 use super::steps;
 
+pub mod plots;
+
 /// Styles, with and without colour (NO_COLOR): without, emphasis is bold, reverse video and
 /// underline only.
 #[derive(Debug, Clone, Copy)]
