@@ -1,6 +1,8 @@
-//! TUI budget (DESIGN.md §6): one frame with 32 wires in ≤ 2 ms. Renders the calibration
-//! step (the busiest screen: residual, pose and parameter tables, sparkline) of a 32-wire
-//! robot mid-run into ratatui's TestBackend, at 160 × 48 and 80 × 24.
+//! TUI budget (DESIGN.md §6): one frame with 32 wires in ≤ 2 ms. Renders into ratatui's
+//! TestBackend, at 160 × 48 and 80 × 24, a 32-wire robot's calibration step mid-run
+//! (residual, pose and parameter tables, the convergence chart over 200 iterations) and its
+//! attachment and pose steps with a full 30 s history (32 wires × 300 points in each of
+//! the tension and reading charts).
 //! Run: `cargo bench --bench wizard`.
 
 use std::hint::black_box;
@@ -83,6 +85,7 @@ fn app() -> App {
     app.calib.running = true;
     app.calib.stage = Some(Stage::Joint);
     app.calib.costs = (0..200).map(|k| 1e6 / (1.0 + k as f64)).collect();
+    app.calib.rms = (0..200).map(|k| 1e-2 / (1.0 + k as f64)).collect();
     app.calib.sample_ids = (0..poses).map(|j| format!("p{}", j + 1)).collect();
     app.calib.finished.push(StageReport {
         stage: Stage::Loop,
@@ -103,17 +106,42 @@ fn app() -> App {
     app
 }
 
+/// Half a minute of 20 Hz ticks with every wire's tension and reading moving.
+fn with_history(mut app: App, step: Step) -> App {
+    app.step = step;
+    for k in 0..600 {
+        let t = k as f64 * 0.05;
+        for (i, w) in app.wires.iter_mut().enumerate() {
+            w.tension = Some(50.0 + 30.0 * (t * 0.5 + i as f64).sin());
+            w.reading = 3.0 + 0.2 * (t * 0.2 + i as f64 * 0.3).cos();
+        }
+        app.now = t;
+        app.history.record(t, &app.wires);
+    }
+    app.attach.hold = Some(vec![50.0; 32]);
+    app.poses.hold_target = Some(vec![60.0; 32]);
+    app
+}
+
 fn frames(c: &mut Criterion) {
-    let app = app();
-    for (w, h) in [(160u16, 48u16), (80, 24)] {
-        let mut terminal = Terminal::new(TestBackend::new(w, h)).expect("test backend");
-        c.bench_function(&format!("calibration step, 32 wires, {w}x{h}"), |b| {
-            b.iter(|| {
-                terminal
-                    .draw(|f| view::draw(f, black_box(&app)))
-                    .expect("draw");
-            })
-        });
+    let calibration = app();
+    let attachment = with_history(app(), Step::Attachment);
+    let poses = with_history(app(), Step::Poses);
+    for (name, app) in [
+        ("calibration", &calibration),
+        ("attachment", &attachment),
+        ("poses", &poses),
+    ] {
+        for (w, h) in [(160u16, 48u16), (80, 24)] {
+            let mut terminal = Terminal::new(TestBackend::new(w, h)).expect("test backend");
+            c.bench_function(&format!("{name} step, 32 wires, {w}x{h}"), |b| {
+                b.iter(|| {
+                    terminal
+                        .draw(|f| view::draw(f, black_box(app)))
+                        .expect("draw");
+                })
+            });
+        }
     }
 }
 

@@ -23,7 +23,10 @@ use crate::report::Report;
                   A journal's calibration is run again as the wizard ran it, so the numbers \
                   are the profile's. A profile whose calibration.samples journal is still \
                   readable gets the session's details from it; otherwise the report shows \
-                  what the profile holds and says what it leaves out."
+                  what the profile holds and says what it leaves out. The wizard's export \
+                  step writes the same report beside the profile it writes.\n\n\
+                  Exit codes: 0 written, 2 bad input (not a journal of a session that \
+                  calibrated, not a calibrated profile, --out exists without --force)."
 )]
 pub struct Args {
     /// A session journal (JSON Lines) or a calibrated profile (YAML)

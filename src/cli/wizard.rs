@@ -48,11 +48,16 @@ pub fn builtin_scenario() -> Result<Scenario, BuiltinError> {
                   a recommissioning. 1 Reconfiguration: what changed (winches moved, new \
                   platform, pulleys replaced, encoders re-homed) sets the free parameters, \
                   the pose plan and the predicted accuracy. 2 Winch placement: the surveyed \
-                  geometry, editable, with top and side views. 3 Wire attachment under \
-                  impedance control, then pretension. 4 Jog-and-hold pose sequence, samples \
-                  captured once the platform settles. 5 Staged calibration with live \
-                  residual tables. 6 Export: the calibrated profile, its diff, the push to \
-                  the controllers.\n\n\
+                  geometry, editable, with labelled top and side views (axes in m, anchor \
+                  names, the platform P, the planned poses numbered in jog order). 3 Wire \
+                  attachment under impedance control, then pretension, with tension gauges \
+                  on each wire's absolute range and live plots of every wire's tension and \
+                  reading over the last 30 s. 4 Jog-and-hold pose sequence, samples \
+                  captured once the platform settles (the plots show the settle band). 5 \
+                  Staged calibration with live residual tables and the cost and RMS per \
+                  iteration on a log axis. 6 Export: the calibrated profile, its diff, the \
+                  push to the controllers; a commissioning report (wirecal-report(1)) is \
+                  written beside the profile as .html.\n\n\
                   With no backend flag the wizard runs on a simulated lab robot built into \
                   the binary (fixtures/sim/lab-moved.yaml). Every frame, action and sample \
                   goes to a session journal (wirecal-session(5)) under OUT_DIR/sessions; \

@@ -174,10 +174,7 @@ fn geometry(o: &mut String, r: &Report) {
                 let (nx, ny) = (f.px(n.anchor[a]), f.py(n.anchor[b]));
                 // The arrow starts at the nominal (hollow circle) and ends where the
                 // enlarged shift puts it; the calibrated anchor is the filled dot.
-                let (ex, ey) = (
-                    nx + (cx - nx) * k,
-                    ny + (cy - ny) * k,
-                );
+                let (ex, ey) = (nx + (cx - nx) * k, ny + (cy - ny) * k);
                 let _ = write!(
                     o,
                     r#"<circle cx="{nx:.1}" cy="{ny:.1}" r="3.2" fill="none" stroke="{NOMINAL}" stroke-width="1.2"/>"#
@@ -262,10 +259,14 @@ fn residuals(o: &mut String, r: &Report) {
             .map(|v| v * 1e3)
             .fold(FLOOR_MM * 10.0, f64::max);
         let top = 10f64.powf(hi.log10().ceil());
-        let f = Frame::log(760.0, 240.0, (0.0, names.len() as f64), (FLOOR_MM, top))
-            .categorical();
+        let f = Frame::log(760.0, 240.0, (0.0, names.len() as f64), (FLOOR_MM, top)).categorical();
         o.push_str("<figure>");
-        f.open(o, "RMS reading residual per wire and stage", "wire", "RMS residual (mm, log)");
+        f.open(
+            o,
+            "RMS reading residual per wire and stage",
+            "wire",
+            "RMS residual (mm, log)",
+        );
         let group = (f.px(1.0) - f.px(0.0)) * 0.8;
         let bar = group / stages.len() as f64;
         // Each stage its own grey and its own hatch-free fill order, named in the legend
@@ -373,7 +374,13 @@ fn pose_scatter(o: &mut String, r: &Report) {
                 px - 3.5,
                 py - 3.5
             );
-            svg::text(o, px + 6.0, py - 4.0, "start", &format!("{id}: external set aside"));
+            svg::text(
+                o,
+                px + 6.0,
+                py - 4.0,
+                "start",
+                &format!("{id}: external set aside"),
+            );
             marked.push(format!("{id} (external pose set aside, readings kept)"));
         } else if outlier {
             let _ = write!(
@@ -412,18 +419,19 @@ fn pose_scatter(o: &mut String, r: &Report) {
         .map(|e| format!("{}: {}", e.id, e.reason))
         .collect();
     if !excluded.is_empty() {
-        let _ = write!(
-            o,
-            "<p>Samples left out: {}</p>",
-            esc(&excluded.join("; "))
-        );
+        let _ = write!(o, "<p>Samples left out: {}</p>", esc(&excluded.join("; ")));
     }
 }
 
 /// The last stage's free parameters; from a profile alone, its estimates and 1σ.
 fn parameter_rows(r: &Report) -> Vec<ParameterEstimate> {
     if let Some(sol) = &r.solution
-        && let Some(last) = sol.summary.stages.iter().rev().find(|s| !s.parameters.is_empty())
+        && let Some(last) = sol
+            .summary
+            .stages
+            .iter()
+            .rev()
+            .find(|s| !s.parameters.is_empty())
     {
         return last.parameters.clone();
     }
@@ -612,7 +620,10 @@ fn fit(o: &mut String, r: &Report) {
             760.0,
             180.0,
             (0.0, n as f64 + 1.0),
-            (10f64.powf(lo.log10().floor()), 10f64.powf(hi.log10().ceil())),
+            (
+                10f64.powf(lo.log10().floor()),
+                10f64.powf(hi.log10().ceil()),
+            ),
         );
         o.push_str("<figure>");
         f.open(
@@ -629,7 +640,13 @@ fn fit(o: &mut String, r: &Report) {
             f.px(0.0),
             f.px(n as f64 + 1.0)
         );
-        svg::text(o, f.px(0.3), y - 3.0, "start", "weak below this line (10⁻³ of the largest)");
+        svg::text(
+            o,
+            f.px(0.3),
+            y - 3.0,
+            "start",
+            "weak below this line (10⁻³ of the largest)",
+        );
         for (k, v) in id.singular_values.iter().enumerate() {
             let (x, y) = (f.px(k as f64 + 1.0), f.py(v.max(lo)));
             let _ = write!(

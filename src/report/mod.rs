@@ -229,6 +229,7 @@ fn recorded_label(contents: &crate::session::journal::JournalContents) -> Option
     contents
         .records
         .iter()
+        .rev()
         .filter_map(|(_, r)| match &r.entry {
             Entry::Action { text } => match JournalAction::parse(text) {
                 JournalAction::Label(l) => Some(l),
@@ -236,7 +237,7 @@ fn recorded_label(contents: &crate::session::journal::JournalContents) -> Option
             },
             _ => None,
         })
-        .last()
+        .next()
 }
 
 /// The pushes to the controllers the journal records.

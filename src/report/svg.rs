@@ -154,7 +154,7 @@ impl Frame {
 
 /// About `n` round tick values covering `[lo, hi]`.
 pub fn ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
-    if !(hi > lo) || !lo.is_finite() || !hi.is_finite() {
+    if hi <= lo || !lo.is_finite() || !hi.is_finite() {
         return Vec::new();
     }
     let raw = (hi - lo) / n.max(1) as f64;
@@ -182,7 +182,7 @@ pub fn num(v: f64) -> String {
 
 /// A round factor (1, 2 or 5 × 10ⁿ) near `k`, at least 1.
 pub fn round_factor(k: f64) -> f64 {
-    if !(k > 1.0) || !k.is_finite() {
+    if k.is_nan() || k <= 1.0 || !k.is_finite() {
         return 1.0;
     }
     let mag = 10f64.powf(k.log10().floor());
@@ -235,8 +235,13 @@ mod tests {
 
     #[test]
     fn ticks_are_round_and_cover_the_range() {
-        assert_eq!(ticks(-2.2, 2.2, 4), vec![-2.0, -1.0, 0.0, 1.0, 2.0]);
-        assert_eq!(ticks(0.0, 0.5, 5), vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5]);
+        assert_eq!(ticks(-2.2, 2.2, 5), vec![-2.0, -1.0, 0.0, 1.0, 2.0]);
+        assert_eq!(ticks(-2.2, 2.2, 4), vec![-2.0, 0.0, 2.0]);
+        let t = ticks(0.0, 0.5, 5);
+        assert_eq!(t.len(), 6);
+        for (k, v) in t.iter().enumerate() {
+            assert!((v - 0.1 * k as f64).abs() < 1e-12, "{t:?}");
+        }
         assert!(ticks(1.0, 1.0, 5).is_empty());
         assert!(ticks(f64::NAN, 1.0, 5).is_empty());
     }

@@ -42,7 +42,8 @@ impl History {
         if let Some(last) = self.rows.back() {
             if now < last.t {
                 self.rows.clear();
-            } else if now - last.t < SPACING {
+            } else if now - last.t < SPACING * 0.9 {
+                // (0.9: ticks 50 ms apart on a jittery clock still give a row every other.)
                 return;
             }
         }
@@ -116,14 +117,17 @@ mod tests {
             let t = k as f64 * 0.05;
             h.record(t, &wires(Some(t), 2.0 * t));
         }
-        let s = h.series(0, Quantity::Tension, 49.95);
-        // 0.05 s ticks, 0.1 s spacing: every other tick, over the last 30 s.
-        assert_eq!(s.len(), 301);
-        assert!(s[0].0 >= -SPAN && s.last().unwrap().0 == 0.0);
-        assert_eq!(s.last().unwrap().1, 49.95);
-        let r = h.series(0, Quantity::Reading, 49.95);
-        assert_eq!(r.last().unwrap().1, 99.9);
-        assert_eq!(h.range(Quantity::Reading).map(|(_, hi)| hi), Some(99.9));
+        let end = 999.0 * 0.05;
+        let s = h.series(0, Quantity::Tension, end);
+        // 0.05 s ticks, 0.1 s spacing: every other tick, over the last 30 s (the row at
+        // exactly 30 s back stays or goes with the rounding of the tick times).
+        assert!((300..=301).contains(&s.len()), "{} rows", s.len());
+        let (age, last) = *s.last().unwrap();
+        assert!(s[0].0 >= -SPAN && age > -SPACING && age <= 0.0, "{s:?}");
+        assert_eq!(last, end + age);
+        let r = h.series(0, Quantity::Reading, end);
+        assert_eq!(r.last().unwrap().1, 2.0 * last);
+        assert_eq!(h.range(Quantity::Reading).map(|(_, hi)| hi), Some(2.0 * last));
     }
 
     #[test]

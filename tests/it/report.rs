@@ -19,14 +19,21 @@ fn well_formed(text: &str) -> Result<(), String> {
     let mut i = 0;
     let mut stack: Vec<String> = Vec::new();
     let mut roots = 0;
-    let at = |i: usize| format!("byte {i}: …{}…", &text[i.saturating_sub(20)..(i + 20).min(text.len())]);
+    let at = |i: usize| {
+        format!(
+            "byte {i}: …{}…",
+            &text[i.saturating_sub(20)..(i + 20).min(text.len())]
+        )
+    };
     let entity = |i: usize| -> Result<usize, String> {
-        let end = text[i..].find(';').ok_or_else(|| format!("{}: & without ;", at(i)))?;
+        let end = text[i..]
+            .find(';')
+            .ok_or_else(|| format!("{}: & without ;", at(i)))?;
         let name = &text[i + 1..i + end];
         let ok = matches!(name, "amp" | "lt" | "gt" | "quot" | "apos")
-            || name.strip_prefix("#x").is_some_and(|h| {
-                !h.is_empty() && h.chars().all(|c| c.is_ascii_hexdigit())
-            })
+            || name
+                .strip_prefix("#x")
+                .is_some_and(|h| !h.is_empty() && h.chars().all(|c| c.is_ascii_hexdigit()))
             || name
                 .strip_prefix('#')
                 .is_some_and(|d| !d.is_empty() && d.chars().all(|c| c.is_ascii_digit()));
@@ -53,10 +60,7 @@ fn well_formed(text: &str) -> Result<(), String> {
                 match stack.pop() {
                     Some(open) if open == name => {}
                     other => {
-                        return Err(format!(
-                            "{}: </{name}> closes {other:?}",
-                            at(i)
-                        ));
+                        return Err(format!("{}: </{name}> closes {other:?}", at(i)));
                     }
                 }
                 i += end + 1;
@@ -165,8 +169,19 @@ fn external_references(html: &str) -> Vec<String> {
     let lower = html.to_lowercase();
     let mut found = Vec::new();
     for needle in [
-        "<script", "<link", "<img", "<iframe", "<object", "<embed", "src=", "href=", "url(",
-        "@import", "@font-face", "javascript:", "xlink:",
+        "<script",
+        "<link",
+        "<img",
+        "<iframe",
+        "<object",
+        "<embed",
+        "src=",
+        "href=",
+        "url(",
+        "@import",
+        "@font-face",
+        "javascript:",
+        "xlink:",
     ] {
         if lower.contains(needle) {
             found.push(needle.to_owned());
@@ -188,7 +203,10 @@ fn external_references(html: &str) -> Vec<String> {
 fn the_reference_check_catches_a_fetch() {
     assert!(external_references("<p>fine</p>").is_empty());
     assert_eq!(external_references("<img src=\"a.png\"/>").len(), 2);
-    assert_eq!(external_references("<style>@import url(x)</style>").len(), 2);
+    assert_eq!(
+        external_references("<style>@import url(x)</style>").len(),
+        2
+    );
     assert_eq!(
         external_references("<svg xmlns=\"http://www.w3.org/2000/svg\"></svg>").len(),
         0
@@ -280,9 +298,10 @@ fn every_recorded_session_reports_its_profile() {
             out.to_str().unwrap(),
         ]);
         check_report(&html, name);
-        let expected =
-            Profile::load(&repo_path(&format!("fixtures/sessions/{name}.expected.yaml")))
-                .unwrap();
+        let expected = Profile::load(&repo_path(&format!(
+            "fixtures/sessions/{name}.expected.yaml"
+        )))
+        .unwrap();
         assert_holds_numbers(&html, &expected, name);
         // The session's details: per-pose residuals, the fit, predicted against achieved.
         for part in [
@@ -321,7 +340,10 @@ fn the_faults_report_marks_the_set_aside_pose() {
         .filter(|e| e.contains("set aside"))
         .map(|e| e.split(':').next().unwrap().to_owned())
         .collect();
-    assert!(!set_aside.is_empty(), "the faults session sets a pose aside");
+    assert!(
+        !set_aside.is_empty(),
+        "the faults session sets a pose aside"
+    );
     for id in set_aside {
         assert!(
             html.contains(&format!("{id}: external set aside")),
@@ -348,7 +370,13 @@ fn a_profile_reports_with_its_session_and_against_the_previous() {
     assert_holds_numbers(&html, &p, "lab-moved profile");
     assert!(html.contains("Against the previous profile"));
     // w6 was re-homed by 35 cm: its offset change is in the diff, significant.
-    assert!(html.contains(&format!("<td class=\"l\">w6</td><td class=\"l\">offset</td>")));
+    let row = "<td class=\"l\">w6</td><td class=\"l\">offset</td>";
+    let at = html.find(row).expect("w6 offset in the diff");
+    let tail = &html[at..at + html[at..].find("</tr>").unwrap()];
+    assert!(
+        tail.contains("<b>yes</b>"),
+        "w6 offset not significant: {tail}"
+    );
     // The creation time is the profile's.
     assert!(html.contains(&p.provenance.as_ref().unwrap().created));
 }
@@ -367,7 +395,10 @@ fn a_profile_without_its_session_says_what_it_leaves_out() {
     assert!(o.status.success(), "{}", stderr(&o));
     let html = std::fs::read_to_string(&out).unwrap();
     check_report(&html, "crane profile alone");
-    assert!(html.contains("are not at hand"), "no note on what is left out");
+    assert!(
+        html.contains("are not at hand"),
+        "no note on what is left out"
+    );
     let p = Profile::load(&profile).unwrap();
     assert_holds_numbers(&html, &p, "crane profile alone");
 }
@@ -380,7 +411,11 @@ fn bad_inputs_are_refused_naming_them() {
     // A nominal profile has nothing calibrated to report.
     let o = wirecal(&["report", &crate::common::lab(), "--out", out_s]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("not a calibrated profile"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("not a calibrated profile"),
+        "{}",
+        stderr(&o)
+    );
     assert!(!out.exists());
     // An existing --out only with --force.
     std::fs::write(&out, "keep").unwrap();
@@ -393,7 +428,11 @@ fn bad_inputs_are_refused_naming_them() {
     std::fs::remove_file(&out).unwrap();
     let o = wirecal(&["report", "/nonexistent/s.jsonl", "--out", out_s]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("/nonexistent/s.jsonl"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("/nonexistent/s.jsonl"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 fn browser() -> Option<PathBuf> {
@@ -420,7 +459,9 @@ fn png_size(path: &Path) -> Option<(u32, u32)> {
 #[test]
 fn the_report_renders_in_a_headless_browser() {
     let Some(chromium) = browser() else {
-        eprintln!("skipped: no chromium (or chromium-browser, google-chrome) on PATH to render the report");
+        eprintln!(
+            "skipped: no chromium (or chromium-browser, google-chrome) on PATH to render the report"
+        );
         return;
     };
     let dir = tempfile::tempdir().unwrap();

@@ -11,9 +11,9 @@ use crossterm::event::KeyCode;
 use super::Binding;
 use crate::link::protocol::Message;
 use crate::wizard::app::{App, AttachPhase, Confirm, Step};
+use crate::wizard::history::Quantity;
 use crate::wizard::motion::{HoldPurpose, believed_pose, command_tensions, request_hold};
 use crate::wizard::msg::{Effect, JournalAction};
-use crate::wizard::history::Quantity;
 use crate::wizard::view::plots::{Reference, gauge, time_series};
 use crate::wizard::view::{Theme, mm};
 
@@ -322,7 +322,15 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         }
     )));
     frame.render_widget(table, table_area);
-    live_plots(frame, plots_area, app, app.attach.selected, app.attach.hold.as_deref(), &[], t);
+    live_plots(
+        frame,
+        plots_area,
+        app,
+        app.attach.selected,
+        app.attach.hold.as_deref(),
+        &[],
+        t,
+    );
     if help_h > 0 {
         let text = if app.session.simulated {
             "i: impedance (soft: pull it by hand) · p: pull out (sim) · a: hook on (sim) · Enter: confirm · t: pretension all"
@@ -357,10 +365,7 @@ pub fn live_plots(
     let selected = selected.min(n - 1);
     let range = app.nominal.robot.wires[selected].tension;
     let mut refs = vec![
-        Reference::range(
-            &format!("▄ {:.0}–{:.0} N", range.min, range.max),
-            range.min,
-        ),
+        Reference::range(&format!("▄ {:.0}–{:.0} N", range.min, range.max), range.min),
         Reference::range("", range.max),
     ];
     if let Some(v) = target.and_then(|h| h.get(selected)) {
@@ -374,6 +379,22 @@ pub fn live_plots(
     } else {
         Layout::horizontal([Constraint::Fill(1), Constraint::Length(0)]).areas(area)
     };
-    time_series(frame, tension, app, Quantity::Tension, Some(selected), &refs, t);
-    time_series(frame, reading, app, Quantity::Reading, Some(selected), &[], t);
+    time_series(
+        frame,
+        tension,
+        app,
+        Quantity::Tension,
+        Some(selected),
+        &refs,
+        t,
+    );
+    time_series(
+        frame,
+        reading,
+        app,
+        Quantity::Reading,
+        Some(selected),
+        &[],
+        t,
+    );
 }

@@ -87,7 +87,9 @@ pub fn report(app: &App) -> Option<Effect> {
     let mut export = vec![format!("profile written: {}", profile.display())];
     match &app.export.pushed {
         Some(lines) => {
-            export.push("pushed to the controllers (rig check, backup, read-write-save-verify):".into());
+            export.push(
+                "pushed to the controllers (rig check, backup, read-write-save-verify):".into(),
+            );
             export.extend(lines.iter().cloned());
         }
         None => export.push("not pushed to the controllers yet".into()),

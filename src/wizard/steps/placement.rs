@@ -331,9 +331,7 @@ fn view(
     let x_text = format!("{} m", axis[a]);
     let left = num(x0);
     let right = num(x1);
-    let gap = usize::from(plot.width)
-        .saturating_sub(left.len() + right.len() + x_text.len())
-        / 2;
+    let gap = usize::from(plot.width).saturating_sub(left.len() + right.len() + x_text.len()) / 2;
     frame.render_widget(
         Paragraph::new(format!(
             "{left}{}{x_text}{}{right}",
@@ -418,7 +416,10 @@ fn view(
             ctx.print(
                 platform.0,
                 platform.1,
-                Span::styled("P", Style::default().fg(yellow).add_modifier(Modifier::BOLD)),
+                Span::styled(
+                    "P",
+                    Style::default().fg(yellow).add_modifier(Modifier::BOLD),
+                ),
             );
             for ((x, y), name) in &labels {
                 ctx.print(

@@ -12,10 +12,12 @@ use nalgebra::Vector6;
 use super::{Binding, attach};
 use crate::model::Pose;
 use crate::wizard::app::{App, Confirm, ExternalSource, JOG_STEPS, Motion};
-use crate::wizard::capture::{DWELL, SETTLE_SPEED, SETTLE_TENSION_SD, SETTLE_TENSION_SHARE, begin_hold};
-use crate::wizard::view::plots::Reference;
+use crate::wizard::capture::{
+    DWELL, SETTLE_SPEED, SETTLE_TENSION_SD, SETTLE_TENSION_SHARE, begin_hold,
+};
 use crate::wizard::motion::{ensure_base, jog_to};
 use crate::wizard::msg::{Effect, JournalAction};
+use crate::wizard::view::plots::Reference;
 use crate::wizard::view::{Theme, mm};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -251,7 +253,10 @@ fn highlighted(app: &App) -> usize {
     };
     (0..app.wire_count())
         .map(|i| {
-            let off = app.wires[i].tension.zip(target.get(i)).map(|(v, t)| (v - t).abs());
+            let off = app.wires[i]
+                .tension
+                .zip(target.get(i))
+                .map(|(v, t)| (v - t).abs());
             (i, off.unwrap_or(0.0) / settle_limit(app, i))
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
@@ -266,7 +271,11 @@ fn settle_limit(app: &App, i: usize) -> f64 {
 
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
     // Tall screens: the live plots under the poses and the platform.
-    let plots_h = if area.height >= 28 { area.height / 3 } else { 0 };
+    let plots_h = if area.height >= 28 {
+        area.height / 3
+    } else {
+        0
+    };
     let [area, plots] =
         Layout::vertical([Constraint::Min(0), Constraint::Length(plots_h)]).areas(area);
     if plots_h > 0 {

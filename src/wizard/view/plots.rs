@@ -95,30 +95,39 @@ pub fn time_series(
             (a - pad, b + pad)
         }
     };
-    let refs: Vec<[(f64, f64); 2]> = references
-        .iter()
-        .map(|r| [(-SPAN, y(r.value)), (0.0, y(r.value))])
-        .collect();
-    let mut datasets = Vec::with_capacity(n + references.len());
-    for (i, s) in series.iter().enumerate() {
-        if Some(i) == selected {
-            continue;
-        }
-        datasets.push(
-            Dataset::default()
-                .marker(Marker::Braille)
-                .graph_type(GraphType::Line)
-                .style(t.dim())
-                .data(s),
-        );
+    // The reference lines, one scatter per marker (a point per column reads as a line; one
+    // layer for all lines of a kind).
+    let columns = usize::from(area.width).max(2);
+    let mut lines: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
+    for r in references {
+        let k = usize::from(r.marker != Marker::Bar);
+        lines[k]
+            .extend((0..=columns).map(|c| (-SPAN + SPAN * c as f64 / columns as f64, y(r.value))));
     }
-    for (r, points) in references.iter().zip(&refs) {
+    // The other wires as one scatter of braille dots (a point every 0.1 s reads as a
+    // line): the chart draws each dataset on a layer of its own, and 32 layers would cost
+    // the frame budget.
+    let others: Vec<(f64, f64)> = series
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| Some(*i) != selected)
+        .flat_map(|(_, s)| s.iter().copied())
+        .collect();
+    let mut datasets = Vec::with_capacity(4);
+    datasets.push(
+        Dataset::default()
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Scatter)
+            .style(t.dim())
+            .data(&others),
+    );
+    for marker in [Marker::Bar, Marker::Dot] {
         datasets.push(
             Dataset::default()
-                .marker(r.marker)
-                .graph_type(GraphType::Line)
+                .marker(marker)
+                .graph_type(GraphType::Scatter)
                 .style(t.warn())
-                .data(points),
+                .data(&lines[usize::from(marker == Marker::Dot)]),
         );
     }
     // The legend goes in the title: a chart's own legend is hidden when the plot is small,
@@ -161,16 +170,11 @@ pub fn time_series(
     };
     let chart = Chart::new(datasets)
         .block(Block::default().borders(Borders::ALL).title(title))
-        .x_axis(
-            Axis::default()
-                .title("s")
-                .bounds([-SPAN, 0.0])
-                .labels(vec![
-                    Span::raw(format!("-{SPAN:.0}")),
-                    Span::raw("-15"),
-                    Span::raw("now"),
-                ]),
-        )
+        .x_axis(Axis::default().title("s").bounds([-SPAN, 0.0]).labels(vec![
+            Span::raw(format!("-{SPAN:.0}")),
+            Span::raw("-15"),
+            Span::raw("now"),
+        ]))
         .y_axis(
             Axis::default()
                 .title(unit)
@@ -204,8 +208,12 @@ pub fn convergence(frame: &mut Frame, area: Rect, costs: &[f64], rms: &[f64], t:
     }
     let (lo, hi) = (lo.floor(), hi.ceil().max(lo.floor() + 1.0));
     let iterations = costs.len().max(2) as f64;
+    // The legend is the title; on a narrow panel without the figures.
     let last = match (costs.last(), rms.last()) {
-        (Some(c), Some((_, r))) => format!(": cost ▀▄ {c:.2e}, RMS • {:.3} mm ", 10f64.powf(*r)),
+        (Some(c), Some((_, r))) if area.width >= 46 => {
+            format!(": cost ▀▄ {c:.2e}, RMS • {:.3} mm ", 10f64.powf(*r))
+        }
+        (Some(_), Some(_)) => ": cost ▀▄ RMS mm • ".to_owned(),
         _ => " not run ".to_owned(),
     };
     let datasets = vec![
@@ -225,24 +233,25 @@ pub fn convergence(frame: &mut Frame, area: Rect, costs: &[f64], rms: &[f64], t:
         .block(
             Block::default()
                 .borders(Borders::ALL)
-                .title(Line::from(vec![Span::raw(" Convergence"), Span::raw(last)])),
+                .title(Line::from(vec![
+                    Span::raw(if area.width >= 46 { " Convergence" } else { "" }),
+                    Span::raw(last),
+                ])),
         )
         .x_axis(
             Axis::default()
                 .title("it")
                 .bounds([1.0, iterations])
-                .labels(vec![Span::raw("1"), Span::raw(format!("{}", costs.len().max(2)))]),
-        )
-        .y_axis(
-            Axis::default()
-                .title("log")
-                .bounds([lo, hi])
                 .labels(vec![
-                    Span::raw(format!("1e{lo:.0}")),
-                    Span::raw(format!("1e{mid:.0}")),
-                    Span::raw(format!("1e{hi:.0}")),
+                    Span::raw("1"),
+                    Span::raw(format!("{}", costs.len().max(2))),
                 ]),
         )
+        .y_axis(Axis::default().title("log").bounds([lo, hi]).labels(vec![
+            Span::raw(format!("1e{lo:.0}")),
+            Span::raw(format!("1e{mid:.0}")),
+            Span::raw(format!("1e{hi:.0}")),
+        ]))
         .legend_position(None);
     frame.render_widget(chart, area);
 }
