@@ -435,6 +435,32 @@ fn bad_inputs_are_refused_naming_them() {
     );
 }
 
+#[test]
+fn the_export_step_writes_the_report_beside_the_profile() {
+    // `wirecal replay` runs the wizard's export step as the session did.
+    let dir = tempfile::tempdir().unwrap();
+    let session = repo_path("fixtures/sessions/lab-moved.jsonl");
+    let o = wirecal(&[
+        "replay",
+        session.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let robot = dir.path().join("lab-8x4m");
+    let profile = std::fs::read_dir(&robot)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "yaml"))
+        .expect("profile written");
+    let html = std::fs::read_to_string(profile.with_extension("html")).expect("report beside");
+    check_report(&html, "export step");
+    let written = Profile::load(&profile).unwrap();
+    assert_holds_numbers(&html, &written, "export step");
+    assert!(html.contains(&format!("profile written: {}", profile.display())));
+    assert!(html.contains(&written.provenance.as_ref().unwrap().created));
+}
+
 fn browser() -> Option<PathBuf> {
     ["chromium", "chromium-browser", "google-chrome"]
         .iter()

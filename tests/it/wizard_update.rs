@@ -594,13 +594,30 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     assert_eq!(profile.label, "recommissioning");
     assert!(profile.calibration.is_some());
     assert!(a.has_unexported());
-    send(
+    let fx = send(
         &mut a,
         [Msg::Exported(Ok(
             "/tmp/x/lab-8x4m/t-recommissioning.yaml".into()
         ))],
     );
     assert!(!a.has_unexported());
+    // The commissioning report goes beside the profile, from the session's calibration.
+    let report = |fx: &[Effect]| {
+        fx.iter()
+            .find_map(|e| match e {
+                Effect::WriteReport(r) => Some(r.clone()),
+                _ => None,
+            })
+            .unwrap_or_else(|| panic!("no report written: {fx:?}"))
+    };
+    let r = report(&fx);
+    assert_eq!(
+        r.profile,
+        std::path::PathBuf::from("/tmp/x/lab-8x4m/t-recommissioning.yaml")
+    );
+    assert_eq!(r.solution.used.len(), 12);
+    assert!(r.predicted.is_some());
+    assert!(r.export.iter().any(|l| l.contains("not pushed")), "{:?}", r.export);
     // `p` shows what will change on which controller and asks first.
     let fx = send(&mut a, [ch('p')]);
     assert!(!has(&fx, |e| matches!(e, Effect::Push(_))), "{fx:?}");
@@ -615,7 +632,7 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     let fx = send(&mut a, [ch('y')]);
     assert!(has(&fx, |e| matches!(e, Effect::Push(_))));
     assert!(a.export.pushing);
-    send(
+    let fx = send(
         &mut a,
         [Msg::Pushed {
             lines: vec!["w1 ok".into()],
@@ -623,6 +640,8 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
         }],
     );
     assert!(!a.export.pushing);
+    // Written again, now saying what reached the controllers.
+    assert!(report(&fx).export.iter().any(|l| l == "w1 ok"));
     // Going back to add poses reruns the calibration on the new sample set.
     send(&mut a, [key(KeyCode::BackTab), key(KeyCode::BackTab)]);
     assert_eq!(a.step, Step::Poses);
