@@ -97,7 +97,7 @@ impl Report {
         }
         export.extend(pushes(&contents));
         Ok(Report {
-            date: exported_date(rec.exported.as_deref()),
+            date: exported_date(rec.exported.as_deref()).or_else(|| session_start(&contents)),
             calibrated,
             nominal: Some(nominal),
             solution: Some(solution),
@@ -174,7 +174,16 @@ impl Report {
 
     /// A report from a session journal (JSON Lines) or a profile (YAML), by content.
     pub fn from_path(path: &Path) -> Result<Report, String> {
-        let head = crate::fsutil::read_regular(path, JOURNAL_LIMIT)
+        use std::io::Read as _;
+        // The first bytes tell a journal from a profile; a journal can be large, so only
+        // they are read here (and never from a FIFO or a device, which could block).
+        let meta = std::fs::metadata(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        if !meta.is_file() {
+            return Err(format!("{}: not a regular file", path.display()));
+        }
+        let mut head = Vec::with_capacity(4096);
+        std::fs::File::open(path)
+            .and_then(|f| f.take(4096).read_to_end(&mut head))
             .map_err(|e| format!("{}: {e}", path.display()))?;
         let first = head.iter().find(|b| !b.is_ascii_whitespace());
         if first == Some(&b'{') {
@@ -267,6 +276,21 @@ fn pushes(contents: &crate::session::journal::JournalContents) -> Vec<String> {
     } else {
         out
     }
+}
+
+/// When the session started (its journal's first `session` record), UTC.
+fn session_start(contents: &crate::session::journal::JournalContents) -> Option<String> {
+    use crate::session::journal::Entry;
+    contents.records.iter().find_map(|(_, r)| match &r.entry {
+        Entry::Session { unix_time, .. } if unix_time.is_finite() && *unix_time >= 0.0 => {
+            let t = std::time::UNIX_EPOCH + std::time::Duration::from_secs_f64(*unix_time);
+            Some(format!(
+                "{} (the session's start)",
+                crate::profile::store::utc_stamp(t).1
+            ))
+        }
+        _ => None,
+    })
 }
 
 /// The creation time of the profile the session wrote: its provenance if it is still

@@ -127,7 +127,10 @@ mod tests {
         assert_eq!(last, end + age);
         let r = h.series(0, Quantity::Reading, end);
         assert_eq!(r.last().unwrap().1, 2.0 * last);
-        assert_eq!(h.range(Quantity::Reading).map(|(_, hi)| hi), Some(2.0 * last));
+        assert_eq!(
+            h.range(Quantity::Reading).map(|(_, hi)| hi),
+            Some(2.0 * last)
+        );
     }
 
     #[test]

@@ -433,6 +433,20 @@ fn bad_inputs_are_refused_naming_them() {
         "{}",
         stderr(&o)
     );
+    // A device is refused at once, not read.
+    let o = wirecal(&["report", "/dev/null", "--out", out_s]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("not a regular file"), "{}", stderr(&o));
+    // A journal of a session that never calibrated has nothing to report.
+    let empty = dir.path().join("empty.jsonl");
+    std::fs::write(
+        &empty,
+        "{\"t\":0.0,\"kind\":\"action\",\"text\":\"wizard.label x\"}\n",
+    )
+    .unwrap();
+    let o = wirecal(&["report", empty.to_str().unwrap(), "--out", out_s]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(!out.exists());
 }
 
 #[test]

@@ -617,7 +617,11 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     );
     assert_eq!(r.solution.used.len(), 12);
     assert!(r.predicted.is_some());
-    assert!(r.export.iter().any(|l| l.contains("not pushed")), "{:?}", r.export);
+    assert!(
+        r.export.iter().any(|l| l.contains("not pushed")),
+        "{:?}",
+        r.export
+    );
     // `p` shows what will change on which controller and asks first.
     let fx = send(&mut a, [ch('p')]);
     assert!(!has(&fx, |e| matches!(e, Effect::Push(_))), "{fx:?}");
