@@ -412,6 +412,7 @@ fn pose_scatter(o: &mut String, r: &Report) {
             format!("Marked: {}.", esc(&marked.join(", ")))
         }
     );
+    per_wire(o, r);
     let excluded: Vec<String> = sol
         .summary
         .excluded
@@ -421,6 +422,93 @@ fn pose_scatter(o: &mut String, r: &Report) {
     if !excluded.is_empty() {
         let _ = write!(o, "<p>Samples left out: {}</p>", esc(&excluded.join("; ")));
     }
+}
+
+/// Per wire, the signed reading residual of every pose at the estimate: one small plot a
+/// wire, the same scale for all; ▲ a residual over 3× the wire's median (and 0.1 mm), □ a
+/// pose whose external measurement was set aside.
+fn per_wire(o: &mut String, r: &Report) {
+    let (Some(sol), Some(res)) = (&r.solution, &r.residuals) else {
+        return;
+    };
+    let names: Vec<&str> = r
+        .calibrated
+        .robot
+        .wires
+        .iter()
+        .map(|w| w.name.as_str())
+        .collect();
+    let largest = res
+        .iter()
+        .flatten()
+        .map(|v| v.abs() * 1e3)
+        .fold(1e-3, f64::max);
+    let m = largest * 1.1;
+    o.push_str("<figure><div class=\"grid\">");
+    for (i, name) in names.iter().enumerate() {
+        let v: Vec<f64> = res
+            .iter()
+            .map(|row| row.get(i).copied().unwrap_or(f64::NAN) * 1e3)
+            .collect();
+        let mut abs: Vec<f64> = v
+            .iter()
+            .map(|x| x.abs())
+            .filter(|x| x.is_finite())
+            .collect();
+        abs.sort_by(f64::total_cmp);
+        let median = abs.get(abs.len() / 2).copied().unwrap_or(0.0);
+        let f = Frame::new(230.0, 140.0, (0.0, v.len() as f64 + 1.0), (-m, m), false);
+        o.push_str("<div style=\"flex: 1 1 42mm\">");
+        f.open(o, &format!("{name}: residual per pose"), "pose", "mm");
+        let zero = f.py(0.0);
+        let _ = write!(
+            o,
+            r##"<line x1="{:.1}" y1="{zero:.1}" x2="{:.1}" y2="{zero:.1}" stroke="#999"/>"##,
+            f.px(0.0),
+            f.px(v.len() as f64 + 1.0)
+        );
+        svg::text(o, f.px(0.3), 24.0, "start", name);
+        for (j, &x) in v.iter().enumerate() {
+            if !x.is_finite() {
+                continue;
+            }
+            let id = sol.used.get(j).map(String::as_str).unwrap_or("?");
+            let (px, py) = (f.px(j as f64 + 1.0), f.py(x));
+            if sol.summary.outliers.iter().any(|e| e.id == id) {
+                let _ = write!(
+                    o,
+                    r#"<rect x="{:.1}" y="{:.1}" width="6" height="6" fill="none" stroke="{WARN}" stroke-width="1.2"><title>{}: external set aside</title></rect>"#,
+                    px - 3.0,
+                    py - 3.0,
+                    esc(id)
+                );
+            } else if x.abs() > 3.0 * median && x.abs() > 0.1 {
+                let _ = write!(
+                    o,
+                    r#"<polygon points="{px:.1},{:.1} {:.1},{:.1} {:.1},{:.1}" fill="{WARN}"><title>{}: outlier</title></polygon>"#,
+                    py - 4.0,
+                    px - 3.5,
+                    py + 2.5,
+                    px + 3.5,
+                    py + 2.5,
+                    esc(id)
+                );
+                svg::text(o, px + 4.0, py - 3.0, "start", id);
+            } else {
+                let _ = write!(
+                    o,
+                    r#"<circle cx="{px:.1}" cy="{py:.1}" r="2" fill="{CALIBRATED}"/>"#
+                );
+            }
+        }
+        svg::close(o);
+        o.push_str("</div>");
+    }
+    let _ = write!(
+        o,
+        "</div><figcaption>Per wire, the reading residual (model − reading, mm) of every pose in capture order at the estimate: ● a pose, ▲ over 3× the wire's median and 0.1 mm (named), □ a pose whose external measurement was set aside. Same scale, ±{:.3} mm, for every wire.</figcaption></figure>",
+        m
+    );
 }
 
 /// The last stage's free parameters; from a profile alone, its estimates and 1σ.

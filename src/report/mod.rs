@@ -33,6 +33,9 @@ pub struct Report {
     /// Predicted 1σ per free parameter (Cramér–Rao at the nominal geometry for the poses),
     /// in the order of the last stage's parameters.
     pub predicted: Option<Vec<Option<f64>>>,
+    /// Reading residuals `model − reading` at the estimate, m: per sample used (in the order
+    /// of the solution's `used`) and wire.
+    pub residuals: Option<Vec<Vec<f64>>>,
     /// `--previous`: its path and the profile.
     pub previous: Option<(String, Profile)>,
     /// What the report was made from (a path, or "wizard session").
@@ -90,6 +93,7 @@ impl Report {
         let calibrated =
             calibrated_profile(&nominal, &problem.layout, &solution, &provenance, &label);
         let predicted = predicted(&problem, &nominal, &solution);
+        let residuals = residuals_of(&problem, &solution);
         let mut export = Vec::new();
         match &rec.exported {
             Some(p) => export.push(format!("profile written: {p}")),
@@ -102,6 +106,7 @@ impl Report {
             nominal: Some(nominal),
             solution: Some(solution),
             predicted,
+            residuals,
             previous: None,
             source: path.display().to_string(),
             session_sha256: Some(rec.session_sha256.unwrap_or(provenance.samples_sha256)),
@@ -163,6 +168,7 @@ impl Report {
                 nominal: None,
                 solution: None,
                 predicted: None,
+                residuals: None,
                 previous: None,
                 source: path.display().to_string(),
                 date,
@@ -199,6 +205,7 @@ impl Report {
         nominal: Profile,
         solution: Solution,
         predicted: Option<Vec<Option<f64>>>,
+        residuals: Option<Vec<Vec<f64>>>,
         export: Vec<String>,
     ) -> Report {
         Report {
@@ -211,6 +218,7 @@ impl Report {
             nominal: Some(nominal),
             solution: Some(solution),
             predicted,
+            residuals,
             previous: None,
             source: "wizard session".into(),
             export,
@@ -332,6 +340,15 @@ fn predicted(
         poses: solution.estimate.poses.clone(),
     };
     cramer_rao(problem, &truth).ok()
+}
+
+/// The reading residuals of the problem's samples at the solution's estimate, m (`None`
+/// when the two do not line up sample for sample, or a pose is singular).
+pub fn residuals_of(problem: &crate::calib::Problem, solution: &Solution) -> Option<Vec<Vec<f64>>> {
+    if solution.estimate.poses.len() != problem.samples.len() {
+        return None;
+    }
+    crate::calib::problem::residuals(problem, &solution.estimate).ok()
 }
 
 fn same_geometry(a: &Profile, b: &Profile) -> bool {

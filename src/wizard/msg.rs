@@ -66,6 +66,8 @@ pub struct ReportRequest {
     pub solution: Solution,
     /// The plan's predicted 1σ, in layout order.
     pub predicted: Option<Vec<Option<f64>>>,
+    /// Reading residuals per sample used and wire, m.
+    pub residuals: Option<Vec<Vec<f64>>>,
     pub export: Vec<String>,
 }
 
@@ -78,6 +80,7 @@ impl ReportRequest {
             self.nominal,
             self.solution,
             self.predicted,
+            self.residuals,
             self.export,
         );
         let out = crate::report::beside(&self.profile);

@@ -35,7 +35,10 @@ fn written(out: &Path) -> Vec<PathBuf> {
                 .unwrap()
                 .filter_map(|e| e.ok())
             {
-                found.push(f.path());
+                // The profiles (each has its commissioning report beside it, `.html`).
+                if f.path().extension().is_some_and(|x| x == "yaml") {
+                    found.push(f.path());
+                }
             }
         }
     }
@@ -64,6 +67,11 @@ fn replays_to_its_expected_profile(name: &str) {
     // output directory held).
     let files = written(&out);
     assert_eq!(files.len(), 1, "{files:?}");
+    // Beside the profile, its commissioning report.
+    assert!(
+        files[0].with_extension("html").is_file(),
+        "no report beside {files:?}"
+    );
     let ours = Profile::load(&files[0]).unwrap();
     let theirs = Profile::load(Path::new(&expected(name))).unwrap();
     assert_eq!(comparable_yaml(&ours), comparable_yaml(&theirs));

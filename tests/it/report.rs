@@ -309,6 +309,7 @@ fn every_recorded_session_reports_its_profile() {
             "Scaled singular values",
             "Predicted and achieved accuracy",
             "<b>Fit:</b>",
+            "residual per pose</title>",
         ] {
             assert!(html.contains(part), "{name}: no {part}");
         }

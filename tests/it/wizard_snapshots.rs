@@ -177,6 +177,35 @@ fn step_4_shows_each_winch_mode_and_tension() {
     insta::assert_snapshot!("4-poses-not-holding-80x24", render(&a, 80, 24).0);
 }
 
+/// Holding a pose: the plots highlight the wire furthest from settled (w5 still swings),
+/// draw its hold target and name the settle test's figures, and the motion line says what settled means.
+#[test]
+fn step_4_while_settling_shows_the_settle_band() {
+    let mut a = app_at(Step::Poses, true);
+    // Twenty seconds of the platform coming to rest: w5 swings about its 60 N target
+    // longest, the others sit on theirs.
+    let start = a.now;
+    for k in 0..200 {
+        let s = k as f64 * 0.1;
+        for (i, w) in a.wires.iter_mut().enumerate() {
+            let swing = if i == 4 { 40.0 * (-s / 8.0).exp() } else { 0.0 };
+            w.tension = Some(60.0 + swing * (s * 3.0).sin());
+            w.reading = 2.5 + 0.01 * i as f64;
+        }
+        a.history.record(start + s, &a.wires);
+    }
+    a.now = start + 19.9;
+    a.wires[4].tension = Some(75.0);
+    a.poses.hold_target = Some(vec![60.0; 8]);
+    a.poses.motion = wirecal::wizard::app::Motion::Settling;
+    let text = render(&a, 160, 48).0;
+    assert!(text.contains("w5 thick"), "{text}");
+    assert!(text.contains("• target 60"), "{text}");
+    assert!(text.contains("/7.5 N over 1 s"), "{text}");
+    assert!(text.contains("every winch < 2 mm/s"), "{text}");
+    insta::assert_snapshot!("4-poses-settling-160x48", text);
+}
+
 /// Typing a label: the key bar says F12 is the E-stop (Space is a space).
 #[test]
 fn the_key_bar_names_the_estop_key_while_typing() {

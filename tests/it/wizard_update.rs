@@ -617,6 +617,10 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     );
     assert_eq!(r.solution.used.len(), 12);
     assert!(r.predicted.is_some());
+    // One residual per sample used and wire, all well under a millimetre on true samples.
+    let res = r.residuals.as_ref().expect("residuals");
+    assert_eq!((res.len(), res[0].len()), (12, 8));
+    assert!(res.iter().flatten().all(|v| v.abs() < 1e-3), "{res:?}");
     assert!(
         r.export.iter().any(|l| l.contains("not pushed")),
         "{:?}",

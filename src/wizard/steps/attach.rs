@@ -348,7 +348,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
 
 /// The tension and reading plots of steps 3 and 4 side by side (tension alone on a narrow
 /// screen): wire `selected` highlighted, its tension range and `target` (if any) drawn, and
-/// `extra` lines (the settle band).
+/// `extra` lines or notes (the settle test's figures).
 pub fn live_plots(
     frame: &mut Frame,
     area: Rect,
@@ -369,13 +369,17 @@ pub fn live_plots(
         Reference::range("", range.max),
     ];
     if let Some(v) = target.and_then(|h| h.get(selected)) {
-        refs.push(Reference::target(format!("• target {v:.0} N"), *v));
+        refs.push(Reference::target(format!("• target {v:.0}"), *v));
     }
     for r in extra {
-        refs.push(Reference::target(r.name.clone(), r.value));
+        refs.push(Reference {
+            name: r.name.clone(),
+            value: r.value,
+            marker: r.marker,
+        });
     }
     let [tension, reading] = if area.width >= 100 {
-        Layout::horizontal([Constraint::Percentage(55), Constraint::Percentage(45)]).areas(area)
+        Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(area)
     } else {
         Layout::horizontal([Constraint::Fill(1), Constraint::Length(0)]).areas(area)
     };

@@ -84,6 +84,17 @@ pub fn report(app: &App) -> Option<Effect> {
     let profile = app.export.written.clone()?;
     let solution = app.calib.result.as_deref()?.clone();
     let predicted = app.plan.ready().map(|p| p.predicted.clone());
+    // The per-reading residuals, from the same problem the calibration solved.
+    let residuals = app.plan.ready().and_then(|plan| {
+        let problem = super::calibrate::calibration_problem(
+            &app.nominal,
+            app.captured_samples(),
+            plan.layout.clone(),
+            app.pose_sigma(),
+        )
+        .ok()?;
+        crate::report::residuals_of(&problem, &solution)
+    });
     let mut export = vec![format!("profile written: {}", profile.display())];
     match &app.export.pushed {
         Some(lines) => {
@@ -99,6 +110,7 @@ pub fn report(app: &App) -> Option<Effect> {
         nominal: app.nominal.clone(),
         solution,
         predicted,
+        residuals,
         export,
     })))
 }

@@ -15,6 +15,7 @@ use crate::wizard::app::{App, Confirm, ExternalSource, JOG_STEPS, Motion};
 use crate::wizard::capture::{
     DWELL, SETTLE_SPEED, SETTLE_TENSION_SD, SETTLE_TENSION_SHARE, begin_hold,
 };
+use crate::wizard::history::Quantity;
 use crate::wizard::motion::{ensure_base, jog_to};
 use crate::wizard::msg::{Effect, JournalAction};
 use crate::wizard::view::plots::Reference;
@@ -244,20 +245,36 @@ fn pose_text(p: &Pose) -> String {
     )
 }
 
-/// The wire the step-4 plots highlight: while holding, the one furthest from settled
-/// (its tension's distance from the hold target against its settle limit); otherwise the
-/// one selected in step 3.
+/// Wire `i`'s tension over the last [`DWELL`] s from the plots' history: mean and
+/// standard deviation, N — what the capture's settle test looks at.
+fn recent_tension(app: &App, i: usize) -> Option<(f64, f64)> {
+    let s: Vec<f64> = app
+        .history
+        .series(i, Quantity::Tension, app.now)
+        .into_iter()
+        .filter(|(t, _)| *t >= -DWELL)
+        .map(|(_, v)| v)
+        .collect();
+    if s.len() < 2 {
+        return None;
+    }
+    let k = s.len() as f64;
+    let mean = s.iter().sum::<f64>() / k;
+    let sd = (s.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / k).sqrt();
+    Some((mean, sd))
+}
+
+/// The wire the step-4 plots highlight: while holding, the one furthest from settled (its
+/// tension's spread over the last second against its settle limit); otherwise the one
+/// selected in step 3.
 fn highlighted(app: &App) -> usize {
-    let Some(target) = &app.poses.hold_target else {
+    if !matches!(app.poses.motion, Motion::Settling) {
         return app.attach.selected;
-    };
+    }
     (0..app.wire_count())
         .map(|i| {
-            let off = app.wires[i]
-                .tension
-                .zip(target.get(i))
-                .map(|(v, t)| (v - t).abs());
-            (i, off.unwrap_or(0.0) / settle_limit(app, i))
+            let sd = recent_tension(app, i).map_or(0.0, |(_, sd)| sd);
+            (i, sd / settle_limit(app, i))
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(i, _)| i)
@@ -287,15 +304,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
             .as_deref()
             .filter(|_| holding)
             .or(app.attach.hold.as_deref());
-        // While settling, the band the tension must stay in (±1σ limit about the target).
-        let band: Vec<Reference> = match target.and_then(|h| h.get(w)) {
-            Some(v) if holding => {
-                let l = settle_limit(app, w);
-                vec![
-                    Reference::target(format!("• settle band ±{l:.0} N for {DWELL:.0} s"), v + l),
-                    Reference::target(String::new(), v - l),
-                ]
-            }
+        // While settling: the settle test's figures for this wire, its tension's spread
+        // over the last second against the spread allowed.
+        let band: Vec<Reference> = match recent_tension(app, w) {
+            Some((_, sd)) if holding => vec![Reference::note(format!(
+                "settle σ {sd:.1}/{:.1} N over {DWELL:.0} s",
+                settle_limit(app, w)
+            ))],
             _ => Vec::new(),
         };
         attach::live_plots(frame, plots, app, w, target, &band, t);

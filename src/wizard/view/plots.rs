@@ -2,7 +2,7 @@
 //! convergence of a calibration on a log axis (step 5), and tension gauges on the wire's
 //! absolute range. Nothing is told by colour alone: the highlighted wire is drawn thick
 //! (half blocks) and named in the legend, the others thin (braille); the tension range is
-//! drawn with `▄`, the target with `•`, each named in the legend.
+//! drawn with `▄`, the target with `•`, each named in the plot's title.
 
 use ratatui::Frame;
 use ratatui::layout::Rect;
@@ -29,6 +29,16 @@ impl Reference {
             name: name.to_owned(),
             value,
             marker: Marker::Bar,
+        }
+    }
+
+    /// A figure named in the title only, not drawn (the settle test's spread: on a log
+    /// axis a ±7.5 N band is thinner than a row, and drawn it would hide the trace).
+    pub fn note(name: String) -> Reference {
+        Reference {
+            name,
+            value: f64::NAN,
+            marker: Marker::Dot,
         }
     }
 
@@ -98,9 +108,10 @@ pub fn time_series(
     // The reference lines, one scatter per marker (a point per column reads as a line; one
     // layer for all lines of a kind).
     let columns = usize::from(area.width).max(2);
+    const KINDS: [Marker; 2] = [Marker::Bar, Marker::Dot];
     let mut lines: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
-    for r in references {
-        let k = usize::from(r.marker != Marker::Bar);
+    for r in references.iter().filter(|r| r.value.is_finite()) {
+        let k = KINDS.iter().position(|m| *m == r.marker).unwrap_or(1);
         lines[k]
             .extend((0..=columns).map(|c| (-SPAN + SPAN * c as f64 / columns as f64, y(r.value))));
     }
@@ -121,20 +132,23 @@ pub fn time_series(
             .style(t.dim())
             .data(&others),
     );
-    for marker in [Marker::Bar, Marker::Dot] {
+    for (marker, points) in KINDS.iter().zip(&lines) {
+        if points.is_empty() {
+            continue;
+        }
         datasets.push(
             Dataset::default()
-                .marker(marker)
+                .marker(*marker)
                 .graph_type(GraphType::Scatter)
                 .style(t.warn())
-                .data(&lines[usize::from(marker == Marker::Dot)]),
+                .data(points),
         );
     }
     // The legend goes in the title: a chart's own legend is hidden when the plot is small,
     // and these names are what tells the lines apart without colour.
     let mut title = match what {
-        Quantity::Tension => " Tension N (log), 30 s".to_owned(),
-        Quantity::Reading => " Reading m, 30 s".to_owned(),
+        Quantity::Tension => " Tension N (log, 30 s)".to_owned(),
+        Quantity::Reading => " Reading m (30 s)".to_owned(),
     };
     if let Some(i) = selected.filter(|&i| i < n) {
         title.push_str(&format!(" · {} thick", app.nominal.robot.wires[i].name));
