@@ -458,7 +458,7 @@ fn per_wire(o: &mut String, r: &Report) {
         abs.sort_by(f64::total_cmp);
         let median = abs.get(abs.len() / 2).copied().unwrap_or(0.0);
         let f = Frame::new(230.0, 140.0, (0.0, v.len() as f64 + 1.0), (-m, m), false);
-        o.push_str("<div style=\"flex: 1 1 42mm\">");
+        o.push_str("<div style=\"flex: 0 1 31%\">");
         f.open(o, &format!("{name}: residual per pose"), "pose", "mm");
         let zero = f.py(0.0);
         let _ = write!(

@@ -617,10 +617,13 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     );
     assert_eq!(r.solution.used.len(), 12);
     assert!(r.predicted.is_some());
-    // One residual per sample used and wire, all well under a millimetre on true samples.
+    // One residual per sample used and wire, at the readings' noise (about 0.3 mm RMS here,
+    // against a 1 mm σ assumed), so nowhere near a geometry error of centimetres.
     let res = r.residuals.as_ref().expect("residuals");
     assert_eq!((res.len(), res[0].len()), (12, 8));
-    assert!(res.iter().flatten().all(|v| v.abs() < 1e-3), "{res:?}");
+    let rms = (res.iter().flatten().map(|v| v * v).sum::<f64>() / 96.0).sqrt();
+    assert!(rms < 1e-3 && rms > 0.0, "rms {rms}");
+    assert!(res.iter().flatten().all(|v| v.abs() < 5e-3), "{res:?}");
     assert!(
         r.export.iter().any(|l| l.contains("not pushed")),
         "{:?}",
