@@ -389,6 +389,8 @@ pub struct PoseState {
     /// an arrived pose does not fill the journal with 20 frames a second per winch.
     pub sent: Option<(Vec<f64>, f64)>,
     pub pending_sample: Option<Captured>,
+    /// The tensions the capture hold commands, N (the plots' target lines).
+    pub hold_target: Option<Vec<f64>>,
 }
 
 impl PoseState {
@@ -414,8 +416,10 @@ pub struct CalibState {
     pub running: bool,
     pub stage: Option<Stage>,
     pub last: Option<IterationReport>,
-    /// Cost of every iteration so far, for the sparkline.
+    /// Cost of every iteration so far, for the convergence plot.
     pub costs: Vec<f64>,
+    /// RMS reading residual over every wire at each iteration so far, m.
+    pub rms: Vec<f64>,
     pub finished: Vec<StageReport>,
     pub result: Option<Box<Solution>>,
     pub error: Option<String>,
@@ -452,6 +456,8 @@ pub struct ExportState {
     pub planned: Option<Box<crate::export::PushPlan>>,
     pub pushing: bool,
     pub pushed: Option<Vec<String>>,
+    /// The commissioning report beside the profile, or why it was not written.
+    pub report: Option<Result<PathBuf, String>>,
 }
 
 /// How the wizard was started (fixed for the session).
@@ -499,6 +505,8 @@ pub struct App {
     pub poses: PoseState,
     pub calib: CalibState,
     pub export: ExportState,
+    /// The last 30 s of tensions and readings, for the live plots.
+    pub history: super::history::History,
     /// Wizard time, s (from ticks).
     pub now: f64,
     /// The latest notice for the operator (errors, confirmations).
@@ -567,8 +575,10 @@ impl App {
                 fk_estimate: None,
                 sent: None,
                 pending_sample: None,
+                hold_target: None,
             },
             calib: CalibState::default(),
+            history: Default::default(),
             export: ExportState::default(),
             reconfig,
             profiles: vec![(session_source.clone(), nominal.clone())],

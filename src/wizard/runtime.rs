@@ -319,6 +319,10 @@ pub fn execute(effect: Effect, backend: &mut dyn Backend, tx: &Sender<Msg>) {
             }
             let _ = tx.send(Msg::Exported(result));
         }
+        // Rendering the report takes about a millisecond: no worker needed.
+        Effect::WriteReport(request) => {
+            let _ = tx.send(Msg::Reported(request.write()));
+        }
         Effect::PlanPush(profile) => backend.plan_push(*profile, tx.clone()),
         Effect::Push(plan) => backend.push(*plan, tx.clone()),
         Effect::Plan(request) => {

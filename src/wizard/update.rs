@@ -57,9 +57,11 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
                 app.notice = Some(format!("wrote {}", path.display()));
                 app.export.written = Some(path);
                 app.export.error = None;
+                fx.extend(export::report(app));
             }
             Err(e) => app.export.error = Some(e),
         },
+        Msg::Reported(result) => app.export.report = Some(result),
         Msg::WinchLimits(limits) => {
             app.winch_speed_max = limits
                 .into_iter()
@@ -82,6 +84,8 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
             });
             fx.push(Effect::Journal(JournalAction::Pushed { ok }));
             app.export.pushed = Some(lines);
+            // The report says what reached the controllers.
+            fx.extend(export::report(app));
         }
     }
     fx
@@ -395,6 +399,7 @@ fn on_tick(app: &mut App, now: f64, fx: &mut Vec<Effect>) {
     // so a loop that stalled (frames queued meanwhile) does not make every winch silent.
     let previous = app.now;
     app.now = now;
+    app.history.record(now, &app.wires);
     motion::update_fk(app);
     for i in 0..app.wire_count() {
         let w = &mut app.wires[i];

@@ -28,6 +28,7 @@ mod plan;
 mod profile;
 mod protocol;
 mod replay;
+mod report;
 mod sag_calibration;
 mod statics;
 mod stretch;

@@ -594,13 +594,41 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     assert_eq!(profile.label, "recommissioning");
     assert!(profile.calibration.is_some());
     assert!(a.has_unexported());
-    send(
+    let fx = send(
         &mut a,
         [Msg::Exported(Ok(
             "/tmp/x/lab-8x4m/t-recommissioning.yaml".into()
         ))],
     );
     assert!(!a.has_unexported());
+    // The commissioning report goes beside the profile, from the session's calibration.
+    let report = |fx: &[Effect]| {
+        fx.iter()
+            .find_map(|e| match e {
+                Effect::WriteReport(r) => Some(r.clone()),
+                _ => None,
+            })
+            .unwrap_or_else(|| panic!("no report written: {fx:?}"))
+    };
+    let r = report(&fx);
+    assert_eq!(
+        r.profile,
+        std::path::PathBuf::from("/tmp/x/lab-8x4m/t-recommissioning.yaml")
+    );
+    assert_eq!(r.solution.used.len(), 12);
+    assert!(r.predicted.is_some());
+    // One residual per sample used and wire, at the readings' noise (about 0.3 mm RMS here,
+    // against a 1 mm σ assumed), so nowhere near a geometry error of centimetres.
+    let res = r.residuals.as_ref().expect("residuals");
+    assert_eq!((res.len(), res[0].len()), (12, 8));
+    let rms = (res.iter().flatten().map(|v| v * v).sum::<f64>() / 96.0).sqrt();
+    assert!(rms < 1e-3 && rms > 0.0, "rms {rms}");
+    assert!(res.iter().flatten().all(|v| v.abs() < 5e-3), "{res:?}");
+    assert!(
+        r.export.iter().any(|l| l.contains("not pushed")),
+        "{:?}",
+        r.export
+    );
     // `p` reads what the controllers hold, shows what will change on which and asks first.
     let fx = send(&mut a, [ch('p')]);
     let Some(Effect::PlanPush(pushed_profile)) =
@@ -693,7 +721,7 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
     let fx = send(&mut a, [ch('y')]);
     assert!(has(&fx, |e| matches!(e, Effect::Push(p) if **p == held)));
     assert!(a.export.pushing);
-    send(
+    let fx = send(
         &mut a,
         [Msg::Pushed {
             lines: vec!["w1 ok".into()],
@@ -701,6 +729,8 @@ fn calibration_runs_on_entry_streams_progress_and_is_accepted_into_export() {
         }],
     );
     assert!(!a.export.pushing);
+    // Written again, now saying what reached the controllers.
+    assert!(report(&fx).export.iter().any(|l| l == "w1 ok"));
     // Controllers that already hold the profile: nothing to ask.
     send(&mut a, [ch('p')]);
     let fx = send(

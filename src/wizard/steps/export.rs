@@ -13,7 +13,7 @@ use crate::calib::samples::write_csv;
 use crate::export::PushPlan;
 use crate::profile::Profile;
 use crate::wizard::app::{App, Confirm};
-use crate::wizard::msg::{Effect, JournalAction};
+use crate::wizard::msg::{Effect, JournalAction, ReportRequest};
 use crate::wizard::view::{Theme, mm};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -107,6 +107,43 @@ pub fn push(app: &mut App, fx: &mut Vec<Effect>) {
     }
 }
 
+/// Write the commissioning report beside the written profile: at the write, and again
+/// when a push has finished, so that it says what reached the controllers.
+pub fn report(app: &App) -> Option<Effect> {
+    let profile = app.export.written.clone()?;
+    let solution = app.calib.result.as_deref()?.clone();
+    let predicted = app.plan.ready().map(|p| p.predicted.clone());
+    // The per-reading residuals, from the same problem the calibration solved.
+    let residuals = app.plan.ready().and_then(|plan| {
+        let problem = super::calibrate::calibration_problem(
+            &app.nominal,
+            app.captured_samples(),
+            plan.layout.clone(),
+            app.pose_sigma(),
+        )
+        .ok()?;
+        crate::report::residuals_of(&problem, &solution)
+    });
+    let mut export = vec![format!("profile written: {}", profile.display())];
+    match &app.export.pushed {
+        Some(lines) => {
+            export.push(
+                "pushed to the controllers (rig check, backup, read-write-save-verify):".into(),
+            );
+            export.extend(lines.iter().cloned());
+        }
+        None => export.push("not pushed to the controllers yet".into()),
+    }
+    Some(Effect::WriteReport(Box::new(ReportRequest {
+        profile,
+        nominal: app.nominal.clone(),
+        solution,
+        predicted,
+        residuals,
+        export,
+    })))
+}
+
 /// The calibrated profile the export step writes.
 pub fn exported_profile(app: &App) -> Option<Profile> {
     let cal = app.calib.result.as_ref()?;
@@ -147,6 +184,11 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         (Some(p), _) => Line::from(vec![
             Span::styled("written ", t.ok()),
             Span::raw(p.display().to_string()),
+            match &app.export.report {
+                Some(Ok(_)) => Span::raw(" + report .html"),
+                Some(Err(e)) => Span::styled(format!(" (report not written: {e})"), t.warn()),
+                None => Span::raw(""),
+            },
         ]),
         (None, Some(e)) => Line::from(Span::styled(format!("not written: {e}"), t.warn())),
         (None, None) => Line::from(format!(

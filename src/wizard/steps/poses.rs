@@ -12,9 +12,13 @@ use nalgebra::Vector6;
 use super::{Binding, attach};
 use crate::model::Pose;
 use crate::wizard::app::{App, Confirm, ExternalSource, JOG_STEPS, Motion};
-use crate::wizard::capture::{DWELL, begin_hold};
+use crate::wizard::capture::{
+    DWELL, SETTLE_SPEED, SETTLE_TENSION_SD, SETTLE_TENSION_SHARE, begin_hold,
+};
+use crate::wizard::history::Quantity;
 use crate::wizard::motion::{ensure_base, jog_to};
 use crate::wizard::msg::{Effect, JournalAction};
+use crate::wizard::view::plots::Reference;
 use crate::wizard::view::{Theme, mm};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -241,7 +245,76 @@ fn pose_text(p: &Pose) -> String {
     )
 }
 
+/// Wire `i`'s tension over the last [`DWELL`] s from the plots' history: mean and
+/// standard deviation, N — what the capture's settle test looks at.
+fn recent_tension(app: &App, i: usize) -> Option<(f64, f64)> {
+    let s: Vec<f64> = app
+        .history
+        .series(i, Quantity::Tension, app.now)
+        .into_iter()
+        .filter(|(t, _)| *t >= -DWELL)
+        .map(|(_, v)| v)
+        .collect();
+    if s.len() < 2 {
+        return None;
+    }
+    let k = s.len() as f64;
+    let mean = s.iter().sum::<f64>() / k;
+    let sd = (s.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / k).sqrt();
+    Some((mean, sd))
+}
+
+/// The wire the step-4 plots highlight: while holding, the one furthest from settled (its
+/// tension's spread over the last second against its settle limit); otherwise the one
+/// selected in step 3.
+fn highlighted(app: &App) -> usize {
+    if !matches!(app.poses.motion, Motion::Settling) {
+        return app.attach.selected;
+    }
+    (0..app.wire_count())
+        .map(|i| {
+            let sd = recent_tension(app, i).map_or(0.0, |(_, sd)| sd);
+            (i, sd / settle_limit(app, i))
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
+        .unwrap_or(app.attach.selected)
+}
+
+/// The tension spread over the dwell that still counts as settled for wire `i`, N.
+fn settle_limit(app: &App, i: usize) -> f64 {
+    SETTLE_TENSION_SD.max(SETTLE_TENSION_SHARE * app.nominal.robot.wires[i].tension.max)
+}
+
 pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
+    // Tall screens: the live plots under the poses and the platform.
+    let plots_h = if area.height >= 28 {
+        area.height / 3
+    } else {
+        0
+    };
+    let [area, plots] =
+        Layout::vertical([Constraint::Min(0), Constraint::Length(plots_h)]).areas(area);
+    if plots_h > 0 {
+        let w = highlighted(app);
+        let holding = matches!(app.poses.motion, Motion::Settling);
+        let target = app
+            .poses
+            .hold_target
+            .as_deref()
+            .filter(|_| holding)
+            .or(app.attach.hold.as_deref());
+        // While settling: the settle test's figures for this wire, its tension's spread
+        // over the last second against the spread allowed.
+        let band: Vec<Reference> = match recent_tension(app, w) {
+            Some((_, sd)) if holding => vec![Reference::note(format!(
+                "settle σ {sd:.1}/{:.1} N over {DWELL:.0} s",
+                settle_limit(app, w)
+            ))],
+            _ => Vec::new(),
+        };
+        attach::live_plots(frame, plots, app, w, target, &band, t);
+    }
     // On a narrow screen the plan gets just what its x y z need, the platform the rest.
     let narrow = area.width < 110;
     let [left, right] = if narrow {
@@ -356,7 +429,13 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 .zip(app.poses.window.front())
                 .map(|(b, a)| b.t - a.t)
                 .unwrap_or(0.0);
-            Span::styled(format!("settling {held:.1}/{DWELL:.1} s"), t.warn())
+            Span::styled(
+                format!(
+                    "settling {held:.1}/{DWELL:.1} s (every winch < {:.0} mm/s, tension steady)",
+                    SETTLE_SPEED * 1e3
+                ),
+                t.warn(),
+            )
         }
         Motion::AwaitingExternal => Span::styled("type the external pose", t.warn()),
     };
