@@ -32,7 +32,11 @@ pub(crate) fn fit_statistic(problem: &Problem, est: &Estimate) -> Option<Fit> {
     }
     let c = equation_count(problem);
     let dof = c.equations.checked_sub(c.unknowns).filter(|d| *d > 0)?;
-    chi2.is_finite().then_some(Fit { chi2, dof })
+    chi2.is_finite().then_some(Fit {
+        chi2,
+        dof,
+        noise: super::variance::Noise::Assumed,
+    })
 }
 
 /// The linearisation and reduced system at one estimate, kept so that the identifiability

@@ -28,6 +28,7 @@ pub mod stage;
 mod stages;
 pub mod stretch;
 pub mod synth;
+pub mod variance;
 
 pub use covariance::{covariance_sigma, cramer_rao};
 pub use error::CalibError;
@@ -36,3 +37,4 @@ pub use problem::{Estimate, Loss, PoseSigma, Problem, ProblemBuilder};
 pub use report::{Event, Gauge, IterationReport, StageReport, Summary, Termination};
 pub use solver::{Options, Solution, Solver, solve};
 pub use stage::Stage;
+pub use variance::{Noise, NoiseReport};

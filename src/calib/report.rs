@@ -7,6 +7,7 @@ use serde::Serialize;
 
 use super::identify::Identifiability;
 use super::stage::Stage;
+use super::variance::{Noise, NoiseReport};
 use crate::model::Excluded;
 use crate::profile::schema::MAX_NAME_CHARS;
 use crate::text::column_width;
@@ -116,6 +117,9 @@ pub struct Summary {
     pub outliers: Vec<Excluded>,
     /// How the final residuals compare with the noise assumed (after a joint stage).
     pub fit: Option<Fit>,
+    /// Per group of observations the assumed and the estimated σ, and which the result used
+    /// (after a joint stage).
+    pub noise: Option<NoiseReport>,
 }
 
 /// Goodness of fit: the whitened residuals' sum of squares (readings, external poses,
@@ -126,6 +130,8 @@ pub struct Summary {
 pub struct Fit {
     pub chi2: f64,
     pub dof: usize,
+    /// Whether the ±1σ use the noise as given or as estimated from these residuals.
+    pub noise: Noise,
 }
 
 impl Fit {
@@ -137,13 +143,24 @@ impl Fit {
     /// What the fit says about the reported uncertainties, in words.
     pub fn verdict(&self) -> String {
         let r = self.ratio();
+        let estimated = self.noise == Noise::Estimated;
         if r < 0.5 {
-            format!(
-                "residuals {r:.2}× the assumed noise: the readings are better than length_sigma says, so the ±1σ are conservative (up to {:.0}× too large)",
-                1.0 / r.max(1e-12)
-            )
+            if estimated {
+                format!(
+                    "residuals {r:.2}× the assumed noise: the readings are better than length_sigma says; the ±1σ use the estimated noise"
+                )
+            } else {
+                format!(
+                    "residuals {r:.2}× the assumed noise: the readings are better than length_sigma says, so the ±1σ are conservative (up to {:.0}× too large)",
+                    1.0 / r.max(1e-12)
+                )
+            }
         } else if r <= 2.0 {
             format!("residuals {r:.2}× the assumed noise: consistent, the ±1σ hold")
+        } else if estimated {
+            format!(
+                "residuals {r:.1}× the assumed noise: the model misses something (or length_sigma is too small); the ±1σ use the estimated noise"
+            )
         } else {
             format!(
                 "residuals {r:.1}× the assumed noise: the model misses something (or length_sigma is too small), so the ±1σ are optimistic"
@@ -211,6 +228,20 @@ impl Summary {
                 f.dof,
                 f.verdict()
             );
+        }
+        if let Some(n) = &self.noise {
+            let _ = writeln!(
+                out,
+                "noise: {} (--noise {})",
+                match n.mode {
+                    Noise::Estimated => "estimated from the residuals, used for the weights and the ±1σ",
+                    Noise::Assumed => "as given, used for the weights and the ±1σ",
+                },
+                n.mode.name()
+            );
+            for line in n.lines() {
+                let _ = writeln!(out, "  {line}");
+            }
         }
         let _ = writeln!(
             out,

@@ -14,7 +14,8 @@ use super::problem::{Estimate, Problem};
 use super::report::{Event, Summary};
 use super::sanity;
 use super::stage::Stage;
-use super::stages::run_stage;
+use super::stages::{run_joint, run_stage};
+use super::variance::{Assumed, Components, Noise};
 use crate::model::Excluded;
 
 /// When a stage stops.
@@ -103,6 +104,9 @@ pub struct Options {
     pub tolerances: Tolerances,
     pub damping: Damping,
     pub outliers: OutlierOptions,
+    /// Which noise weights the data and gives the ±1σ: the profile's and the pose sensor's
+    /// σ as given, or estimated in the joint stage (variance component estimation).
+    pub noise: Noise,
 }
 
 impl Default for Options {
@@ -113,6 +117,7 @@ impl Default for Options {
             tolerances: Tolerances::default(),
             damping: Damping::default(),
             outliers: OutlierOptions::default(),
+            noise: Noise::Estimated,
         }
     }
 }
@@ -140,6 +145,11 @@ impl Options {
 
     pub fn outliers(mut self, o: OutlierOptions) -> Self {
         self.outliers = o;
+        self
+    }
+
+    pub fn noise(mut self, noise: Noise) -> Self {
+        self.noise = noise;
         self
     }
 
@@ -271,9 +281,15 @@ fn drive(
         }
     }
 
+    // The noise levels as given, before the joint stage estimates them.
+    let mut noise = Components::new(Assumed::of(&problem));
     let mut reports = Vec::new();
     for &stage in &options.stages {
-        let report = run_stage(&problem, &mut est, stage, options, &mut cache, observe)?;
+        let report = if stage == Stage::Joint {
+            run_joint(&mut problem, &mut est, options, &mut cache, &mut noise, observe)?
+        } else {
+            run_stage(&problem, &mut est, stage, options, &mut cache, observe)?
+        };
         reports.push(report);
     }
     // Gross errors among the external poses: the robust loss bounds their pull but does not
@@ -297,7 +313,11 @@ fn drive(
                 gauge = super::gauge::gauge(&trial)?;
                 problem = *trial;
                 cache = None;
-                let mut report = run_stage(&problem, &mut est, last, options, &mut cache, observe)?;
+                let mut report = if last == Stage::Joint {
+                    run_joint(&mut problem, &mut est, options, &mut cache, &mut noise, observe)?
+                } else {
+                    run_stage(&problem, &mut est, last, options, &mut cache, observe)?
+                };
                 report.notes.push(format!(
                     "run again without the external poses of {}",
                     outliers
@@ -310,11 +330,18 @@ fn drive(
             }
         }
     }
-    let fit = if options.stages.last() == Some(&Stage::Joint) {
-        fit_statistic(&problem, &est)
+    // The fit is against the noise as given (the plausibility check and the fit line mean
+    // that); the noise report says what was estimated and used.
+    let joint_last = options.stages.last() == Some(&Stage::Joint);
+    let fit = if joint_last {
+        fit_statistic(&noise.assumed_problem(&problem), &est).map(|mut f| {
+            f.noise = options.noise;
+            f
+        })
     } else {
         None
     };
+    let noise = joint_last.then(|| noise.report(options.noise, &problem));
     let (identifiability, sigma) = {
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
         (identify::analyse(&problem, &est, &info.red.s), info.sigma())
@@ -336,6 +363,7 @@ fn drive(
             excluded,
             outliers,
             fit,
+            noise,
         },
         used: problem.samples.iter().map(|s| s.id.clone()).collect(),
         estimate: est,

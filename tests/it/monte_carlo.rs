@@ -2,10 +2,14 @@
 //! robot: 100 well-spread poses, 1 mm reading noise, tracker noise 0.1 mm / 0.2 mrad, free
 //! anchors + attachments + offsets. Ignored by default (it runs many calibrations):
 //! `cargo test --release --test it monte_carlo:: -- --ignored --nocapture`.
+//!
+//! The noise-estimation checks state 1 mm for the readings while the real noise is 7× better
+//! or worse, and compare the reported σ with the spread and the accuracy with the bound of
+//! the real noise, with the noise estimated (the default) and assumed.
 
 use crate::common::shipped_profile;
 use nalgebra::Vector3;
-use wirecal::calib::Options;
+use wirecal::calib::{NoiseReport, Options};
 use wirecal::calib::synth::{self, Noise};
 use wirecal::calib::{Estimate, Layout, Loss, PoseSigma, Problem, Stage, cramer_rao, solve};
 use wirecal::model::{Pose, Robot};
@@ -49,6 +53,7 @@ fn nominal(truth: &Profile, rng: &mut Rng) -> Profile {
     n
 }
 
+#[derive(Clone)]
 struct Trial {
     /// Anchor errors per coordinate (estimate − truth), m.
     anchor_errors: Vec<f64>,
@@ -70,9 +75,23 @@ fn anchor_indices(layout: &Layout) -> Vec<usize> {
 }
 
 fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss) -> Trial {
+    trial_with(truth, poses, seed, outliers, loss, 1e-3, wirecal::calib::Noise::Estimated).0
+}
+
+/// One calibration with readings of real 1σ `reading` (the profile states 1 mm) and the
+/// noise `mode`; also its noise report.
+fn trial_with(
+    truth: &Profile,
+    poses: &[Pose],
+    seed: u64,
+    outliers: bool,
+    loss: Loss,
+    reading: f64,
+    mode: wirecal::calib::Noise,
+) -> (Trial, NoiseReport) {
     let mut rng = Rng::new(seed);
     let noise = Noise {
-        reading: 1e-3,
+        reading,
         external: Some(TRACKER),
     };
     let mut samples: Vec<_> = poses
@@ -96,7 +115,7 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
         .loss(loss)
         .build()
         .unwrap();
-    let options = Options::default().stages(vec![Stage::Joint]);
+    let options = Options::default().stages(vec![Stage::Joint]).noise(mode);
     let cal = solve(&problem, &options, &mut |_| {}).unwrap();
     assert!(
         cal.summary.stages[0].converged(),
@@ -105,7 +124,7 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
     let est_dev = problem.deviation(&cal.estimate.robot);
     let true_dev = problem.deviation(&truth.robot);
     let errors: Vec<f64> = est_dev.iter().zip(&true_dev).map(|(e, t)| e - t).collect();
-    Trial {
+    let trial = Trial {
         anchor_errors: anchor_indices(&layout).iter().map(|&k| errors[k]).collect(),
         sigmas: cal.sigma.iter().map(|s| s.expect("σ")).collect(),
         errors,
@@ -114,7 +133,8 @@ fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss)
             .fit
             .expect("a joint stage reports its fit")
             .ratio(),
-    }
+    };
+    (trial, cal.summary.noise.expect("a joint stage reports its noise"))
 }
 
 fn rms(v: impl Iterator<Item = f64>) -> f64 {
@@ -125,6 +145,16 @@ fn rms(v: impl Iterator<Item = f64>) -> f64 {
 /// The Cramér–Rao bound on the anchors for this pose set: RMS over anchor coordinates of the
 /// predicted 1σ, evaluated at the truth.
 fn crb_anchor_rms(truth: &Profile, poses: &[Pose]) -> f64 {
+    crb_anchor_rms_with(truth, poses, 1e-3)
+}
+
+/// The same with readings of 1σ `reading`.
+fn crb_anchor_rms_with(truth: &Profile, poses: &[Pose], reading: f64) -> f64 {
+    let mut truth = truth.clone();
+    for u in &mut truth.uncertainty {
+        u.length = Some(reading);
+    }
+    let truth = &truth;
     let noise = Noise {
         reading: 0.0,
         external: Some((0.0, 0.0)),
@@ -191,6 +221,73 @@ fn joint_stage_reaches_the_cramer_rao_bound_with_honest_sigmas() {
     let fit = trials.iter().map(|t| t.fit).sum::<f64>() / trials.len() as f64;
     eprintln!("fit √(χ²/dof): mean {fit:.3}");
     assert!((fit - 1.0).abs() <= 0.1, "fit ratio {fit}");
+}
+
+/// Mean over parameters of observed spread / RMS reported σ.
+fn spread_over_sigma(trials: &[Trial]) -> f64 {
+    let p = trials[0].errors.len();
+    let mut sum = 0.0;
+    for k in 0..p {
+        let spread = rms(trials.iter().map(|t| t.errors[k]));
+        let reported = rms(trials.iter().map(|t| t.sigmas[k]));
+        sum += spread / reported;
+    }
+    sum / p as f64
+}
+
+/// Stated 1 mm, real `reading`: the figures for both noise modes; asserts the estimated one.
+fn wrong_stated_noise(reading: f64, seed: u64) {
+    use wirecal::calib::Noise as Mode;
+    let truth = truth();
+    let poses = poses(&truth.robot);
+    let bound = crb_anchor_rms_with(&truth, &poses, reading);
+    for mode in [Mode::Estimated, Mode::Assumed] {
+        let runs: Vec<(Trial, NoiseReport)> = (0..TRIALS as u64)
+            .map(|t| trial_with(&truth, &poses, seed + t, false, Loss::DEFAULT, reading, mode))
+            .collect();
+        let trials: Vec<Trial> = runs.iter().map(|r| r.0.clone()).collect();
+        let anchor = rms(trials.iter().flat_map(|t| t.anchor_errors.iter().copied()));
+        let ratio = anchor / bound;
+        let spread = spread_over_sigma(&trials);
+        // The pooled (or per-wire) reading σ estimated, averaged over trials and wires.
+        let estimated: Vec<f64> = runs
+            .iter()
+            .flat_map(|r| {
+                r.1.components
+                    .iter()
+                    .filter(|c| c.group.starts_with("cable readings"))
+                    .filter_map(|c| c.estimated)
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let mean_est = estimated.iter().sum::<f64>() / estimated.len().max(1) as f64;
+        eprintln!(
+            "real reading noise {:.2} mm, stated 1 mm, --noise {}: anchor RMS {anchor:.4e} m, CRB(real) {bound:.4e} m, ratio {ratio:.3}; spread/σ mean {spread:.3}; estimated reading σ mean {:.4} mm",
+            reading * 1e3,
+            mode.name(),
+            mean_est * 1e3
+        );
+        if mode == Mode::Estimated {
+            assert!((ratio - 1.0).abs() <= 0.10, "anchor RMS / CRB(real) = {ratio}");
+            assert!((spread - 1.0).abs() <= 0.15, "spread / σ = {spread}");
+            assert!(
+                (mean_est / reading - 1.0).abs() <= 0.05,
+                "estimated reading σ {mean_est} vs real {reading}"
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn estimated_noise_follows_readings_seven_times_better_than_stated() {
+    wrong_stated_noise(0.15e-3, 3000);
+}
+
+#[test]
+#[ignore]
+fn estimated_noise_follows_readings_seven_times_worse_than_stated() {
+    wrong_stated_noise(7e-3, 4000);
 }
 
 #[test]

@@ -12,6 +12,7 @@ use super::problem::{self, Estimate, Problem};
 use super::report::{Event, IterationReport, ParameterEstimate, StageReport, Termination};
 use super::solver::Options;
 use super::stage::Stage;
+use super::variance::{Components, MAX_ROUNDS, Noise};
 
 /// Run one stage from `est` and report it.
 pub(crate) fn run_stage(
@@ -23,9 +24,74 @@ pub(crate) fn run_stage(
     observe: &mut dyn FnMut(Event),
 ) -> Result<StageReport, CalibError> {
     observe(Event::StageStarted(stage));
+    let report = solve_stage(problem, est, stage, options, cache, observe, 0)?;
+    observe(Event::StageFinished(&report));
+    Ok(report)
+}
+
+/// The joint stage with its noise: solve, estimate the variance components at the solution,
+/// and — with the noise estimated — reweight each group by its estimated σ and solve again
+/// from there until the σ settle. One report and one pair of start/finish events, the
+/// iterations numbered on across the rounds.
+pub(crate) fn run_joint(
+    problem: &mut Problem,
+    est: &mut Estimate,
+    options: &Options,
+    cache: &mut Option<Information>,
+    noise: &mut Components,
+    observe: &mut dyn FnMut(Event),
+) -> Result<StageReport, CalibError> {
+    observe(Event::StageStarted(Stage::Joint));
+    let mut report = solve_stage(problem, est, Stage::Joint, options, cache, observe, 0)?;
+    let apply = options.noise == Noise::Estimated;
+    let first_round = noise.rounds;
+    loop {
+        let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
+        let settled = noise.update(problem, &info.lin, &info.red, apply);
+        if !apply {
+            break;
+        }
+        // The σ changed (if only a little): the cached information is stale.
+        *cache = None;
+        if settled || noise.rounds - first_round >= MAX_ROUNDS {
+            break;
+        }
+        let offset = report.iterations.len();
+        let again = solve_stage(problem, est, Stage::Joint, options, cache, observe, offset)?;
+        report.iterations.extend(again.iterations);
+        report.termination = again.termination;
+        report.notes.extend(again.notes);
+    }
+    if apply {
+        let sigma = information(problem, est, cache)
+            .map_err(|e| kin_error(problem, e))?
+            .sigma();
+        report.parameters = parameter_table(problem, est, &sigma);
+        let rounds = noise.rounds - first_round;
+        report.notes.push(if noise.converged {
+            format!("noise estimated ({rounds} reweighting rounds)")
+        } else {
+            format!("noise estimate not settled after {rounds} reweighting rounds")
+        });
+    }
+    observe(Event::StageFinished(&report));
+    Ok(report)
+}
+
+/// Run one stage without its start/finish events; iterations are numbered from `offset + 1`.
+fn solve_stage(
+    problem: &Problem,
+    est: &mut Estimate,
+    stage: Stage,
+    options: &Options,
+    cache: &mut Option<Information>,
+    observe: &mut dyn FnMut(Event),
+    offset: usize,
+) -> Result<StageReport, CalibError> {
     let mut run = StageRun {
         problem,
         options,
+        offset,
         report: StageReport {
             stage,
             iterations: Vec::new(),
@@ -42,16 +108,11 @@ pub(crate) fn run_stage(
         Stage::Loop => loops::run(&mut run, est)?,
         Stage::Joint => joint::run(&mut run, est, cache)?,
     }
-    let StageRun {
-        mut report,
-        observe,
-        ..
-    } = run;
+    let mut report = run.report;
     let sigma = information(problem, est, cache)
         .map_err(|e| kin_error(problem, e))?
         .sigma();
     report.parameters = parameter_table(problem, est, &sigma);
-    observe(Event::StageFinished(&report));
     Ok(report)
 }
 
@@ -61,6 +122,8 @@ pub(crate) struct StageRun<'a> {
     pub options: &'a Options,
     pub report: StageReport,
     observe: &'a mut dyn FnMut(Event),
+    /// Iterations of earlier rounds of the same stage (the joint stage's reweighting).
+    offset: usize,
 }
 
 impl StageRun<'_> {
@@ -74,7 +137,7 @@ impl StageRun<'_> {
         res: &[Vec<f64>],
         done: bool,
     ) -> bool {
-        let it = report_from_residuals(self.problem, res, iteration, cost, step_norm);
+        let it = report_from_residuals(self.problem, res, self.offset + iteration, cost, step_norm);
         (self.observe)(Event::Iteration(self.report.stage, &it));
         self.report.iterations.push(it);
         if done {

@@ -1,0 +1,559 @@
+//! Variance component estimation (Förstner's iteration): one variance factor per group of
+//! observations — cable readings (per wire where each wire has enough redundancy, else
+//! pooled), external positions, external orientations — estimated from the residuals at the
+//! joint estimate, so that each group is weighted by its real noise and the covariance is
+//! honest. Parameter priors are survey knowledge, not data: they are never re-estimated.
+//!
+//! For group `g` with whitened residuals `z_k` (at the σ in use) and redundancy numbers
+//! `r_k = 1 − w_k a_kᵀ N⁻¹ a_k` (the diagonal of the weighted hat matrix, `N` the full
+//! normal matrix over poses and parameters), the factor `t²` on the group's variance solves
+//! `Σ ψ(z_k / t)² = κ Σ r_k`. With plain least squares `ψ(z) = z`, `κ = 1`: Förstner's
+//! estimator. With a robust loss `ψ` clips at the loss's scale `k` (Huber's proposal 2) and
+//! `κ = E[min(Z², k²)]` keeps it consistent for Gaussian noise: a single 50σ reading then adds
+//! `k²` to the sum, not 2500, and cannot inflate the group's variance.
+
+use nalgebra::{DMatrix, DVector, Vector6};
+use serde::Serialize;
+
+use super::normal::{RANK_TOLERANCE, Reduced};
+use super::problem::{Linearisation, Loss, Problem};
+
+/// Which noise levels weight the data and give the ±1σ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Noise {
+    /// The profile's `length_sigma` and the pose sensor's σ, as given.
+    Assumed,
+    /// Estimated from the residuals of the joint stage (variance component estimation).
+    Estimated,
+}
+
+impl Noise {
+    pub fn parse(text: &str) -> Result<Noise, UnknownNoise> {
+        match text {
+            "assumed" => Ok(Noise::Assumed),
+            "estimated" => Ok(Noise::Estimated),
+            _ => Err(UnknownNoise(text.to_owned())),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Noise::Assumed => "assumed",
+            Noise::Estimated => "estimated",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("unknown noise `{0}` (expected assumed or estimated)")]
+pub struct UnknownNoise(pub String);
+
+/// Fewer degrees of freedom than this and a group's σ is not estimated (its relative 1σ
+/// would be `1/√(2r)`, over 20 %): the assumption stands.
+pub const MIN_REDUNDANCY: f64 = 10.0;
+/// Every wire needs this much redundancy for the readings to be estimated per wire (a 1σ of
+/// about 16 % each); otherwise they are pooled into one group.
+pub const PER_WIRE_REDUNDANCY: f64 = 20.0;
+/// Reweighting rounds stop when every group's σ moves by less than this share.
+pub const TOLERANCE: f64 = 0.01;
+/// At most this many rounds (each re-solves the joint stage from the last estimate).
+pub const MAX_ROUNDS: usize = 12;
+
+/// A group of observations sharing one variance factor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Group {
+    /// All cable readings.
+    Readings,
+    /// The readings of one wire.
+    Wire(usize),
+    ExternalPositions,
+    ExternalOrientations,
+}
+
+/// One group's assumed and estimated σ, in the unit of its observations (m or rad).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NoiseComponent {
+    /// "cable readings", "cable readings w3", "external positions", "external orientations".
+    pub group: String,
+    /// "m" or "rad".
+    pub unit: &'static str,
+    pub assumed: f64,
+    /// `None` when the group has too few degrees of freedom to estimate.
+    pub estimated: Option<f64>,
+    /// 1σ of the estimate, `σ̂ / √(2 r)`.
+    pub estimated_sigma: Option<f64>,
+    /// The group's redundancy (degrees of freedom), `Σ r_k`.
+    pub redundancy: f64,
+    /// The σ that weighted the data and gave the ±1σ.
+    pub used: f64,
+}
+
+/// What the noise estimation found, and which noise the result used.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NoiseReport {
+    pub mode: Noise,
+    pub components: Vec<NoiseComponent>,
+    /// Reweighting rounds of the joint stage (0 with `--noise assumed`).
+    pub rounds: usize,
+    /// Every group's σ settled to within [`TOLERANCE`].
+    pub converged: bool,
+}
+
+impl NoiseReport {
+    /// One line per group: "cable readings: assumed 1.0 mm, estimated 0.041 mm ± 0.003".
+    pub fn lines(&self) -> Vec<String> {
+        self.components
+            .iter()
+            .map(|c| {
+                let (scale, unit) = if c.unit == "m" {
+                    (1e3, "mm")
+                } else {
+                    (1e3, "mrad")
+                };
+                let assumed = significant(c.assumed * scale, 2);
+                match (c.estimated, c.estimated_sigma) {
+                    (Some(e), Some(s)) => {
+                        let (e, s) = with_uncertainty(e * scale, s * scale);
+                        let tail = if self.mode == Noise::Assumed {
+                            " (not used: --noise assumed)"
+                        } else {
+                            ""
+                        };
+                        format!(
+                            "{}: assumed {assumed} {unit}, estimated {e} {unit} ± {s}{tail}",
+                            c.group
+                        )
+                    }
+                    _ => format!(
+                        "{}: assumed {assumed} {unit}; too few degrees of freedom ({:.1}) to estimate reliably, the assumption is used",
+                        c.group, c.redundancy
+                    ),
+                }
+            })
+            .collect()
+    }
+}
+
+/// `v` to `digits` significant digits, without an exponent.
+fn significant(v: f64, digits: i32) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let decimals = (digits - 1 - v.abs().log10().floor() as i32).max(0) as usize;
+    format!("{v:.decimals$}")
+}
+
+/// A value and its uncertainty, both to the uncertainty's first significant digit.
+fn with_uncertainty(v: f64, u: f64) -> (String, String) {
+    if !(u > 0.0 && u.is_finite()) {
+        return (significant(v, 3), format!("{u}"));
+    }
+    let decimals = (-(u.log10().floor() as i32)).max(0) as usize;
+    (format!("{v:.decimals$}"), format!("{u:.decimals$}"))
+}
+
+/// The clipping level of `ψ` for a loss (`None`: plain least squares). Cauchy's own `ψ`
+/// redescends, and a scale equation built on it collapses to zero from a too-small start,
+/// so it uses Huber's clipping at the same scale.
+fn clip(loss: &Loss) -> Option<f64> {
+    match *loss {
+        Loss::None => None,
+        Loss::Huber(k) | Loss::Cauchy(k) => Some(k),
+    }
+}
+
+/// `κ = E[min(Z², k²)]` for a standard normal `Z` (Simpson's rule on `[0, k]`).
+fn consistency(k: Option<f64>) -> f64 {
+    let Some(k) = k else { return 1.0 };
+    let n = 2000;
+    let h = k / n as f64;
+    let phi = |z: f64| (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt();
+    let (mut inner, mut mass) = (0.0, 0.0);
+    for i in 0..=n {
+        let z = i as f64 * h;
+        let c = if i == 0 || i == n {
+            1.0
+        } else if i % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        };
+        inner += c * z * z * phi(z);
+        mass += c * phi(z);
+    }
+    let (inner, mass) = (2.0 * inner * h / 3.0, 2.0 * mass * h / 3.0);
+    inner + k * k * (1.0 - mass)
+}
+
+/// One group's whitened residuals and redundancy numbers at an estimate.
+#[derive(Debug, Clone, Default)]
+struct Tally {
+    z: Vec<f64>,
+    redundancy: f64,
+}
+
+/// The groups' residuals and redundancy at the linearisation `lin` with its undamped reduced
+/// system `red` (pose priors included).
+fn tally(problem: &Problem, lin: &Linearisation, red: &Reduced) -> (Vec<Tally>, Tally, Tally) {
+    let n = problem.wires();
+    let f = factor(&red.s);
+    let mut wires = vec![Tally::default(); n];
+    let (mut positions, mut orientations) = (Tally::default(), Tally::default());
+    // Columns of F restricted to each wire's parameter block, so that F a_θ costs p·10.
+    for j in 0..problem.samples.len() {
+        let rows = &lin.rows[j * n..(j + 1) * n];
+        let m = red.pose_inverse[j];
+        // u_i = F a_θ,i for each wire of this pose (P' × n).
+        let mut u = DMatrix::zeros(f.nrows(), n);
+        for (i, row) in rows.iter().enumerate() {
+            let start = problem.layout.start[i];
+            for (slot, &a) in row.params[..problem.layout.free[i].len()].iter().enumerate() {
+                if a != 0.0 {
+                    u.column_mut(i).axpy(a, &f.column(start + slot), 1.0);
+                }
+            }
+        }
+        // The leverage of an observation with pose part `a_p`, own parameter part `own`
+        // (a column of u) and IRLS weight `w`: w (a_pᵀ M a_p + |F g|²),
+        // g = a_θ − Σ_i w_i (a_p,iᵀ M a_p) a_θ,i.
+        let leverage = |a_p: &Vector6<f64>, own: Option<usize>, w: f64| {
+            let ma = m * a_p;
+            let c = DVector::from_iterator(n, rows.iter().map(|r| r.weight * r.pose.dot(&ma)));
+            let mut fg = -(&u * c);
+            if let Some(i) = own {
+                fg += u.column(i);
+            }
+            w * (a_p.dot(&ma) + fg.norm_squared())
+        };
+        for (i, row) in rows.iter().enumerate() {
+            wires[i].z.push(row.z);
+            wires[i].redundancy += 1.0 - leverage(&row.pose, Some(i), row.weight);
+        }
+        if let Some(pp) = &lin.pose_priors[j] {
+            for d in 0..6 {
+                let mut a_p = Vector6::zeros();
+                a_p[d] = pp.inv_sigma[d];
+                let r = 1.0 - leverage(&a_p, None, pp.weight[d]);
+                let t = if d < 3 {
+                    &mut positions
+                } else {
+                    &mut orientations
+                };
+                t.z.push(pp.z[d]);
+                t.redundancy += r;
+            }
+        }
+    }
+    (wires, positions, orientations)
+}
+
+/// A matrix `F` with `FᵀF = S⁻¹` (or the pseudo-inverse where `S` is singular: a direction
+/// the data do not fix carries no leverage).
+fn factor(s: &DMatrix<f64>) -> DMatrix<f64> {
+    let p = s.nrows();
+    if let Some(c) = s.clone().cholesky()
+        && let Some(l_inv) = c.l().solve_lower_triangular(&DMatrix::identity(p, p))
+        && l_inv.iter().all(|v| v.is_finite())
+    {
+        return l_inv;
+    }
+    let eig = s.clone().symmetric_eigen();
+    let max = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let keep: Vec<usize> = (0..p)
+        .filter(|&k| eig.eigenvalues[k] > RANK_TOLERANCE * max && eig.eigenvalues[k] > 0.0)
+        .collect();
+    let mut f = DMatrix::zeros(keep.len(), p);
+    for (r, &k) in keep.iter().enumerate() {
+        let scale = 1.0 / eig.eigenvalues[k].sqrt();
+        for c in 0..p {
+            f[(r, c)] = eig.eigenvectors[(c, k)] * scale;
+        }
+    }
+    f
+}
+
+/// The factor `t` on a group's σ that solves `Σ ψ(z/t)² = κ r` (fixed-point iteration; the
+/// left side falls monotonically in `t`, so the solution is unique).
+fn scale_factor(z: &[f64], redundancy: f64, k: Option<f64>, kappa: f64) -> f64 {
+    let target = kappa * redundancy;
+    let psi2 = |t: f64| -> f64 {
+        z.iter()
+            .map(|&v| {
+                let x = v / t;
+                match k {
+                    Some(k) => x.abs().min(k).powi(2),
+                    None => x * x,
+                }
+            })
+            .sum()
+    };
+    let mut t2: f64 = 1.0;
+    for _ in 0..200 {
+        let next = t2 * psi2(t2.sqrt()) / target;
+        if !(next.is_finite() && next > 0.0) {
+            break;
+        }
+        let done = (next / t2 - 1.0).abs() < 1e-6;
+        t2 = next;
+        if done {
+            break;
+        }
+    }
+    t2.sqrt()
+}
+
+/// What the noise levels are before any estimation, kept for the report.
+#[derive(Debug, Clone)]
+pub struct Assumed {
+    length_sigma: Vec<f64>,
+    position: f64,
+    orientation: f64,
+}
+
+impl Assumed {
+    /// The problem's noise levels as given: per wire, and the typical (median) external σ.
+    pub fn of(problem: &Problem) -> Assumed {
+        let median = |mut v: Vec<f64>, default: f64| {
+            if v.is_empty() {
+                return default;
+            }
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let ext: Vec<(f64, f64)> = (0..problem.samples.len())
+            .filter_map(|j| problem.external_sigma(j).map(|(_, p, o)| (p, o)))
+            .collect();
+        Assumed {
+            length_sigma: problem.length_sigma.clone(),
+            position: median(
+                ext.iter().map(|e| e.0).collect(),
+                problem.pose_sigma.position,
+            ),
+            orientation: median(
+                ext.iter().map(|e| e.1).collect(),
+                problem.pose_sigma.orientation,
+            ),
+        }
+    }
+}
+
+/// One group across reweighting rounds: factors relative to its assumed σ.
+#[derive(Debug, Clone, Copy)]
+struct GroupState {
+    group: Group,
+    /// The factor in use (applied to the problem).
+    applied: f64,
+    /// The latest estimate; `None` when the group has too few degrees of freedom.
+    estimate: Option<f64>,
+    /// The estimate's 1σ, `σ̂ / √(2r)`.
+    spread: Option<f64>,
+    redundancy: f64,
+}
+
+/// The noise estimation's state across reweighting rounds: the groups (chosen at the first
+/// round, so that the weighting does not switch between per-wire and pooled midway) and
+/// each group's factors on its assumed σ.
+#[derive(Debug, Clone)]
+pub struct Components {
+    assumed: Assumed,
+    groups: Vec<GroupState>,
+    pub rounds: usize,
+    pub converged: bool,
+}
+
+impl Components {
+    pub fn new(assumed: Assumed) -> Components {
+        Components {
+            assumed,
+            groups: Vec::new(),
+            rounds: 0,
+            converged: false,
+        }
+    }
+
+    /// Estimate each group's factor at the current solution (linearisation `lin`, undamped
+    /// reduced system `red`); when `apply`, rescale the problem's σ by them. Returns whether
+    /// every reliable group's σ was within [`TOLERANCE`] of the one in use.
+    pub fn update(
+        &mut self,
+        problem: &mut Problem,
+        lin: &Linearisation,
+        red: &Reduced,
+        apply: bool,
+    ) -> bool {
+        let (wires, positions, orientations) = tally(problem, lin, red);
+        let k = clip(&problem.loss);
+        let kappa = consistency(k);
+        let pooled = match self.groups.first() {
+            Some(g) => g.group == Group::Readings,
+            None => !wires.iter().all(|w| w.redundancy >= PER_WIRE_REDUNDANCY),
+        };
+        let mut found: Vec<(Group, Tally)> = Vec::new();
+        if pooled {
+            let mut all = Tally::default();
+            for w in &wires {
+                all.z.extend_from_slice(&w.z);
+                all.redundancy += w.redundancy;
+            }
+            found.push((Group::Readings, all));
+        } else {
+            found.extend(wires.into_iter().enumerate().map(|(i, t)| (Group::Wire(i), t)));
+        }
+        if !positions.z.is_empty() {
+            found.push((Group::ExternalPositions, positions));
+        }
+        if !orientations.z.is_empty() {
+            found.push((Group::ExternalOrientations, orientations));
+        }
+        let mut settled = true;
+        let previous = std::mem::take(&mut self.groups);
+        for (group, t) in found {
+            let applied = previous
+                .iter()
+                .find(|g| g.group == group)
+                .map_or(1.0, |g| g.applied);
+            let mut state = GroupState {
+                group,
+                applied,
+                estimate: None,
+                spread: None,
+                redundancy: t.redundancy,
+            };
+            if t.redundancy >= MIN_REDUNDANCY {
+                let step = scale_factor(&t.z, t.redundancy, k, kappa);
+                let estimate = applied * step;
+                state.estimate = Some(estimate);
+                state.spread = Some(estimate / (2.0 * t.redundancy).sqrt());
+                if apply {
+                    settled &= (step - 1.0).abs() < TOLERANCE;
+                    scale(problem, group, step);
+                    state.applied = estimate;
+                }
+            }
+            self.groups.push(state);
+        }
+        if apply {
+            self.rounds += 1;
+        }
+        self.converged = settled;
+        settled
+    }
+
+    /// `problem` with the σ it had before any reweighting (for the fit against the noise
+    /// as given).
+    pub fn assumed_problem(&self, problem: &Problem) -> Problem {
+        let mut out = problem.clone();
+        for g in &self.groups {
+            scale(&mut out, g.group, 1.0 / g.applied);
+        }
+        out
+    }
+
+    /// The report, for `mode`.
+    pub fn report(&self, mode: Noise, problem: &Problem) -> NoiseReport {
+        let a = &self.assumed;
+        let pooled = {
+            let n = a.length_sigma.len().max(1) as f64;
+            (a.length_sigma.iter().map(|s| s * s).sum::<f64>() / n).sqrt()
+        };
+        let components = self
+            .groups
+            .iter()
+            .map(|g| {
+                let (name, unit, assumed) = match g.group {
+                    Group::Readings => ("cable readings".to_owned(), "m", pooled),
+                    Group::Wire(i) => (
+                        format!("cable readings {}", problem.nominal.wires[i].name),
+                        "m",
+                        a.length_sigma[i],
+                    ),
+                    Group::ExternalPositions => ("external positions".to_owned(), "m", a.position),
+                    Group::ExternalOrientations => {
+                        ("external orientations".to_owned(), "rad", a.orientation)
+                    }
+                };
+                NoiseComponent {
+                    group: name,
+                    unit,
+                    assumed,
+                    estimated: g.estimate.map(|e| assumed * e),
+                    estimated_sigma: g.spread.map(|s| assumed * s),
+                    redundancy: g.redundancy,
+                    used: assumed * g.applied,
+                }
+            })
+            .collect();
+        NoiseReport {
+            mode,
+            components,
+            rounds: self.rounds,
+            converged: mode == Noise::Assumed || self.converged,
+        }
+    }
+}
+
+/// Scale a group's σ in the problem by `t`.
+fn scale(problem: &mut Problem, group: Group, t: f64) {
+    match group {
+        Group::Readings => problem.length_sigma.iter_mut().for_each(|s| *s *= t),
+        Group::Wire(i) => problem.length_sigma[i] *= t,
+        Group::ExternalPositions | Group::ExternalOrientations => {
+            let default = problem.pose_sigma;
+            let position = group == Group::ExternalPositions;
+            for s in &mut problem.samples {
+                if let Some(e) = &mut s.external {
+                    if position {
+                        e.sigma_position = Some(e.sigma_position.unwrap_or(default.position) * t);
+                    } else {
+                        e.sigma_orientation =
+                            Some(e.sigma_orientation.unwrap_or(default.orientation) * t);
+                    }
+                }
+            }
+            if position {
+                problem.pose_sigma.position *= t;
+            } else {
+                problem.pose_sigma.orientation *= t;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn consistency_matches_the_closed_form_for_huber_2() {
+        // E[min(Z², 4)] = (2Φ(2) − 1) − 4φ(2) + 4·2(1 − Φ(2)).
+        let phi2 = (-2.0f64).exp() / (2.0 * std::f64::consts::PI).sqrt();
+        let cdf = 0.977_249_868_051_820_8;
+        let exact = (2.0 * cdf - 1.0) - 4.0 * phi2 + 8.0 * (1.0 - cdf);
+        assert!((consistency(Some(2.0)) - exact).abs() < 1e-9);
+        assert_eq!(consistency(None), 1.0);
+    }
+
+    #[test]
+    fn scale_factor_recovers_the_spread_and_ignores_one_gross_residual() {
+        // Deterministic normal-ish sample: z = 3 · Φ⁻¹-like spread via a fixed pattern.
+        let mut z: Vec<f64> = (0..400)
+            .map(|i| {
+                let u = (i as f64 + 0.5) / 400.0;
+                // Inverse-normal by bisection on the error function's series is overkill:
+                // a logistic approximation of the normal quantile is good to ~1 %.
+                3.0 * (u / (1.0 - u)).ln() / 1.702
+            })
+            .collect();
+        let plain = scale_factor(&z, 400.0, None, 1.0);
+        let k = Some(2.0);
+        let robust = scale_factor(&z, 400.0, k, consistency(k));
+        assert!((plain / 3.0 - 1.0).abs() < 0.06, "plain {plain}");
+        assert!((robust / 3.0 - 1.0).abs() < 0.06, "robust {robust}");
+        z[7] = 150.0;
+        let robust_out = scale_factor(&z, 400.0, k, consistency(k));
+        let plain_out = scale_factor(&z, 400.0, None, 1.0);
+        assert!((robust_out / robust - 1.0).abs() < 0.01, "{robust_out} vs {robust}");
+        assert!(plain_out / plain > 1.5, "least squares is inflated: {plain_out}");
+    }
+}
