@@ -3,7 +3,7 @@
 
 use super::params::Layout;
 use super::solver::Solution;
-use crate::profile::{CalibrationRecord, EstimatedSigma, Profile, StageResiduals};
+use crate::profile::{CalibrationRecord, EstimatedSigma, NoiseRecord, Profile, StageResiduals};
 
 /// Where the samples came from, for the provenance record.
 pub struct Provenance {
@@ -68,6 +68,12 @@ pub fn calibrated_profile(
                 })
             })
             .collect(),
+        noise: cal.summary.noise.as_ref().map(|n| NoiseRecord {
+            mode: n.mode.name().to_owned(),
+            length_sigma: n.length_sigma.clone(),
+            position_sigma: n.estimated("external positions"),
+            orientation_sigma: n.estimated("external orientations"),
+        }),
     });
     out
 }

@@ -94,6 +94,9 @@ pub struct NoiseComponent {
 pub struct NoiseReport {
     pub mode: Noise,
     pub components: Vec<NoiseComponent>,
+    /// The estimated σ of each wire's readings, m, in profile order; `None` where the
+    /// readings had too few degrees of freedom to estimate.
+    pub length_sigma: Option<Vec<f64>>,
     /// Reweighting rounds of the joint stage (0 with `--noise assumed`).
     pub rounds: usize,
     /// Every group's σ settled to within [`TOLERANCE`].
@@ -101,6 +104,14 @@ pub struct NoiseReport {
 }
 
 impl NoiseReport {
+    /// The estimated σ of the group named `group`, if it was estimated.
+    pub fn estimated(&self, group: &str) -> Option<f64> {
+        self.components
+            .iter()
+            .find(|c| c.group == group)
+            .and_then(|c| c.estimated)
+    }
+
     /// One line per group: "cable readings: assumed 1.0 mm, estimated 0.041 mm ± 0.003".
     pub fn lines(&self) -> Vec<String> {
         self.components
@@ -484,9 +495,19 @@ impl Components {
                 }
             })
             .collect();
+        let length_sigma = (0..a.length_sigma.len())
+            .map(|i| {
+                self.groups.iter().find_map(|g| match g.group {
+                    Group::Readings => g.estimate.map(|e| a.length_sigma[i] * e),
+                    Group::Wire(w) if w == i => g.estimate.map(|e| a.length_sigma[i] * e),
+                    _ => None,
+                })
+            })
+            .collect();
         NoiseReport {
             mode,
             components,
+            length_sigma,
             rounds: self.rounds,
             converged: mode == Noise::Assumed || self.converged,
         }

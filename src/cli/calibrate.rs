@@ -12,7 +12,8 @@ use super::{
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::samples::read_csv;
 use crate::calib::{
-    CalibError, Event, Layout, Loss, Options, PoseSigma, Problem, Summary, Termination, solve,
+    CalibError, Event, Layout, Loss, Noise, Options, PoseSigma, Problem, Summary, Termination,
+    solve,
 };
 use crate::profile::Profile;
 use crate::session::journal::JOURNAL_LIMIT;
@@ -36,7 +37,13 @@ use crate::wizard::headless::{journal_calibration, recorded};
                   leave x…rz empty where there is no external pose. See wirecal-samples(5).\n\n\
                   Elastic cables: where the profile gives a wire's axial stiffness `ea` and \
                   a sample carries tensions, its readings are first mapped to geometric \
-                  lengths, m + (m − offset)·T/EA (the encoder counts unstretched cable).",
+                  lengths, m + (m − offset)·T/EA (the encoder counts unstretched cable).\n\n\
+                  Noise: by default the joint stage estimates the noise of each group of \
+                  observations from its residuals (robustly: a single gross reading does not \
+                  inflate it) and weights the data and gives the ±1σ by it; the report shows \
+                  the assumed and the estimated σ per group, and a group with too few \
+                  degrees of freedom keeps its assumed σ. The profile records both under \
+                  `calibration.noise`.",
     group(clap::ArgGroup::new("destination").required(true).args(["out", "store"]))
 )]
 pub struct Args {
@@ -63,6 +70,12 @@ pub struct Args {
     /// (default: 0.001,0.002; for a journal, its pose sensor's)
     #[arg(long, allow_hyphen_values = true, value_parser = value::pose_sigma)]
     pub pose_sigma: Option<PoseSigma>,
+    /// Noise that weights the data and gives the ±1σ: "estimated" from the joint stage's
+    /// residuals per group (cable readings, external positions, external orientations;
+    /// variance component estimation), or "assumed" as the profile's length_sigma and
+    /// --pose-sigma give it
+    #[arg(long, default_value = "estimated", value_parser = value::noise(), hide_possible_values = true)]
+    pub noise: Noise,
     /// Most iterations per stage
     #[arg(long, default_value_t = Options::default().max_iterations)]
     pub max_iterations: usize,
@@ -168,7 +181,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let layout = problem.layout.clone();
     let mut options = journal_options
         .unwrap_or_default()
-        .max_iterations(args.max_iterations);
+        .max_iterations(args.max_iterations)
+        .noise(args.noise);
     if let Some(Stages(stages)) = &args.stages {
         options = options.stages(stages.clone());
     }

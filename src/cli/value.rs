@@ -138,6 +138,12 @@ pub fn loss() -> impl TypedValueParser<Value = Loss> {
     PossibleValuesParser::new(["none", "huber", "cauchy"]).try_map(|name| Loss::parse(&name))
 }
 
+/// Which noise weights the data: assumed or estimated (offered to shell completion).
+pub fn noise() -> impl TypedValueParser<Value = crate::calib::Noise> {
+    PossibleValuesParser::new(["assumed", "estimated"])
+        .try_map(|name| crate::calib::Noise::parse(&name))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -129,6 +129,19 @@ fn calibration(out: &mut String, c: &CalibrationRecord) {
         let _ = writeln!(out, "      rms: {}", numbers(&r.rms));
         let _ = writeln!(out, "      max: {}", numbers(&r.max));
     }
+    if let Some(n) = &c.noise {
+        let _ = writeln!(out, "  noise:");
+        let _ = writeln!(out, "    mode: {}", n.mode);
+        if let Some(v) = &n.length_sigma {
+            let _ = writeln!(out, "    length_sigma: {}", numbers(v));
+        }
+        if let Some(v) = n.position_sigma {
+            let _ = writeln!(out, "    position_sigma: {}", number(v));
+        }
+        if let Some(v) = n.orientation_sigma {
+            let _ = writeln!(out, "    orientation_sigma: {}", number(v));
+        }
+    }
 }
 
 /// Shortest text that reads back as the same f64 (`{:?}` keeps a `.0` on integers).

@@ -106,6 +106,32 @@ pub struct CalibrationRecord {
     pub excluded: Vec<String>,
     pub wirecal_version: String,
     pub residuals: Vec<StageResiduals>,
+    /// The noise used and estimated (absent in profiles calibrated before wirecal estimated
+    /// it).
+    pub noise: Option<NoiseRecord>,
+}
+
+/// The `calibration.noise:` section.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoiseRecord {
+    /// `assumed` or `estimated`: which noise weighted the data and gave the 1σ.
+    pub mode: String,
+    /// Estimated 1σ of each wire's readings, m, in wire order.
+    pub length_sigma: Option<Vec<f64>>,
+    /// Estimated 1σ of the external positions (m) and orientations (rad).
+    pub position_sigma: Option<f64>,
+    pub orientation_sigma: Option<f64>,
+}
+
+impl Profile {
+    /// The reading noise the last calibration of this profile estimated, per wire (m), if it
+    /// recorded one for every wire.
+    pub fn estimated_length_sigma(&self) -> Option<Vec<f64>> {
+        let n = self.calibration.as_ref()?.noise.as_ref()?;
+        n.length_sigma
+            .clone()
+            .filter(|v| v.len() == self.robot.wire_count())
+    }
 }
 
 /// Residual statistics at the end of one stage, m, per wire in profile order.
@@ -273,6 +299,15 @@ impl Profile {
                         max: r.max.into_iter().map(|x| x.0).collect(),
                     })
                     .collect(),
+                noise: c.noise.map(|n| NoiseRecord {
+                    mode: match n.mode {
+                        schema::NoiseMode::Assumed => "assumed".to_owned(),
+                        schema::NoiseMode::Estimated => "estimated".to_owned(),
+                    },
+                    length_sigma: n.length_sigma.map(|v| v.into_iter().map(|x| x.0).collect()),
+                    position_sigma: n.position_sigma.map(|x| x.0),
+                    orientation_sigma: n.orientation_sigma.map(|x| x.0),
+                }),
             }),
         }
     }

@@ -122,6 +122,30 @@ pub struct CalibrationFile {
     pub excluded: Vec<String>,
     pub wirecal_version: String,
     pub residuals: Vec<StageResidualFile>,
+    #[serde(default)]
+    pub noise: Option<NoiseFile>,
+}
+
+/// The `calibration.noise:` section: which noise weighted the data and gave the 1σ, and the
+/// noise the calibration estimated from its residuals (m, rad), where it could.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseFile {
+    pub mode: NoiseMode,
+    #[serde(default)]
+    pub length_sigma: Option<Vec<Positive>>,
+    #[serde(default)]
+    pub position_sigma: Option<Positive>,
+    #[serde(default)]
+    pub orientation_sigma: Option<Positive>,
+}
+
+/// `assumed` or `estimated`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseMode {
+    Assumed,
+    Estimated,
 }
 
 /// Residual statistics of one stage, per wire in profile order, m.

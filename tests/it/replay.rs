@@ -89,7 +89,9 @@ fn crane_new_workpiece_replays() {
 fn agri_replays() {
     replays_to_its_expected_profile(SESSIONS[3]);
     // Pillars moved by up to 2 m on a 100 m robot: every anchor back within 1 cm, and every
-    // coordinate within 2σ of the σ the profile reports (measured: worst 6.5 mm, 0.7σ).
+    // coordinate within 3σ of the σ the profile reports. With the noise estimated the σ are
+    // honest (worst 2.6σ of 32 coordinates; with the stated 1 mm they were about 4× too
+    // large, worst 0.7σ).
     let p = Profile::load(Path::new(&expected("agri"))).unwrap();
     let truth = wirecal::sim::Scenario::load(Path::new("fixtures/sim/agri-moved.yaml"))
         .unwrap()
@@ -100,7 +102,7 @@ fn agri_replays() {
         let sigma = s.anchor.expect("σ of a calibrated anchor");
         for k in 0..3 {
             assert!(
-                e[k].abs() < 2.0 * sigma[k],
+                e[k].abs() < 3.0 * sigma[k],
                 "{}: {} vs σ {}",
                 w.name,
                 e[k],
@@ -365,5 +367,54 @@ fn regenerate() {
         assert_eq!(files.len(), 1);
         std::fs::copy(&files[0], expected(name)).unwrap();
         let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
+/// Each recorded session's calibrated profile against its scenario's truth: the errors in
+/// units of the 1σ the profile reports (with the noise estimated, they follow the real
+/// noise: before, with the stated 1 mm, they were 10–20× too large). Prints the figures the
+/// README quotes.
+#[test]
+fn recorded_sessions_report_sigma_that_match_their_truth() {
+    let cases = [
+        ("lab-moved", "lab-moved"),
+        ("faults", "lab-moved"),
+        ("crane-new-workpiece", "crane-new-workpiece"),
+        ("agri", "agri-moved"),
+    ];
+    for (session, scenario) in cases {
+        let p = Profile::load(Path::new(&expected(session))).unwrap();
+        let truth = wirecal::sim::Scenario::load(Path::new(&format!(
+            "fixtures/sim/{scenario}.yaml"
+        )))
+        .unwrap()
+        .truth;
+        let mut z = Vec::new();
+        let mut worst_m = 0.0f64;
+        for ((w, t), s) in p.robot.wires.iter().zip(&truth.wires).zip(&p.estimated) {
+            if let Some(sa) = s.anchor {
+                worst_m = worst_m.max((w.anchor - t.anchor).norm());
+                z.extend((0..3).map(|k| (w.anchor[k] - t.anchor[k]) / sa[k]));
+            }
+            if let Some(sa) = s.attachment {
+                worst_m = worst_m.max((w.attachment - t.attachment).norm());
+                z.extend((0..3).map(|k| (w.attachment[k] - t.attachment[k]) / sa[k]));
+            }
+            if let Some(so) = s.offset {
+                z.push((w.offset - t.offset) / so);
+            }
+        }
+        assert!(!z.is_empty(), "{session}: no calibrated σ");
+        let rms = (z.iter().map(|v| v * v).sum::<f64>() / z.len() as f64).sqrt();
+        let worst = z.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        eprintln!(
+            "{session}: {} coordinates, error / reported σ: RMS {rms:.2}, worst {worst:.2}; worst point error {:.2} mm",
+            z.len(),
+            worst_m * 1e3
+        );
+        // Honest σ: the errors are about one σ, neither a tenth of it (σ too large, as with
+        // the stated noise) nor many (σ optimistic).
+        assert!((0.3..=2.5).contains(&rms), "{session}: RMS error/σ {rms}");
+        assert!(worst < 5.0, "{session}: worst error/σ {worst}");
     }
 }
