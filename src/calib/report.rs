@@ -234,7 +234,8 @@ impl Summary {
                 out,
                 "noise: {} (--noise {})",
                 match n.mode {
-                    Noise::Estimated => "estimated from the residuals, used for the weights and the ±1σ",
+                    Noise::Estimated =>
+                        "estimated from the residuals, used for the weights and the ±1σ",
                     Noise::Assumed => "as given, used for the weights and the ±1σ",
                 },
                 n.mode.name()

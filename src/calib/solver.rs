@@ -14,7 +14,7 @@ use super::problem::{Estimate, Problem};
 use super::report::{Event, Summary};
 use super::sanity;
 use super::stage::Stage;
-use super::stages::{run_joint, run_stage};
+use super::stages::{reweight_by_noise, run_joint, run_stage};
 use super::variance::{Assumed, Components, Noise};
 use crate::model::Excluded;
 
@@ -283,10 +283,21 @@ fn drive(
 
     // The noise levels as given, before the joint stage estimates them.
     let mut noise = Components::new(Assumed::of(&problem));
+    // Gross external poses are judged after the last stage at the noise as given (the
+    // tracker's σ as stated): an estimated tracker σ would absorb a systematic disagreement
+    // that should be reported, and the estimate it weights would hide gross poses. So a
+    // joint stage that is judged afterwards estimates its noise after the judgement.
+    let judged = options.outliers.set_aside
+        && problem.loss != super::Loss::None
+        && matches!(options.stages.last(), Some(Stage::Pose | Stage::Joint));
+    let defer_noise = judged && options.noise == Noise::Estimated;
     let mut reports = Vec::new();
-    for &stage in &options.stages {
+    for (k, &stage) in options.stages.iter().enumerate() {
+        let last = k + 1 == options.stages.len();
         let report = if stage == Stage::Joint {
-            run_joint(&mut problem, &mut est, options, &mut cache, &mut noise, observe)?
+            let reweight = !(last && defer_noise);
+            let (n, o) = (&mut noise, &mut *observe);
+            run_joint(&mut problem, &mut est, options, &mut cache, n, o, reweight)?
         } else {
             run_stage(&problem, &mut est, stage, options, &mut cache, observe)?
         };
@@ -296,11 +307,7 @@ fn drive(
     // remove it, and with a few dozen poses one of them still moves anchors by millimetres.
     // Set such poses aside, keep their readings, and run the last stage again.
     let mut outliers = Vec::new();
-    if options.outliers.set_aside
-        && problem.loss != super::Loss::None
-        && let Some(&last) = options.stages.last()
-        && matches!(last, Stage::Pose | Stage::Joint)
-    {
+    if judged && let Some(&last) = options.stages.last() {
         match outliers::judge(&problem, &est, &options.outliers) {
             Verdict::None => {}
             Verdict::Kept(note) => {
@@ -314,7 +321,8 @@ fn drive(
                 problem = *trial;
                 cache = None;
                 let mut report = if last == Stage::Joint {
-                    run_joint(&mut problem, &mut est, options, &mut cache, &mut noise, observe)?
+                    let (n, o) = (&mut noise, &mut *observe);
+                    run_joint(&mut problem, &mut est, options, &mut cache, n, o, true)?
                 } else {
                     run_stage(&problem, &mut est, last, options, &mut cache, observe)?
                 };
@@ -328,6 +336,17 @@ fn drive(
                 ));
                 reports.push(report);
             }
+        }
+        // Nothing set aside: the joint stage goes on at the estimated noise.
+        if defer_noise
+            && last == Stage::Joint
+            && outliers.is_empty()
+            && let Some(report) = reports.last_mut()
+        {
+            observe(Event::StageStarted(Stage::Joint));
+            let n = &mut noise;
+            reweight_by_noise(&mut problem, &mut est, options, &mut cache, n, observe, report)?;
+            observe(Event::StageFinished(report));
         }
     }
     // The fit is against the noise as given (the plausibility check and the fit line mean

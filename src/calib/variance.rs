@@ -112,6 +112,56 @@ impl NoiseReport {
             .and_then(|c| c.estimated)
     }
 
+    /// The estimated noise in one line for narrow views: "noise estimated: readings 0.041 mm
+    /// (assumed 1.0), positions 0.06 mm (assumed 0.10)"; per-wire readings as their range.
+    pub fn brief(&self) -> String {
+        let mut parts = Vec::new();
+        let readings: Vec<&NoiseComponent> = self
+            .components
+            .iter()
+            .filter(|c| c.group.starts_with("cable readings"))
+            .collect();
+        let estimated: Vec<f64> = readings.iter().filter_map(|c| c.estimated).collect();
+        if let Some(first) = readings.first() {
+            let assumed = significant(first.assumed * 1e3, 2);
+            if estimated.len() == readings.len() {
+                let lo = estimated.iter().cloned().fold(f64::INFINITY, f64::min);
+                let hi = estimated.iter().cloned().fold(0.0, f64::max);
+                let value = if readings.len() == 1
+                    || significant(lo * 1e3, 2) == significant(hi * 1e3, 2)
+                {
+                    significant(lo * 1e3, 2)
+                } else {
+                    format!("{}–{}", significant(lo * 1e3, 2), significant(hi * 1e3, 2))
+                };
+                parts.push(format!("readings {value} mm (assumed {assumed})"));
+            } else {
+                parts.push(format!("readings too few dof, assumed {assumed} mm"));
+            }
+        }
+        for (group, word) in [
+            ("external positions", "positions"),
+            ("external orientations", "orientations"),
+        ] {
+            if let Some(c) = self.components.iter().find(|c| c.group == group) {
+                let unit = if c.unit == "m" { "mm" } else { "mrad" };
+                let assumed = significant(c.assumed * 1e3, 2);
+                parts.push(match c.estimated {
+                    Some(e) => format!(
+                        "{word} {} {unit} (assumed {assumed})",
+                        significant(e * 1e3, 2)
+                    ),
+                    None => format!("{word} too few dof, assumed {assumed} {unit}"),
+                });
+            }
+        }
+        let how = match self.mode {
+            Noise::Estimated => "noise estimated",
+            Noise::Assumed => "noise assumed; estimated",
+        };
+        format!("{how}: {}", parts.join(", "))
+    }
+
     /// One line per group: "cable readings: assumed 1.0 mm, estimated 0.041 mm ± 0.003".
     pub fn lines(&self) -> Vec<String> {
         self.components
@@ -219,7 +269,10 @@ fn tally(problem: &Problem, lin: &Linearisation, red: &Reduced) -> (Vec<Tally>, 
         let mut u = DMatrix::zeros(f.nrows(), n);
         for (i, row) in rows.iter().enumerate() {
             let start = problem.layout.start[i];
-            for (slot, &a) in row.params[..problem.layout.free[i].len()].iter().enumerate() {
+            for (slot, &a) in row.params[..problem.layout.free[i].len()]
+                .iter()
+                .enumerate()
+            {
                 if a != 0.0 {
                     u.column_mut(i).axpy(a, &f.column(start + slot), 1.0);
                 }
@@ -355,20 +408,29 @@ struct GroupState {
     group: Group,
     /// The factor in use (applied to the problem).
     applied: f64,
-    /// The latest estimate; `None` when the group has too few degrees of freedom.
+    /// Whether the group has enough degrees of freedom to be estimated. Once it has, it
+    /// stays estimated, so that its weight does not flip between estimate and assumption as
+    /// redundancy shifts between the groups over the rounds; a group starved at the assumed
+    /// weights (external poses against readings stated 7× too noisy) can become estimable
+    /// once the others are reweighted.
+    reliable: bool,
+    /// The latest estimate; `None` when the group is not reliable.
     estimate: Option<f64>,
     /// The estimate's 1σ, `σ̂ / √(2r)`.
     spread: Option<f64>,
     redundancy: f64,
 }
 
-/// The noise estimation's state across reweighting rounds: the groups (chosen at the first
-/// round, so that the weighting does not switch between per-wire and pooled midway) and
-/// each group's factors on its assumed σ.
+/// The noise estimation's state across reweighting rounds and each group's factors on its
+/// assumed σ. The readings are estimated pooled first; once that has settled, they are split
+/// per wire if every wire then has [`PER_WIRE_REDUNDANCY`] (at weights near the real ones:
+/// at the assumed weights the split of redundancy between the readings and the external
+/// poses can be far off).
 #[derive(Debug, Clone)]
 pub struct Components {
     assumed: Assumed,
     groups: Vec<GroupState>,
+    per_wire: bool,
     pub rounds: usize,
     pub converged: bool,
 }
@@ -378,6 +440,7 @@ impl Components {
         Components {
             assumed,
             groups: Vec::new(),
+            per_wire: false,
             rounds: 0,
             converged: false,
         }
@@ -385,7 +448,8 @@ impl Components {
 
     /// Estimate each group's factor at the current solution (linearisation `lin`, undamped
     /// reduced system `red`); when `apply`, rescale the problem's σ by them. Returns whether
-    /// every reliable group's σ was within [`TOLERANCE`] of the one in use.
+    /// the weighting has settled: every reliable group's σ within [`TOLERANCE`] of the one
+    /// in use, and no split of the readings per wire pending.
     pub fn update(
         &mut self,
         problem: &mut Problem,
@@ -396,20 +460,21 @@ impl Components {
         let (wires, positions, orientations) = tally(problem, lin, red);
         let k = clip(&problem.loss);
         let kappa = consistency(k);
-        let pooled = match self.groups.first() {
-            Some(g) => g.group == Group::Readings,
-            None => !wires.iter().all(|w| w.redundancy >= PER_WIRE_REDUNDANCY),
-        };
+        let splittable = wires.iter().all(|w| w.redundancy >= PER_WIRE_REDUNDANCY);
+        // Without reweighting there is one look only: split if the wires allow it now.
+        if !apply && splittable {
+            self.per_wire = true;
+        }
         let mut found: Vec<(Group, Tally)> = Vec::new();
-        if pooled {
+        if self.per_wire {
+            found.extend(wires.into_iter().enumerate().map(|(i, t)| (Group::Wire(i), t)));
+        } else {
             let mut all = Tally::default();
             for w in &wires {
                 all.z.extend_from_slice(&w.z);
                 all.redundancy += w.redundancy;
             }
             found.push((Group::Readings, all));
-        } else {
-            found.extend(wires.into_iter().enumerate().map(|(i, t)| (Group::Wire(i), t)));
         }
         if !positions.z.is_empty() {
             found.push((Group::ExternalPositions, positions));
@@ -420,18 +485,25 @@ impl Components {
         let mut settled = true;
         let previous = std::mem::take(&mut self.groups);
         for (group, t) in found {
-            let applied = previous
-                .iter()
-                .find(|g| g.group == group)
-                .map_or(1.0, |g| g.applied);
+            let before = previous.iter().find(|g| g.group == group).or_else(|| {
+                // A wire split off the pooled readings starts from their factor.
+                matches!(group, Group::Wire(_))
+                    .then(|| previous.iter().find(|g| g.group == Group::Readings))
+                    .flatten()
+            });
+            let (applied, reliable) = match before {
+                Some(g) => (g.applied, g.reliable || t.redundancy >= MIN_REDUNDANCY),
+                None => (1.0, t.redundancy >= MIN_REDUNDANCY),
+            };
             let mut state = GroupState {
                 group,
                 applied,
+                reliable,
                 estimate: None,
                 spread: None,
                 redundancy: t.redundancy,
             };
-            if t.redundancy >= MIN_REDUNDANCY {
+            if reliable && t.redundancy > 0.0 {
                 let step = scale_factor(&t.z, t.redundancy, k, kappa);
                 let estimate = applied * step;
                 state.estimate = Some(estimate);
@@ -446,6 +518,12 @@ impl Components {
         }
         if apply {
             self.rounds += 1;
+            // The pooled readings have settled: split them per wire if every wire has the
+            // redundancy for it, and go on.
+            if settled && !self.per_wire && splittable {
+                self.per_wire = true;
+                settled = false;
+            }
         }
         self.converged = settled;
         settled
@@ -574,7 +652,13 @@ mod tests {
         z[7] = 150.0;
         let robust_out = scale_factor(&z, 400.0, k, consistency(k));
         let plain_out = scale_factor(&z, 400.0, None, 1.0);
-        assert!((robust_out / robust - 1.0).abs() < 0.01, "{robust_out} vs {robust}");
-        assert!(plain_out / plain > 1.5, "least squares is inflated: {plain_out}");
+        assert!(
+            (robust_out / robust - 1.0).abs() < 0.01,
+            "{robust_out} vs {robust}"
+        );
+        assert!(
+            plain_out / plain > 1.5,
+            "least squares is inflated: {plain_out}"
+        );
     }
 }

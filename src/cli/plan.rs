@@ -41,6 +41,12 @@ pub struct Args {
     /// poses are unmeasured and the frame must be fixed by anchor_sigma priors
     #[arg(long, allow_hyphen_values = true, value_parser = value::pose_sigma)]
     pub pose_sigma: Option<crate::calib::PoseSigma>,
+    /// Take the reading noise (length_sigma per wire) from the noise the robot's last
+    /// calibration estimated: a calibrated profile of the same robot (its
+    /// `calibration.noise`), or a profile store directory (`wirecal calibrate --store`),
+    /// whose newest profile of the robot that recorded one is used
+    #[arg(long, value_name = "PROFILE|DIR")]
+    pub noise_from: Option<PathBuf>,
     /// Candidate poses drawn from the workspace (at most 100000)
     #[arg(long, default_value_t = 2000)]
     pub candidates: usize,
@@ -81,6 +87,56 @@ struct Json<'a> {
     candidates: usize,
 }
 
+/// Replace `profile`'s reading noise by the one its robot's last calibration estimated (from
+/// a calibrated profile or a store), and say where it came from.
+fn take_estimated_noise(
+    profile: &mut crate::profile::Profile,
+    from: &std::path::Path,
+) -> Result<String, CliError> {
+    let robot = profile.robot_name.clone();
+    let wires = profile.robot.wire_count();
+    let (path, sigma) = if from.is_dir() {
+        let history = crate::profile::store::history(from, &robot)
+            .map_err(|e| CliError::input(format!("--noise-from: {e}")))?;
+        history
+            .iter()
+            .rev()
+            .find_map(|h| {
+                let p = crate::profile::Profile::load(std::path::Path::new(&h.path)).ok()?;
+                (p.robot.wire_count() == wires)
+                    .then(|| p.estimated_length_sigma())
+                    .flatten()
+                    .map(|s| (h.path.clone(), s))
+            })
+            .ok_or_else(|| {
+                CliError::input(format!(
+                    "--noise-from {}: no stored profile of {robot} records an estimated reading noise (calibrate with --noise estimated)",
+                    from.display()
+                ))
+            })?
+    } else {
+        let p = load(from)?;
+        if p.robot_name != robot || p.robot.wire_count() != wires {
+            return Err(CliError::input(format!(
+                "--noise-from {}: a profile of {} with {} wires, not of {robot} with {wires}",
+                from.display(),
+                p.robot_name,
+                p.robot.wire_count()
+            )));
+        }
+        let s = p.estimated_length_sigma().ok_or_else(|| {
+            CliError::input(format!(
+                "--noise-from {}: its calibration records no estimated reading noise (calibrate with --noise estimated)",
+                from.display()
+            ))
+        })?;
+        (from.display().to_string(), s)
+    };
+    profile.set_length_sigma(&sigma);
+    let mm: Vec<String> = sigma.iter().map(|s| format!("{:.3}", s * 1e3)).collect();
+    Ok(format!("reading noise from {path}: {} mm", mm.join(", ")))
+}
+
 pub fn run(args: &Args) -> Result<Output, CliError> {
     if let Some(out) = &args.out {
         let profile = format!("--profile {}", args.profile.display());
@@ -91,7 +147,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             true,
         )?;
     }
-    let profile = load(&args.profile)?;
+    let mut profile = load(&args.profile)?;
+    let noise_note = match &args.noise_from {
+        Some(from) => Some(take_estimated_noise(&mut profile, from)?),
+        None => None,
+    };
     if let Some(start) = &args.start {
         check_pose(&profile, start, "--start")?;
     }
@@ -165,6 +225,9 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 a[5].to_degrees(),
                 tmin
             );
+        }
+        if let Some(note) = &noise_note {
+            let _ = writeln!(s, "{note}");
         }
         let _ = writeln!(s, "predicted 1σ (Cramér–Rao bound)");
         for c in &p.classes {

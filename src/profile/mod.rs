@@ -124,6 +124,16 @@ pub struct NoiseRecord {
 }
 
 impl Profile {
+    /// Set every wire's reading noise (`length_sigma`, m), e.g. to what a calibration
+    /// estimated.
+    pub fn set_length_sigma(&mut self, sigma: &[f64]) {
+        self.uncertainty
+            .resize(self.robot.wire_count(), WireUncertainty::default());
+        for (u, &s) in self.uncertainty.iter_mut().zip(sigma) {
+            u.length = Some(s);
+        }
+    }
+
     /// The reading noise the last calibration of this profile estimated, per wire (m), if it
     /// recorded one for every wire.
     pub fn estimated_length_sigma(&self) -> Option<Vec<f64>> {

@@ -679,8 +679,20 @@ fn the_fit_says_whether_the_sigmas_are_conservative_or_optimistic() {
         let samples = lab_samples(&truth, 30, noise, 7);
         let layout = Layout::parse("anchors", &nominal.robot).unwrap();
         let problem = tracked(&nominal, layout, samples, Loss::None);
-        let cal = solve(&problem, &Options::default(), &mut |_| {}).unwrap();
+        // The fit is against the noise as given; with the noise assumed, it also says what
+        // that means for the ±1σ.
+        let options = Options::default().noise(wirecal::calib::Noise::Assumed);
+        let cal = solve(&problem, &options, &mut |_| {}).unwrap();
         let fit = cal.summary.fit.expect("a fit after the joint stage");
+        // With the noise estimated (the default) the readings' σ follow the real noise.
+        // (The joint stage alone: the loop stage is slow on the noisiest data.)
+        let joint = Options::default().stages(vec![Stage::Joint]);
+        let estimated = solve(&problem, &joint, &mut |_| {}).unwrap();
+        let noise = estimated.summary.noise.expect("a joint stage reports its noise");
+        let estimated_sigma = noise.length_sigma.clone();
+        for s in estimated_sigma.unwrap_or_else(|| panic!("{:?}", noise)) {
+            assert!((s / reading - 1.0).abs() < 0.3, "noise {reading}: estimated {s}");
+        }
         eprintln!(
             "readings {reading} m, length_sigma 1e-3 m: fit ratio {:.3}",
             fit.ratio()

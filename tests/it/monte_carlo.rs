@@ -9,9 +9,9 @@
 
 use crate::common::shipped_profile;
 use nalgebra::Vector3;
-use wirecal::calib::{NoiseReport, Options};
 use wirecal::calib::synth::{self, Noise};
 use wirecal::calib::{Estimate, Layout, Loss, PoseSigma, Problem, Stage, cramer_rao, solve};
+use wirecal::calib::{NoiseReport, Options};
 use wirecal::model::{Pose, Robot};
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
@@ -75,7 +75,16 @@ fn anchor_indices(layout: &Layout) -> Vec<usize> {
 }
 
 fn trial(truth: &Profile, poses: &[Pose], seed: u64, outliers: bool, loss: Loss) -> Trial {
-    trial_with(truth, poses, seed, outliers, loss, 1e-3, wirecal::calib::Noise::Estimated).0
+    trial_with(
+        truth,
+        poses,
+        seed,
+        outliers,
+        loss,
+        1e-3,
+        wirecal::calib::Noise::Estimated,
+    )
+    .0
 }
 
 /// One calibration with readings of real 1σ `reading` (the profile states 1 mm) and the
@@ -134,7 +143,10 @@ fn trial_with(
             .expect("a joint stage reports its fit")
             .ratio(),
     };
-    (trial, cal.summary.noise.expect("a joint stage reports its noise"))
+    (
+        trial,
+        cal.summary.noise.expect("a joint stage reports its noise"),
+    )
 }
 
 fn rms(v: impl Iterator<Item = f64>) -> f64 {
@@ -243,7 +255,17 @@ fn wrong_stated_noise(reading: f64, seed: u64) {
     let bound = crb_anchor_rms_with(&truth, &poses, reading);
     for mode in [Mode::Estimated, Mode::Assumed] {
         let runs: Vec<(Trial, NoiseReport)> = (0..TRIALS as u64)
-            .map(|t| trial_with(&truth, &poses, seed + t, false, Loss::DEFAULT, reading, mode))
+            .map(|t| {
+                trial_with(
+                    &truth,
+                    &poses,
+                    seed + t,
+                    false,
+                    Loss::DEFAULT,
+                    reading,
+                    mode,
+                )
+            })
             .collect();
         let trials: Vec<Trial> = runs.iter().map(|r| r.0.clone()).collect();
         let anchor = rms(trials.iter().flat_map(|t| t.anchor_errors.iter().copied()));
@@ -268,7 +290,10 @@ fn wrong_stated_noise(reading: f64, seed: u64) {
             mean_est * 1e3
         );
         if mode == Mode::Estimated {
-            assert!((ratio - 1.0).abs() <= 0.10, "anchor RMS / CRB(real) = {ratio}");
+            assert!(
+                (ratio - 1.0).abs() <= 0.10,
+                "anchor RMS / CRB(real) = {ratio}"
+            );
             assert!((spread - 1.0).abs() <= 0.15, "spread / σ = {spread}");
             assert!(
                 (mean_est / reading - 1.0).abs() <= 0.05,

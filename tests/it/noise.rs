@@ -57,7 +57,11 @@ fn calibrate(truth: &Profile, samples: Vec<Sample>, loss: Loss, noise: Noise) ->
 
 /// The estimated reading σ (RMS over the groups of readings), m.
 fn reading_sigma(cal: &Solution) -> f64 {
-    let n = cal.summary.noise.as_ref().expect("a joint stage reports its noise");
+    let n = cal
+        .summary
+        .noise
+        .as_ref()
+        .expect("a joint stage reports its noise");
     let v: Vec<f64> = n.length_sigma.clone().expect("readings estimated");
     (v.iter().map(|s| s * s).sum::<f64>() / v.len() as f64).sqrt()
 }
@@ -87,11 +91,19 @@ fn readings_better_than_stated_are_estimated_and_give_the_sigma() {
         report.contains("cable readings w1: assumed 1.0 mm, estimated 0.1"),
         "{report}"
     );
-    assert!(report.contains("external positions: assumed 0.10 mm, estimated 0.1"));
+    assert!(
+        report.contains("external positions: assumed 0.10 mm, estimated 0.1"),
+        "{report}"
+    );
     // With --noise assumed the σ stay the stated ones and the estimate is shown, not used.
     let noise = assumed.summary.noise.as_ref().unwrap();
     assert!(noise.components.iter().all(|c| c.used == c.assumed));
-    assert!(assumed.summary.full_report().contains("(not used: --noise assumed)"));
+    assert!(
+        assumed
+            .summary
+            .full_report()
+            .contains("(not used: --noise assumed)")
+    );
 }
 
 #[test]
@@ -101,8 +113,18 @@ fn one_fifty_sigma_reading_does_not_inflate_the_reading_variance() {
     let clean = samples(&truth, 40, real, 6);
     let mut bad = clean.clone();
     bad[17].readings[3] += 50.0 * real;
-    let base = reading_sigma(&calibrate(&truth, clean.clone(), Loss::DEFAULT, Noise::Estimated));
-    let robust = reading_sigma(&calibrate(&truth, bad.clone(), Loss::DEFAULT, Noise::Estimated));
+    let base = reading_sigma(&calibrate(
+        &truth,
+        clean.clone(),
+        Loss::DEFAULT,
+        Noise::Estimated,
+    ));
+    let robust = reading_sigma(&calibrate(
+        &truth,
+        bad.clone(),
+        Loss::DEFAULT,
+        Noise::Estimated,
+    ));
     assert!(
         (robust / base - 1.0).abs() < 0.03,
         "huber: {robust} with the gross reading, {base} without"
@@ -119,7 +141,12 @@ fn one_fifty_sigma_reading_does_not_inflate_the_reading_variance() {
 #[test]
 fn a_group_with_too_few_degrees_of_freedom_keeps_its_assumption() {
     let truth = shipped_profile("lab-8x4m");
-    let cal = calibrate(&truth, samples(&truth, 4, 0.15e-3, 7), Loss::DEFAULT, Noise::Estimated);
+    let cal = calibrate(
+        &truth,
+        samples(&truth, 4, 0.15e-3, 7),
+        Loss::DEFAULT,
+        Noise::Estimated,
+    );
     let noise = cal.summary.noise.as_ref().unwrap();
     let readings = noise
         .components
@@ -183,7 +210,11 @@ fn calibrate_takes_noise_and_the_profile_records_it() {
             "--out",
             out.to_str().unwrap(),
         ]);
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
         let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
         assert!(stdout.contains(&format!("(--noise {mode})")), "{stdout}");
         assert!(stdout.contains("cable readings"), "{stdout}");
@@ -196,4 +227,62 @@ fn calibrate_takes_noise_and_the_profile_records_it() {
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("guessed"), "{err}");
+}
+
+/// The predicted anchor 1σ (rms, m) from `wirecal plan --json` with extra arguments.
+fn planned_anchor_sigma(extra: &[&str]) -> Result<f64, String> {
+    let profile = repo_path("profiles/lab-8x4m.yaml");
+    let mut args = vec![
+        "plan",
+        "--profile",
+        profile.to_str().unwrap(),
+        "--poses",
+        "12",
+        "--candidates",
+        "200",
+        "--pose-sigma",
+        "0.0001,0.0002",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let run = crate::common::wirecal(&args);
+    if !run.status.success() {
+        return Err(String::from_utf8_lossy(&run.stderr).into_owned());
+    }
+    let json: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let classes = json["predicted_sigma"].as_array().unwrap();
+    let anchors = classes
+        .iter()
+        .find(|c| c["class"] == "anchors")
+        .expect("anchors class");
+    Ok(anchors["rms"].as_f64().unwrap())
+}
+
+#[test]
+fn plan_takes_the_noise_the_last_calibration_estimated() {
+    // The recorded lab session's profile: readings estimated at about 0.05 mm, not 1 mm.
+    let calibrated = repo_path("fixtures/sessions/lab-moved.expected.yaml");
+    let stated = planned_anchor_sigma(&[]).unwrap();
+    let estimated = planned_anchor_sigma(&["--noise-from", calibrated.to_str().unwrap()]).unwrap();
+    assert!(
+        estimated < 0.5 * stated,
+        "predicted anchor σ {estimated} with the estimated noise, {stated} with the stated"
+    );
+    // The same from a store holding it.
+    let store = tempfile::tempdir().unwrap();
+    let dir = store.path().join("lab-8x4m");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(&calibrated, dir.join("20261214T000000Z-lab-moved.yaml")).unwrap();
+    let from_store =
+        planned_anchor_sigma(&["--noise-from", store.path().to_str().unwrap()]).unwrap();
+    assert_eq!(from_store, estimated);
+    // A profile without a noise record is refused, naming the flag and the fix.
+    let nominal = repo_path("profiles/lab-8x4m.yaml");
+    let err = planned_anchor_sigma(&["--noise-from", nominal.to_str().unwrap()]).unwrap_err();
+    assert!(err.contains("--noise-from"), "{err}");
+    assert!(err.contains("--noise estimated"), "{err}");
+    // … and so is another robot's.
+    let other = repo_path("fixtures/sessions/agri.expected.yaml");
+    let err = planned_anchor_sigma(&["--noise-from", other.to_str().unwrap()]).unwrap_err();
+    assert!(err.contains("not of lab-8x4m"), "{err}");
 }

@@ -90,7 +90,7 @@ fn agri_replays() {
     replays_to_its_expected_profile(SESSIONS[3]);
     // Pillars moved by up to 2 m on a 100 m robot: every anchor back within 1 cm, and every
     // coordinate within 3σ of the σ the profile reports. With the noise estimated the σ are
-    // honest (worst 2.6σ of 32 coordinates; with the stated 1 mm they were about 4× too
+    // honest (worst 2.5σ of 32 coordinates; with the stated 1 mm they were about 4× too
     // large, worst 0.7σ).
     let p = Profile::load(Path::new(&expected("agri"))).unwrap();
     let truth = wirecal::sim::Scenario::load(Path::new("fixtures/sim/agri-moved.yaml"))
@@ -384,11 +384,10 @@ fn recorded_sessions_report_sigma_that_match_their_truth() {
     ];
     for (session, scenario) in cases {
         let p = Profile::load(Path::new(&expected(session))).unwrap();
-        let truth = wirecal::sim::Scenario::load(Path::new(&format!(
-            "fixtures/sim/{scenario}.yaml"
-        )))
-        .unwrap()
-        .truth;
+        let truth =
+            wirecal::sim::Scenario::load(Path::new(&format!("fixtures/sim/{scenario}.yaml")))
+                .unwrap()
+                .truth;
         let mut z = Vec::new();
         let mut worst_m = 0.0f64;
         for ((w, t), s) in p.robot.wires.iter().zip(&truth.wires).zip(&p.estimated) {

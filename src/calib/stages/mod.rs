@@ -29,10 +29,9 @@ pub(crate) fn run_stage(
     Ok(report)
 }
 
-/// The joint stage with its noise: solve, estimate the variance components at the solution,
-/// and — with the noise estimated — reweight each group by its estimated σ and solve again
-/// from there until the σ settle. One report and one pair of start/finish events, the
-/// iterations numbered on across the rounds.
+/// The joint stage with its noise: solve, then (when `reweight`) estimate the variance
+/// components at the solution and, with the noise estimated, reweight and solve again until
+/// the σ settle ([`reweight_by_noise`]). One report and one pair of start/finish events.
 pub(crate) fn run_joint(
     problem: &mut Problem,
     est: &mut Estimate,
@@ -40,16 +39,37 @@ pub(crate) fn run_joint(
     cache: &mut Option<Information>,
     noise: &mut Components,
     observe: &mut dyn FnMut(Event),
+    reweight: bool,
 ) -> Result<StageReport, CalibError> {
     observe(Event::StageStarted(Stage::Joint));
     let mut report = solve_stage(problem, est, Stage::Joint, options, cache, observe, 0)?;
+    if reweight {
+        reweight_by_noise(problem, est, options, cache, noise, observe, &mut report)?;
+    }
+    observe(Event::StageFinished(&report));
+    Ok(report)
+}
+
+/// Estimate the variance components at the joint solution `est`; with the noise estimated,
+/// rescale each group's σ by its estimate and solve the joint stage again from there, until
+/// every σ settles. The iterations are added to `report`, numbered on; its parameters and
+/// 1σ are those at the final noise.
+pub(crate) fn reweight_by_noise(
+    problem: &mut Problem,
+    est: &mut Estimate,
+    options: &Options,
+    cache: &mut Option<Information>,
+    noise: &mut Components,
+    observe: &mut dyn FnMut(Event),
+    report: &mut StageReport,
+) -> Result<(), CalibError> {
     let apply = options.noise == Noise::Estimated;
     let first_round = noise.rounds;
     loop {
         let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
         let settled = noise.update(problem, &info.lin, &info.red, apply);
         if !apply {
-            break;
+            return Ok(());
         }
         // The σ changed (if only a little): the cached information is stale.
         *cache = None;
@@ -62,20 +82,17 @@ pub(crate) fn run_joint(
         report.termination = again.termination;
         report.notes.extend(again.notes);
     }
-    if apply {
-        let sigma = information(problem, est, cache)
-            .map_err(|e| kin_error(problem, e))?
-            .sigma();
-        report.parameters = parameter_table(problem, est, &sigma);
-        let rounds = noise.rounds - first_round;
-        report.notes.push(if noise.converged {
-            format!("noise estimated ({rounds} reweighting rounds)")
-        } else {
-            format!("noise estimate not settled after {rounds} reweighting rounds")
-        });
-    }
-    observe(Event::StageFinished(&report));
-    Ok(report)
+    let sigma = information(problem, est, cache)
+        .map_err(|e| kin_error(problem, e))?
+        .sigma();
+    report.parameters = parameter_table(problem, est, &sigma);
+    let rounds = noise.rounds - first_round;
+    report.notes.push(if noise.converged {
+        format!("noise estimated ({rounds} reweighting rounds)")
+    } else {
+        format!("noise estimate not settled after {rounds} reweighting rounds")
+    });
+    Ok(())
 }
 
 /// Run one stage without its start/finish events; iterations are numbered from `offset + 1`.

@@ -489,6 +489,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                     style,
                 )));
             }
+            // Beside the fit: the noise the ±1σ shown are computed with.
+            if let Some(n) = &r.summary.noise {
+                lines.push(Line::from(n.brief()));
+            }
             for o in &r.summary.outliers {
                 lines.push(Line::from(Span::styled(
                     format!("! {}: {}", o.id, o.reason),
