@@ -110,7 +110,12 @@ fn benches(c: &mut Criterion) {
     }
     let layout = Layout::parse("anchors,attachments,axes,radii,offsets", &nominal.robot).unwrap();
     assert_eq!(layout.count, 320);
-    let joint = Options::default().stages(vec![Stage::Joint]);
+    // The Ceres comparison solves one weighted problem with the noise as given: so does
+    // ours here. The noise estimation (re-solves until the σ settle) is its own entry.
+    let joint = Options::default()
+        .stages(vec![Stage::Joint])
+        .noise(wirecal::calib::Noise::Assumed);
+    let estimating = Options::default().stages(vec![Stage::Joint]);
     let mut group = c.benchmark_group("joint");
     group.sample_size(10);
     for loss in [Loss::None, Loss::Huber(Loss::HUBER_SCALE)] {
@@ -128,6 +133,15 @@ fn benches(c: &mut Criterion) {
         group.bench_function(name, |b| {
             b.iter(|| solve(&problem, &joint, &mut |_| {}).unwrap())
         });
+        if loss != Loss::None {
+            let name = format!(
+                "joint stage, 32 wires × 1000 poses × 10 parameters, loss {}, noise estimated",
+                loss.name()
+            );
+            group.bench_function(name, |b| {
+                b.iter(|| solve(&problem, &estimating, &mut |_| {}).unwrap())
+            });
+        }
     }
     group.finish();
 }

@@ -345,7 +345,15 @@ fn drive(
         {
             observe(Event::StageStarted(Stage::Joint));
             let n = &mut noise;
-            reweight_by_noise(&mut problem, &mut est, options, &mut cache, n, observe, report)?;
+            reweight_by_noise(
+                &mut problem,
+                &mut est,
+                options,
+                &mut cache,
+                n,
+                observe,
+                report,
+            )?;
             observe(Event::StageFinished(report));
         }
     }

@@ -19,12 +19,13 @@ use super::normal::{RANK_TOLERANCE, Reduced};
 use super::problem::{Linearisation, Loss, Problem};
 
 /// Which noise levels weight the data and give the ±1σ.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Noise {
     /// The profile's `length_sigma` and the pose sensor's σ, as given.
     Assumed,
     /// Estimated from the residuals of the joint stage (variance component estimation).
+    #[default]
     Estimated,
 }
 
@@ -261,7 +262,8 @@ fn tally(problem: &Problem, lin: &Linearisation, red: &Reduced) -> (Vec<Tally>, 
     let f = factor(&red.s);
     let mut wires = vec![Tally::default(); n];
     let (mut positions, mut orientations) = (Tally::default(), Tally::default());
-    // Columns of F restricted to each wire's parameter block, so that F a_θ costs p·10.
+    // Per pose: F a_θ for each wire reads only that wire's columns of F (P × 10 each), and
+    // the Schur coupling of a row to the other wires of its pose is one P × n product.
     for j in 0..problem.samples.len() {
         let rows = &lin.rows[j * n..(j + 1) * n];
         let m = red.pose_inverse[j];
@@ -467,7 +469,12 @@ impl Components {
         }
         let mut found: Vec<(Group, Tally)> = Vec::new();
         if self.per_wire {
-            found.extend(wires.into_iter().enumerate().map(|(i, t)| (Group::Wire(i), t)));
+            found.extend(
+                wires
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, t)| (Group::Wire(i), t)),
+            );
         } else {
             let mut all = Tally::default();
             for w in &wires {
@@ -624,6 +631,43 @@ mod tests {
     use super::*;
 
     #[test]
+    fn report_lines_give_assumed_and_estimated_with_its_uncertainty() {
+        let component =
+            |group: &str, unit: &'static str, assumed, estimated: Option<f64>| NoiseComponent {
+                group: group.into(),
+                unit,
+                assumed,
+                estimated,
+                estimated_sigma: estimated.map(|e| e * 0.073),
+                redundancy: if estimated.is_some() { 94.0 } else { 4.2 },
+                used: estimated.unwrap_or(assumed),
+            };
+        let report = NoiseReport {
+            mode: Noise::Estimated,
+            components: vec![
+                component("cable readings", "m", 1e-3, Some(4.1e-5)),
+                component("external orientations", "rad", 2e-3, None),
+            ],
+            length_sigma: None,
+            rounds: 3,
+            converged: true,
+        };
+        let lines = report.lines();
+        assert_eq!(
+            lines[0],
+            "cable readings: assumed 1.0 mm, estimated 0.041 mm ± 0.003"
+        );
+        assert_eq!(
+            lines[1],
+            "external orientations: assumed 2.0 mrad; too few degrees of freedom (4.2) to estimate reliably, the assumption is used"
+        );
+        assert_eq!(
+            report.brief(),
+            "noise estimated: readings 0.041 mm (assumed 1.0), orientations too few dof, assumed 2.0 mrad"
+        );
+    }
+
+    #[test]
     fn consistency_matches_the_closed_form_for_huber_2() {
         // E[min(Z², 4)] = (2Φ(2) − 1) − 4φ(2) + 4·2(1 − Φ(2)).
         let phi2 = (-2.0f64).exp() / (2.0 * std::f64::consts::PI).sqrt();
@@ -635,20 +679,19 @@ mod tests {
 
     #[test]
     fn scale_factor_recovers_the_spread_and_ignores_one_gross_residual() {
-        // Deterministic normal-ish sample: z = 3 · Φ⁻¹-like spread via a fixed pattern.
-        let mut z: Vec<f64> = (0..400)
-            .map(|i| {
-                let u = (i as f64 + 0.5) / 400.0;
-                // Inverse-normal by bisection on the error function's series is overkill:
-                // a logistic approximation of the normal quantile is good to ~1 %.
-                3.0 * (u / (1.0 - u)).ln() / 1.702
-            })
-            .collect();
+        // 400 seeded normal draws of σ 3.
+        let mut rng = crate::rng::Rng::new(3);
+        let mut z: Vec<f64> = (0..400).map(|_| 3.0 * rng.normal()).collect();
+        let sample = (z.iter().map(|v| v * v).sum::<f64>() / 400.0).sqrt();
         let plain = scale_factor(&z, 400.0, None, 1.0);
         let k = Some(2.0);
         let robust = scale_factor(&z, 400.0, k, consistency(k));
-        assert!((plain / 3.0 - 1.0).abs() < 0.06, "plain {plain}");
-        assert!((robust / 3.0 - 1.0).abs() < 0.06, "robust {robust}");
+        // Least squares gives the sample RMS exactly; the clipped estimate is consistent.
+        assert!(
+            (plain / sample - 1.0).abs() < 1e-6,
+            "plain {plain} vs {sample}"
+        );
+        assert!((robust / 3.0 - 1.0).abs() < 0.08, "robust {robust}");
         z[7] = 150.0;
         let robust_out = scale_factor(&z, 400.0, k, consistency(k));
         let plain_out = scale_factor(&z, 400.0, None, 1.0);

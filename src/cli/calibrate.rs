@@ -74,8 +74,9 @@ pub struct Args {
     /// residuals per group (cable readings, external positions, external orientations;
     /// variance component estimation), or "assumed" as the profile's length_sigma and
     /// --pose-sigma give it
-    #[arg(long, default_value = "estimated", value_parser = value::noise(), hide_possible_values = true)]
-    pub noise: Noise,
+    /// (default: estimated; for a journal, what its session used)
+    #[arg(long, value_parser = value::noise(), hide_possible_values = true)]
+    pub noise: Option<Noise>,
     /// Most iterations per stage
     #[arg(long, default_value_t = Options::default().max_iterations)]
     pub max_iterations: usize,
@@ -181,8 +182,10 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let layout = problem.layout.clone();
     let mut options = journal_options
         .unwrap_or_default()
-        .max_iterations(args.max_iterations)
-        .noise(args.noise);
+        .max_iterations(args.max_iterations);
+    if let Some(noise) = args.noise {
+        options = options.noise(noise);
+    }
     if let Some(Stages(stages)) = &args.stages {
         options = options.stages(stages.clone());
     }

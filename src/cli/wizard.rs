@@ -105,6 +105,11 @@ pub struct Args {
     /// Seed for the simulated rig's noise, instead of the scenario's
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Noise that weights the data and gives the ±1σ in step 5: "estimated" from the
+    /// residuals (default) or "assumed" as the profile's length_sigma and the pose
+    /// sensor's σ give it (see wirecal-calibrate(1) --noise)
+    #[arg(long, default_value = "estimated", value_parser = super::value::noise(), hide_possible_values = true)]
+    pub noise: crate::calib::Noise,
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
@@ -254,6 +259,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         color: std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty()),
     };
     let mut app = App::new(session, profile);
+    app.calib.noise = args.noise;
     // The robot's stored profiles (newest first) are the other places to start from.
     if let Ok(history) = crate::profile::store::history(&args.out_dir, &app.nominal.robot_name) {
         for entry in history.iter().rev() {

@@ -423,6 +423,8 @@ pub struct CalibState {
     /// The stages the operator chose (`1`–`4` toggle them); `None`: the automatic choice
     /// ([`auto_stages`]).
     pub stages: Option<Vec<Stage>>,
+    /// Which noise weights the data and gives the ±1σ (`wizard --noise`).
+    pub noise: crate::calib::Noise,
 }
 
 /// The stages run unless the operator chooses: all four when external poses were captured;

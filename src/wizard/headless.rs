@@ -262,6 +262,8 @@ pub struct Recorded {
     pub journal: Option<String>,
     /// The measurement 1σ of the last calibration run.
     pub sigma: Option<(f64, f64)>,
+    /// The noise the last calibration used (`noise=`; absent in older journals).
+    pub noise: Option<crate::calib::Noise>,
     /// The free parameters of the last calibration run.
     pub free: Option<String>,
     pub calibrated: bool,
@@ -280,8 +282,11 @@ pub fn recorded(contents: &JournalContents) -> Recorded {
         match JournalAction::parse(text) {
             JournalAction::NominalProfile(yaml) if r.nominal.is_none() => r.nominal = Some(yaml),
             JournalAction::JournalPath(p) if r.journal.is_none() => r.journal = Some(p),
-            JournalAction::Calibrate { sigma, free, .. } => {
+            JournalAction::Calibrate {
+                sigma, free, noise, ..
+            } => {
                 r.sigma = sigma;
+                r.noise = noise;
                 r.free = free;
                 r.calibrated = false;
                 r.accepted = false;
@@ -399,7 +404,10 @@ pub fn journal_calibration(
         .unwrap_or_else(|| super::app::auto_stages(external));
     let problem = calibrate::calibration_problem(&app.nominal, samples, layout, app.pose_sigma())
         .map_err(|e| e.to_string())?;
-    Ok((app.nominal, problem, Options::default().stages(stages)))
+    let options = Options::default()
+        .stages(stages)
+        .noise(rec.noise.unwrap_or_default());
+    Ok((app.nominal, problem, options))
 }
 
 /// Replay a recorded session: its state back as `--resume` restores it, then the

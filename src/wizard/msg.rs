@@ -163,6 +163,8 @@ pub enum JournalAction {
         samples: Option<usize>,
         sigma: Option<(f64, f64)>,
         stages: Option<Vec<Stage>>,
+        /// Older journals lack `noise=` (they are calibrated with the default, estimated).
+        noise: Option<crate::calib::Noise>,
     },
     /// A calibration finished: the samples it found outlying and excluded.
     Calibrated {
@@ -272,6 +274,7 @@ impl fmt::Display for JournalAction {
                 samples,
                 sigma,
                 stages,
+                noise,
             } => {
                 f.write_str("wizard.calibrate")?;
                 if let Some(free) = free {
@@ -282,6 +285,9 @@ impl fmt::Display for JournalAction {
                 }
                 if let Some((p, o)) = sigma {
                     write!(f, " sigma={p:e},{o:e}")?;
+                }
+                if let Some(n) = noise {
+                    write!(f, " noise={}", n.name())?;
                 }
                 if let Some(s) = stages {
                     write!(f, " stages={}", stage_list(s))?;
@@ -417,6 +423,7 @@ impl JournalAction {
                     .and_then(|s| s.split_once(','))
                     .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))),
                 stages: field(rest, "stages=").and_then(|s| Stage::parse_list(s).ok()),
+                noise: field(rest, "noise=").and_then(|s| crate::calib::Noise::parse(s).ok()),
             },
             "wizard.calibrated" => A::Calibrated {
                 outliers: field(rest, "outliers=").map(list).unwrap_or_default(),
@@ -535,6 +542,20 @@ mod tests {
     }
 
     #[test]
+    fn the_noise_choice_round_trips_through_the_journal() {
+        let a = JournalAction::Calibrate {
+            free: Some("anchors".into()),
+            samples: Some(12),
+            sigma: Some((1e-3, 2e-3)),
+            stages: Some(vec![Stage::Joint]),
+            noise: Some(crate::calib::Noise::Assumed),
+        };
+        let text = a.to_string();
+        assert!(text.contains(" noise=assumed stages=joint"), "{text}");
+        assert_eq!(JournalAction::parse(&text), a);
+    }
+
+    #[test]
     fn older_and_unknown_lines_are_read_as_they_were() {
         // Before the stage choice was journaled.
         assert_eq!(
@@ -544,6 +565,7 @@ mod tests {
                 samples: Some(12),
                 sigma: Some((1e-3, 2e-3)),
                 stages: None,
+                noise: None,
             }
         );
         assert!(matches!(

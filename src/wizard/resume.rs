@@ -122,7 +122,7 @@ pub fn check(contents: &JournalContents, wires: usize) -> Result<(), String> {
 }
 
 /// The fields of a `wizard.calibrate` record that a replay uses: `sigma=P,O` (each a number
-/// > 0) and `stages=LIST`.
+/// > 0), `stages=LIST` and `noise=assumed|estimated`.
 fn check_calibrate(fields: &str) -> Result<(), String> {
     for word in fields.split_whitespace() {
         if let Some(sigma) = word.strip_prefix("sigma=") {
@@ -138,6 +138,8 @@ fn check_calibrate(fields: &str) -> Result<(), String> {
             }
         } else if let Some(stages) = word.strip_prefix("stages=") {
             Stage::parse_list(stages).map_err(|e| format!("stages=`{stages}`: {e}"))?;
+        } else if let Some(noise) = word.strip_prefix("noise=") {
+            crate::calib::Noise::parse(noise).map_err(|e| format!("noise=`{noise}`: {e}"))?;
         }
     }
     Ok(())

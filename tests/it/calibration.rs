@@ -688,10 +688,16 @@ fn the_fit_says_whether_the_sigmas_are_conservative_or_optimistic() {
         // (The joint stage alone: the loop stage is slow on the noisiest data.)
         let joint = Options::default().stages(vec![Stage::Joint]);
         let estimated = solve(&problem, &joint, &mut |_| {}).unwrap();
-        let noise = estimated.summary.noise.expect("a joint stage reports its noise");
+        let noise = estimated
+            .summary
+            .noise
+            .expect("a joint stage reports its noise");
         let estimated_sigma = noise.length_sigma.clone();
         for s in estimated_sigma.unwrap_or_else(|| panic!("{:?}", noise)) {
-            assert!((s / reading - 1.0).abs() < 0.3, "noise {reading}: estimated {s}");
+            assert!(
+                (s / reading - 1.0).abs() < 0.3,
+                "noise {reading}: estimated {s}"
+            );
         }
         eprintln!(
             "readings {reading} m, length_sigma 1e-3 m: fit ratio {:.3}",

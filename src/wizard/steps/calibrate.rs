@@ -191,11 +191,12 @@ pub fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         samples: Some(app.calib.sample_ids.len()),
         sigma: Some((sigma.position, sigma.orientation)),
         stages: Some(stages.clone()),
+        noise: Some(app.calib.noise),
     }));
     fx.push(Effect::StartCalibration {
         job: app.calib.job,
         problem: Box::new(problem),
-        options: Options::default().stages(stages),
+        options: Options::default().stages(stages).noise(app.calib.noise),
     });
 }
 
