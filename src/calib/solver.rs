@@ -308,6 +308,8 @@ fn drive(
     // Set such poses aside, keep their readings, and run the last stage again.
     let mut outliers = Vec::new();
     if judged && let Some(&last) = options.stages.last() {
+        // A joint stage whose noise estimation waits for the judgement is not finished yet.
+        let deferred = defer_noise && last == Stage::Joint;
         match outliers::judge(&problem, &est, &options.outliers) {
             Verdict::None => {}
             Verdict::Kept(note) => {
@@ -316,6 +318,9 @@ fn drive(
                 }
             }
             Verdict::SetAside { trial, found } => {
+                if deferred && let Some(r) = reports.last() {
+                    observe(Event::StageFinished(r));
+                }
                 outliers = found;
                 gauge = super::gauge::gauge(&trial)?;
                 problem = *trial;
@@ -337,13 +342,11 @@ fn drive(
                 reports.push(report);
             }
         }
-        // Nothing set aside: the joint stage goes on at the estimated noise.
-        if defer_noise
-            && last == Stage::Joint
+        // Nothing set aside: the joint stage goes on at the estimated noise, then finishes.
+        if deferred
             && outliers.is_empty()
             && let Some(report) = reports.last_mut()
         {
-            observe(Event::StageStarted(Stage::Joint));
             let n = &mut noise;
             reweight_by_noise(
                 &mut problem,

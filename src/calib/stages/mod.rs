@@ -31,7 +31,8 @@ pub(crate) fn run_stage(
 
 /// The joint stage with its noise: solve, then (when `reweight`) estimate the variance
 /// components at the solution and, with the noise estimated, reweight and solve again until
-/// the σ settle ([`reweight_by_noise`]). One report and one pair of start/finish events.
+/// the σ settle ([`reweight_by_noise`]). One report and one pair of start/finish events;
+/// without `reweight` the caller finishes the stage (it estimates the noise later).
 pub(crate) fn run_joint(
     problem: &mut Problem,
     est: &mut Estimate,
@@ -45,8 +46,8 @@ pub(crate) fn run_joint(
     let mut report = solve_stage(problem, est, Stage::Joint, options, cache, observe, 0)?;
     if reweight {
         reweight_by_noise(problem, est, options, cache, noise, observe, &mut report)?;
+        observe(Event::StageFinished(&report));
     }
-    observe(Event::StageFinished(&report));
     Ok(report)
 }
 
