@@ -14,7 +14,8 @@ use super::problem::{Estimate, Problem};
 use super::report::{Event, Summary};
 use super::sanity;
 use super::stage::Stage;
-use super::stages::run_stage;
+use super::stages::{reweight_by_noise, run_joint, run_stage};
+use super::variance::{Assumed, Components, Noise};
 use crate::model::Excluded;
 
 /// When a stage stops.
@@ -103,6 +104,9 @@ pub struct Options {
     pub tolerances: Tolerances,
     pub damping: Damping,
     pub outliers: OutlierOptions,
+    /// Which noise weights the data and gives the ±1σ: the profile's and the pose sensor's
+    /// σ as given, or estimated in the joint stage (variance component estimation).
+    pub noise: Noise,
 }
 
 impl Default for Options {
@@ -113,6 +117,7 @@ impl Default for Options {
             tolerances: Tolerances::default(),
             damping: Damping::default(),
             outliers: OutlierOptions::default(),
+            noise: Noise::Estimated,
         }
     }
 }
@@ -140,6 +145,11 @@ impl Options {
 
     pub fn outliers(mut self, o: OutlierOptions) -> Self {
         self.outliers = o;
+        self
+    }
+
+    pub fn noise(mut self, noise: Noise) -> Self {
+        self.noise = noise;
         self
     }
 
@@ -271,20 +281,35 @@ fn drive(
         }
     }
 
+    // The noise levels as given, before the joint stage estimates them.
+    let mut noise = Components::new(Assumed::of(&problem));
+    // Gross external poses are judged after the last stage at the noise as given (the
+    // tracker's σ as stated): an estimated tracker σ would absorb a systematic disagreement
+    // that should be reported, and the estimate it weights would hide gross poses. So a
+    // joint stage that is judged afterwards estimates its noise after the judgement.
+    let judged = options.outliers.set_aside
+        && problem.loss != super::Loss::None
+        && matches!(options.stages.last(), Some(Stage::Pose | Stage::Joint));
+    let defer_noise = judged && options.noise == Noise::Estimated;
     let mut reports = Vec::new();
-    for &stage in &options.stages {
-        let report = run_stage(&problem, &mut est, stage, options, &mut cache, observe)?;
+    for (k, &stage) in options.stages.iter().enumerate() {
+        let last = k + 1 == options.stages.len();
+        let report = if stage == Stage::Joint {
+            let reweight = !(last && defer_noise);
+            let (n, o) = (&mut noise, &mut *observe);
+            run_joint(&mut problem, &mut est, options, &mut cache, n, o, reweight)?
+        } else {
+            run_stage(&problem, &mut est, stage, options, &mut cache, observe)?
+        };
         reports.push(report);
     }
     // Gross errors among the external poses: the robust loss bounds their pull but does not
     // remove it, and with a few dozen poses one of them still moves anchors by millimetres.
     // Set such poses aside, keep their readings, and run the last stage again.
     let mut outliers = Vec::new();
-    if options.outliers.set_aside
-        && problem.loss != super::Loss::None
-        && let Some(&last) = options.stages.last()
-        && matches!(last, Stage::Pose | Stage::Joint)
-    {
+    if judged && let Some(&last) = options.stages.last() {
+        // A joint stage whose noise estimation waits for the judgement is not finished yet.
+        let deferred = defer_noise && last == Stage::Joint;
         match outliers::judge(&problem, &est, &options.outliers) {
             Verdict::None => {}
             Verdict::Kept(note) => {
@@ -293,11 +318,19 @@ fn drive(
                 }
             }
             Verdict::SetAside { trial, found } => {
+                if deferred && let Some(r) = reports.last() {
+                    observe(Event::StageFinished(r));
+                }
                 outliers = found;
                 gauge = super::gauge::gauge(&trial)?;
                 problem = *trial;
                 cache = None;
-                let mut report = run_stage(&problem, &mut est, last, options, &mut cache, observe)?;
+                let mut report = if last == Stage::Joint {
+                    let (n, o) = (&mut noise, &mut *observe);
+                    run_joint(&mut problem, &mut est, options, &mut cache, n, o, true)?
+                } else {
+                    run_stage(&problem, &mut est, last, options, &mut cache, observe)?
+                };
                 report.notes.push(format!(
                     "run again without the external poses of {}",
                     outliers
@@ -309,12 +342,36 @@ fn drive(
                 reports.push(report);
             }
         }
+        // Nothing set aside: the joint stage goes on at the estimated noise, then finishes.
+        if deferred
+            && outliers.is_empty()
+            && let Some(report) = reports.last_mut()
+        {
+            let n = &mut noise;
+            reweight_by_noise(
+                &mut problem,
+                &mut est,
+                options,
+                &mut cache,
+                n,
+                observe,
+                report,
+            )?;
+            observe(Event::StageFinished(report));
+        }
     }
-    let fit = if options.stages.last() == Some(&Stage::Joint) {
-        fit_statistic(&problem, &est)
+    // The fit is against the noise as given (the plausibility check and the fit line mean
+    // that); the noise report says what was estimated and used.
+    let joint_last = options.stages.last() == Some(&Stage::Joint);
+    let fit = if joint_last {
+        fit_statistic(&noise.assumed_problem(&problem), &est).map(|mut f| {
+            f.noise = options.noise;
+            f
+        })
     } else {
         None
     };
+    let noise = joint_last.then(|| noise.report(options.noise, &problem));
     let (identifiability, sigma) = {
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
         (identify::analyse(&problem, &est, &info.red.s), info.sigma())
@@ -336,6 +393,7 @@ fn drive(
             excluded,
             outliers,
             fit,
+            noise,
         },
         used: problem.samples.iter().map(|s| s.id.clone()).collect(),
         estimate: est,

@@ -193,11 +193,12 @@ pub fn start_calibration(app: &mut App, fx: &mut Vec<Effect>) {
         samples: Some(app.calib.sample_ids.len()),
         sigma: Some((sigma.position, sigma.orientation)),
         stages: Some(stages.clone()),
+        noise: Some(app.calib.noise),
     }));
     fx.push(Effect::StartCalibration {
         job: app.calib.job,
         problem: Box::new(problem),
-        options: Options::default().stages(stages),
+        options: Options::default().stages(stages).noise(app.calib.noise),
     });
 }
 
@@ -471,6 +472,10 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                     format!("fit: {}", f.verdict()),
                     style,
                 )));
+            }
+            // Beside the fit: the noise the ±1σ shown are computed with.
+            if let Some(n) = &r.summary.noise {
+                lines.push(Line::from(n.brief()));
             }
             for o in &r.summary.outliers {
                 lines.push(Line::from(Span::styled(
