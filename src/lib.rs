@@ -5,6 +5,7 @@
 //! - [`profile`]: the YAML robot profile, validated on load, saved atomically.
 //! - [`calib`]: calibration from held poses: the paper's stages and the joint estimator.
 //! - [`link`]: the line protocol spoken with winch controllers and pose-sensor nodes.
+//! - [`rig`]: the rig file: which drive moves which wire, and the winch mechanics.
 //! - [`sim`]: a simulated rig whose true geometry differs from the nominal profile.
 //! - [`session`]: the session journal and its replay.
 //! - [`wizard`]: the interactive commissioning wizard (terminal UI).
@@ -19,6 +20,7 @@ pub mod fsutil;
 pub mod link;
 pub mod model;
 pub mod profile;
+pub mod rig;
 pub mod rng;
 pub mod session;
 pub mod sim;

@@ -328,7 +328,7 @@ impl Profile {
 /// Turn a YAML error into `source:line:column: path: message`. A number written in hex,
 /// octal or binary is said to be one (serde reports the integer it stands for), and long
 /// quoted tokens (a 309-digit number) are cut.
-fn locate(source: &str, text: &str, e: &serde_yaml::Error) -> String {
+pub(crate) fn locate(source: &str, text: &str, e: &serde_yaml::Error) -> String {
     let full = e.to_string();
     let Some(loc) = e.location() else {
         return format!("{source}: {}", crate::text::truncate_quoted(&full));

@@ -1,0 +1,408 @@
+//! The rig file (`format: wirecal-rig/1`, `wirecal-rig(5)`): which drive moves which wire and
+//! the winch mechanics that turn the drive's motor units into cable units. It is not
+//! geometry, so it lives beside the profile, not in it: the same profile commissions the
+//! robot whatever drives its winches, and a drive swapped for another kind changes only the
+//! rig file.
+//!
+//! Loading validates everything and names the file and line of a bad entry: the values as
+//! they are read (serde's position), the checks between entries (two wires on one axis, two
+//! protocols on one port) by the line of the entry's `-`.
+
+pub mod mechanics;
+
+use std::collections::HashMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use serde::de::{self, Deserializer};
+
+use crate::fsutil;
+use crate::profile::schema::{Name, NonNegative, Positive};
+use crate::profile::{Profile, locate};
+
+pub use mechanics::WinchMechanics;
+
+pub const FORMAT: &str = "wirecal-rig/1";
+
+/// A rig file is a few dozen lines; anything much bigger is not one.
+pub const MAX_RIG_BYTES: u64 = 1 << 20;
+
+/// The serial speed used when a drive gives none: what ODrive's UART and the wirecal
+/// firmware default to (USB CDC ports ignore it).
+pub const DEFAULT_BAUD: u32 = 115_200;
+
+/// What a drive is, and so which protocol its port speaks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DriveKind {
+    /// A controller running wirecal firmware (`wirecal-protocol(7)`); `axis` is its address.
+    Wirecal,
+    /// An ODrive (firmware 0.5.x, ASCII protocol); `axis` is 0 or 1.
+    Odrive,
+    /// A moteus controller behind an fdcanusb; `axis` is its CAN id.
+    Moteus,
+}
+
+impl DriveKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            DriveKind::Wirecal => "wirecal",
+            DriveKind::Odrive => "odrive",
+            DriveKind::Moteus => "moteus",
+        }
+    }
+
+    /// The `axis` values this kind takes, as a range and in words.
+    fn axis_range(self) -> (u32, u32, &'static str) {
+        match self {
+            DriveKind::Wirecal => (1, 254, "a node address 1–254"),
+            DriveKind::Odrive => (0, 1, "ODrive axis 0 or 1"),
+            DriveKind::Moteus => (1, 127, "a CAN id 1–127"),
+        }
+    }
+}
+
+impl fmt::Display for DriveKind {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One drive: the wire it moves, where it is reached and its winch's mechanics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Drive {
+    pub wire: String,
+    pub kind: DriveKind,
+    pub port: PathBuf,
+    /// ODrive axis, moteus CAN id or wirecal node address.
+    pub axis: u32,
+    pub baud: u32,
+    /// `None` only for a wirecal drive, whose firmware does the conversion itself.
+    pub mechanics: Option<WinchMechanics>,
+    /// The line of the entry in the rig file, for messages.
+    pub line: Option<usize>,
+}
+
+/// A validated rig file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rig {
+    pub robot: String,
+    pub drives: Vec<Drive>,
+    /// The file as named, for messages.
+    pub source: String,
+}
+
+/// Why a rig file was refused: always `file[:line[:column]]: what`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct RigError(pub String);
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigFile {
+    format: String,
+    robot: Name,
+    drives: Vec<DriveFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DriveFile {
+    wire: Name,
+    kind: DriveKind,
+    port: String,
+    axis: u32,
+    #[serde(default)]
+    baud: Option<u32>,
+    #[serde(default)]
+    drum_radius: Option<Positive>,
+    #[serde(default)]
+    gear_ratio: Option<Positive>,
+    #[serde(default)]
+    direction: Option<Sign>,
+    #[serde(default)]
+    torque_constant: Option<Positive>,
+    #[serde(default)]
+    friction: Option<NonNegative>,
+}
+
+/// `direction`: exactly 1 or −1.
+#[derive(Debug, Clone, Copy)]
+struct Sign(f64);
+
+impl<'de> Deserialize<'de> for Sign {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        // The check runs inside the visitor, so that the error carries the value's position.
+        struct V;
+        impl de::Visitor<'_> for V {
+            type Value = Sign;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("direction 1 or -1")
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Sign, E> {
+                match v {
+                    1 | -1 => Ok(Sign(v as f64)),
+                    _ => Err(E::custom(format!("direction must be 1 or -1 (got {v})"))),
+                }
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Sign, E> {
+                self.visit_i64(i64::try_from(v).unwrap_or(i64::MAX))
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Sign, E> {
+                Err(E::custom(format!(
+                    "direction must be 1 or -1 (got {v}); write it as an integer"
+                )))
+            }
+        }
+        d.deserialize_i64(V)
+    }
+}
+
+impl Rig {
+    /// Read and validate a rig file.
+    pub fn load(path: &Path) -> Result<Rig, RigError> {
+        let source = path.display().to_string();
+        let bytes = fsutil::read_regular(path, MAX_RIG_BYTES)
+            .map_err(|e| RigError(format!("{source}: {e}")))?;
+        let text = String::from_utf8(bytes)
+            .map_err(|_| RigError(format!("{source}: not UTF-8 text")))?;
+        Rig::parse(&text, &source)
+    }
+
+    /// Validate a rig file's text; `source` names it in messages.
+    pub fn parse(text: &str, source: &str) -> Result<Rig, RigError> {
+        let file: RigFile =
+            serde_yaml::from_str(text).map_err(|e| RigError(locate(source, text, &e)))?;
+        if file.format != FORMAT {
+            return Err(RigError(format!(
+                "{source}: unknown format `{}`: this wirecal reads `{FORMAT}`",
+                file.format
+            )));
+        }
+        if file.drives.is_empty() {
+            return Err(RigError(format!(
+                "{source}: drives: the rig has no drives; list one per wire"
+            )));
+        }
+        let lines = entry_lines(text, "drives", file.drives.len());
+        let mut drives = Vec::with_capacity(file.drives.len());
+        for (i, d) in file.drives.into_iter().enumerate() {
+            let line = lines.get(i).copied();
+            let at = |what: String| RigError(format!("{}: drives[{i}]: {what}", here(source, line)));
+            let wire = d.wire.0;
+            if wire.trim().is_empty() {
+                return Err(at("wire must not be empty".into()));
+            }
+            let (lo, hi, words) = d.kind.axis_range();
+            if !(lo..=hi).contains(&d.axis) {
+                return Err(at(format!(
+                    "{wire}: axis {} is out of range for a {} drive: give {words}",
+                    d.axis, d.kind
+                )));
+            }
+            if d.port.trim().is_empty() {
+                return Err(at(format!("{wire}: port must not be empty")));
+            }
+            let baud = d.baud.unwrap_or(DEFAULT_BAUD);
+            if baud == 0 {
+                return Err(at(format!("{wire}: baud must be positive")));
+            }
+            let mechanics = match (d.drum_radius, d.gear_ratio, d.direction, d.torque_constant) {
+                (Some(r), Some(g), Some(s), Some(k)) => Some(WinchMechanics {
+                    drum_radius: r.0,
+                    gear_ratio: g.0,
+                    direction: s.0,
+                    torque_constant: k.0,
+                    friction: d.friction.map_or(0.0, |f| f.0),
+                }),
+                (None, None, None, None) if d.kind == DriveKind::Wirecal => None,
+                (r, g, s, k) => {
+                    let missing: Vec<&str> = [
+                        ("drum_radius", r.is_none()),
+                        ("gear_ratio", g.is_none()),
+                        ("direction", s.is_none()),
+                        ("torque_constant", k.is_none()),
+                    ]
+                    .iter()
+                    .filter(|(_, m)| *m)
+                    .map(|(k, _)| *k)
+                    .collect();
+                    return Err(at(format!(
+                        "{wire}: a {} drive needs its winch mechanics: missing {}",
+                        d.kind,
+                        missing.join(", ")
+                    )));
+                }
+            };
+            drives.push(Drive {
+                wire,
+                kind: d.kind,
+                port: PathBuf::from(d.port),
+                axis: d.axis,
+                baud,
+                mechanics,
+                line,
+            });
+        }
+        check_between(&drives, source)?;
+        Ok(Rig {
+            robot: file.robot.0,
+            drives,
+            source: source.to_owned(),
+        })
+    }
+
+    /// The drive of `wire`, if the rig has one.
+    pub fn drive(&self, wire: &str) -> Option<&Drive> {
+        self.drives.iter().find(|d| d.wire == wire)
+    }
+
+    /// Check that the rig drives exactly the profile's wires, of the same robot.
+    pub fn check_profile(&self, profile: &Profile) -> Result<(), RigError> {
+        let source = &self.source;
+        if self.robot != profile.robot_name {
+            return Err(RigError(format!(
+                "{source}: robot `{}` but the profile is of `{}`",
+                self.robot, profile.robot_name
+            )));
+        }
+        let names: Vec<&str> = profile
+            .robot
+            .wires
+            .iter()
+            .map(|w| w.name.as_str())
+            .collect();
+        if let Some(d) = self.drives.iter().find(|d| !names.contains(&d.wire.as_str())) {
+            return Err(RigError(format!(
+                "{}: wire `{}` is not in the profile (its wires: {})",
+                here(source, d.line),
+                d.wire,
+                names.join(", ")
+            )));
+        }
+        let missing: Vec<&str> = names
+            .iter()
+            .filter(|n| self.drive(n).is_none())
+            .copied()
+            .collect();
+        if !missing.is_empty() {
+            return Err(RigError(format!(
+                "{source}: no drive for wire{} {}",
+                if missing.len() == 1 { "" } else { "s" },
+                missing.join(", ")
+            )));
+        }
+        Ok(())
+    }
+
+    /// The ports in the order of their first drive, each with its kind and baud.
+    pub fn ports(&self) -> Vec<(PathBuf, DriveKind, u32)> {
+        let mut out: Vec<(PathBuf, DriveKind, u32)> = Vec::new();
+        for d in &self.drives {
+            if !out.iter().any(|(p, _, _)| *p == d.port) {
+                out.push((d.port.clone(), d.kind, d.baud));
+            }
+        }
+        out
+    }
+}
+
+/// `file:line` when the line is known.
+fn here(source: &str, line: Option<usize>) -> String {
+    match line {
+        Some(l) => format!("{source}:{l}"),
+        None => source.to_owned(),
+    }
+}
+
+/// The checks between drives: one wire per drive, one drive per axis, one protocol (and
+/// one speed) per port.
+fn check_between(drives: &[Drive], source: &str) -> Result<(), RigError> {
+    let mut wires: HashMap<&str, usize> = HashMap::new();
+    let mut axes: HashMap<(&Path, u32), usize> = HashMap::new();
+    let mut ports: HashMap<&Path, usize> = HashMap::new();
+    for (i, d) in drives.iter().enumerate() {
+        let at = |what: String| RigError(format!("{}: drives[{i}]: {what}", here(source, d.line)));
+        if let Some(&j) = wires.get(d.wire.as_str()) {
+            return Err(at(format!(
+                "wire `{}` is driven twice (drives[{j}] and drives[{i}])",
+                d.wire
+            )));
+        }
+        wires.insert(&d.wire, i);
+        if let Some(&j) = axes.get(&(d.port.as_path(), d.axis)) {
+            return Err(at(format!(
+                "wires {} and {} are both on {} axis {}",
+                drives[j].wire,
+                d.wire,
+                d.port.display(),
+                d.axis
+            )));
+        }
+        axes.insert((&d.port, d.axis), i);
+        if let Some(&j) = ports.get(d.port.as_path()) {
+            let first = &drives[j];
+            if first.kind != d.kind {
+                return Err(at(format!(
+                    "{} is a {} port (wire {}) but wire {} puts a {} drive on it: one port \
+                     speaks one protocol",
+                    d.port.display(),
+                    first.kind,
+                    first.wire,
+                    d.wire,
+                    d.kind
+                )));
+            }
+            if first.baud != d.baud {
+                return Err(at(format!(
+                    "{} is opened at {} baud for wire {} but at {} for wire {}",
+                    d.port.display(),
+                    first.baud,
+                    first.wire,
+                    d.baud,
+                    d.wire
+                )));
+            }
+        } else {
+            ports.insert(&d.port, i);
+        }
+    }
+    Ok(())
+}
+
+/// The 1-based lines of the first `count` block-sequence entries (`- `) under the top-level
+/// key `key`; empty when the list is not written as a block sequence (then messages name the
+/// file only).
+fn entry_lines(text: &str, key: &str, count: usize) -> Vec<usize> {
+    let mut lines = text.lines().enumerate();
+    let header = format!("{key}:");
+    if !lines.any(|(_, l)| l.trim_end().starts_with(&header) && !l.starts_with(' ')) {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    let mut indent = None;
+    for (n, line) in lines {
+        let body = line.trim_start();
+        if body.is_empty() || body.starts_with('#') {
+            continue;
+        }
+        let depth = line.len() - body.len();
+        if depth == 0 && !body.starts_with('-') {
+            break;
+        }
+        if body.starts_with("- ") || body == "-" {
+            let first = *indent.get_or_insert(depth);
+            if depth == first {
+                out.push(n + 1);
+            }
+        }
+        if out.len() == count {
+            break;
+        }
+    }
+    if out.len() == count { out } else { Vec::new() }
+}
+
+#[cfg(test)]
+mod tests;
