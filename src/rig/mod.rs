@@ -8,8 +8,6 @@
 //! they are read (serde's position), the checks between entries (two wires on one axis, two
 //! protocols on one port) by the line of the entry's `-`.
 
-pub mod mechanics;
-
 use std::collections::HashMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -21,7 +19,7 @@ use crate::fsutil;
 use crate::profile::schema::{Name, NonNegative, Positive};
 use crate::profile::{Profile, locate};
 
-pub use mechanics::WinchMechanics;
+pub use crate::link::adapter::WinchMechanics;
 
 pub const FORMAT: &str = "wirecal-rig/1";
 
