@@ -19,6 +19,7 @@ mod link_faults;
 mod link_journal;
 mod link_pty;
 mod link_sim;
+mod odrive;
 mod manpages;
 mod monte_carlo;
 mod nothing_lost;

@@ -4,7 +4,7 @@
 //! Both the adapter (host side) and the simulated ODrive use this codec.
 //!
 //! A command is one line, `command *CS ; comment`, ended by a new-line character. `*CS` is
-//! the GCode checksum: the XOR of every byte before the `*`, in decimal. If and only if a
+//! the GCode checksum: the XOR of every byte before the `*` (the space before it included), in decimal. If and only if a
 //! command carries a checksum, the answer carries one too. The commands used here:
 //!
 //! | command | answer | what |
@@ -211,7 +211,10 @@ pub fn command_line(command: &str, with_checksum: bool) -> Vec<u8> {
     let mut out = String::with_capacity(command.len() + 8);
     out.push_str(command);
     if with_checksum {
-        let _ = write!(out, " *{}", checksum(command.as_bytes()));
+        // Over every byte before the `*`, the separating space included.
+        out.push(' ');
+        let cs = checksum(out.as_bytes());
+        let _ = write!(out, "*{cs}");
     }
     out.push('\n');
     out.into_bytes()
@@ -307,7 +310,7 @@ mod tests {
     fn checksum_is_the_xor_of_the_command_and_is_verified() {
         let line = command_line("r vbus_voltage", true);
         let text = std::str::from_utf8(&line).unwrap();
-        let expected = b"r vbus_voltage".iter().fold(0u8, |a, b| a ^ b);
+        let expected = b"r vbus_voltage ".iter().fold(0u8, |a, b| a ^ b);
         assert_eq!(text, format!("r vbus_voltage *{expected}\n"));
         assert_eq!(
             parse_line(text.trim_end().as_bytes()),

@@ -1,0 +1,281 @@
+//! The ODrive adapter over pseudo-terminals: simulated ODrive boards (firmware 0.5.x, the
+//! ASCII protocol) in front of the simulated lab rig, one pty per board, and the host's link
+//! on adapters that see them as wirecal winch nodes. Framing and checksums, the firmware's
+//! traps, telemetry through the winch mechanics, the watchdog, e-stop, a silent board and a
+//! drive in an error state.
+
+use std::time::{Duration, Instant};
+
+use crate::link_util::*;
+use wirecal::link::adapter::WinchMechanics;
+use wirecal::link::adapter::odrive::{OdriveAdapter, OdriveAxis, OdriveClient, error_names};
+use wirecal::link::protocol::{Address, Faults, Message, Mode, NakCode, keys};
+use wirecal::link::transport::{PtyGuard, SerialTransport};
+use wirecal::link::{Link, LinkConfig, LinkError, LinkEvent, NodeInfo, PortSpec, Pty, SerialConfig};
+use wirecal::sim::SimRig;
+use wirecal::sim::odrive::{OdriveServer, SIM_MECHANICS, SimOdrives};
+
+/// Odd wires wind the other way, so that both signs of `direction` are exercised.
+pub fn mechanics(wire: usize) -> WinchMechanics {
+    WinchMechanics {
+        direction: if wire % 2 == 1 { -1.0 } else { 1.0 },
+        ..SIM_MECHANICS
+    }
+}
+
+/// The lab rig behind simulated ODrives, one pty per board.
+pub struct Boards {
+    pub server: OdriveServer,
+    pub paths: Vec<String>,
+    _guards: Vec<PtyGuard>,
+}
+
+pub fn boards() -> Boards {
+    let odrives = SimOdrives::new(SimRig::new(&lab()), mechanics);
+    let mut masters: Vec<Box<dyn wirecal::link::Transport>> = Vec::new();
+    let mut guards = Vec::new();
+    let mut paths = Vec::new();
+    for _ in 0..odrives.board_count() {
+        let (master, guard) = Pty::open().unwrap().into_parts();
+        paths.push(guard.path().display().to_string());
+        masters.push(Box::new(master));
+        guards.push(guard);
+    }
+    Boards {
+        server: OdriveServer::spawn(odrives, masters),
+        paths,
+        _guards: guards,
+    }
+}
+
+fn axes_of_board(k: usize) -> Vec<OdriveAxis> {
+    (0..2)
+        .map(|a| {
+            let wire = 2 * k + a;
+            OdriveAxis {
+                address: Address(wire as u8 + 1),
+                axis: a as u32,
+                mechanics: mechanics(wire),
+            }
+        })
+        .collect()
+}
+
+/// A host link with one ODrive adapter per board.
+pub fn link(b: &Boards) -> Link {
+    let ports = b
+        .paths
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let a = OdriveAdapter::open(&SerialConfig::new(p, 115_200), &axes_of_board(k)).unwrap();
+            PortSpec::Transport(Box::new(a))
+        })
+        .collect();
+    Link::open(
+        ports,
+        LinkConfig {
+            request_timeout: Duration::from_millis(300),
+            ..LinkConfig::default()
+        },
+        None,
+    )
+    .unwrap()
+}
+
+fn truth_length(b: &Boards, wire: usize) -> f64 {
+    b.server.odrives().rig().winch_state(wire).unwrap().length
+}
+
+#[test]
+fn the_firmware_traps_and_checksums_over_a_pty() {
+    let b = boards();
+    let port = SerialTransport::open(&SerialConfig::new(&b.paths[0], 115_200)).unwrap();
+    let mut c = OdriveClient::new(port);
+    c.timeout = Duration::from_millis(500);
+    // `r serial_number` is cut to nine characters; `i` has the full serial.
+    let cut = c.query("r serial_number").unwrap();
+    assert_eq!(cut.len(), 9, "{cut}");
+    let info = c.board_info().unwrap();
+    assert_eq!(info.serial, b.server.odrives().serial(0).unwrap());
+    assert_eq!(info.firmware, "0.5.6");
+    // `es` is a 0.6 command.
+    assert!(matches!(c.query("es 0 1.0"), Err(wirecal::link::adapter::odrive::OdriveError::Unexpected { .. })));
+    // A boolean written as `true` is ignored; as 1 it is taken.
+    c.send("w axis0.config.enable_watchdog true").unwrap();
+    assert_eq!(c.read_u64("axis0.config.enable_watchdog").unwrap(), 0);
+    // An enabled watchdog that was never fed trips at once and the axis will not arm.
+    c.send("w axis0.config.watchdog_timeout 0.5").unwrap();
+    c.write_bool("axis0.config.enable_watchdog", true).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    let errors = c.errors(0).unwrap();
+    assert_eq!(error_names(&errors), ["AXIS_ERROR_WATCHDOG_TIMER_EXPIRED"]);
+    c.send("w axis0.requested_state 8").unwrap();
+    assert_eq!(c.read_u64("axis0.current_state").unwrap(), 1);
+    // Fed, cleared and armed: `ss` is ignored while armed, taken when idle.
+    c.send("u 0").unwrap();
+    c.send("sc").unwrap();
+    c.send("w axis0.requested_state 8").unwrap();
+    assert_eq!(c.read_u64("axis0.current_state").unwrap(), 8);
+    c.write_checked("axis0.controller.config.vel_limit", 7.5).unwrap();
+    c.send("ss").unwrap();
+    c.send("u 0").unwrap();
+    assert!(b.server.odrives().saved_config(0).unwrap().vel_limit != 7.5);
+    c.send("w axis0.requested_state 1").unwrap();
+    c.send("ss").unwrap();
+    let _ = c.read_u64("axis0.current_state").unwrap();
+    assert_eq!(b.server.odrives().saved_config(0).unwrap().vel_limit, 7.5);
+    assert_eq!(c.bad_lines, 0);
+
+    // Raw lines: a CR LF is two lines, the empty one answered `unknown command`; a wrong
+    // checksum is not answered at all; a right one is answered with a checksum.
+    let mut raw = SerialTransport::open(&SerialConfig::new(&b.paths[1], 115_200)).unwrap();
+    use wirecal::link::Transport as _;
+    let read_all = |raw: &mut SerialTransport| {
+        let mut got = Vec::new();
+        let mut buf = [0u8; 256];
+        let deadline = Instant::now() + Duration::from_millis(400);
+        while Instant::now() < deadline {
+            let n = raw.read(&mut buf, Duration::from_millis(20)).unwrap();
+            got.extend_from_slice(&buf[..n]);
+        }
+        String::from_utf8(got).unwrap()
+    };
+    raw.write_all(b"r vbus_voltage\r\n").unwrap();
+    assert_eq!(read_all(&mut raw), "24.000000\r\nunknown command\r\n");
+    raw.write_all(b"r vbus_voltage *1\n").unwrap();
+    assert_eq!(read_all(&mut raw), "");
+    let cs = b"r vbus_voltage ".iter().fold(0u8, |a, x| a ^ x);
+    raw.write_all(format!("r vbus_voltage *{cs}\n").as_bytes()).unwrap();
+    let answer = read_all(&mut raw);
+    let reply_cs = b"24.000000 ".iter().fold(0u8, |a, x| a ^ x);
+    assert_eq!(answer, format!("24.000000 *{reply_cs}\r\n"));
+}
+
+#[test]
+fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
+    let b = boards();
+    let link = link(&b);
+    for wire in 0..8u8 {
+        match link.hello(Address(wire + 1)).unwrap() {
+            NodeInfo::Winch(info) => {
+                assert_eq!(info.firmware.as_str(), "odrive-0.5.6");
+                let serial = b.server.odrives().serial(usize::from(wire) / 2).unwrap().to_owned();
+                assert_eq!(info.serial.as_str(), format!("{serial}-{}", wire % 2));
+                assert_eq!(info.drum_radius, 0.03);
+                // vel_limit 20 turns/s through a 5:1 gear on a 30 mm drum.
+                assert!((info.speed_max - 20.0 / 5.0 * std::f64::consts::TAU * 0.03).abs() < 1e-6);
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    // Position: the cable moves by what was asked, in the rig's truth, for both directions.
+    for wire in [2usize, 3] {
+        let node = wire as u8 + 1;
+        let start = telemetry_until(&link, node, |_| true).unwrap().length;
+        let truth0 = truth_length(&b, wire);
+        link.set_mode(Address(node), Message::Position { length: start + 0.1 }).unwrap();
+        let t = telemetry_until(&link, node, |t| (t.length - start - 0.1).abs() < 0.002).unwrap();
+        assert_eq!(t.mode, Mode::Position);
+        std::thread::sleep(Duration::from_millis(300));
+        let moved = truth_length(&b, wire) - truth0;
+        assert!((moved - 0.1).abs() < 0.002, "wire {wire} moved {moved}");
+    }
+    // Tension: the setpoint comes back as the motor current that holds it.
+    link.set_mode(Address(5), Message::Tension { setpoint: 80.0 }).unwrap();
+    let mut seen = Vec::new();
+    telemetry_until(&link, 5, |t| {
+        if t.mode == Mode::Tension {
+            seen.push(t.tension.unwrap());
+        }
+        seen.len() >= 20
+    })
+    .unwrap();
+    let mean = seen.iter().sum::<f64>() / seen.len() as f64;
+    assert!((mean - 80.0).abs() < 2.0, "{mean}");
+    // Limits read and written through the drive's properties, in cable units.
+    let v = link.get(Address(1), keys::SPEED_MAX).unwrap();
+    link.set(Address(1), keys::SPEED_MAX, v / 2.0).unwrap();
+    assert!((link.get(Address(1), keys::SPEED_MAX).unwrap() - v / 2.0).abs() < 1e-5);
+    let tmax = link.get(Address(1), keys::TENSION_MAX).unwrap();
+    // current_lim 30 A × 0.083 N·m/A × 5 / 0.03 m.
+    assert!((tmax - 30.0 * 0.083 * 5.0 / 0.03).abs() < 1e-3, "{tmax}");
+    assert!(matches!(
+        link.get(Address(1), keys::ANCHOR_X),
+        Err(LinkError::Nak { code: NakCode::UnknownKey, .. })
+    ));
+    // Impedance: a soft spring about where the cable was; pulled out by 0.1 m it pulls
+    // back with pretension + stiffness × 0.1.
+    link.set_mode(
+        Address(7),
+        Message::Impedance {
+            stiffness: 200.0,
+            damping: 40.0,
+            pretension: 10.0,
+        },
+    )
+    .unwrap();
+    telemetry_until(&link, 7, |t| t.mode == Mode::Impedance).unwrap();
+    b.server.odrives().rig().pull(6, 0.1);
+    let t = telemetry_until(&link, 7, |t| (t.tension.unwrap() - 30.0).abs() < 6.0).unwrap();
+    assert_eq!(t.mode, Mode::Impedance);
+}
+
+#[test]
+fn the_drive_watchdog_estop_silence_and_errors_reach_the_host() {
+    let b = boards();
+    let link = link(&b);
+    for n in 1..=8 {
+        link.hello(Address(n)).unwrap();
+    }
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    link.set_mode(Address(1), Message::Hold).unwrap();
+    telemetry_until(&link, 1, |t| t.mode == Mode::Hold).unwrap();
+    // The host goes silent: the drive disarms by itself.
+    link.set_heartbeat(false);
+    let t = telemetry_until(&link, 1, |t| t.faults.contains(Faults::WATCHDOG)).unwrap();
+    assert_eq!(t.mode, Mode::Idle);
+    assert_eq!(b.server.odrives().axis_state(0), Some(1));
+    assert_eq!(
+        wirecal::sim::odrive::error_names(&b.server.odrives(), 0),
+        ["AXIS_ERROR_WATCHDOG_TIMER_EXPIRED"]
+    );
+    // Back: a mode command clears it.
+    link.set_heartbeat(true);
+    link.set_mode(Address(1), Message::Hold).unwrap();
+    telemetry_until(&link, 1, |t| t.mode == Mode::Hold && t.faults.is_empty()).unwrap();
+
+    // E-stop: every axis disarms and stays stopped until cleared.
+    link.set_mode(Address(4), Message::Hold).unwrap();
+    link.estop().unwrap();
+    for n in [1u8, 4, 8] {
+        let t = telemetry_until(&link, n, |t| t.faults.contains(Faults::ESTOP)).unwrap();
+        assert_eq!(t.mode, Mode::Idle);
+    }
+    assert!(matches!(
+        link.set_mode(Address(4), Message::Hold),
+        Err(LinkError::Nak { code: NakCode::Faulted, .. })
+    ));
+    link.clear_faults(Address(4), Faults::ALL).unwrap();
+    link.set_mode(Address(4), Message::Hold).unwrap();
+    link.broadcast(Message::ClearFaults { mask: Faults::ALL }).unwrap();
+
+    // A silent board: no telemetry from its axes, requests time out; then it is back.
+    b.server.odrives().go_silent(1, 1.0);
+    let quiet_from = Instant::now();
+    assert!(matches!(link.get(Address(3), keys::SPEED_MAX), Err(LinkError::Timeout { .. })));
+    let back = telemetry_until(&link, 3, |_| quiet_from.elapsed() > Duration::from_millis(900));
+    assert!(back.is_some(), "board 1 never came back");
+
+    // A motor error: reported as a DRIVE fault, the axis idle; its name from the drive.
+    link.set_mode(Address(6), Message::Hold).unwrap();
+    b.server.odrives().raise_motor_error(5, 0x8);
+    let t = telemetry_until(&link, 6, |t| t.faults.contains(Faults::DRIVE)).unwrap();
+    assert_eq!(t.mode, Mode::Idle);
+    assert!(matches!(
+        link.set_mode(Address(6), Message::Hold),
+        Err(LinkError::Nak { code: NakCode::Faulted, .. })
+    ));
+    let _ = wait_for(&link, |e| matches!(e, LinkEvent::Health(_)).then_some(()));
+}
