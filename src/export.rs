@@ -17,8 +17,8 @@ use std::time::SystemTime;
 
 use serde::{Deserialize, Serialize};
 
-use crate::link::protocol::{Address, Token, keys};
-use crate::link::{LinkHandle, NodeInfo};
+use crate::link::protocol::{Address, NakCode, Token, keys};
+use crate::link::{LinkError, LinkHandle, NodeInfo};
 use crate::profile::Profile;
 use crate::profile::store::{robot_dir, utc_stamp, yaml_files};
 
@@ -89,8 +89,12 @@ pub struct ControllerState {
     /// The robot and wire names it keeps (`robot.name`, `wire.name`); `None`: not set.
     pub robot: Option<String>,
     pub wire: Option<String>,
-    /// Every parameter of [`BACKUP_KEYS`], as read.
+    /// Every parameter of [`BACKUP_KEYS`] the controller has, as read.
     pub parameters: BTreeMap<String, f64>,
+    /// The controller keeps no names (a drive behind an adapter, such as an ODrive, which
+    /// has nowhere to keep them): they are neither compared nor written.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub keeps_no_names: bool,
 }
 
 /// The parameters a backup keeps: every standard key but the node's address.
@@ -152,18 +156,34 @@ pub fn read_controller(
         NodeInfo::Winch(info) => info,
         NodeInfo::Sensor(_) => return Err(fail("a pose sensor answers, not a winch".into())),
     };
-    let word = |key: &str| {
-        link.get_word(node, key)
-            .map(|w| w.map(|t| t.as_str().to_owned()))
-            .map_err(|e| fail(format!("cannot read {key}: {e}")))
+    // A key the controller does not have (NAK 6) is not one it keeps: a drive behind an
+    // adapter holds only some (an ODrive: the tension limit as its current limit).
+    let lacks = |e: &LinkError| {
+        matches!(
+            e,
+            LinkError::Nak {
+                code: NakCode::UnknownKey,
+                ..
+            }
+        )
+    };
+    let word = |key: &str| match link.get_word(node, key) {
+        Ok(w) => Ok(Some(w.map(|t| t.as_str().to_owned()))),
+        Err(e) if lacks(&e) => Ok(None),
+        Err(e) => Err(fail(format!("cannot read {key}: {e}"))),
     };
     let (robot, wire_name) = (word(keys::ROBOT_NAME)?, word(keys::WIRE_NAME)?);
+    let keeps_no_names = robot.is_none() || wire_name.is_none();
+    let (robot, wire_name) = (robot.flatten(), wire_name.flatten());
     let mut parameters = BTreeMap::new();
     for key in BACKUP_KEYS {
-        let v = link
-            .get(node, key)
-            .map_err(|e| fail(format!("cannot read {key}: {e}")))?;
-        parameters.insert(key.to_owned(), v);
+        match link.get(node, key) {
+            Ok(v) => {
+                parameters.insert(key.to_owned(), v);
+            }
+            Err(e) if lacks(&e) => {}
+            Err(e) => return Err(fail(format!("cannot read {key}: {e}"))),
+        }
     }
     Ok(ControllerState {
         node: node.0,
@@ -172,6 +192,7 @@ pub fn read_controller(
         robot,
         wire: wire_name,
         parameters,
+        keeps_no_names,
     })
 }
 
@@ -186,7 +207,15 @@ pub fn read_rig(
         .wires
         .iter()
         .enumerate()
-        .map(|(i, w)| read_controller(link, node_of(i), &w.name))
+        .map(|(i, w)| {
+            let mut s = read_controller(link, node_of(i), &w.name)?;
+            // A controller that keeps no names is known by its place: the backup names its
+            // wire, so that `--restore` can find it through a rig file.
+            if s.keeps_no_names {
+                s.wire = Some(w.name.clone());
+            }
+            Ok(s)
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let next = node_of(profile.robot.wire_count());
     let extra = (profile.robot.wire_count() < 254
@@ -339,6 +368,9 @@ fn name_changes(
     robot: Option<&str>,
     wire: Option<&str>,
 ) -> Vec<NameChange> {
+    if state.keeps_no_names {
+        return Vec::new();
+    }
     [
         (keys::ROBOT_NAME, &state.robot, robot),
         (keys::WIRE_NAME, &state.wire, wire),
@@ -357,7 +389,8 @@ fn changes_to(state: &ControllerState, targets: &[(&str, f64)]) -> Vec<Parameter
     targets
         .iter()
         .filter_map(|&(key, target)| {
-            let current = state.parameters.get(key).copied().unwrap_or(f64::NAN);
+            // Only what the controller keeps (every key, on a wirecal controller).
+            let current = state.parameters.get(key).copied()?;
             (!same(current, target)).then(|| ParameterChange {
                 key: key.to_owned(),
                 current,

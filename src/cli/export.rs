@@ -14,6 +14,7 @@ use crate::export::{
 };
 use crate::link::protocol::Address;
 use crate::link::{Link, LinkConfig, PortSpec, SerialConfig, pipe_pair};
+use crate::rig::Rig;
 use crate::sim::{Scenario, SimRig, SimServer};
 
 /// Write a profile into the winch controllers: check the rig, back up, SET what differs, SAVE, verify
@@ -32,7 +33,7 @@ use crate::sim::{Scenario, SimRig, SimServer};
     shows what would change. --restore BACKUP writes a backup file back the same way. A \
     failure part-way says which controllers hold the new values and which the old; running \
     the command again finishes the job.",
-    group(clap::ArgGroup::new("rig").required(true).args(["ports", "sim"]))
+    group(clap::ArgGroup::new("backend").required(true).args(["ports", "rig", "sim"]))
 )]
 pub struct Args {
     /// The profile to export
@@ -47,6 +48,11 @@ pub struct Args {
     /// Baud rate of the serial ports
     #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
+    /// The rig file (wirecal-rig(5)): which drive moves which wire (ODrive or wirecal
+    /// controllers); a drive keeps only what it can (an ODrive: the tension limit as its
+    /// current limit)
+    #[arg(long, value_name = "RIG")]
+    pub rig: Option<PathBuf>,
     /// Export to a simulated rig instead (a scenario file, see `wirecal sim`)
     #[arg(long, value_name = "SCENARIO")]
     pub sim: Option<PathBuf>,
@@ -91,6 +97,24 @@ impl Job {
     }
 }
 
+/// The wires of a backup in node order (node i + 1 is wire i), for finding them in a rig file.
+fn backup_wires(b: &Backup, rig: &std::path::Path) -> Result<Vec<String>, CliError> {
+    let mut controllers: Vec<_> = b.controllers.iter().collect();
+    controllers.sort_by_key(|c| c.node);
+    controllers
+        .iter()
+        .enumerate()
+        .map(|(i, c)| match &c.wire {
+            Some(w) if usize::from(c.node) == i + 1 => Ok(w.clone()),
+            _ => Err(CliError::input(format!(
+                "--rig {}: the backup does not name the wire of controller {}; restore it with --port",
+                rig.display(),
+                c.node
+            ))),
+        })
+        .collect()
+}
+
 pub fn run(args: &Args) -> Result<Output, CliError> {
     let dry_run = args.dry_run;
     let job = match (&args.profile, &args.restore) {
@@ -121,11 +145,25 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             _server = Some(SimServer::spawn(SimRig::new(&scenario), rig));
             vec![PortSpec::Transport(Box::new(host))]
         }
-        None => args
-            .ports
-            .iter()
-            .map(|p| PortSpec::Serial(SerialConfig::new(p.display().to_string(), args.baud)))
-            .collect(),
+        None => match &args.rig {
+            Some(path) => {
+                let rig = Rig::load(path).map_err(CliError::input)?;
+                let wires: Vec<String> = match &job {
+                    Job::Export(p) => {
+                        rig.check_profile(p).map_err(CliError::input)?;
+                        p.robot.wires.iter().map(|w| w.name.clone()).collect()
+                    }
+                    Job::Restore(b) => backup_wires(b, path)?,
+                };
+                let names: Vec<&str> = wires.iter().map(String::as_str).collect();
+                rig.link_ports(&names, false).map_err(CliError::input)?
+            }
+            None => args
+                .ports
+                .iter()
+                .map(|p| PortSpec::Serial(SerialConfig::new(p.display().to_string(), args.baud)))
+                .collect(),
+        },
     };
     let link = Link::open(specs, LinkConfig::default(), None)
         .map_err(|e| CliError::failed(format!("cannot open the link: {e}")))?;

@@ -11,6 +11,7 @@ pub mod kinematics;
 pub mod plan;
 pub mod profile;
 pub mod replay;
+pub mod rig;
 pub mod sim;
 pub mod statics;
 pub mod value;
@@ -55,6 +56,7 @@ pub enum Command {
     Sim(sim::Args),
     Profile(profile::Args),
     Export(export::Args),
+    Rig(rig::Args),
     Completions(completions::Args),
 }
 
@@ -73,6 +75,7 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
         Command::Sim(args) => sim::run(args),
         Command::Profile(args) => profile::run(args),
         Command::Export(args) => export::run(args),
+        Command::Rig(args) => rig::run(args),
         Command::Completions(args) => completions::run(args),
     }
 }

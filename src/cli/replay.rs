@@ -16,6 +16,10 @@ use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec};
 use crate::profile::Profile;
 use crate::session::journal::Journal;
+use super::sim::DriveKindArg;
+use crate::link::Transport;
+use crate::link::adapter::odrive::{OdriveAdapter, OdriveAxis};
+use crate::sim::odrive::{OdriveServer, SIM_MECHANICS, SimOdrives};
 use crate::sim::{Scenario, SimRig, SimServer};
 use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
 use crate::wizard::runtime::{Backend, LinkBackend};
@@ -71,6 +75,10 @@ pub struct Args {
     /// Telemetry rate of a script session, Hz
     #[arg(long, default_value_t = 50)]
     pub telemetry_hz: u16,
+    /// The drives a script session's simulated winches are: wirecal nodes, or ODrive boards
+    /// (two axes each, the built-in winch mechanics) behind the ODrive adapter
+    #[arg(long = "as", value_name = "KIND", default_value = "wirecal", requires = "script")]
+    pub kind: super::sim::DriveKindArg,
     /// Print a JSON summary instead of text
     #[arg(long)]
     pub json: bool,
@@ -312,6 +320,37 @@ fn read_live_profile(path: &Path) -> Result<Profile, LiveProfile> {
         .map_err(|e| LiveProfile::Refused(e.to_string()))
 }
 
+/// The rig's winches behind simulated ODrive boards (the built-in mechanics), each board on an
+/// in-memory pipe behind an ODrive adapter, and the pose sensor on a pipe of its own.
+fn odrive_ports(rig: &Arc<Mutex<SimRig>>) -> (Vec<PortSpec>, OdriveServer) {
+    let odrives = SimOdrives::new_shared(Arc::clone(rig), |_| SIM_MECHANICS);
+    let mut ports = Vec::new();
+    let mut board_ends: Vec<Box<dyn Transport>> = Vec::new();
+    for board in 0..odrives.board_count() {
+        let (host_end, board_end) = pipe_pair();
+        let axes: Vec<OdriveAxis> = (0..2)
+            .map(|a| 2 * board + a)
+            .filter(|&w| w < odrives.rig().wire_count())
+            .map(|w| OdriveAxis {
+                address: crate::export::node_of(w),
+                axis: SimOdrives::place(w).1,
+                mechanics: SIM_MECHANICS,
+            })
+            .collect();
+        ports.push(PortSpec::Transport(Box::new(OdriveAdapter::new(
+            Box::new(host_end),
+            &axes,
+        ))));
+        board_ends.push(Box::new(board_end));
+    }
+    let sensor = odrives.sensor_address().map(|_| {
+        let (host_end, sensor_end) = pipe_pair();
+        ports.push(PortSpec::Transport(Box::new(host_end)));
+        Box::new(sensor_end) as Box<dyn Transport>
+    });
+    (ports, OdriveServer::spawn(odrives, board_ends, sensor))
+}
+
 fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| CliError::input(format!("{}: {e}", path.display())))?;
@@ -353,15 +392,20 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let journal = Journal::create(&journal_path)
         .map_err(CliError::input)?
         .record_frames(false);
-    let (host_end, rig_end) = pipe_pair();
     let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
-    let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
-    let link = Link::open(
-        vec![PortSpec::Transport(Box::new(host_end))],
-        LinkConfig::default(),
-        Some(Box::new(journal)),
-    )
-    .map_err(CliError::input)?;
+    let (ports, server, odrive_server) = match args.kind {
+        DriveKindArg::Wirecal => {
+            let (host_end, rig_end) = pipe_pair();
+            let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
+            (vec![PortSpec::Transport(Box::new(host_end))], Some(server), None)
+        }
+        DriveKindArg::Odrive => {
+            let (ports, server) = odrive_ports(&rig);
+            (ports, None, Some(server))
+        }
+    };
+    let link = Link::open(ports, LinkConfig::default(), Some(Box::new(journal)))
+        .map_err(CliError::input)?;
     let _ = link.broadcast(Message::Rate {
         hz: args.telemetry_hz,
     });
@@ -377,7 +421,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let mut backend = LinkBackend {
         link,
         rig: Some(rig),
-        server: Some(server),
+        server,
         store: args.out.clone(),
     };
     for a in crate::wizard::headless::session_start_actions(&journal_path, &app.nominal) {
@@ -398,6 +442,9 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let LinkBackend { link, server, .. } = backend;
     drop(link);
     if let Some(s) = server {
+        s.stop();
+    }
+    if let Some(s) = odrive_server {
         s.stop();
     }
     result.map_err(|e| CliError::failed(format!("{}: {e}", path.display())))?;

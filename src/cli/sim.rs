@@ -9,7 +9,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use super::{CliError, Output};
-use crate::link::transport::Pty;
+use crate::fsutil;
+use crate::link::Transport;
+use crate::link::transport::{Pty, PtyGuard};
+use crate::rig::{Drive, DriveKind, PoseSensorPort, Rig};
+use crate::sim::odrive::{OdriveServer, SIM_FIRMWARE, SIM_MECHANICS, SimOdrives};
 use crate::sim::{Scenario, SimRig, SimServer};
 
 /// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
@@ -32,6 +36,24 @@ pub struct Args {
     /// Seed for the noise, instead of the scenario's
     #[arg(long)]
     pub seed: Option<u64>,
+    /// With --pty: the drives to serve the winches as: wirecal nodes on one pty, or ODrive
+    /// boards (two axes each, one pty per board)
+    #[arg(long = "as", value_name = "KIND", default_value = "wirecal", requires = "pty")]
+    pub kind: DriveKindArg,
+    /// The winches' mechanics (drum, gear, direction, torque constant) from this rig file,
+    /// by wire name; without it the simulated winches have the built-in mechanics
+    #[arg(long, value_name = "RIG", requires = "pty")]
+    pub rig: Option<PathBuf>,
+    /// Write a rig file (wirecal-rig(5)) naming the ptys served, for --rig elsewhere
+    #[arg(long, value_name = "PATH", requires = "pty")]
+    pub write_rig: Option<PathBuf>,
+}
+
+/// The drive kinds `sim --as` serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DriveKindArg {
+    Wirecal,
+    Odrive,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -49,19 +71,17 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     if !args.pty {
         return Ok(summary(&scenario).into());
     }
+    install_signal_handlers();
+    if args.kind == DriveKindArg::Odrive {
+        return serve_odrives(args, &scenario);
+    }
     let pty = Pty::open().map_err(CliError::failed)?;
     let path = pty.path().display().to_string();
     let (master, guard) = pty.into_parts();
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(
-            libc::SIGINT,
-            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
-        );
-        libc::signal(
-            libc::SIGTERM,
-            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
-        );
+    if let Some(path) = &args.write_rig {
+        let rig = wirecal_rig(&scenario, &path_of(&guard));
+        fsutil::write_atomic(path, rig.to_yaml().as_bytes())
+            .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
     }
     let server = SimServer::spawn(SimRig::new(&scenario), master);
     // The path goes out at once (the command's output is otherwise printed when it ends), so
@@ -84,6 +104,141 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     }
     server.stop();
     drop(guard);
+    Ok(String::new().into())
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(
+            libc::SIGINT,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGTERM,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+    }
+}
+
+fn path_of(guard: &PtyGuard) -> PathBuf {
+    guard.path().to_owned()
+}
+
+/// The rig file of a scenario served as wirecal nodes on one pty.
+fn wirecal_rig(scenario: &Scenario, port: &std::path::Path) -> Rig {
+    Rig {
+        robot: scenario.nominal.robot_name.clone(),
+        drives: scenario
+            .nominal
+            .robot
+            .wires
+            .iter()
+            .enumerate()
+            .map(|(i, w)| Drive {
+                wire: w.name.clone(),
+                kind: DriveKind::Wirecal,
+                port: port.to_owned(),
+                axis: i as u32 + 1,
+                baud: crate::rig::DEFAULT_BAUD,
+                mechanics: None,
+                line: None,
+            })
+            .collect(),
+        pose_sensor: scenario.pose_sensor.map(|s| PoseSensorPort {
+            port: port.to_owned(),
+            address: s.address.0,
+            baud: crate::rig::DEFAULT_BAUD,
+        }),
+        source: String::new(),
+    }
+}
+
+/// Serve the scenario's winches as ODrive boards (wires 2k and 2k+1 on board k), one pty
+/// per board, and its pose sensor, if any, on a pty of its own; print the paths, boards
+/// first, one per line.
+fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
+    let given = args
+        .rig
+        .as_deref()
+        .map(Rig::load)
+        .transpose()
+        .map_err(CliError::input)?;
+    let names: Vec<String> = scenario.nominal.robot.wires.iter().map(|w| w.name.clone()).collect();
+    let mechanics = |i: usize| {
+        given
+            .as_ref()
+            .and_then(|r| r.drive(&names[i]))
+            .and_then(|d| d.mechanics)
+            .unwrap_or(SIM_MECHANICS)
+    };
+    let odrives = SimOdrives::new(SimRig::new(scenario), mechanics);
+    let mut masters: Vec<Box<dyn Transport>> = Vec::new();
+    let mut guards = Vec::new();
+    for _ in 0..odrives.board_count() {
+        let (master, guard) = Pty::open().map_err(CliError::failed)?.into_parts();
+        masters.push(Box::new(master));
+        guards.push(guard);
+    }
+    let sensor = match scenario.pose_sensor {
+        Some(_) => Some(Pty::open().map_err(CliError::failed)?.into_parts()),
+        None => None,
+    };
+    let rig = Rig {
+        robot: scenario.nominal.robot_name.clone(),
+        drives: names
+            .iter()
+            .enumerate()
+            .map(|(i, w)| {
+                let (board, axis) = SimOdrives::place(i);
+                Drive {
+                    wire: w.clone(),
+                    kind: DriveKind::Odrive,
+                    port: path_of(&guards[board]),
+                    axis,
+                    baud: crate::rig::DEFAULT_BAUD,
+                    mechanics: Some(mechanics(i)),
+                    line: None,
+                }
+            })
+            .collect(),
+        pose_sensor: sensor.as_ref().zip(scenario.pose_sensor).map(|((_, g), s)| PoseSensorPort {
+            port: path_of(g),
+            address: s.address.0,
+            baud: crate::rig::DEFAULT_BAUD,
+        }),
+        source: String::new(),
+    };
+    if let Some(path) = &args.write_rig {
+        fsutil::write_atomic(path, rig.to_yaml().as_bytes())
+            .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
+    }
+    let (sensor_master, sensor_guard) = match sensor {
+        Some((m, g)) => (Some(Box::new(m) as Box<dyn Transport>), Some(g)),
+        None => (None, None),
+    };
+    let server = OdriveServer::spawn(odrives, masters, sensor_master);
+    let mut stdout = std::io::stdout();
+    for g in guards.iter().chain(sensor_guard.iter()) {
+        let _ = writeln!(stdout, "{}", g.path().display());
+    }
+    let _ = stdout.flush();
+    eprintln!(
+        "wirecal: simulating {} as {} ODrive boards (firmware {SIM_FIRMWARE}, wires 2k and 2k+1 \
+         on board k){}; stop with Ctrl-C",
+        scenario.nominal.robot_name,
+        guards.len(),
+        sensor_guard
+            .as_ref()
+            .map(|g| format!(", pose sensor on {}", g.path().display()))
+            .unwrap_or_default()
+    );
+    while !STOP.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    server.stop();
+    drop(guards);
+    drop(sensor_guard);
     Ok(String::new().into())
 }
 

@@ -12,6 +12,7 @@ use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec, SerialConfig};
 use crate::profile::store::utc_stamp;
 use crate::profile::{Profile, ProfileError};
+use crate::rig::Rig;
 use crate::session::ReplayTransport;
 use crate::session::journal::{Journal, Resumed};
 use crate::sim::{Scenario, ScenarioError, SimRig, SimServer};
@@ -77,7 +78,7 @@ pub fn builtin_scenario() -> Result<Scenario, BuiltinError> {
                   joint), Up/Down scroll.\n\
                   6: w write the profile, p push to the controllers.\n\n\
                   Works down to 80x24; NO_COLOR turns colours off.",
-    group(clap::ArgGroup::new("backend").args(["sim", "ports", "replay"]))
+    group(clap::ArgGroup::new("backend").args(["sim", "ports", "rig", "replay"]))
 )]
 pub struct Args {
     /// Nominal robot profile (default: the simulated rig's)
@@ -93,6 +94,10 @@ pub struct Args {
     /// Baud rate of the serial ports
     #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
+    /// The rig file (wirecal-rig(5)): which drive (ODrive or wirecal controller) moves which
+    /// wire, and the pose sensor's port; a port not there yet is waited for
+    #[arg(long, value_name = "RIG")]
+    pub rig: Option<PathBuf>,
     /// Play a recorded session journal back as the rig
     #[arg(long, value_name = "SESSION")]
     pub replay: Option<PathBuf>,
@@ -113,10 +118,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // Backend: ports, and the simulated rig if there is one.
     let (ports, rig, server, backend_name, profile, profile_source) = if !args.ports.is_empty()
         || args.replay.is_some()
+        || args.rig.is_some()
     {
         let Some(profile) = given_profile else {
             return Err(CliError::input(
-                "--port and --replay need --profile (the robot's nominal profile)",
+                "--port, --rig and --replay need --profile (the robot's nominal profile)",
             ));
         };
         let source = args
@@ -134,6 +140,19 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 None,
                 None,
                 format!("replay {}", replay.display()),
+                profile,
+                source,
+            )
+        } else if let Some(path) = &args.rig {
+            let drives = Rig::load(path).map_err(CliError::input)?;
+            drives.check_profile(&profile).map_err(CliError::input)?;
+            let names: Vec<&str> = profile.robot.wires.iter().map(|w| w.name.as_str()).collect();
+            let ports = drives.link_ports(&names, true).map_err(CliError::input)?;
+            (
+                ports,
+                None,
+                None,
+                format!("rig {}", path.display()),
                 profile,
                 source,
             )

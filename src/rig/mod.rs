@@ -19,7 +19,12 @@ use crate::fsutil;
 use crate::profile::schema::{Name, NonNegative, Positive};
 use crate::profile::{Profile, locate};
 
+pub mod check;
+
 pub use crate::link::adapter::WinchMechanics;
+use crate::link::adapter::odrive::{OdriveAdapter, OdriveAxis};
+use crate::link::protocol::Address;
+use crate::link::{PortSpec, SerialConfig};
 
 pub const FORMAT: &str = "wirecal-rig/1";
 
@@ -82,11 +87,20 @@ pub struct Drive {
     pub line: Option<usize>,
 }
 
+/// A pose-sensor node (wirecal-protocol) on a port of its own or on a wirecal bus.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseSensorPort {
+    pub port: PathBuf,
+    pub address: u8,
+    pub baud: u32,
+}
+
 /// A validated rig file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rig {
     pub robot: String,
     pub drives: Vec<Drive>,
+    pub pose_sensor: Option<PoseSensorPort>,
     /// The file as named, for messages.
     pub source: String,
 }
@@ -102,6 +116,18 @@ struct RigFile {
     format: String,
     robot: Name,
     drives: Vec<DriveFile>,
+    #[serde(default)]
+    pose_sensor: Option<PoseSensorFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PoseSensorFile {
+    port: String,
+    #[serde(default)]
+    address: Option<u8>,
+    #[serde(default)]
+    baud: Option<u32>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -244,9 +270,37 @@ impl Rig {
             });
         }
         check_between(&drives, source)?;
+        let pose_sensor = match file.pose_sensor {
+            None => None,
+            Some(p) => {
+                let address = p.address.unwrap_or(crate::sim::DEFAULT_SENSOR_ADDRESS);
+                if !(1..=254).contains(&address) {
+                    return Err(RigError(format!(
+                        "{source}: pose_sensor.address {address}: give a node address 1–254"
+                    )));
+                }
+                let port = PathBuf::from(p.port);
+                if let Some(d) = drives.iter().find(|d| d.port == port && d.kind != DriveKind::Wirecal)
+                {
+                    return Err(RigError(format!(
+                        "{source}: pose_sensor.port {} is the {} port of wire {}: the pose sensor \
+                         speaks wirecal-protocol(7) on a port of its own or on a wirecal bus",
+                        port.display(),
+                        d.kind,
+                        d.wire
+                    )));
+                }
+                Some(PoseSensorPort {
+                    port,
+                    address,
+                    baud: p.baud.unwrap_or(DEFAULT_BAUD),
+                })
+            }
+        };
         Ok(Rig {
             robot: file.robot.0,
             drives,
+            pose_sensor,
             source: source.to_owned(),
         })
     }
@@ -258,11 +312,10 @@ impl Rig {
 
     /// Check that the rig drives exactly the profile's wires, of the same robot.
     pub fn check_profile(&self, profile: &Profile) -> Result<(), RigError> {
-        let source = &self.source;
         if self.robot != profile.robot_name {
             return Err(RigError(format!(
-                "{source}: robot `{}` but the profile is of `{}`",
-                self.robot, profile.robot_name
+                "{}: robot `{}` but the profile is of `{}`",
+                self.source, self.robot, profile.robot_name
             )));
         }
         let names: Vec<&str> = profile
@@ -271,6 +324,13 @@ impl Rig {
             .iter()
             .map(|w| w.name.as_str())
             .collect();
+        self.check_wires(&names)
+    }
+
+    /// Check that the rig drives exactly `wires`, wire i of which the host addresses as
+    /// node i + 1 (a wirecal drive must be at that address).
+    pub fn check_wires(&self, names: &[&str]) -> Result<(), RigError> {
+        let source = &self.source;
         if let Some(d) = self.drives.iter().find(|d| !names.contains(&d.wire.as_str())) {
             return Err(RigError(format!(
                 "{}: wire `{}` is not in the profile (its wires: {})",
@@ -291,7 +351,110 @@ impl Rig {
                 missing.join(", ")
             )));
         }
+        for (i, name) in names.iter().enumerate() {
+            if let Some(d) = self.drive(name)
+                && d.kind == DriveKind::Wirecal
+                && d.axis as usize != i + 1
+            {
+                return Err(RigError(format!(
+                    "{}: wire {name} is wire {} of the profile, so its wirecal node must be at \
+                     address {} (axis: {})",
+                    here(source, d.line),
+                    i + 1,
+                    i + 1,
+                    d.axis
+                )));
+            }
+        }
         Ok(())
+    }
+
+    /// The link's ports for this rig, driving `wires` (wire i at node address i + 1, checked
+    /// with [`Rig::check_wires`]): a wirecal port as a serial port, an ODrive port behind
+    /// its adapter, each axis at the address of its wire; the pose sensor's port if it has
+    /// one of its own. With `wait`, a port that is not there yet is waited for; otherwise it
+    /// is an error.
+    pub fn link_ports(&self, wires: &[&str], wait: bool) -> Result<Vec<PortSpec>, RigError> {
+        self.check_wires(wires)?;
+        let address = |wire: &str| {
+            let i = wires.iter().position(|w| *w == wire).unwrap_or(0);
+            Address(u8::try_from(i + 1).unwrap_or(u8::MAX))
+        };
+        let mut specs = Vec::new();
+        for (port, kind, baud) in self.ports() {
+            let config = SerialConfig::new(port.clone(), baud);
+            let on_port = self.drives.iter().filter(|d| d.port == port);
+            match kind {
+                DriveKind::Wirecal => specs.push(PortSpec::Serial(config)),
+                DriveKind::Odrive => {
+                    let axes: Vec<OdriveAxis> = on_port
+                        .filter_map(|d| {
+                            Some(OdriveAxis {
+                                address: address(&d.wire),
+                                axis: d.axis,
+                                mechanics: d.mechanics?,
+                            })
+                        })
+                        .collect();
+                    let adapter = if wait {
+                        OdriveAdapter::waiting(&config, &axes)
+                    } else {
+                        OdriveAdapter::open(&config, &axes).map_err(|e| RigError(e.0))?
+                    };
+                    specs.push(PortSpec::Transport(Box::new(adapter)));
+                }
+                DriveKind::Moteus => {
+                    return Err(RigError(format!(
+                        "{}: {}: moteus drives are not supported by this wirecal yet",
+                        self.source,
+                        port.display()
+                    )));
+                }
+            }
+        }
+        if let Some(p) = &self.pose_sensor
+            && !self.drives.iter().any(|d| d.port == p.port)
+        {
+            specs.push(PortSpec::Serial(SerialConfig::new(p.port.clone(), p.baud)));
+        }
+        Ok(specs)
+    }
+
+    /// The rig file's text (`format: wirecal-rig/1`); reads back as this rig.
+    pub fn to_yaml(&self) -> String {
+        use crate::profile::emit::{number, string};
+        use std::fmt::Write as _;
+        let mut out = String::new();
+        let _ = writeln!(out, "format: {FORMAT}");
+        let _ = writeln!(out, "robot: {}", string(&self.robot));
+        let _ = writeln!(out, "drives:");
+        for d in &self.drives {
+            let _ = writeln!(out, "  - wire: {}", string(&d.wire));
+            let _ = writeln!(out, "    kind: {}", d.kind);
+            let _ = writeln!(out, "    port: {}", string(&d.port.display().to_string()));
+            let _ = writeln!(out, "    axis: {}", d.axis);
+            if d.baud != DEFAULT_BAUD {
+                let _ = writeln!(out, "    baud: {}", d.baud);
+            }
+            if let Some(m) = d.mechanics {
+                let _ = writeln!(out, "    drum_radius: {}", number(m.drum_radius));
+                let _ = writeln!(out, "    gear_ratio: {}", number(m.gear_ratio));
+                let _ = writeln!(out, "    direction: {}", m.direction as i32);
+                let _ = writeln!(out, "    torque_constant: {}", number(m.torque_constant));
+                if m.friction != 0.0 {
+                    let _ = writeln!(out, "    friction: {}", number(m.friction));
+                }
+            }
+        }
+        if let Some(p) = &self.pose_sensor {
+            let _ = writeln!(out, "pose_sensor:");
+            let _ = writeln!(out, "  port: {}", string(&p.port.display().to_string()));
+            let _ = writeln!(out, "  address: {}", p.address);
+            if p.baud != DEFAULT_BAUD {
+                let _ = writeln!(out, "  baud: {}", p.baud);
+            }
+        }
+        out
     }
 
     /// The ports in the order of their first drive, each with its kind and baud.

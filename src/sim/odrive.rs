@@ -118,17 +118,27 @@ struct Board {
 /// a board's bytes ([`SimOdrives::receive`]), step it ([`SimOdrives::step`]), collect what
 /// each board sends ([`SimOdrives::take_output`]).
 pub struct SimOdrives {
-    rig: SimRig,
+    rig: std::sync::Arc<std::sync::Mutex<SimRig>>,
     boards: Vec<Board>,
     seq: u16,
     next_heartbeat: f64,
+    /// The pose sensor's frames (it speaks wirecal-protocol on a port of its own).
+    sensor_out: Vec<u8>,
 }
 
 impl SimOdrives {
     /// Boards for the rig's winches two by two (wire 2k on board k axis 0, wire 2k+1 on its
     /// axis 1), each wire's winch with the mechanics `mechanics(wire)`.
     pub fn new(rig: SimRig, mechanics: impl Fn(usize) -> WinchMechanics) -> SimOdrives {
-        let n = rig.wire_count();
+        SimOdrives::new_shared(std::sync::Arc::new(std::sync::Mutex::new(rig)), mechanics)
+    }
+
+    /// Boards in front of a rig that others reach too (the simulated operator's hands).
+    pub fn new_shared(
+        rig: std::sync::Arc<std::sync::Mutex<SimRig>>,
+        mechanics: impl Fn(usize) -> WinchMechanics,
+    ) -> SimOdrives {
+        let n = lock(&rig).wire_count();
         let boards = (0..n.div_ceil(2))
             .map(|k| {
                 let axis = |i: usize| {
@@ -155,6 +165,7 @@ impl SimOdrives {
             boards,
             seq: 0,
             next_heartbeat: 0.0,
+            sensor_out: Vec::new(),
         }
     }
 
@@ -172,8 +183,9 @@ impl SimOdrives {
         self.boards.get(board).map(|b| b.info.serial.as_str())
     }
 
-    pub fn rig(&mut self) -> &mut SimRig {
-        &mut self.rig
+    /// The rig, locked: for the simulated operator, fault injection and the truth.
+    pub fn rig(&self) -> std::sync::MutexGuard<'_, SimRig> {
+        lock(&self.rig)
     }
 
     /// What `ss` last saved on `wire`'s axis.
@@ -203,7 +215,7 @@ impl SimOdrives {
     /// Board `board` hears nothing and answers nothing for `seconds` (a hung board, a pulled
     /// cable); its axes go on and so does their watchdog.
     pub fn go_silent(&mut self, board: usize, seconds: f64) {
-        let now = self.rig.time();
+        let now = lock(&self.rig).time();
         if let Some(b) = self.boards.get_mut(board)
             && seconds.is_finite()
         {
@@ -213,7 +225,7 @@ impl SimOdrives {
 
     /// Bytes from the host to board `board`.
     pub fn receive(&mut self, board: usize, bytes: &[u8]) {
-        let now = self.rig.time();
+        let now = lock(&self.rig).time();
         let Some(b) = self.boards.get_mut(board) else {
             return;
         };
@@ -240,7 +252,7 @@ impl SimOdrives {
 
     /// Advance by `dt` seconds: the rig's physics, the axes' watchdogs.
     pub fn step(&mut self, dt: f64) {
-        let now = self.rig.time();
+        let now = lock(&self.rig).time();
         // The winches' own watchdog guards the link between the board and the winch, which
         // is not the one under test: keep it fed.
         if now >= self.next_heartbeat {
@@ -260,21 +272,44 @@ impl SimOdrives {
                 }
             }
         }
-        self.rig.step(dt);
-        // The winches' answers to the board stay between them.
-        let _ = self.rig.take_output();
+        lock(&self.rig).step(dt);
+        // The winches' answers to the board stay between them; the pose sensor's go out.
+        let sensor = self.sensor_address();
+        let split = lock(&self.rig).take_output_split(&[Some(sensor.into_iter().collect())]);
+        if sensor.is_some()
+            && let Some(bytes) = split.into_iter().next()
+        {
+            self.sensor_out.extend_from_slice(&bytes);
+        }
+    }
+
+    /// The pose sensor's address, if the scenario has one.
+    pub fn sensor_address(&self) -> Option<Address> {
+        lock(&self.rig).sensor.as_ref().map(|s| s.spec.address)
+    }
+
+    /// Bytes from the host on the pose sensor's port (wirecal-protocol).
+    pub fn receive_sensor(&mut self, bytes: &[u8]) {
+        if let Some(a) = self.sensor_address() {
+            lock(&self.rig).receive_on(1, bytes, Some(&[a]));
+        }
+    }
+
+    /// What the pose sensor sent since the last call.
+    pub fn take_sensor_output(&mut self) -> Vec<u8> {
+        std::mem::take(&mut self.sensor_out)
     }
 
     fn to_winch(&mut self, wire: usize, body: Message) {
         self.seq = self.seq.wrapping_add(1);
         let frame = Frame::request(Address(wire as u8 + 1), self.seq, body);
-        self.rig.handle(&frame, None);
+        lock(&self.rig).handle(&frame, None);
     }
 
     fn to_winch_broadcast(&mut self, body: Message) {
         self.seq = self.seq.wrapping_add(1);
         let frame = Frame::request(Address::BROADCAST, self.seq, body);
-        self.rig.handle(&frame, None);
+        lock(&self.rig).handle(&frame, None);
     }
 
     fn disarm(&mut self, b: usize, a: usize) {
@@ -300,7 +335,7 @@ impl SimOdrives {
         let (Some(wire), m) = (axis.wire, axis.mechanics) else {
             return (0.0, 0.0, 0.0);
         };
-        let t = self.rig.telemetry(wire);
+        let t = lock(&self.rig).telemetry(wire);
         let iq = if self.boards[b].axes[a].armed() {
             m.current_for_tension(t.tension.unwrap_or(0.0))
         } else {
@@ -332,7 +367,7 @@ impl SimOdrives {
                     axis.input_pos = pos;
                     axis.input_vel = num(2).unwrap_or(0.0);
                     axis.input_torque = num(3).unwrap_or(0.0);
-                    axis.last_feed = self.rig.time();
+                    axis.last_feed = lock(&self.rig).time();
                     self.apply(board, a);
                 }
             }
@@ -342,7 +377,7 @@ impl SimOdrives {
                     axis.config.control_mode = control_mode::VELOCITY;
                     axis.input_vel = vel;
                     axis.input_torque = num(2).unwrap_or(0.0);
-                    axis.last_feed = self.rig.time();
+                    axis.last_feed = lock(&self.rig).time();
                     self.apply(board, a);
                 }
             }
@@ -351,7 +386,7 @@ impl SimOdrives {
                     let axis = &mut self.boards[board].axes[a];
                     axis.config.control_mode = control_mode::TORQUE;
                     axis.input_torque = torque;
-                    axis.last_feed = self.rig.time();
+                    axis.last_feed = lock(&self.rig).time();
                     self.apply(board, a);
                 }
             }
@@ -360,7 +395,7 @@ impl SimOdrives {
                 let text = format!("{} {}", ascii::format_float(pos), ascii::format_float(vel));
                 self.reply(board, &text, with_checksum);
             }
-            ("u", Some(a)) => self.boards[board].axes[a].last_feed = self.rig.time(),
+            ("u", Some(a)) => self.boards[board].axes[a].last_feed = lock(&self.rig).time(),
             ("r", _) => {
                 let answer = match args.first() {
                     Some(path) => self.read(board, path),
@@ -493,7 +528,7 @@ impl SimOdrives {
         let Some((a, rest)) = axis_path(path) else {
             return false;
         };
-        let now = self.rig.time();
+        let now = lock(&self.rig).time();
         let number = value.parse::<f64>().ok().filter(|v| v.is_finite());
         let axis = &mut self.boards[board].axes[a];
         let c = &mut axis.config;
@@ -595,7 +630,7 @@ pub fn error_names(odrives: &SimOdrives, wire: usize) -> Vec<String> {
 
 /// The mode the winch of `wire` is in (truth, for tests).
 pub fn winch_mode(odrives: &SimOdrives, wire: usize) -> Option<Mode> {
-    odrives.rig.winch_state(wire).map(|s| s.mode)
+    lock(&odrives.rig).winch_state(wire).map(|s| s.mode)
 }
 
 /// [`SimOdrives`] served in real time, board `k` on transport `k`, by a thread of its own
@@ -607,9 +642,11 @@ pub struct OdriveServer {
 }
 
 impl OdriveServer {
+    /// Serve board `k` on `transports[k]` and the pose sensor, if any, on `sensor`.
     pub fn spawn(
         odrives: SimOdrives,
         mut transports: Vec<Box<dyn crate::link::Transport>>,
+        mut sensor: Option<Box<dyn crate::link::Transport>>,
     ) -> OdriveServer {
         use std::sync::atomic::Ordering;
         use std::time::Instant;
@@ -641,9 +678,24 @@ impl OdriveServer {
                             let _ = t.write_all(&out);
                         }
                     }
+                    if let Some(t) = &mut sensor {
+                        let n = t.read(&mut buf, poll).unwrap_or(0);
+                        if n > 0 {
+                            lock(&odrives).receive_sensor(&buf[..n]);
+                        }
+                    }
                     let now = Instant::now();
-                    lock(&odrives).step(now.duration_since(last).as_secs_f64());
+                    let out = {
+                        let mut o = lock(&odrives);
+                        o.step(now.duration_since(last).as_secs_f64());
+                        o.take_sensor_output()
+                    };
                     last = now;
+                    if let Some(t) = &mut sensor
+                        && !out.is_empty()
+                    {
+                        let _ = t.write_all(&out);
+                    }
                 }
             })
         };

@@ -42,7 +42,7 @@ pub fn boards() -> Boards {
         guards.push(guard);
     }
     Boards {
-        server: OdriveServer::spawn(odrives, masters),
+        server: OdriveServer::spawn(odrives, masters, None),
         paths,
         _guards: guards,
     }

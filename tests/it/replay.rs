@@ -10,7 +10,13 @@ use std::path::{Path, PathBuf};
 use wirecal::profile::Profile;
 use wirecal::wizard::headless::comparable_yaml;
 
-const SESSIONS: [&str; 4] = ["lab-moved", "faults", "crane-new-workpiece", "agri"];
+const SESSIONS: [&str; 5] = [
+    "lab-moved",
+    "faults",
+    "crane-new-workpiece",
+    "agri",
+    "lab-moved-odrive",
+];
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("wirecal-replay-{name}-{}", std::process::id()));
@@ -107,6 +113,30 @@ fn agri_replays() {
                 sigma[k]
             );
         }
+    }
+}
+
+/// The lab-moved commissioning with every winch behind a simulated ODrive (the ODrive
+/// adapter on each board, the readings and tensions through the winch mechanics): it replays,
+/// and its profile has the scenario's true geometry (every anchor and offset within 5 mm).
+#[test]
+fn lab_moved_on_odrive_winches_replays_and_recovers_the_truth() {
+    replays_to_its_expected_profile(SESSIONS[4]);
+    let p = Profile::load(Path::new(&expected("lab-moved-odrive"))).unwrap();
+    let truth = wirecal::sim::Scenario::load(Path::new("fixtures/sim/lab-moved.yaml"))
+        .unwrap()
+        .truth;
+    for (w, t) in p.robot.wires.iter().zip(&truth.wires) {
+        let da = (w.anchor - t.anchor).norm();
+        let doff = (w.offset - t.offset).abs();
+        eprintln!(
+            "{}: anchor error {:.2} mm, offset error {:.2} mm",
+            w.name,
+            da * 1e3,
+            doff * 1e3
+        );
+        assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
+        assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
     }
 }
 
@@ -330,11 +360,12 @@ fn a_corrupt_journal_is_bad_input() {
 #[ignore]
 fn regenerate() {
     let only = std::env::var("WIRECAL_REGENERATE").ok();
-    for (name, sim) in [
-        ("lab-moved", "lab-moved"),
-        ("faults", "lab-moved"),
-        ("crane-new-workpiece", "crane-new-workpiece"),
-        ("agri", "agri-moved"),
+    for (name, sim, kind) in [
+        ("lab-moved", "lab-moved", "wirecal"),
+        ("faults", "lab-moved", "wirecal"),
+        ("crane-new-workpiece", "crane-new-workpiece", "wirecal"),
+        ("agri", "agri-moved", "wirecal"),
+        ("lab-moved-odrive", "lab-moved", "odrive"),
     ] {
         if only
             .as_ref()
@@ -354,6 +385,8 @@ fn regenerate() {
             out.to_str().unwrap(),
             "--journal",
             &session(name),
+            "--as",
+            kind,
         ]);
         assert_eq!(
             o.status.code(),

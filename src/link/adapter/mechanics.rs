@@ -67,7 +67,8 @@ impl WinchMechanics {
     /// (m/s): `−direction × Iq × torque_constant × gear_ratio / drum_radius`, corrected by
     /// the friction the motion sees (none at a standstill).
     pub fn tension_from_current(&self, iq: f64, speed: f64) -> f64 {
-        let held = iq * self.newtons_per_amp();
+        // `+ 0.0`: no negative zero from a motor at rest.
+        let held = iq * self.newtons_per_amp() + 0.0;
         if speed > STANDSTILL_SPEED {
             held + self.friction
         } else if speed < -STANDSTILL_SPEED {

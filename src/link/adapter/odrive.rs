@@ -330,7 +330,6 @@ struct AxisState {
     soft: bool,
     watchdog_timeout: f64,
     configured: bool,
-    tension_min: f64,
     polls: u32,
 }
 
@@ -372,7 +371,6 @@ impl OdriveAdapter {
                     soft: false,
                     watchdog_timeout: crate::link::protocol::DEFAULT_WATCHDOG_TIMEOUT,
                     configured: false,
-                    tension_min: 0.0,
                     polls: 0,
                 })
                 .collect(),
@@ -389,6 +387,21 @@ impl OdriveAdapter {
         let mut a = OdriveAdapter::new(Box::new(port), axes);
         a.reopen = Some(config.clone());
         Ok(a)
+    }
+
+    /// An adapter on a serial port that may not be there yet: it is opened when it appears
+    /// (until then the axes do not answer, as unplugged nodes would not).
+    pub fn waiting(config: &SerialConfig, axes: &[OdriveAxis]) -> OdriveAdapter {
+        match OdriveAdapter::open(config, axes) {
+            Ok(a) => a,
+            Err(_) => {
+                let mut a = OdriveAdapter::new(Box::new(Unplugged), axes);
+                a.client = None;
+                a.name = config.path.display().to_string();
+                a.reopen = Some(config.clone());
+                a
+            }
+        }
     }
 
     fn client(&mut self) -> Result<&mut OdriveClient<Box<dyn Transport>>, OdriveError> {
@@ -453,9 +466,6 @@ impl OdriveAdapter {
     }
 
     fn hello(&mut self, i: usize) -> Result<Message, OdriveError> {
-        if !self.axes[i].configured {
-            self.configure(i)?;
-        }
         let spec = self.axes[i].spec;
         let m = spec.mechanics;
         let ax = spec.axis;
@@ -480,7 +490,8 @@ impl OdriveAdapter {
             serial,
             drum_radius: m.drum_radius,
             speed_max: m.speed_from_turns(vel_limit).abs(),
-            tension_min: self.axes[i].tension_min,
+            // The drive keeps no minimum: it stays in the profile.
+            tension_min: 0.0,
             tension_max: m.tension_from_current(current_lim * -m.direction, 0.0).abs(),
             // Estimated from the motor current, through the winch mechanics.
             tension_sensor: true,
@@ -648,7 +659,6 @@ impl OdriveAdapter {
     fn get(&mut self, i: usize, key: Token) -> Result<Message, OdriveError> {
         let value = match key.as_str() {
             keys::DRUM_RADIUS => self.axes[i].spec.mechanics.drum_radius,
-            keys::TENSION_MIN => self.axes[i].tension_min,
             k => match self.property(i, k) {
                 Some((property, factor)) => self.client()?.read_f64(&property)? * factor,
                 None => {
@@ -668,7 +678,6 @@ impl OdriveAdapter {
             });
         }
         match key.as_str() {
-            keys::TENSION_MIN => self.axes[i].tension_min = value,
             keys::DRUM_RADIUS => {
                 return Ok(Message::Nak {
                     code: NakCode::ReadOnly,
@@ -774,6 +783,11 @@ impl OdriveAdapter {
 
     fn answer(&mut self, i: usize, frame: &Frame) -> Result<Option<Message>, OdriveError> {
         let ax = self.axes[i].spec.axis;
+        // The host need not start with HELLO (it may only set the rate): an axis is set up
+        // (its gains remembered, its watchdog enabled) by whatever reaches it first.
+        if !self.axes[i].configured && !matches!(frame.body, Message::Heartbeat | Message::Estop) {
+            self.configure(i)?;
+        }
         Ok(Some(match frame.body {
             Message::Hello { protocol } => {
                 if protocol != PROTOCOL_VERSION {
@@ -908,5 +922,20 @@ impl Transport for OdriveAdapter {
 
     fn name(&self) -> String {
         format!("odrive {}", self.name)
+    }
+}
+
+/// The transport of an adapter whose port is not open yet; never used for I/O.
+struct Unplugged;
+
+impl Transport for Unplugged {
+    fn read(&mut self, _: &mut [u8], _: Duration) -> Result<usize, TransportError> {
+        Err(TransportError("not open".into()))
+    }
+    fn write_all(&mut self, _: &[u8]) -> Result<(), TransportError> {
+        Err(TransportError("not open".into()))
+    }
+    fn name(&self) -> String {
+        "unplugged".into()
     }
 }
