@@ -279,3 +279,154 @@ fn the_drive_watchdog_estop_silence_and_errors_reach_the_host() {
     ));
     let _ = wait_for(&link, |e| matches!(e, LinkEvent::Health(_)).then_some(()));
 }
+
+fn rig_file(paths: &[String], extra: &str, kt: impl Fn(usize) -> f64) -> wirecal::rig::Rig {
+    let mut text = String::from("format: wirecal-rig/1\nrobot: lab-8x4m\ndrives:\n");
+    for wire in 0..8 {
+        let m = mechanics(wire);
+        text.push_str(&format!(
+            "  - wire: w{}\n    kind: odrive\n    port: {}\n    axis: {}\n    drum_radius: {}\n    \
+             gear_ratio: {}\n    direction: {}\n    torque_constant: {}\n",
+            wire + 1,
+            paths[wire / 2],
+            wire % 2,
+            m.drum_radius,
+            m.gear_ratio,
+            m.direction as i32,
+            kt(wire)
+        ));
+    }
+    text.push_str(extra);
+    wirecal::rig::Rig::parse(&text, "rig.yaml").unwrap()
+}
+
+#[test]
+fn rig_check_reads_every_drive_and_names_every_problem() {
+    let b = boards();
+    // All well: every drive identified and read, nothing moved.
+    let rig = rig_file(&b.paths, "", |w| mechanics(w).torque_constant);
+    let report = wirecal::rig::check::check(&rig);
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    assert_eq!(report.drives.len(), 8);
+    for (wire, d) in report.drives.iter().enumerate() {
+        assert_eq!(d.serial.as_deref(), b.server.odrives().serial(wire / 2));
+        assert_eq!(d.firmware.as_deref(), Some("0.5.6"));
+        assert_eq!(d.state.as_deref(), Some("IDLE"));
+        assert_eq!(d.tension, Some(0.0));
+        let length = d.length.unwrap();
+        assert!(length > 2.0 && length < 4.0, "{}: {length}", d.wire);
+        assert_eq!(b.server.odrives().axis_state(wire), Some(1));
+    }
+    // A drive in an error state, a board gone silent, a port that does not open, a torque
+    // constant the drive does not have.
+    b.server.odrives().raise_motor_error(2, 0x8);
+    b.server.odrives().go_silent(3, 30.0);
+    let extra = "  - wire: w9\n    kind: odrive\n    port: /dev/wirecal-no-such-port\n    axis: 0\n    \
+                 drum_radius: 0.03\n    gear_ratio: 5\n    direction: 1\n    torque_constant: 0.083\n";
+    let rig = rig_file(&b.paths, extra, |w| if w == 5 { 0.05 } else { mechanics(w).torque_constant });
+    let report = wirecal::rig::check::check(&rig);
+    let problems = report.problems.join("\n");
+    eprintln!("{problems}");
+    assert!(
+        problems.contains(
+            "wire w3: ODrive 208737853549 axis 0 is in an error state: AXIS_ERROR_MOTOR_FAILED, MOTOR_ERROR_DRV_FAULT"
+        ),
+        "{problems}"
+    );
+    assert!(problems.contains("the ODrive does not answer (wires w7, w8)"), "{problems}");
+    assert!(
+        problems.contains("/dev/wirecal-no-such-port") && problems.contains("the port does not open (wires w9)"),
+        "{problems}"
+    );
+    assert!(problems.contains("wire w6: the rig file's torque_constant 0.05"), "{problems}");
+    assert_eq!(report.problems.len(), 4, "{problems}");
+    let w3 = &report.drives[2];
+    assert_eq!(w3.errors, ["AXIS_ERROR_MOTOR_FAILED", "MOTOR_ERROR_DRV_FAULT"]);
+    assert_eq!(report.drives[6].serial, None);
+}
+
+/// `wirecal sim --pty --as odrive --write-rig`, then `rig check --json`, `export --rig` with
+/// its backup, an idempotent second export, and `export --restore --rig`.
+#[test]
+fn rig_check_and_export_through_the_cli_on_simulated_odrives() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let dir = std::env::temp_dir().join(format!("wirecal-odrive-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let rig = dir.join("rig.yaml");
+    let mut child = Command::new(bin)
+        .args(["sim", "--pty", "--as", "odrive", "--scenario"])
+        .arg(fixture("lab-moved.yaml"))
+        .arg("--write-rig")
+        .arg(&rig)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut paths = Vec::new();
+    for _ in 0..5 {
+        let mut line = String::new();
+        stdout.read_line(&mut line).unwrap();
+        paths.push(line.trim().to_owned());
+    }
+    assert!(paths.iter().all(|p| p.starts_with("/dev/")), "{paths:?}");
+    let run = |args: &[&str]| {
+        let o = Command::new(bin).args(args).output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let rig_arg = rig.to_str().unwrap();
+    let (code, out, err) = run(&["rig", "check", rig_arg, "--json"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let drives = v["drives"].as_array().unwrap();
+    assert_eq!(drives.len(), 8);
+    for key in ["wire", "kind", "port", "axis", "serial", "firmware", "length", "tension", "state"] {
+        assert!(drives[0].get(key).is_some(), "{key} missing: {out}");
+    }
+    assert_eq!(drives[7]["kind"], "odrive");
+    assert_eq!(drives[7]["port"], paths[3].as_str());
+    assert_eq!(drives[7]["state"], "IDLE");
+
+    let profile = crate::common::repo_path("profiles/lab-8x4m.yaml");
+    let profile = profile.to_str().unwrap();
+    let store = dir.join("store");
+    let store = store.to_str().unwrap();
+    let (code, out, err) = run(&["export", profile, "--rig", rig_arg, "--yes", "--store", store, "--json"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    // What an ODrive keeps: the tension limit, as its current limit (1500 N through the
+    // winch: 1500 × 0.03 / (5 × 0.083) A); no names, no geometry.
+    let changes = v["plan"][0]["changes"].as_array().unwrap();
+    assert_eq!(changes.len(), 1, "{out}");
+    assert_eq!(changes[0]["key"], "tension.max");
+    assert!(v["plan"][0]["names"].as_array().unwrap().is_empty());
+    assert_eq!(v["outcome"]["updated"].as_array().unwrap().len(), 8, "{out}");
+    let backup = v["backup"].as_str().unwrap().to_owned();
+    let (code, out, err) = run(&["export", profile, "--rig", rig_arg, "--dry-run", "--json", "--store", store]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(
+        v["plan"].as_array().unwrap().iter().all(|p| p["changes"].as_array().unwrap().is_empty()),
+        "a second export has nothing to write: {out}"
+    );
+    let (code, out, err) = run(&["export", "--restore", &backup, "--rig", rig_arg, "--yes", "--store", store, "--json"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let (_, out, _) = run(&["export", profile, "--rig", rig_arg, "--dry-run", "--json", "--store", store]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        v["plan"][0]["changes"][0]["current"].as_f64().map(|c| (c - 30.0 * 0.083 * 5.0 / 0.03).abs() < 1e-2),
+        Some(true),
+        "restored: {out}"
+    );
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}
