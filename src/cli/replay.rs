@@ -17,9 +17,7 @@ use crate::link::{Link, LinkConfig, PortSpec};
 use crate::profile::Profile;
 use crate::session::journal::Journal;
 use super::sim::DriveKindArg;
-use crate::link::Transport;
-use crate::link::adapter::odrive::{OdriveAdapter, OdriveAxis};
-use crate::sim::odrive::{OdriveServer, SIM_MECHANICS, SimOdrives};
+use crate::sim::odrive::in_process_ports;
 use crate::sim::{Scenario, SimRig, SimServer};
 use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
 use crate::wizard::runtime::{Backend, LinkBackend};
@@ -320,37 +318,6 @@ fn read_live_profile(path: &Path) -> Result<Profile, LiveProfile> {
         .map_err(|e| LiveProfile::Refused(e.to_string()))
 }
 
-/// The rig's winches behind simulated ODrive boards (the built-in mechanics), each board on an
-/// in-memory pipe behind an ODrive adapter, and the pose sensor on a pipe of its own.
-fn odrive_ports(rig: &Arc<Mutex<SimRig>>) -> (Vec<PortSpec>, OdriveServer) {
-    let odrives = SimOdrives::new_shared(Arc::clone(rig), |_| SIM_MECHANICS);
-    let mut ports = Vec::new();
-    let mut board_ends: Vec<Box<dyn Transport>> = Vec::new();
-    for board in 0..odrives.board_count() {
-        let (host_end, board_end) = pipe_pair();
-        let axes: Vec<OdriveAxis> = (0..2)
-            .map(|a| 2 * board + a)
-            .filter(|&w| w < odrives.rig().wire_count())
-            .map(|w| OdriveAxis {
-                address: crate::export::node_of(w),
-                axis: SimOdrives::place(w).1,
-                mechanics: SIM_MECHANICS,
-            })
-            .collect();
-        ports.push(PortSpec::Transport(Box::new(OdriveAdapter::new(
-            Box::new(host_end),
-            &axes,
-        ))));
-        board_ends.push(Box::new(board_end));
-    }
-    let sensor = odrives.sensor_address().map(|_| {
-        let (host_end, sensor_end) = pipe_pair();
-        ports.push(PortSpec::Transport(Box::new(host_end)));
-        Box::new(sensor_end) as Box<dyn Transport>
-    });
-    (ports, OdriveServer::spawn(odrives, board_ends, sensor))
-}
-
 fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| CliError::input(format!("{}: {e}", path.display())))?;
@@ -400,7 +367,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
             (vec![PortSpec::Transport(Box::new(host_end))], Some(server), None)
         }
         DriveKindArg::Odrive => {
-            let (ports, server) = odrive_ports(&rig);
+            let (ports, server) = in_process_ports(&rig);
             (ports, None, Some(server))
         }
     };

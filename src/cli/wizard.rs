@@ -110,11 +110,17 @@ pub struct Args {
     /// Seed for the simulated rig's noise, instead of the scenario's
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The drives the simulated rig's winches are: wirecal nodes, or ODrive boards (two axes
+    /// each, the built-in winch mechanics) behind the ODrive adapter
+    #[arg(long = "as", value_name = "KIND", default_value = "wirecal")]
+    pub kind: super::sim::DriveKindArg,
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
     // At most one of --sim, --port and --replay: clap's `backend` group sees to it.
     let given_profile = args.profile.as_deref().map(load).transpose()?;
+    // Simulated ODrive boards live as long as the wizard.
+    let mut odrive_server = None;
     // Backend: ports, and the simulated rig if there is one.
     let (ports, rig, server, backend_name, profile, profile_source) = if !args.ports.is_empty()
         || args.replay.is_some()
@@ -206,17 +212,20 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 },
             ),
         };
-        let (host_end, rig_end) = pipe_pair();
         let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
-        let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
-        (
-            vec![PortSpec::Transport(Box::new(host_end))],
-            Some(rig),
-            Some(server),
-            name,
-            profile,
-            source,
-        )
+        let (ports, server, name) = match args.kind {
+            super::sim::DriveKindArg::Wirecal => {
+                let (host_end, rig_end) = pipe_pair();
+                let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
+                (vec![PortSpec::Transport(Box::new(host_end))], Some(server), name)
+            }
+            super::sim::DriveKindArg::Odrive => {
+                let (ports, server) = crate::sim::odrive::in_process_ports(&rig);
+                odrive_server = Some(server);
+                (ports, None, format!("{name} as odrive"))
+            }
+        };
+        (ports, Some(rig), server, name, profile, source)
     };
     // The session journal: appended to when resuming (after the journal's verdict on its
     // samples, before anything is written to it), else a new one beside the profiles, its
@@ -320,6 +329,9 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     let app = crate::wizard::runtime::run(app, &mut backend, initial)
         .map_err(|e| CliError::failed(format!("terminal: {e}")))?;
     if let Some(s) = backend.server.take() {
+        s.stop();
+    }
+    if let Some(s) = odrive_server.take() {
         s.stop();
     }
     let mut stdout = format!("journal: {}\n", journal_path.display());

@@ -732,3 +732,37 @@ impl Drop for OdriveServer {
 fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
+
+/// The rig's winches behind simulated ODrive boards with the built-in mechanics, each board
+/// on an in-memory pipe behind an ODrive adapter, and the pose sensor, if any, on a pipe of
+/// its own: the ports for a host link (`wizard --sim S --as odrive`, a script session).
+pub fn in_process_ports(
+    rig: &std::sync::Arc<std::sync::Mutex<SimRig>>,
+) -> (Vec<crate::link::PortSpec>, OdriveServer) {
+    use crate::link::adapter::odrive::{OdriveAdapter, OdriveAxis};
+    use crate::link::{PortSpec, Transport, pipe_pair};
+    let odrives = SimOdrives::new_shared(std::sync::Arc::clone(rig), |_| SIM_MECHANICS);
+    let wires = odrives.rig().wire_count();
+    let mut ports = Vec::new();
+    let mut board_ends: Vec<Box<dyn Transport>> = Vec::new();
+    for board in 0..odrives.board_count() {
+        let (host_end, board_end) = pipe_pair();
+        let axes: Vec<OdriveAxis> = (2 * board..(2 * board + 2).min(wires))
+            .map(|w| OdriveAxis {
+                // The host addresses wire i as node i + 1.
+                address: Address(u8::try_from(w + 1).unwrap_or(u8::MAX)),
+                axis: SimOdrives::place(w).1,
+                mechanics: SIM_MECHANICS,
+            })
+            .collect();
+        let adapter = OdriveAdapter::new(Box::new(host_end), &axes);
+        ports.push(PortSpec::Transport(Box::new(adapter)));
+        board_ends.push(Box::new(board_end));
+    }
+    let sensor = odrives.sensor_address().map(|_| {
+        let (host_end, sensor_end) = pipe_pair();
+        ports.push(PortSpec::Transport(Box::new(host_end)));
+        Box::new(sensor_end) as Box<dyn Transport>
+    });
+    (ports, OdriveServer::spawn(odrives, board_ends, sensor))
+}

@@ -426,3 +426,133 @@ fn the_wizard_replays_a_recorded_session() {
     replay.wait_gone(20);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A whole commissioning in tmux with every winch behind a simulated ODrive board (firmware
+/// 0.5.x, the ODrive adapter on each board): the profile it writes has the scenario's true
+/// geometry, every anchor and offset within 5 mm.
+#[test]
+fn a_whole_commissioning_on_simulated_odrive_winches_recovers_the_true_geometry() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-odrive-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let t = Tmux {
+        socket: format!("wirecal-e2e-odrive-{}", std::process::id()),
+        session: "wizard".into(),
+        stderr: Some(out.join("stderr")),
+    };
+    t.start(&format!(
+        "exec {bin} wizard --sim {} --as odrive --out-dir {} 2>{}",
+        root.join("fixtures/sim/lab-moved.yaml").display(),
+        out.display(),
+        out.join("stderr").display()
+    ));
+    t.wait_for("as odrive", 20);
+    t.wait_for("watchdog ok", 30);
+    t.wait_for("Poses to hold   12", 60);
+    t.keys(&["Tab", "Tab"]);
+    t.wait_for("3. Wire attachment", 30);
+    for w in 1..=8 {
+        t.keys(&["i", "p", "a"]);
+        t.wait_for(&format!("w{w}: attachment detected"), 30);
+        t.keys(&["Enter"]);
+    }
+    t.keys(&["t"]);
+    t.wait_for("8 of 8 attached, pretensioned", 30);
+    t.keys(&["Tab"]);
+    t.wait_for("4. Pose sequence", 30);
+    for p in 1..=12 {
+        t.keys(&["g", "Enter"]);
+        t.wait_for(&format!("captured p{p} "), 90);
+    }
+    t.keys(&["Tab"]);
+    t.wait_for("5. Calibration", 30);
+    t.wait_for("a accepts", 180);
+    t.keys(&["a"]);
+    t.wait_for("6. Export", 30);
+    t.keys(&["w"]);
+    t.wait_for("written ", 20);
+    t.keys(&["q"]);
+    t.wait_gone(20);
+    let written = profiles_in(&out.join("lab-8x4m"));
+    assert_eq!(written.len(), 1, "{written:?}");
+    let profile = Profile::load(&written[0]).unwrap();
+    let truth = crate::wizard_util::scenario().truth;
+    for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
+        let da = (w.anchor - t.anchor).norm();
+        let doff = (w.offset - t.offset).abs();
+        eprintln!(
+            "odrive {}: anchor error {:.2} mm, offset error {:.2} mm",
+            w.name,
+            da * 1e3,
+            doff * 1e3
+        );
+        assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
+        assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `wizard --rig` on `wirecal sim --pty --as odrive`: the rig file's ODrive boards and pose
+/// sensor on their ptys, telemetry streaming, a winch commanded into impedance.
+#[test]
+fn the_wizard_drives_odrive_winches_through_a_rig_file() {
+    if !tmux_available() {
+        eprintln!("SKIPPED wizard_e2e: tmux is not on PATH (apt-get install tmux)");
+        return;
+    }
+    use std::io::{BufRead, BufReader};
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::env::temp_dir().join(format!("wirecal-e2e-rig-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let rig = out.join("rig.yaml");
+    let mut sim = Command::new(bin)
+        .args(["sim", "--pty", "--as", "odrive", "--scenario"])
+        .arg(root.join("fixtures/sim/lab-moved.yaml"))
+        .arg("--write-rig")
+        .arg(&rig)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the simulated ODrives");
+    let mut line = String::new();
+    BufReader::new(sim.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.starts_with("/dev/"), "{line}");
+    let t = Tmux {
+        socket: format!("wirecal-e2e-rig-{}", std::process::id()),
+        session: "wizard".into(),
+        stderr: Some(out.join("stderr")),
+    };
+    t.start(&format!(
+        "{bin} wizard --rig {} --profile {} --out-dir {} 2>{}",
+        rig.display(),
+        root.join("profiles/lab-8x4m.yaml").display(),
+        out.display(),
+        out.join("stderr").display()
+    ));
+    t.wait_for("rig ", 20);
+    t.wait_for("watchdog ok", 30);
+    let screen = t.screen();
+    assert!(!screen.contains(" 0 fr/s"), "no telemetry:\n{screen}");
+    t.wait_for("Poses to hold   12", 60);
+    t.keys(&["Tab"]);
+    t.wait_for("2. Winch placement", 30);
+    t.keys(&["Tab"]);
+    t.wait_for("3. Wire attachment", 30);
+    t.keys(&["i"]);
+    t.wait_for("IMP", 20);
+    t.keys(&["q"]);
+    t.wait_gone(20);
+    let _ = sim.kill();
+    let _ = sim.wait();
+    let _ = std::fs::remove_dir_all(&out);
+}
