@@ -1,6 +1,7 @@
 //! `sim`: the simulated rig, described by a scenario file (`wirecal-session(5)` documents the
 //! format). With `--pty` it serves the protocol on a pseudo-terminal until it is stopped, so
-//! that a serial session can run against it end to end.
+//! that a serial session can run against it end to end; with `--as odrive` it serves the
+//! winches as ODrive boards, one pty each.
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -24,7 +25,15 @@ use crate::sim::{Scenario, SimRig, SimServer};
                   nominal profile as the scenario file says (see wirecal-session(5)).\n\n\
                   Without --pty, print what the scenario changes. With --pty, open a \
                   pseudo-terminal, print its path (e.g. /dev/pts/7) on stdout and serve the \
-                  protocol there (wirecal-protocol(7)) until SIGINT or SIGTERM."
+                  protocol there (wirecal-protocol(7)) until SIGINT or SIGTERM.\n\n\
+                  With --pty --as odrive, serve the winches as ODrive boards instead (firmware \
+                  0.5.x, the ODrive ASCII protocol; wires 2k and 2k+1 on board k, axes 0 and \
+                  1), one pty per board, and the pose sensor, if any, on a pty of its own: \
+                  the paths are printed one per line, boards first. The cable tension shows as \
+                  motor current through each winch's mechanics (--rig RIG gives them per \
+                  wire; otherwise a 30 mm drum, 5:1 gear, 0.083 N·m/A). --write-rig PATH \
+                  writes a rig file (wirecal-rig(5)) naming the ptys, for wizard --rig, \
+                  export --rig and rig check."
 )]
 pub struct Args {
     /// Scenario file (YAML, format wirecal-sim/1)
