@@ -148,15 +148,15 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         None => match &args.rig {
             Some(path) => {
                 let rig = Rig::load(path).map_err(CliError::input)?;
-                let wires: Vec<String> = match &job {
-                    Job::Export(p) => {
-                        rig.check_profile(p).map_err(CliError::input)?;
-                        p.robot.wires.iter().map(|w| w.name.clone()).collect()
+                match &job {
+                    Job::Export(p) => rig.link_ports_for(p, false),
+                    Job::Restore(b) => {
+                        let wires = backup_wires(b, path)?;
+                        let names: Vec<&str> = wires.iter().map(String::as_str).collect();
+                        rig.link_ports(&names, false)
                     }
-                    Job::Restore(b) => backup_wires(b, path)?,
-                };
-                let names: Vec<&str> = wires.iter().map(String::as_str).collect();
-                rig.link_ports(&names, false).map_err(CliError::input)?
+                }
+                .map_err(CliError::input)?
             }
             None => args
                 .ports

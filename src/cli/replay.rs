@@ -7,6 +7,7 @@ use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
+use super::sim::DriveKindArg;
 use super::{
     CliError, Output, check_output, check_output_dir, exit, load, read_journal_noting, to_json,
     value,
@@ -16,7 +17,6 @@ use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec};
 use crate::profile::Profile;
 use crate::session::journal::Journal;
-use super::sim::DriveKindArg;
 use crate::sim::odrive::in_process_ports;
 use crate::sim::{Scenario, SimRig, SimServer};
 use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
@@ -75,7 +75,12 @@ pub struct Args {
     pub telemetry_hz: u16,
     /// The drives a script session's simulated winches are: wirecal nodes, or ODrive boards
     /// (two axes each, the built-in winch mechanics) behind the ODrive adapter
-    #[arg(long = "as", value_name = "KIND", default_value = "wirecal", requires = "script")]
+    #[arg(
+        long = "as",
+        value_name = "KIND",
+        default_value = "wirecal",
+        requires = "script"
+    )]
     pub kind: super::sim::DriveKindArg,
     /// Print a JSON summary instead of text
     #[arg(long)]
@@ -364,7 +369,11 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         DriveKindArg::Wirecal => {
             let (host_end, rig_end) = pipe_pair();
             let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
-            (vec![PortSpec::Transport(Box::new(host_end))], Some(server), None)
+            (
+                vec![PortSpec::Transport(Box::new(host_end))],
+                Some(server),
+                None,
+            )
         }
         DriveKindArg::Odrive => {
             let (ports, server) = in_process_ports(&rig);

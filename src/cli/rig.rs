@@ -21,14 +21,16 @@ pub struct Args {
 pub enum Action {
     /// Connect to every drive, identify it and read it without moving anything; name every
     /// problem (exit 1 when there is one)
-    #[command(long_about = "Connect to every drive of the rig file (wirecal-rig(5)), identify \
+    #[command(
+        long_about = "Connect to every drive of the rig file (wirecal-rig(5)), identify \
         it and read it without moving anything: per wire its kind, port and axis, the drive's \
         serial number and firmware, the cable length from the drive's own position estimate \
         (m), the tension from its motor current or tension sensor (N) and the drive's state in \
         words. Every problem is named: a port that does not open, a drive that does not \
         answer, a drive in an error state (its errors by name, as odrivetool prints them), a \
         torque constant on the drive other than the rig file's. Exit 0 when there is none, 1 \
-        when there is, 2 when the rig file is bad (two wires on one axis, say).")]
+        when there is, 2 when the rig file is bad (two wires on one axis, say)."
+    )]
     Check {
         /// Rig file (YAML, format wirecal-rig/1)
         rig: PathBuf,
@@ -43,7 +45,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         Action::Check { rig, json } => {
             let rig = Rig::load(rig).map_err(CliError::input)?;
             let report = check(&rig);
-            let stdout = if *json { to_json(&report) } else { table(&report) };
+            let stdout = if *json {
+                to_json(&report)
+            } else {
+                table(&report)
+            };
             let failed = !report.problems.is_empty();
             Ok(Output {
                 stdout,

@@ -47,7 +47,12 @@ pub struct Args {
     pub seed: Option<u64>,
     /// With --pty: the drives to serve the winches as: wirecal nodes on one pty, or ODrive
     /// boards (two axes each, one pty per board)
-    #[arg(long = "as", value_name = "KIND", default_value = "wirecal", requires = "pty")]
+    #[arg(
+        long = "as",
+        value_name = "KIND",
+        default_value = "wirecal",
+        requires = "pty"
+    )]
     pub kind: DriveKindArg,
     /// The winches' mechanics (drum, gear, direction, torque constant) from this rig file,
     /// by wire name; without it the simulated winches have the built-in mechanics
@@ -173,7 +178,13 @@ fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
         .map(Rig::load)
         .transpose()
         .map_err(CliError::input)?;
-    let names: Vec<String> = scenario.nominal.robot.wires.iter().map(|w| w.name.clone()).collect();
+    let names: Vec<String> = scenario
+        .nominal
+        .robot
+        .wires
+        .iter()
+        .map(|w| w.name.clone())
+        .collect();
     let mechanics = |i: usize| {
         given
             .as_ref()
@@ -211,11 +222,14 @@ fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
                 }
             })
             .collect(),
-        pose_sensor: sensor.as_ref().zip(scenario.pose_sensor).map(|((_, g), s)| PoseSensorPort {
-            port: path_of(g),
-            address: s.address.0,
-            baud: crate::rig::DEFAULT_BAUD,
-        }),
+        pose_sensor: sensor
+            .as_ref()
+            .zip(scenario.pose_sensor)
+            .map(|((_, g), s)| PoseSensorPort {
+                port: path_of(g),
+                address: s.address.0,
+                baud: crate::rig::DEFAULT_BAUD,
+            }),
         source: String::new(),
     };
     if let Some(path) = &args.write_rig {

@@ -122,111 +122,113 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // Simulated ODrive boards live as long as the wizard.
     let mut odrive_server = None;
     // Backend: ports, and the simulated rig if there is one.
-    let (ports, rig, server, backend_name, profile, profile_source) = if !args.ports.is_empty()
-        || args.replay.is_some()
-        || args.rig.is_some()
-    {
-        let Some(profile) = given_profile else {
-            return Err(CliError::input(
-                "--port, --rig and --replay need --profile (the robot's nominal profile)",
-            ));
-        };
-        let source = args
-            .profile
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_default();
-        if let Some(replay) = &args.replay {
-            let contents = read_journal_noting(replay)?;
-            let t = ReplayTransport::from_contents(replay, &contents, 0)
-                .map_err(CliError::input)?
-                .paced();
-            (
-                vec![PortSpec::Transport(Box::new(t))],
-                None,
-                None,
-                format!("replay {}", replay.display()),
-                profile,
-                source,
-            )
-        } else if let Some(path) = &args.rig {
-            let drives = Rig::load(path).map_err(CliError::input)?;
-            drives.check_profile(&profile).map_err(CliError::input)?;
-            let names: Vec<&str> = profile.robot.wires.iter().map(|w| w.name.as_str()).collect();
-            let ports = drives.link_ports(&names, true).map_err(CliError::input)?;
-            (
-                ports,
-                None,
-                None,
-                format!("rig {}", path.display()),
-                profile,
-                source,
-            )
+    let (ports, rig, server, backend_name, profile, profile_source) =
+        if !args.ports.is_empty() || args.replay.is_some() || args.rig.is_some() {
+            let Some(profile) = given_profile else {
+                return Err(CliError::input(
+                    "--port, --rig and --replay need --profile (the robot's nominal profile)",
+                ));
+            };
+            let source = args
+                .profile
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default();
+            if let Some(replay) = &args.replay {
+                let contents = read_journal_noting(replay)?;
+                let t = ReplayTransport::from_contents(replay, &contents, 0)
+                    .map_err(CliError::input)?
+                    .paced();
+                (
+                    vec![PortSpec::Transport(Box::new(t))],
+                    None,
+                    None,
+                    format!("replay {}", replay.display()),
+                    profile,
+                    source,
+                )
+            } else if let Some(path) = &args.rig {
+                let ports = Rig::load(path)
+                    .and_then(|rig| rig.link_ports_for(&profile, true))
+                    .map_err(CliError::input)?;
+                (
+                    ports,
+                    None,
+                    None,
+                    format!("rig {}", path.display()),
+                    profile,
+                    source,
+                )
+            } else {
+                let ports = args
+                    .ports
+                    .iter()
+                    .map(|p| PortSpec::Serial(SerialConfig::new(p.clone(), args.baud)))
+                    .collect();
+                let names: Vec<String> =
+                    args.ports.iter().map(|p| p.display().to_string()).collect();
+                (
+                    ports,
+                    None,
+                    None,
+                    format!("serial {}", names.join(",")),
+                    profile,
+                    source,
+                )
+            }
         } else {
-            let ports = args
-                .ports
-                .iter()
-                .map(|p| PortSpec::Serial(SerialConfig::new(p.clone(), args.baud)))
-                .collect();
-            let names: Vec<String> = args.ports.iter().map(|p| p.display().to_string()).collect();
-            (
-                ports,
-                None,
-                None,
-                format!("serial {}", names.join(",")),
-                profile,
-                source,
-            )
-        }
-    } else {
-        let (mut scenario, name) = match &args.sim {
-            Some(path) => (
-                Scenario::load(path).map_err(CliError::input)?,
-                format!("sim {}", path.display()),
-            ),
-            None => (
-                builtin_scenario().map_err(CliError::failed)?,
-                "built-in sim".to_owned(),
-            ),
-        };
-        if let Some(seed) = args.seed {
-            scenario.seed = seed;
-        }
-        let (profile, source) = match (given_profile, &args.profile) {
-            (Some(p), Some(path)) => {
-                if p.robot.wire_count() != scenario.nominal.robot.wire_count() {
-                    return Err(CliError::input(format!(
-                        "--profile {} has {} wires but the simulated rig {}",
-                        path.display(),
-                        p.robot.wire_count(),
-                        scenario.nominal.robot.wire_count()
-                    )));
+            let (mut scenario, name) = match &args.sim {
+                Some(path) => (
+                    Scenario::load(path).map_err(CliError::input)?,
+                    format!("sim {}", path.display()),
+                ),
+                None => (
+                    builtin_scenario().map_err(CliError::failed)?,
+                    "built-in sim".to_owned(),
+                ),
+            };
+            if let Some(seed) = args.seed {
+                scenario.seed = seed;
+            }
+            let (profile, source) = match (given_profile, &args.profile) {
+                (Some(p), Some(path)) => {
+                    if p.robot.wire_count() != scenario.nominal.robot.wire_count() {
+                        return Err(CliError::input(format!(
+                            "--profile {} has {} wires but the simulated rig {}",
+                            path.display(),
+                            p.robot.wire_count(),
+                            scenario.nominal.robot.wire_count()
+                        )));
+                    }
+                    (p, path.display().to_string())
                 }
-                (p, path.display().to_string())
-            }
-            _ => (
-                scenario.nominal.clone(),
-                match args.sim {
-                    Some(_) => format!("{} (the scenario's)", scenario.nominal.robot_name),
-                    None => "built-in lab-8x4m.yaml".to_owned(),
-                },
-            ),
+                _ => (
+                    scenario.nominal.clone(),
+                    match args.sim {
+                        Some(_) => format!("{} (the scenario's)", scenario.nominal.robot_name),
+                        None => "built-in lab-8x4m.yaml".to_owned(),
+                    },
+                ),
+            };
+            let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
+            let (ports, server, name) = match args.kind {
+                super::sim::DriveKindArg::Wirecal => {
+                    let (host_end, rig_end) = pipe_pair();
+                    let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
+                    (
+                        vec![PortSpec::Transport(Box::new(host_end))],
+                        Some(server),
+                        name,
+                    )
+                }
+                super::sim::DriveKindArg::Odrive => {
+                    let (ports, server) = crate::sim::odrive::in_process_ports(&rig);
+                    odrive_server = Some(server);
+                    (ports, None, format!("{name} as odrive"))
+                }
+            };
+            (ports, Some(rig), server, name, profile, source)
         };
-        let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
-        let (ports, server, name) = match args.kind {
-            super::sim::DriveKindArg::Wirecal => {
-                let (host_end, rig_end) = pipe_pair();
-                let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
-                (vec![PortSpec::Transport(Box::new(host_end))], Some(server), name)
-            }
-            super::sim::DriveKindArg::Odrive => {
-                let (ports, server) = crate::sim::odrive::in_process_ports(&rig);
-                odrive_server = Some(server);
-                (ports, None, format!("{name} as odrive"))
-            }
-        };
-        (ports, Some(rig), server, name, profile, source)
-    };
     // The session journal: appended to when resuming (after the journal's verdict on its
     // samples, before anything is written to it), else a new one beside the profiles, its
     // name unique.

@@ -94,13 +94,20 @@ fn blank(d: &Drive) -> DriveReport {
     }
 }
 
-fn check_odrive(port: &std::path::Path, drives: &[&Drive], problems: &mut Vec<String>) -> Vec<DriveReport> {
+fn check_odrive(
+    port: &std::path::Path,
+    drives: &[&Drive],
+    problems: &mut Vec<String>,
+) -> Vec<DriveReport> {
     let mut out: Vec<DriveReport> = drives.iter().map(|d| blank(d)).collect();
     let cfg = SerialConfig::new(port, drives[0].baud);
     let transport = match SerialTransport::open(&cfg) {
         Ok(t) => t,
         Err(e) => {
-            problems.push(format!("{e}: the port does not open (wires {})", wires(drives)));
+            problems.push(format!(
+                "{e}: the port does not open (wires {})",
+                wires(drives)
+            ));
             return out;
         }
     };
@@ -136,7 +143,14 @@ fn check_odrive(port: &std::path::Path, drives: &[&Drive], problems: &mut Vec<St
             let s = c.read_u64(&format!("axis{ax}.current_state"))?;
             let errors = c.errors(ax)?;
             let kt = c.read_f64(&format!("axis{ax}.motor.config.torque_constant"))?;
-            Ok::<_, crate::link::adapter::odrive::OdriveError>((turns, turns_per_s, iq, s, errors, kt))
+            Ok::<_, crate::link::adapter::odrive::OdriveError>((
+                turns,
+                turns_per_s,
+                iq,
+                s,
+                errors,
+                kt,
+            ))
         })();
         match read {
             Ok((turns, turns_per_s, iq, s, errors, kt)) => {
@@ -168,7 +182,11 @@ fn check_odrive(port: &std::path::Path, drives: &[&Drive], problems: &mut Vec<St
     out
 }
 
-fn check_wirecal(port: &std::path::Path, drives: &[&Drive], problems: &mut Vec<String>) -> Vec<DriveReport> {
+fn check_wirecal(
+    port: &std::path::Path,
+    drives: &[&Drive],
+    problems: &mut Vec<String>,
+) -> Vec<DriveReport> {
     let mut out: Vec<DriveReport> = drives.iter().map(|d| blank(d)).collect();
     let spec = PortSpec::Serial(SerialConfig::new(port, drives[0].baud));
     let config = LinkConfig {
@@ -178,7 +196,10 @@ fn check_wirecal(port: &std::path::Path, drives: &[&Drive], problems: &mut Vec<S
     let link = match Link::open(vec![spec], config, None) {
         Ok(l) => l,
         Err(e) => {
-            problems.push(format!("{e}: the port does not open (wires {})", wires(drives)));
+            problems.push(format!(
+                "{e}: the port does not open (wires {})",
+                wires(drives)
+            ));
             return out;
         }
     };
@@ -212,7 +233,10 @@ fn check_wirecal(port: &std::path::Path, drives: &[&Drive], problems: &mut Vec<S
                 if !t.faults.is_empty() {
                     let names = crate::wizard::app::fault_names(t.faults);
                     r.errors = vec![names.clone()];
-                    problems.push(format!("wire {}: node {address} reports faults {names}", d.wire));
+                    problems.push(format!(
+                        "wire {}: node {address} reports faults {names}",
+                        d.wire
+                    ));
                 }
             }
             Ok(other) => problems.push(format!(

@@ -189,8 +189,8 @@ impl Rig {
         let source = path.display().to_string();
         let bytes = fsutil::read_regular(path, MAX_RIG_BYTES)
             .map_err(|e| RigError(format!("{source}: {e}")))?;
-        let text = String::from_utf8(bytes)
-            .map_err(|_| RigError(format!("{source}: not UTF-8 text")))?;
+        let text =
+            String::from_utf8(bytes).map_err(|_| RigError(format!("{source}: not UTF-8 text")))?;
         Rig::parse(&text, &source)
     }
 
@@ -213,7 +213,8 @@ impl Rig {
         let mut drives = Vec::with_capacity(file.drives.len());
         for (i, d) in file.drives.into_iter().enumerate() {
             let line = lines.get(i).copied();
-            let at = |what: String| RigError(format!("{}: drives[{i}]: {what}", here(source, line)));
+            let at =
+                |what: String| RigError(format!("{}: drives[{i}]: {what}", here(source, line)));
             let wire = d.wire.0;
             if wire.trim().is_empty() {
                 return Err(at("wire must not be empty".into()));
@@ -280,7 +281,9 @@ impl Rig {
                     )));
                 }
                 let port = PathBuf::from(p.port);
-                if let Some(d) = drives.iter().find(|d| d.port == port && d.kind != DriveKind::Wirecal)
+                if let Some(d) = drives
+                    .iter()
+                    .find(|d| d.port == port && d.kind != DriveKind::Wirecal)
                 {
                     return Err(RigError(format!(
                         "{source}: pose_sensor.port {} is the {} port of wire {}: the pose sensor \
@@ -318,20 +321,18 @@ impl Rig {
                 self.source, self.robot, profile.robot_name
             )));
         }
-        let names: Vec<&str> = profile
-            .robot
-            .wires
-            .iter()
-            .map(|w| w.name.as_str())
-            .collect();
-        self.check_wires(&names)
+        self.check_wires(&wire_names(profile))
     }
 
     /// Check that the rig drives exactly `wires`, wire i of which the host addresses as
     /// node i + 1 (a wirecal drive must be at that address).
     pub fn check_wires(&self, names: &[&str]) -> Result<(), RigError> {
         let source = &self.source;
-        if let Some(d) = self.drives.iter().find(|d| !names.contains(&d.wire.as_str())) {
+        if let Some(d) = self
+            .drives
+            .iter()
+            .find(|d| !names.contains(&d.wire.as_str()))
+        {
             return Err(RigError(format!(
                 "{}: wire `{}` is not in the profile (its wires: {})",
                 here(source, d.line),
@@ -367,6 +368,13 @@ impl Rig {
             }
         }
         Ok(())
+    }
+
+    /// The link's ports for this rig driving `profile`'s wires (checked with
+    /// [`Rig::check_profile`]); see [`Rig::link_ports`].
+    pub fn link_ports_for(&self, profile: &Profile, wait: bool) -> Result<Vec<PortSpec>, RigError> {
+        self.check_profile(profile)?;
+        self.link_ports(&wire_names(profile), wait)
     }
 
     /// The link's ports for this rig, driving `wires` (wire i at node address i + 1, checked
@@ -467,6 +475,16 @@ impl Rig {
         }
         out
     }
+}
+
+/// The profile's wire names, in its order (wire i at node address i + 1).
+fn wire_names(profile: &Profile) -> Vec<&str> {
+    profile
+        .robot
+        .wires
+        .iter()
+        .map(|w| w.name.as_str())
+        .collect()
 }
 
 /// `file:line` when the line is known.

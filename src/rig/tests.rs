@@ -37,7 +37,10 @@ fn a_good_rig_reads_with_its_mechanics_and_lines() {
     assert_eq!(rig.robot, "lab-8x4m");
     assert_eq!(rig.drives.len(), 3);
     let w2 = rig.drive("w2").unwrap();
-    assert_eq!((w2.kind, w2.axis, w2.baud), (DriveKind::Odrive, 1, DEFAULT_BAUD));
+    assert_eq!(
+        (w2.kind, w2.axis, w2.baud),
+        (DriveKind::Odrive, 1, DEFAULT_BAUD)
+    );
     assert_eq!(w2.line, Some(12));
     let m = w2.mechanics.unwrap();
     assert_eq!((m.gear_ratio, m.direction, m.friction), (5.0, -1.0, 2.5));
@@ -52,7 +55,10 @@ fn two_wires_on_one_axis_are_named_with_the_line() {
     let text = GOOD.replace("    axis: 1\n", "    axis: 0\n");
     let e = err(&text);
     assert!(e.starts_with("rig.yaml:12: drives[1]:"), "{e}");
-    assert!(e.contains("w1 and w2 are both on /dev/ttyACM0 axis 0"), "{e}");
+    assert!(
+        e.contains("w1 and w2 are both on /dev/ttyACM0 axis 0"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -73,7 +79,10 @@ fn two_protocols_on_one_port_are_refused() {
 #[test]
 fn an_odrive_axis_out_of_range_and_missing_mechanics_are_named() {
     let e = err(&GOOD.replace("    axis: 1\n", "    axis: 2\n"));
-    assert!(e.contains("axis 2 is out of range for a odrive drive: give ODrive axis 0 or 1"), "{e}");
+    assert!(
+        e.contains("axis 2 is out of range for a odrive drive: give ODrive axis 0 or 1"),
+        "{e}"
+    );
     let e = err(&GOOD.replacen("    gear_ratio: 5.0\n", "", 1));
     assert!(e.starts_with("rig.yaml:4: drives[0]: w1:"), "{e}");
     assert!(e.contains("missing gear_ratio"), "{e}");
@@ -84,7 +93,10 @@ fn bad_values_are_located_by_the_parser() {
     let e = err(&GOOD.replace("direction: -1", "direction: 2"));
     assert!(e.starts_with("rig.yaml:18:"), "{e}");
     assert!(e.contains("direction must be 1 or -1"), "{e}");
-    let e = err(&GOOD.replace("drum_radius: 0.03\n    gear_ratio: 5\n", "drum_radius: -0.03\n    gear_ratio: 5\n"));
+    let e = err(&GOOD.replace(
+        "drum_radius: 0.03\n    gear_ratio: 5\n",
+        "drum_radius: -0.03\n    gear_ratio: 5\n",
+    ));
     assert!(e.starts_with("rig.yaml:16:"), "{e}");
     assert!(e.contains("must be positive"), "{e}");
     let e = err(&GOOD.replace("kind: wirecal", "kind: roboclaw"));
@@ -108,11 +120,17 @@ fn the_rig_must_drive_exactly_the_profiles_wires() {
     assert!(e.contains("no drive for wires w4, w5, w6, w7, w8"), "{e}");
     let other = Rig::parse(&GOOD.replace("wire: w3", "wire: w9"), "rig.yaml").unwrap();
     let e = other.check_profile(&profile).unwrap_err().0;
-    assert!(e.starts_with("rig.yaml:21: wire `w9` is not in the profile"), "{e}");
+    assert!(
+        e.starts_with("rig.yaml:21: wire `w9` is not in the profile"),
+        "{e}"
+    );
     let e = Rig::parse(&GOOD.replace("lab-8x4m", "crane"), "rig.yaml")
         .unwrap()
         .check_profile(&profile)
         .unwrap_err()
         .0;
-    assert!(e.contains("robot `crane` but the profile is of `lab-8x4m`"), "{e}");
+    assert!(
+        e.contains("robot `crane` but the profile is of `lab-8x4m`"),
+        "{e}"
+    );
 }

@@ -257,12 +257,13 @@ impl SimOdrives {
         // is not the one under test: keep it fed.
         if now >= self.next_heartbeat {
             self.next_heartbeat = now + 0.05;
-            self.to_winch_broadcast(Message::Heartbeat);
+            self.command_all_winches(Message::Heartbeat);
         }
         for b in 0..self.boards.len() {
             for a in 0..2 {
                 let axis = &self.boards[b].axes[a];
-                if axis.config.enable_watchdog && now - axis.last_feed > axis.config.watchdog_timeout
+                if axis.config.enable_watchdog
+                    && now - axis.last_feed > axis.config.watchdog_timeout
                 {
                     let was_armed = axis.armed();
                     self.boards[b].axes[a].errors[0] |= 0x800; // WATCHDOG_TIMER_EXPIRED
@@ -300,13 +301,13 @@ impl SimOdrives {
         std::mem::take(&mut self.sensor_out)
     }
 
-    fn to_winch(&mut self, wire: usize, body: Message) {
+    fn command_winch(&mut self, wire: usize, body: Message) {
         self.seq = self.seq.wrapping_add(1);
         let frame = Frame::request(Address(wire as u8 + 1), self.seq, body);
         lock(&self.rig).handle(&frame, None);
     }
 
-    fn to_winch_broadcast(&mut self, body: Message) {
+    fn command_all_winches(&mut self, body: Message) {
         self.seq = self.seq.wrapping_add(1);
         let frame = Frame::request(Address::BROADCAST, self.seq, body);
         lock(&self.rig).handle(&frame, None);
@@ -317,7 +318,7 @@ impl SimOdrives {
         axis.current_state = state::IDLE;
         axis.requested_state = state::IDLE;
         if let Some(wire) = axis.wire {
-            self.to_winch(wire, Message::Idle);
+            self.command_winch(wire, Message::Idle);
         }
     }
 
@@ -341,7 +342,11 @@ impl SimOdrives {
         } else {
             0.0
         };
-        (m.turns_from_length(t.length), m.turns_from_speed(t.speed), iq)
+        (
+            m.turns_from_length(t.length),
+            m.turns_from_speed(t.speed),
+            iq,
+        )
     }
 
     fn command(&mut self, board: usize, raw: &[u8]) {
@@ -406,10 +411,10 @@ impl SimOdrives {
                 self.reply(board, &cut, with_checksum);
             }
             ("w", _) => {
-                if let (Some(path), Some(value)) = (args.first(), args.get(1)) {
-                    if !self.write(board, path, value) {
-                        self.reply(board, INVALID_PROPERTY, with_checksum);
-                    }
+                if let (Some(path), Some(value)) = (args.first(), args.get(1))
+                    && !self.write(board, path, value)
+                {
+                    self.reply(board, INVALID_PROPERTY, with_checksum);
                 }
             }
             ("i", _) => {
@@ -449,7 +454,8 @@ impl SimOdrives {
         let torque_limit = c.current_lim * c.torque_constant;
         let body = match c.control_mode {
             control_mode::TORQUE => Message::Tension {
-                setpoint: m.tension_from_torque(axis.input_torque.clamp(-torque_limit, torque_limit), 0.0),
+                setpoint: m
+                    .tension_from_torque(axis.input_torque.clamp(-torque_limit, torque_limit), 0.0),
             },
             control_mode::VELOCITY => Message::Velocity {
                 speed: m.speed_from_turns(axis.input_vel.clamp(-c.vel_limit, c.vel_limit)),
@@ -470,7 +476,7 @@ impl SimOdrives {
             },
             _ => Message::Hold,
         };
-        self.to_winch(wire, body);
+        self.command_winch(wire, body);
     }
 
     fn read(&mut self, board: usize, path: &str) -> Option<String> {
@@ -542,9 +548,12 @@ impl SimOdrives {
                 match s {
                     state::IDLE => self.disarm(board, a),
                     state::CLOSED_LOOP_CONTROL => {
-                        let watchdog_expired =
-                            axis.config.enable_watchdog && now - axis.last_feed > axis.config.watchdog_timeout;
-                        if axis.errors.iter().any(|e| *e != 0) || watchdog_expired || axis.wire.is_none() {
+                        let watchdog_expired = axis.config.enable_watchdog
+                            && now - axis.last_feed > axis.config.watchdog_timeout;
+                        if axis.errors.iter().any(|e| *e != 0)
+                            || watchdog_expired
+                            || axis.wire.is_none()
+                        {
                             // The firmware refuses to arm with an error present.
                             axis.errors[0] |= 0x1; // INVALID_STATE
                             axis.requested_state = state::IDLE;
@@ -561,7 +570,7 @@ impl SimOdrives {
                             && axis.config.vel_integrator_gain != 0.0
                             && let Some(wire) = wire
                         {
-                            self.to_winch(wire, Message::Hold);
+                            self.command_winch(wire, Message::Hold);
                         } else {
                             self.apply(board, a);
                         }

@@ -11,7 +11,9 @@ use wirecal::link::adapter::WinchMechanics;
 use wirecal::link::adapter::odrive::{OdriveAdapter, OdriveAxis, OdriveClient, error_names};
 use wirecal::link::protocol::{Address, Faults, Message, Mode, NakCode, keys};
 use wirecal::link::transport::{PtyGuard, SerialTransport};
-use wirecal::link::{Link, LinkConfig, LinkError, LinkEvent, NodeInfo, PortSpec, Pty, SerialConfig};
+use wirecal::link::{
+    Link, LinkConfig, LinkError, LinkEvent, NodeInfo, PortSpec, Pty, SerialConfig,
+};
 use wirecal::sim::SimRig;
 use wirecal::sim::odrive::{OdriveServer, SIM_MECHANICS, SimOdrives};
 
@@ -100,7 +102,10 @@ fn the_firmware_traps_and_checksums_over_a_pty() {
     assert_eq!(info.serial, b.server.odrives().serial(0).unwrap());
     assert_eq!(info.firmware, "0.5.6");
     // `es` is a 0.6 command.
-    assert!(matches!(c.query("es 0 1.0"), Err(wirecal::link::adapter::odrive::OdriveError::Unexpected { .. })));
+    assert!(matches!(
+        c.query("es 0 1.0"),
+        Err(wirecal::link::adapter::odrive::OdriveError::Unexpected { .. })
+    ));
     // A boolean written as `true` is ignored; as 1 it is taken.
     c.send("w axis0.config.enable_watchdog true").unwrap();
     assert_eq!(c.read_u64("axis0.config.enable_watchdog").unwrap(), 0);
@@ -117,7 +122,8 @@ fn the_firmware_traps_and_checksums_over_a_pty() {
     c.send("sc").unwrap();
     c.send("w axis0.requested_state 8").unwrap();
     assert_eq!(c.read_u64("axis0.current_state").unwrap(), 8);
-    c.write_checked("axis0.controller.config.vel_limit", 7.5).unwrap();
+    c.write_checked("axis0.controller.config.vel_limit", 7.5)
+        .unwrap();
     c.send("ss").unwrap();
     c.send("u 0").unwrap();
     assert!(b.server.odrives().saved_config(0).unwrap().vel_limit != 7.5);
@@ -146,7 +152,8 @@ fn the_firmware_traps_and_checksums_over_a_pty() {
     raw.write_all(b"r vbus_voltage *1\n").unwrap();
     assert_eq!(read_all(&mut raw), "");
     let cs = b"r vbus_voltage ".iter().fold(0u8, |a, x| a ^ x);
-    raw.write_all(format!("r vbus_voltage *{cs}\n").as_bytes()).unwrap();
+    raw.write_all(format!("r vbus_voltage *{cs}\n").as_bytes())
+        .unwrap();
     let answer = read_all(&mut raw);
     let reply_cs = b"24.000000 ".iter().fold(0u8, |a, x| a ^ x);
     assert_eq!(answer, format!("24.000000 *{reply_cs}\r\n"));
@@ -160,7 +167,12 @@ fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
         match link.hello(Address(wire + 1)).unwrap() {
             NodeInfo::Winch(info) => {
                 assert_eq!(info.firmware.as_str(), "odrive-0.5.6");
-                let serial = b.server.odrives().serial(usize::from(wire) / 2).unwrap().to_owned();
+                let serial = b
+                    .server
+                    .odrives()
+                    .serial(usize::from(wire) / 2)
+                    .unwrap()
+                    .to_owned();
                 assert_eq!(info.serial.as_str(), format!("{serial}-{}", wire % 2));
                 assert_eq!(info.drum_radius, 0.03);
                 // vel_limit 20 turns/s through a 5:1 gear on a 30 mm drum.
@@ -175,7 +187,13 @@ fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
         let node = wire as u8 + 1;
         let start = telemetry_until(&link, node, |_| true).unwrap().length;
         let truth0 = truth_length(&b, wire);
-        link.set_mode(Address(node), Message::Position { length: start + 0.1 }).unwrap();
+        link.set_mode(
+            Address(node),
+            Message::Position {
+                length: start + 0.1,
+            },
+        )
+        .unwrap();
         let t = telemetry_until(&link, node, |t| (t.length - start - 0.1).abs() < 0.002).unwrap();
         assert_eq!(t.mode, Mode::Position);
         std::thread::sleep(Duration::from_millis(300));
@@ -183,7 +201,8 @@ fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
         assert!((moved - 0.1).abs() < 0.002, "wire {wire} moved {moved}");
     }
     // Tension: the setpoint comes back as the motor current that holds it.
-    link.set_mode(Address(5), Message::Tension { setpoint: 80.0 }).unwrap();
+    link.set_mode(Address(5), Message::Tension { setpoint: 80.0 })
+        .unwrap();
     let mut seen = Vec::new();
     telemetry_until(&link, 5, |t| {
         if t.mode == Mode::Tension {
@@ -203,7 +222,10 @@ fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
     assert!((tmax - 30.0 * 0.083 * 5.0 / 0.03).abs() < 1e-3, "{tmax}");
     assert!(matches!(
         link.get(Address(1), keys::ANCHOR_X),
-        Err(LinkError::Nak { code: NakCode::UnknownKey, .. })
+        Err(LinkError::Nak {
+            code: NakCode::UnknownKey,
+            ..
+        })
     ));
     // Impedance: a soft spring about where the cable was; pulled out by 0.1 m it pulls
     // back with pretension + stiffness × 0.1.
@@ -255,17 +277,26 @@ fn the_drive_watchdog_estop_silence_and_errors_reach_the_host() {
     }
     assert!(matches!(
         link.set_mode(Address(4), Message::Hold),
-        Err(LinkError::Nak { code: NakCode::Faulted, .. })
+        Err(LinkError::Nak {
+            code: NakCode::Faulted,
+            ..
+        })
     ));
     link.clear_faults(Address(4), Faults::ALL).unwrap();
     link.set_mode(Address(4), Message::Hold).unwrap();
-    link.broadcast(Message::ClearFaults { mask: Faults::ALL }).unwrap();
+    link.broadcast(Message::ClearFaults { mask: Faults::ALL })
+        .unwrap();
 
     // A silent board: no telemetry from its axes, requests time out; then it is back.
     b.server.odrives().go_silent(1, 1.0);
     let quiet_from = Instant::now();
-    assert!(matches!(link.get(Address(3), keys::SPEED_MAX), Err(LinkError::Timeout { .. })));
-    let back = telemetry_until(&link, 3, |_| quiet_from.elapsed() > Duration::from_millis(900));
+    assert!(matches!(
+        link.get(Address(3), keys::SPEED_MAX),
+        Err(LinkError::Timeout { .. })
+    ));
+    let back = telemetry_until(&link, 3, |_| {
+        quiet_from.elapsed() > Duration::from_millis(900)
+    });
     assert!(back.is_some(), "board 1 never came back");
 
     // A motor error: reported as a DRIVE fault, the axis idle; its name from the drive.
@@ -275,7 +306,10 @@ fn the_drive_watchdog_estop_silence_and_errors_reach_the_host() {
     assert_eq!(t.mode, Mode::Idle);
     assert!(matches!(
         link.set_mode(Address(6), Message::Hold),
-        Err(LinkError::Nak { code: NakCode::Faulted, .. })
+        Err(LinkError::Nak {
+            code: NakCode::Faulted,
+            ..
+        })
     ));
     let _ = wait_for(&link, |e| matches!(e, LinkEvent::Health(_)).then_some(()));
 }
@@ -323,7 +357,13 @@ fn rig_check_reads_every_drive_and_names_every_problem() {
     b.server.odrives().go_silent(3, 30.0);
     let extra = "  - wire: w9\n    kind: odrive\n    port: /dev/wirecal-no-such-port\n    axis: 0\n    \
                  drum_radius: 0.03\n    gear_ratio: 5\n    direction: 1\n    torque_constant: 0.083\n";
-    let rig = rig_file(&b.paths, extra, |w| if w == 5 { 0.05 } else { mechanics(w).torque_constant });
+    let rig = rig_file(&b.paths, extra, |w| {
+        if w == 5 {
+            0.05
+        } else {
+            mechanics(w).torque_constant
+        }
+    });
     let report = wirecal::rig::check::check(&rig);
     let problems = report.problems.join("\n");
     eprintln!("{problems}");
@@ -333,15 +373,25 @@ fn rig_check_reads_every_drive_and_names_every_problem() {
         ),
         "{problems}"
     );
-    assert!(problems.contains("the ODrive does not answer (wires w7, w8)"), "{problems}");
     assert!(
-        problems.contains("/dev/wirecal-no-such-port") && problems.contains("the port does not open (wires w9)"),
+        problems.contains("the ODrive does not answer (wires w7, w8)"),
         "{problems}"
     );
-    assert!(problems.contains("wire w6: the rig file's torque_constant 0.05"), "{problems}");
+    assert!(
+        problems.contains("/dev/wirecal-no-such-port")
+            && problems.contains("the port does not open (wires w9)"),
+        "{problems}"
+    );
+    assert!(
+        problems.contains("wire w6: the rig file's torque_constant 0.05"),
+        "{problems}"
+    );
     assert_eq!(report.problems.len(), 4, "{problems}");
     let w3 = &report.drives[2];
-    assert_eq!(w3.errors, ["AXIS_ERROR_MOTOR_FAILED", "MOTOR_ERROR_DRV_FAULT"]);
+    assert_eq!(
+        w3.errors,
+        ["AXIS_ERROR_MOTOR_FAILED", "MOTOR_ERROR_DRV_FAULT"]
+    );
     assert_eq!(report.drives[6].serial, None);
 }
 
@@ -387,7 +437,9 @@ fn rig_check_and_export_through_the_cli_on_simulated_odrives() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let drives = v["drives"].as_array().unwrap();
     assert_eq!(drives.len(), 8);
-    for key in ["wire", "kind", "port", "axis", "serial", "firmware", "length", "tension", "state"] {
+    for key in [
+        "wire", "kind", "port", "axis", "serial", "firmware", "length", "tension", "state",
+    ] {
         assert!(drives[0].get(key).is_some(), "{key} missing: {out}");
     }
     assert_eq!(drives[7]["kind"], "odrive");
@@ -398,7 +450,9 @@ fn rig_check_and_export_through_the_cli_on_simulated_odrives() {
     let profile = profile.to_str().unwrap();
     let store = dir.join("store");
     let store = store.to_str().unwrap();
-    let (code, out, err) = run(&["export", profile, "--rig", rig_arg, "--yes", "--store", store, "--json"]);
+    let (code, out, err) = run(&[
+        "export", profile, "--rig", rig_arg, "--yes", "--store", store, "--json",
+    ]);
     assert_eq!(code, Some(0), "{out}{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     // What an ODrive keeps: the tension limit, as its current limit (1500 N through the
@@ -407,21 +461,53 @@ fn rig_check_and_export_through_the_cli_on_simulated_odrives() {
     assert_eq!(changes.len(), 1, "{out}");
     assert_eq!(changes[0]["key"], "tension.max");
     assert!(v["plan"][0]["names"].as_array().unwrap().is_empty());
-    assert_eq!(v["outcome"]["updated"].as_array().unwrap().len(), 8, "{out}");
+    assert_eq!(
+        v["outcome"]["updated"].as_array().unwrap().len(),
+        8,
+        "{out}"
+    );
     let backup = v["backup"].as_str().unwrap().to_owned();
-    let (code, out, err) = run(&["export", profile, "--rig", rig_arg, "--dry-run", "--json", "--store", store]);
-    assert_eq!(code, Some(0), "{out}{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let dry_run = || {
+        let (code, out, err) = run(&[
+            "export",
+            profile,
+            "--rig",
+            rig_arg,
+            "--dry-run",
+            "--json",
+            "--store",
+            store,
+        ]);
+        assert_eq!(code, Some(0), "{out}{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        (v, out)
+    };
+    let (v, out) = dry_run();
     assert!(
-        v["plan"].as_array().unwrap().iter().all(|p| p["changes"].as_array().unwrap().is_empty()),
+        v["plan"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|p| p["changes"].as_array().unwrap().is_empty()),
         "a second export has nothing to write: {out}"
     );
-    let (code, out, err) = run(&["export", "--restore", &backup, "--rig", rig_arg, "--yes", "--store", store, "--json"]);
+    let (code, out, err) = run(&[
+        "export",
+        "--restore",
+        &backup,
+        "--rig",
+        rig_arg,
+        "--yes",
+        "--store",
+        store,
+        "--json",
+    ]);
     assert_eq!(code, Some(0), "{out}{err}");
-    let (_, out, _) = run(&["export", profile, "--rig", rig_arg, "--dry-run", "--json", "--store", store]);
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let (v, out) = dry_run();
     assert_eq!(
-        v["plan"][0]["changes"][0]["current"].as_f64().map(|c| (c - 30.0 * 0.083 * 5.0 / 0.03).abs() < 1e-2),
+        v["plan"][0]["changes"][0]["current"]
+            .as_f64()
+            .map(|c| (c - 30.0 * 0.083 * 5.0 / 0.03).abs() < 1e-2),
         Some(true),
         "restored: {out}"
     );

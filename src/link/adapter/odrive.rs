@@ -382,7 +382,10 @@ impl OdriveAdapter {
     }
 
     /// An adapter on a serial port, reopened by its path when it vanishes.
-    pub fn open(config: &SerialConfig, axes: &[OdriveAxis]) -> Result<OdriveAdapter, TransportError> {
+    pub fn open(
+        config: &SerialConfig,
+        axes: &[OdriveAxis],
+    ) -> Result<OdriveAdapter, TransportError> {
         let port = SerialTransport::open(config)?;
         let mut a = OdriveAdapter::new(Box::new(port), axes);
         a.reopen = Some(config.clone());
@@ -492,7 +495,9 @@ impl OdriveAdapter {
             speed_max: m.speed_from_turns(vel_limit).abs(),
             // The drive keeps no minimum: it stays in the profile.
             tension_min: 0.0,
-            tension_max: m.tension_from_current(current_lim * -m.direction, 0.0).abs(),
+            tension_max: m
+                .tension_from_current(current_lim * -m.direction, 0.0)
+                .abs(),
             // Estimated from the motor current, through the winch mechanics.
             tension_sensor: true,
             rate_max: Some(RATE_MAX),
@@ -514,7 +519,10 @@ impl OdriveAdapter {
         c.write_int(&format!("axis{ax}.controller.config.control_mode"), mode)?;
         let state_now = c.read_u64(&format!("axis{ax}.current_state"))?;
         if state_now != u64::from(state::CLOSED_LOOP_CONTROL) {
-            c.write_int(&format!("axis{ax}.requested_state"), state::CLOSED_LOOP_CONTROL)?;
+            c.write_int(
+                &format!("axis{ax}.requested_state"),
+                state::CLOSED_LOOP_CONTROL,
+            )?;
             let s = c.read_u64(&format!("axis{ax}.current_state"))?;
             if s != u64::from(state::CLOSED_LOOP_CONTROL) {
                 return Ok(false);
@@ -527,7 +535,10 @@ impl OdriveAdapter {
     fn set_gains(&mut self, i: usize, gains: [f64; 3]) -> Result<(), OdriveError> {
         let ax = self.axes[i].spec.axis;
         let c = self.client()?;
-        for (name, v) in ["pos_gain", "vel_gain", "vel_integrator_gain"].iter().zip(gains) {
+        for (name, v) in ["pos_gain", "vel_gain", "vel_integrator_gain"]
+            .iter()
+            .zip(gains)
+        {
             c.write_checked(&format!("axis{ax}.controller.config.{name}"), v)?;
         }
         Ok(())
@@ -719,7 +730,7 @@ impl OdriveAdapter {
     fn telemetry(&mut self, i: usize) -> Result<Telemetry, OdriveError> {
         let spec = self.axes[i].spec;
         let (m, ax) = (spec.mechanics, spec.axis);
-        let check_state = self.axes[i].polls % 5 == 0;
+        let check_state = self.axes[i].polls.is_multiple_of(5);
         self.axes[i].polls = self.axes[i].polls.wrapping_add(1);
         let c = self.client()?;
         let (turns, turns_per_second) = c.feedback(ax)?;

@@ -329,7 +329,10 @@ mod tests {
     fn errors_are_decoded_by_name() {
         assert_eq!(
             Component::Motor.names(0x8 | 0x1000),
-            ["MOTOR_ERROR_DRV_FAULT", "MOTOR_ERROR_CURRENT_LIMIT_VIOLATION"]
+            [
+                "MOTOR_ERROR_DRV_FAULT",
+                "MOTOR_ERROR_CURRENT_LIMIT_VIOLATION"
+            ]
         );
         assert_eq!(
             Component::Axis.names(0x800 | 0x4),
