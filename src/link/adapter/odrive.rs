@@ -298,6 +298,10 @@ pub struct OdriveAxis {
     pub mechanics: WinchMechanics,
 }
 
+/// How often an axis that lost its setup (a reopened port) is set up again while the host
+/// wants its telemetry.
+const RECONFIGURE_INTERVAL: Duration = Duration::from_millis(500);
+
 /// The highest telemetry rate the adapter polls an axis at, Hz.
 pub const RATE_MAX: u16 = 200;
 
@@ -330,6 +334,7 @@ struct AxisState {
     soft: bool,
     watchdog_timeout: f64,
     configured: bool,
+    next_configure: Instant,
     polls: u32,
 }
 
@@ -371,6 +376,7 @@ impl OdriveAdapter {
                     soft: false,
                     watchdog_timeout: crate::link::protocol::DEFAULT_WATCHDOG_TIMEOUT,
                     configured: false,
+                    next_configure: Instant::now(),
                     polls: 0,
                 })
                 .collect(),
@@ -866,12 +872,24 @@ impl OdriveAdapter {
         let now = Instant::now();
         for i in 0..self.axes.len() {
             let a = &self.axes[i];
-            if a.rate_hz == 0 || now < a.next_tlm || !a.configured {
+            if a.rate_hz == 0 || now < a.next_tlm {
                 continue;
             }
             let period = Duration::from_secs_f64(1.0 / f64::from(a.rate_hz));
             let next = (a.next_tlm + period).max(now);
             self.axes[i].next_tlm = next;
+            // A board that came back (its port reopened, or it was power-cycled) is set up
+            // again before it streams, at most every RECONFIGURE_INTERVAL.
+            if !self.axes[i].configured {
+                if now < self.axes[i].next_configure {
+                    continue;
+                }
+                self.axes[i].next_configure = now + RECONFIGURE_INTERVAL;
+                if let Err(e) = self.configure(i) {
+                    self.port_failed(&e);
+                    continue;
+                }
+            }
             match self.telemetry(i) {
                 Ok(t) => {
                     let seq = self.axes[i].tlm_seq;
@@ -893,7 +911,7 @@ impl OdriveAdapter {
     fn next_due(&self) -> Option<Instant> {
         self.axes
             .iter()
-            .filter(|a| a.rate_hz > 0 && a.configured)
+            .filter(|a| a.rate_hz > 0)
             .map(|a| a.next_tlm)
             .min()
     }
