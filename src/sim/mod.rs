@@ -12,8 +12,10 @@
 //! - [`rig`]: the rig's physics and what its sensors read; the operator and fault injection.
 //! - [`node`]: the winch controllers' and the pose sensor's firmware: the protocol.
 //! - [`server`]: the real-time server on transports.
+//! - [`moteus`]: the rig's winches behind simulated moteus controllers on an fdcanusb.
 //! - [`odrive`]: the rig's winches behind simulated ODrive boards (ODrive ASCII protocol).
 
+pub mod moteus;
 pub mod node;
 pub mod odrive;
 pub mod rig;

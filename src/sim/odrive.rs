@@ -646,8 +646,7 @@ pub fn winch_mode(odrives: &SimOdrives, wire: usize) -> Option<Mode> {
 /// (the ODrive counterpart of [`super::SimServer`]).
 pub struct OdriveServer {
     odrives: std::sync::Arc<std::sync::Mutex<SimOdrives>>,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    _thread: super::server::ServerThread,
 }
 
 impl OdriveServer {
@@ -660,58 +659,53 @@ impl OdriveServer {
         use std::sync::atomic::Ordering;
         use std::time::Instant;
         let odrives = std::sync::Arc::new(std::sync::Mutex::new(odrives));
-        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let thread = {
-            let odrives = std::sync::Arc::clone(&odrives);
-            let stop = std::sync::Arc::clone(&stop);
-            std::thread::spawn(move || {
-                let period = super::SERVER_PERIOD;
-                let poll = period / u32::try_from(transports.len().max(1)).unwrap_or(1);
-                let mut buf = [0u8; 4096];
-                let mut last = Instant::now();
-                while !stop.load(Ordering::Relaxed) {
-                    for (k, t) in transports.iter_mut().enumerate() {
-                        let n = t.read(&mut buf, poll).unwrap_or_else(|_| {
-                            // No peer (a pty whose host went away): go on serving.
-                            std::thread::sleep(poll);
-                            0
-                        });
-                        let out = {
-                            let mut o = lock(&odrives);
-                            if n > 0 {
-                                o.receive(k, &buf[..n]);
-                            }
-                            o.take_output(k)
-                        };
-                        if !out.is_empty() {
-                            let _ = t.write_all(&out);
-                        }
-                    }
-                    if let Some(t) = &mut sensor {
-                        let n = t.read(&mut buf, poll).unwrap_or(0);
-                        if n > 0 {
-                            lock(&odrives).receive_sensor(&buf[..n]);
-                        }
-                    }
-                    let now = Instant::now();
+        let shared = std::sync::Arc::clone(&odrives);
+        let thread = super::server::ServerThread::spawn(move |stop| {
+            let period = super::SERVER_PERIOD;
+            let poll = period / u32::try_from(transports.len().max(1)).unwrap_or(1);
+            let mut buf = [0u8; 4096];
+            let mut last = Instant::now();
+            while !stop.load(Ordering::Relaxed) {
+                for (k, t) in transports.iter_mut().enumerate() {
+                    let n = t.read(&mut buf, poll).unwrap_or_else(|_| {
+                        // No peer (a pty whose host went away): go on serving.
+                        std::thread::sleep(poll);
+                        0
+                    });
                     let out = {
-                        let mut o = lock(&odrives);
-                        o.step(now.duration_since(last).as_secs_f64());
-                        o.take_sensor_output()
+                        let mut o = lock(&shared);
+                        if n > 0 {
+                            o.receive(k, &buf[..n]);
+                        }
+                        o.take_output(k)
                     };
-                    last = now;
-                    if let Some(t) = &mut sensor
-                        && !out.is_empty()
-                    {
+                    if !out.is_empty() {
                         let _ = t.write_all(&out);
                     }
                 }
-            })
-        };
+                if let Some(t) = &mut sensor {
+                    let n = t.read(&mut buf, poll).unwrap_or(0);
+                    if n > 0 {
+                        lock(&shared).receive_sensor(&buf[..n]);
+                    }
+                }
+                let now = Instant::now();
+                let out = {
+                    let mut o = lock(&shared);
+                    o.step(now.duration_since(last).as_secs_f64());
+                    o.take_sensor_output()
+                };
+                last = now;
+                if let Some(t) = &mut sensor
+                    && !out.is_empty()
+                {
+                    let _ = t.write_all(&out);
+                }
+            }
+        });
         OdriveServer {
             odrives,
-            stop,
-            thread: Some(thread),
+            _thread: thread,
         }
     }
 
@@ -720,22 +714,8 @@ impl OdriveServer {
         lock(&self.odrives)
     }
 
-    pub fn stop(mut self) {
-        self.shutdown();
-    }
-
-    fn shutdown(&mut self) {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for OdriveServer {
-    fn drop(&mut self) {
-        self.shutdown();
-    }
+    /// Stop serving and wait for the thread.
+    pub fn stop(self) {}
 }
 
 fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {

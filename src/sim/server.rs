@@ -120,3 +120,31 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // more than stopping would.
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
+
+/// A server's thread and its stop flag: told to stop and joined when dropped (the ODrive and
+/// moteus servers').
+pub(super) struct ServerThread {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ServerThread {
+    /// Run `serve` on a thread of its own; it returns once the flag it is given is set.
+    pub(super) fn spawn(serve: impl FnOnce(Arc<AtomicBool>) + Send + 'static) -> ServerThread {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        ServerThread {
+            stop,
+            thread: Some(std::thread::spawn(move || serve(flag))),
+        }
+    }
+}
+
+impl Drop for ServerThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

@@ -21,6 +21,7 @@ mod link_pty;
 mod link_sim;
 mod manpages;
 mod monte_carlo;
+mod moteus;
 mod nothing_lost;
 mod odrive;
 mod paper;

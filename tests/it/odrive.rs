@@ -11,9 +11,7 @@ use wirecal::link::adapter::WinchMechanics;
 use wirecal::link::adapter::odrive::{OdriveAdapter, OdriveAxis, OdriveClient, error_names};
 use wirecal::link::protocol::{Address, Faults, Message, Mode, NakCode, keys};
 use wirecal::link::transport::{PtyGuard, SerialTransport};
-use wirecal::link::{
-    Link, LinkConfig, LinkError, LinkEvent, NodeInfo, PortSpec, Pty, SerialConfig,
-};
+use wirecal::link::{Link, LinkError, LinkEvent, NodeInfo, PortSpec, Pty, SerialConfig};
 use wirecal::sim::SimRig;
 use wirecal::sim::odrive::{OdriveServer, SIM_MECHANICS, SimOdrives};
 
@@ -74,15 +72,7 @@ pub fn link(b: &Boards) -> Link {
             PortSpec::Transport(Box::new(a))
         })
         .collect();
-    Link::open(
-        ports,
-        LinkConfig {
-            request_timeout: Duration::from_millis(300),
-            ..LinkConfig::default()
-        },
-        None,
-    )
-    .unwrap()
+    adapter_link(ports)
 }
 
 fn truth_length(b: &Boards, wire: usize) -> f64 {
@@ -181,38 +171,14 @@ fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
             other => panic!("{other:?}"),
         }
     }
-    link.broadcast(Message::Rate { hz: 50 }).unwrap();
-    // Position: the cable moves by what was asked, in the rig's truth, for both directions.
-    for wire in [2usize, 3] {
-        let node = wire as u8 + 1;
-        let start = telemetry_until(&link, node, |_| true).unwrap().length;
-        let truth0 = truth_length(&b, wire);
-        link.set_mode(
-            Address(node),
-            Message::Position {
-                length: start + 0.1,
-            },
-        )
-        .unwrap();
-        let t = telemetry_until(&link, node, |t| (t.length - start - 0.1).abs() < 0.002).unwrap();
-        assert_eq!(t.mode, Mode::Position);
-        std::thread::sleep(Duration::from_millis(300));
-        let moved = truth_length(&b, wire) - truth0;
-        assert!((moved - 0.1).abs() < 0.002, "wire {wire} moved {moved}");
-    }
-    // Tension: the setpoint comes back as the motor current that holds it.
-    link.set_mode(Address(5), Message::Tension { setpoint: 80.0 })
-        .unwrap();
-    let mut seen = Vec::new();
-    telemetry_until(&link, 5, |t| {
-        if t.mode == Mode::Tension {
-            seen.push(t.tension.unwrap());
-        }
-        seen.len() >= 20
-    })
-    .unwrap();
-    let mean = seen.iter().sum::<f64>() / seen.len() as f64;
-    assert!((mean - 80.0).abs() < 2.0, "{mean}");
+    an_adapter_moves_holds_tension_and_springs(
+        &link,
+        &|w| truth_length(&b, w),
+        &|w, m| b.server.odrives().rig().pull(w, m),
+        &[2, 3],
+        4,
+        6,
+    );
     // Limits read and written through the drive's properties, in cable units.
     let v = link.get(Address(1), keys::SPEED_MAX).unwrap();
     link.set(Address(1), keys::SPEED_MAX, v / 2.0).unwrap();
@@ -227,21 +193,6 @@ fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
             ..
         })
     ));
-    // Impedance: a soft spring about where the cable was; pulled out by 0.1 m it pulls
-    // back with pretension + stiffness × 0.1.
-    link.set_mode(
-        Address(7),
-        Message::Impedance {
-            stiffness: 200.0,
-            damping: 40.0,
-            pretension: 10.0,
-        },
-    )
-    .unwrap();
-    telemetry_until(&link, 7, |t| t.mode == Mode::Impedance).unwrap();
-    b.server.odrives().rig().pull(6, 0.1);
-    let t = telemetry_until(&link, 7, |t| (t.tension.unwrap() - 30.0).abs() < 6.0).unwrap();
-    assert_eq!(t.mode, Mode::Impedance);
 }
 
 #[test]

@@ -35,8 +35,8 @@ use super::odrive_ascii::{
     self as ascii, BoardInfo, Component, UNKNOWN_COMMAND, control_mode, state,
 };
 use crate::link::protocol::{
-    Address, Decoder, Faults, Frame, Message, Mode, NakCode, PROTOCOL_VERSION, Telemetry, Token,
-    WinchInfo, keys,
+    Address, Faults, Frame, Message, Mode, NakCode, PROTOCOL_VERSION, Telemetry, Token, WinchInfo,
+    keys,
 };
 use crate::link::transport::{SerialConfig, SerialTransport, Transport, TransportError};
 
@@ -345,8 +345,7 @@ pub struct OdriveAdapter {
     last_reopen: Instant,
     name: String,
     axes: Vec<AxisState>,
-    decoder: Decoder,
-    outbox: Vec<u8>,
+    host: super::HostSide,
     start: Instant,
     info: Option<BoardInfo>,
 }
@@ -380,8 +379,7 @@ impl OdriveAdapter {
                     polls: 0,
                 })
                 .collect(),
-            decoder: Decoder::new(),
-            outbox: Vec::new(),
+            host: super::HostSide::new(),
             start: Instant::now(),
             info: None,
         }
@@ -440,12 +438,8 @@ impl OdriveAdapter {
         }
     }
 
-    fn index(&self, address: Address) -> Option<usize> {
-        self.axes.iter().position(|a| a.spec.address == address)
-    }
-
     fn emit(&mut self, frame: &Frame) {
-        let _ = frame.encode(&mut self.outbox);
+        self.host.emit(frame);
     }
 
     /// Configure an axis at its first handshake: remember its stiff gains, set up the
@@ -765,39 +759,6 @@ impl OdriveAdapter {
         })
     }
 
-    fn handle(&mut self, frame: Frame) {
-        let targets: Vec<usize> = if frame.dst.is_broadcast() {
-            (0..self.axes.len()).collect()
-        } else {
-            self.index(frame.dst).into_iter().collect()
-        };
-        if targets.is_empty() || frame.src != Address::HOST {
-            return;
-        }
-        for i in targets {
-            let answer = self.answer(i, &frame);
-            let body = match answer {
-                Ok(Some(body)) => body,
-                Ok(None) => continue,
-                // No answer from the drive: the host's request times out, as it would with
-                // a silent node.
-                Err(e) => {
-                    self.port_failed(&e);
-                    continue;
-                }
-            };
-            let src = self.axes[i].spec.address;
-            if !frame.dst.is_broadcast() {
-                self.emit(&Frame {
-                    dst: frame.src,
-                    src,
-                    seq: frame.seq,
-                    body,
-                });
-            }
-        }
-    }
-
     fn answer(&mut self, i: usize, frame: &Frame) -> Result<Option<Message>, OdriveError> {
         let ax = self.axes[i].spec.axis;
         // The host need not start with HELLO (it may only set the rate): an axis is set up
@@ -917,34 +878,43 @@ impl OdriveAdapter {
     }
 }
 
+impl super::Nodes for OdriveAdapter {
+    fn addresses(&self) -> Vec<Address> {
+        self.axes.iter().map(|a| a.spec.address).collect()
+    }
+
+    fn answer_node(&mut self, i: usize, frame: &Frame) -> Option<Message> {
+        match self.answer(i, frame) {
+            Ok(answer) => answer,
+            // No answer from the drive: the host's request times out, as it would with a
+            // silent node.
+            Err(e) => {
+                self.port_failed(&e);
+                None
+            }
+        }
+    }
+
+    fn host(&mut self) -> &mut super::HostSide {
+        &mut self.host
+    }
+}
+
 impl Transport for OdriveAdapter {
     fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, TransportError> {
-        if self.outbox.is_empty() {
+        if self.host.is_empty() {
             self.try_reopen();
             if self.client.is_some() {
                 self.stream();
             }
         }
-        if self.outbox.is_empty() {
-            let wait = match self.next_due() {
-                Some(due) => due.saturating_duration_since(Instant::now()).min(timeout),
-                None => timeout,
-            };
-            std::thread::sleep(wait.max(Duration::from_micros(200)));
-            return Ok(0);
-        }
-        let n = self.outbox.len().min(buf.len());
-        buf[..n].copy_from_slice(&self.outbox[..n]);
-        self.outbox.drain(..n);
-        Ok(n)
+        let due = self.next_due();
+        Ok(self.host.read(buf, due, timeout))
     }
 
     fn write_all(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
-        self.decoder.feed(bytes);
-        while let Some(result) = self.decoder.next_frame() {
-            if let Ok(frame) = result {
-                self.handle(frame);
-            }
+        for frame in self.host.frames(bytes) {
+            super::dispatch(self, frame);
         }
         Ok(())
     }

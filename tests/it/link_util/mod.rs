@@ -124,3 +124,79 @@ pub fn expected_session() -> Observed {
         pose_seen: true,
     }
 }
+
+/// What every drive adapter must do, against the simulated rig's truth (`truth_length` of a
+/// wire, `pull` by the operator's hands): a position move of 0.1 m on each of `moves` (wires,
+/// 0-based), which the true cable makes too; a tension of 80 N on `tension` held as the
+/// motor's torque or current comes back as 80 N; an impedance spring (200 N/m, 10 N) on
+/// `spring` pulled out by 0.1 m pulls back with 30 N.
+pub fn an_adapter_moves_holds_tension_and_springs(
+    link: &Link,
+    truth_length: &dyn Fn(usize) -> f64,
+    pull: &dyn Fn(usize, f64),
+    moves: &[usize],
+    tension: usize,
+    spring: usize,
+) {
+    let node = |w: usize| w as u8 + 1;
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    for &wire in moves {
+        let start = telemetry_until(link, node(wire), |_| true).unwrap().length;
+        let truth0 = truth_length(wire);
+        link.set_mode(
+            Address(node(wire)),
+            Message::Position {
+                length: start + 0.1,
+            },
+        )
+        .unwrap();
+        let t =
+            telemetry_until(link, node(wire), |t| (t.length - start - 0.1).abs() < 0.002).unwrap();
+        assert_eq!(t.mode, Mode::Position);
+        std::thread::sleep(Duration::from_millis(300));
+        let moved = truth_length(wire) - truth0;
+        assert!((moved - 0.1).abs() < 0.002, "wire {wire} moved {moved}");
+    }
+    link.set_mode(Address(node(tension)), Message::Tension { setpoint: 80.0 })
+        .unwrap();
+    let mut seen = Vec::new();
+    telemetry_until(link, node(tension), |t| {
+        if t.mode == Mode::Tension {
+            seen.push(t.tension.unwrap());
+        }
+        seen.len() >= 20
+    })
+    .unwrap();
+    let mean = seen.iter().sum::<f64>() / seen.len() as f64;
+    assert!((mean - 80.0).abs() < 2.0, "{mean}");
+    link.set_mode(
+        Address(node(spring)),
+        Message::Impedance {
+            stiffness: 200.0,
+            damping: 40.0,
+            pretension: 10.0,
+        },
+    )
+    .unwrap();
+    telemetry_until(link, node(spring), |t| t.mode == Mode::Impedance).unwrap();
+    pull(spring, 0.1);
+    let t = telemetry_until(link, node(spring), |t| {
+        (t.tension.unwrap() - 30.0).abs() < 6.0
+    })
+    .unwrap();
+    assert_eq!(t.mode, Mode::Impedance);
+}
+
+/// A host link on these ports with requests waited for 300 ms (an adapter answers after a
+/// round trip to its drive).
+pub fn adapter_link(ports: Vec<wirecal::link::PortSpec>) -> Link {
+    Link::open(
+        ports,
+        wirecal::link::LinkConfig {
+            request_timeout: Duration::from_millis(300),
+            ..wirecal::link::LinkConfig::default()
+        },
+        None,
+    )
+    .unwrap()
+}

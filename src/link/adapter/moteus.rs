@@ -1,0 +1,526 @@
+//! The moteus adapter: moteus controllers on a CAN-FD bus behind one fdcanusb (see
+//! [`super::moteus_protocol`] for the protocols and their documentation), each seen by the
+//! host as a wirecal winch node at the address the rig gives it.
+//!
+//! Every mode is position mode with the gains scaled, as moteus intends:
+//!
+//! | wirecal | moteus |
+//! |---|---|
+//! | IDLE, ESTOP | mode stopped (no torque) |
+//! | HOLD, POS | position mode, full gains, at the position held or asked |
+//! | VEL | position mode with `kp_scale` 0, the velocity command |
+//! | TEN | position mode with both scales 0 and the feed-forward torque |
+//! | IMP | position mode with the scales that make the stiffness and damping asked |
+//!
+//! Impedance is native here: `kp_scale`/`kd_scale` scale the controller's own gains
+//! ([`DRIVE_KP`], [`DRIVE_KD`]: moteus' defaults; a controller tuned otherwise gives a
+//! proportionally different spring). A position-mode command must be repeated within the
+//! controller's watchdog timeout or it enters timeout mode by itself: the host's heartbeat
+//! repeats each axis' last command, so a host that goes silent leaves the controller to
+//! stop. What moteus keeps in its configuration is written through its diagnostic channel,
+//! not the register protocol: `export` finds nothing it can write (every key `NAK 6`).
+
+use std::time::{Duration, Instant};
+
+use super::WinchMechanics;
+use super::moteus_protocol::{self as proto, Line, Subframe, mode, reg};
+use crate::link::protocol::{
+    Address, Faults, Frame, Message, Mode, NakCode, PROTOCOL_VERSION, Telemetry, Token, WinchInfo,
+    keys,
+};
+use crate::link::transport::{SerialConfig, SerialTransport, Transport, TransportError};
+
+/// The position gains `kp_scale`/`kd_scale` scale: moteus' defaults, N·m/rev and N·m·s/rev.
+pub const DRIVE_KP: f64 = 4.0;
+pub const DRIVE_KD: f64 = 0.05;
+/// The watchdog timeout the adapter asks for, s: twice the host's heartbeat period and more.
+pub const WATCHDOG_TIMEOUT: f64 = 0.25;
+/// How long an answer is waited for.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_millis(40);
+/// The highest telemetry rate the adapter polls a controller at, Hz.
+pub const RATE_MAX: u16 = 200;
+
+/// One moteus controller as a wirecal node.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MoteusAxis {
+    pub address: Address,
+    /// The controller's CAN id, 1–127.
+    pub can_id: u8,
+    pub mechanics: WinchMechanics,
+}
+
+struct AxisState {
+    spec: MoteusAxis,
+    mode: Mode,
+    latched: Faults,
+    /// The last command frame (without the query), repeated on each heartbeat.
+    command: Option<Vec<u8>>,
+    rate_hz: u16,
+    next_tlm: Instant,
+    tlm_seq: u16,
+    last_position: f64,
+}
+
+/// What a query of one controller read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    pub mode: i8,
+    /// rev, rev/s, N·m, A.
+    pub position: f64,
+    pub velocity: f64,
+    pub torque: f64,
+    pub q_current: f64,
+    pub fault: i8,
+}
+
+/// An fdcanusb with moteus controllers behind it, as a [`Transport`] that speaks wirecal
+/// frames.
+pub struct MoteusAdapter {
+    port: Box<dyn Transport>,
+    name: String,
+    axes: Vec<AxisState>,
+    host: super::HostSide,
+    pending: Vec<u8>,
+    start: Instant,
+}
+
+impl MoteusAdapter {
+    pub fn new(port: Box<dyn Transport>, axes: &[MoteusAxis]) -> MoteusAdapter {
+        let name = port.name();
+        MoteusAdapter {
+            port,
+            name,
+            axes: axes
+                .iter()
+                .map(|&spec| AxisState {
+                    spec,
+                    mode: Mode::Idle,
+                    latched: Faults::NONE,
+                    command: None,
+                    rate_hz: 0,
+                    next_tlm: Instant::now(),
+                    tlm_seq: 0,
+                    last_position: 0.0,
+                })
+                .collect(),
+            host: super::HostSide::new(),
+            pending: Vec::new(),
+            start: Instant::now(),
+        }
+    }
+
+    pub fn open(
+        config: &SerialConfig,
+        axes: &[MoteusAxis],
+    ) -> Result<MoteusAdapter, TransportError> {
+        Ok(MoteusAdapter::new(
+            Box::new(SerialTransport::open(config)?),
+            axes,
+        ))
+    }
+
+    fn lines(
+        &mut self,
+        deadline: Instant,
+        mut want: impl FnMut(&Line) -> bool,
+    ) -> Result<Option<Line>, TransportError> {
+        loop {
+            if let Some(nl) = self.pending.iter().position(|&b| b == b'\n' || b == b'\r') {
+                let raw: Vec<u8> = self.pending.drain(..=nl).collect();
+                let text = String::from_utf8_lossy(&raw);
+                if let Some(line) = proto::parse_line(text.trim())
+                    && want(&line)
+                {
+                    return Ok(Some(line));
+                }
+                continue;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            let mut buf = [0u8; 1024];
+            let n = self.port.read(&mut buf, deadline - now)?;
+            self.pending.extend_from_slice(&buf[..n]);
+            if self.pending.len() > 1 << 16 {
+                self.pending.clear();
+            }
+        }
+    }
+
+    /// Send a frame to controller `i`; with `query`, wait for its answer and return it.
+    fn exchange(
+        &mut self,
+        i: usize,
+        data: &[u8],
+        query: bool,
+    ) -> Result<Option<Vec<Subframe>>, TransportError> {
+        let id = u16::from(self.axes[i].spec.can_id);
+        let can = if query { 0x8000 | id } else { id };
+        self.pending.clear();
+        self.port
+            .write_all(proto::send_line(can, data).as_bytes())?;
+        let deadline = Instant::now() + ANSWER_TIMEOUT;
+        let ok = self.lines(deadline, |l| matches!(l, Line::Ok | Line::Err(_)))?;
+        if !matches!(ok, Some(Line::Ok)) || !query {
+            return Ok(None);
+        }
+        let from = id << 8;
+        let reply = self.lines(
+            deadline,
+            |l| matches!(l, Line::Rcv { id, .. } if *id == from),
+        )?;
+        Ok(match reply {
+            Some(Line::Rcv { data, .. }) => proto::decode(&data),
+            _ => None,
+        })
+    }
+
+    /// Query mode, position, velocity, torque, q current and fault of controller `i`.
+    pub fn query(&mut self, i: usize) -> Result<Option<Reading>, TransportError> {
+        let mut data = Vec::new();
+        proto::read_int8(&mut data, reg::MODE, 1);
+        proto::read_floats(&mut data, reg::POSITION, 4);
+        proto::read_int8(&mut data, reg::FAULT, 1);
+        let Some(subs) = self.exchange(i, &data, true)? else {
+            return Ok(None);
+        };
+        let mut r = Reading {
+            mode: 0,
+            position: f64::NAN,
+            velocity: 0.0,
+            torque: 0.0,
+            q_current: 0.0,
+            fault: 0,
+        };
+        for sub in subs {
+            if let Subframe::Reply(values) = sub {
+                for (k, v) in values {
+                    match k {
+                        reg::MODE => r.mode = v as i8,
+                        reg::POSITION => r.position = v,
+                        reg::VELOCITY => r.velocity = v,
+                        reg::TORQUE => r.torque = v,
+                        reg::Q_CURRENT => r.q_current = v,
+                        reg::FAULT => r.fault = v as i8,
+                        _ => {}
+                    }
+                }
+            }
+        }
+        Ok(r.position.is_finite().then_some(r))
+    }
+
+    fn emit(&mut self, frame: &Frame) {
+        self.host.emit(frame);
+    }
+
+    fn hello(&mut self, i: usize) -> Result<Option<Message>, TransportError> {
+        let mut data = Vec::new();
+        proto::read_int32(&mut data, reg::FIRMWARE_VERSION, 1);
+        proto::read_int32(&mut data, reg::SERIAL_NUMBER, 3);
+        let Some(subs) = self.exchange(i, &data, true)? else {
+            return Ok(None);
+        };
+        let mut firmware = 0i64;
+        let mut serial = [0u32; 3];
+        for sub in subs {
+            if let Subframe::Reply(values) = sub {
+                for (k, v) in values {
+                    if k == reg::FIRMWARE_VERSION {
+                        firmware = v as i64;
+                    } else if (reg::SERIAL_NUMBER..reg::SERIAL_NUMBER + 3).contains(&k) {
+                        serial[usize::from(k - reg::SERIAL_NUMBER)] = v as i64 as u32;
+                    }
+                }
+            }
+        }
+        let serial = format!("{:08X}{:08X}{:08X}", serial[0], serial[1], serial[2]);
+        let (Ok(firmware), Ok(serial)) = (
+            Token::new(&format!("moteus-{firmware:#06x}")),
+            Token::new(&serial),
+        ) else {
+            return Ok(Some(Message::Nak {
+                code: NakCode::Unsupported,
+            }));
+        };
+        let m = self.axes[i].spec.mechanics;
+        Ok(Some(Message::WinchInfo(WinchInfo {
+            protocol: PROTOCOL_VERSION,
+            firmware,
+            serial,
+            drum_radius: m.drum_radius,
+            // Not readable through the register protocol: the winch's limit stays in the
+            // profile; this says only what the drum can do at a sane motor speed.
+            speed_max: m.speed_from_turns(20.0).abs(),
+            tension_min: 0.0,
+            tension_max: m
+                .tension_from_torque(m.torque_for_tension(1.0) * 1e3, 0.0)
+                .abs(),
+            tension_sensor: true,
+            rate_max: Some(RATE_MAX),
+        })))
+    }
+
+    fn mode_command(
+        &mut self,
+        i: usize,
+        body: &Message,
+    ) -> Result<Option<Message>, TransportError> {
+        let nak = |code| Ok(Some(Message::Nak { code }));
+        if *body != Message::Idle && self.axes[i].latched.contains(Faults::ESTOP) {
+            return nak(NakCode::Faulted);
+        }
+        let m = self.axes[i].spec.mechanics;
+        let Some(now) = self.query(i)? else {
+            return Ok(None);
+        };
+        if now.mode == mode::FAULT && *body != Message::Idle {
+            return nak(NakCode::Faulted);
+        }
+        if now.mode == mode::TIMEOUT {
+            // Timeout mode is left through stop.
+            let mut stop = Vec::new();
+            proto::write_int8(&mut stop, reg::MODE, &[mode::STOPPED]);
+            self.exchange(i, &stop, false)?;
+        }
+        let per = std::f64::consts::TAU * m.drum_radius.powi(2) / m.gear_ratio.powi(2);
+        let mut data = Vec::new();
+        let new_mode = match *body {
+            Message::Idle => {
+                proto::write_int8(&mut data, reg::MODE, &[mode::STOPPED]);
+                Mode::Idle
+            }
+            Message::Hold | Message::Position { .. } => {
+                let turns = match *body {
+                    Message::Position { length } => m.turns_from_length(length),
+                    _ => now.position,
+                };
+                proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
+                proto::write_floats(&mut data, reg::COMMAND_POSITION, &[turns as f32, 0.0]);
+                if *body == Message::Hold {
+                    Mode::Hold
+                } else {
+                    Mode::Position
+                }
+            }
+            Message::Velocity { speed } => {
+                proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
+                let v = m.turns_from_speed(speed) as f32;
+                proto::write_floats(
+                    &mut data,
+                    reg::COMMAND_POSITION,
+                    &[f32::NAN, v, 0.0, 0.0, 1.0],
+                );
+                Mode::Velocity
+            }
+            Message::Tension { setpoint } => {
+                if !(setpoint.is_finite() && setpoint >= 0.0) {
+                    return nak(NakCode::OutOfRange);
+                }
+                proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
+                let torque = m.torque_for_tension(setpoint) as f32;
+                proto::write_floats(
+                    &mut data,
+                    reg::COMMAND_POSITION,
+                    &[f32::NAN, 0.0, torque, 0.0, 0.0],
+                );
+                Mode::Tension
+            }
+            Message::Impedance {
+                stiffness,
+                damping,
+                pretension,
+            } => {
+                if !(stiffness > 0.0 && damping >= 0.0 && pretension >= 0.0) {
+                    return nak(NakCode::OutOfRange);
+                }
+                let kp_scale = (stiffness * per / DRIVE_KP) as f32;
+                let kd_scale = (damping * per / DRIVE_KD) as f32;
+                let torque = m.torque_for_tension(pretension) as f32;
+                proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
+                proto::write_floats(
+                    &mut data,
+                    reg::COMMAND_POSITION,
+                    &[now.position as f32, 0.0, torque, kp_scale, kd_scale],
+                );
+                Mode::Impedance
+            }
+            _ => return nak(NakCode::UnknownMessage),
+        };
+        if new_mode != Mode::Idle {
+            proto::write_floats(
+                &mut data,
+                reg::COMMAND_WATCHDOG_TIMEOUT,
+                &[WATCHDOG_TIMEOUT as f32],
+            );
+        }
+        self.exchange(i, &data, false)?;
+        let a = &mut self.axes[i];
+        a.mode = new_mode;
+        a.command = (new_mode != Mode::Idle).then_some(data);
+        Ok(Some(Message::Ack))
+    }
+
+    fn telemetry(&mut self, i: usize) -> Result<Option<Telemetry>, TransportError> {
+        let Some(r) = self.query(i)? else {
+            return Ok(None);
+        };
+        let a = &mut self.axes[i];
+        let m = a.spec.mechanics;
+        a.last_position = r.position;
+        let mut faults = a.latched;
+        let armed = r.mode == mode::POSITION;
+        if r.mode == mode::TIMEOUT {
+            faults = faults | Faults::WATCHDOG;
+        }
+        if r.mode == mode::FAULT {
+            faults = faults
+                | match r.fault {
+                    35 | 42 | 43 => Faults::ENCODER,
+                    38 => Faults::OVERTEMP,
+                    _ => Faults::DRIVE,
+                };
+        }
+        let speed = m.speed_from_turns(r.velocity);
+        Ok(Some(Telemetry {
+            time_us: self.start.elapsed().as_micros() as u64,
+            length: m.length_from_turns(r.position),
+            speed,
+            tension: Some(m.tension_from_torque(r.torque, speed)),
+            mode: if armed { a.mode } else { Mode::Idle },
+            faults,
+        }))
+    }
+
+    fn answer(&mut self, i: usize, frame: &Frame) -> Result<Option<Message>, TransportError> {
+        Ok(match frame.body {
+            Message::Hello { protocol } if protocol != PROTOCOL_VERSION => Some(Message::Nak {
+                code: NakCode::UnsupportedVersion,
+            }),
+            Message::Hello { .. } => self.hello(i)?,
+            Message::Idle
+            | Message::Hold
+            | Message::Impedance { .. }
+            | Message::Tension { .. }
+            | Message::Velocity { .. }
+            | Message::Position { .. } => self.mode_command(i, &frame.body)?,
+            Message::Estop => {
+                let mut stop = Vec::new();
+                proto::write_int8(&mut stop, reg::MODE, &[mode::STOPPED]);
+                self.exchange(i, &stop, false)?;
+                let a = &mut self.axes[i];
+                a.mode = Mode::Idle;
+                a.command = None;
+                a.latched = a.latched | Faults::ESTOP;
+                Some(Message::Ack)
+            }
+            Message::Heartbeat => {
+                if let Some(cmd) = self.axes[i].command.clone() {
+                    self.exchange(i, &cmd, false)?;
+                }
+                None
+            }
+            Message::Rate { hz } if hz > RATE_MAX => Some(Message::Nak {
+                code: NakCode::OutOfRange,
+            }),
+            Message::Rate { hz } => {
+                self.axes[i].rate_hz = hz;
+                self.axes[i].next_tlm = Instant::now();
+                Some(Message::Ack)
+            }
+            Message::Poll => self.telemetry(i)?.map(Message::Telemetry),
+            Message::ClearFaults { mask } => {
+                // Stop clears a fault or timeout mode.
+                let mut stop = Vec::new();
+                proto::write_int8(&mut stop, reg::MODE, &[mode::STOPPED]);
+                self.exchange(i, &stop, false)?;
+                let a = &mut self.axes[i];
+                a.latched = Faults(a.latched.0 & !mask.0);
+                a.command = None;
+                a.mode = Mode::Idle;
+                Some(Message::Ack)
+            }
+            Message::Get { key } if key.as_str() == keys::DRUM_RADIUS => Some(Message::Value {
+                key,
+                value: self.axes[i].spec.mechanics.drum_radius,
+            }),
+            Message::Get { .. } | Message::Set { .. } | Message::SetWord { .. } => {
+                Some(Message::Nak {
+                    code: NakCode::UnknownKey,
+                })
+            }
+            Message::Save => Some(Message::Nak {
+                code: NakCode::Unsupported,
+            }),
+            _ => Some(Message::Nak {
+                code: NakCode::UnknownMessage,
+            }),
+        })
+    }
+
+    fn stream(&mut self) -> Result<(), TransportError> {
+        let now = Instant::now();
+        for i in 0..self.axes.len() {
+            let a = &self.axes[i];
+            if a.rate_hz == 0 || now < a.next_tlm {
+                continue;
+            }
+            let period = Duration::from_secs_f64(1.0 / f64::from(a.rate_hz));
+            self.axes[i].next_tlm = (a.next_tlm + period).max(now);
+            if let Some(t) = self.telemetry(i)? {
+                let seq = self.axes[i].tlm_seq;
+                self.axes[i].tlm_seq = seq.wrapping_add(1);
+                let src = self.axes[i].spec.address;
+                self.emit(&Frame {
+                    dst: Address::HOST,
+                    src,
+                    seq,
+                    body: Message::Telemetry(t),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl super::Nodes for MoteusAdapter {
+    fn addresses(&self) -> Vec<Address> {
+        self.axes.iter().map(|a| a.spec.address).collect()
+    }
+
+    fn answer_node(&mut self, i: usize, frame: &Frame) -> Option<Message> {
+        // A port error: no answer; the host's request times out.
+        self.answer(i, frame).ok().flatten()
+    }
+
+    fn host(&mut self) -> &mut super::HostSide {
+        &mut self.host
+    }
+}
+
+impl Transport for MoteusAdapter {
+    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, TransportError> {
+        if self.host.is_empty() {
+            self.stream()?;
+        }
+        let due = self
+            .axes
+            .iter()
+            .filter(|a| a.rate_hz > 0)
+            .map(|a| a.next_tlm)
+            .min();
+        Ok(self.host.read(buf, due, timeout))
+    }
+
+    fn write_all(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
+        for frame in self.host.frames(bytes) {
+            super::dispatch(self, frame);
+        }
+        Ok(())
+    }
+
+    fn name(&self) -> String {
+        format!("fdcanusb {}", self.name)
+    }
+}

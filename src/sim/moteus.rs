@@ -1,0 +1,358 @@
+//! Simulated moteus controllers behind one simulated fdcanusb, in front of the simulated rig:
+//! the controller with CAN id i + 1 moves wire i, and the fdcanusb speaks its text protocol
+//! (`can send` / `OK` / `rcv`) carrying the moteus register protocol
+//! (`link::adapter::moteus_protocol`, after mjbots' reference documentation).
+//!
+//! The physics is the rig's, as for the simulated ODrive boards: position mode with full
+//! gains holds or goes to a position, with `kp_scale` 0 it follows a velocity, with both
+//! scales 0 it holds the feed-forward torque (a tension), and with scales between it is a
+//! spring and damper (moteus has impedance natively). A controller whose position-mode
+//! commands stop for longer than its watchdog timeout enters timeout mode (latched until a
+//! stop), as the firmware does.
+
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use super::rig::SimRig;
+use crate::link::adapter::WinchMechanics;
+use crate::link::adapter::moteus_protocol::{self as proto, Line, Subframe, mode, reg};
+use crate::link::protocol::{Address, Frame, Message};
+
+/// The position-loop gains of the simulated controllers (moteus' defaults), N·m per
+/// revolution and N·m·s per revolution: `kp_scale`/`kd_scale` scale these.
+pub const SIM_KP: f64 = 4.0;
+pub const SIM_KD: f64 = 0.05;
+/// The watchdog timeout of a position-mode command, s (moteus' default).
+pub const SIM_WATCHDOG_TIMEOUT: f64 = 0.1;
+/// The firmware version the simulated controllers report (register 0x101).
+pub const SIM_FIRMWARE: i32 = 0x0000_0108;
+
+#[derive(Debug, Clone)]
+struct Controller {
+    wire: usize,
+    mechanics: WinchMechanics,
+    mode: i8,
+    fault: i8,
+    position: f64,
+    velocity: f64,
+    torque: f64,
+    kp_scale: f64,
+    kd_scale: f64,
+    watchdog_timeout: f64,
+    last_command: f64,
+}
+
+/// The simulated fdcanusb and its controllers: a pure state machine like [`SimRig`].
+pub struct SimMoteus {
+    rig: Arc<Mutex<SimRig>>,
+    controllers: Vec<Controller>,
+    line: Vec<u8>,
+    out: Vec<u8>,
+    seq: u16,
+    next_heartbeat: f64,
+    silent_until: f64,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl SimMoteus {
+    pub fn new_shared(
+        rig: Arc<Mutex<SimRig>>,
+        mechanics: impl Fn(usize) -> WinchMechanics,
+    ) -> SimMoteus {
+        let n = lock(&rig).wire_count();
+        SimMoteus {
+            controllers: (0..n)
+                .map(|wire| Controller {
+                    wire,
+                    mechanics: mechanics(wire),
+                    mode: mode::STOPPED,
+                    fault: 0,
+                    position: f64::NAN,
+                    velocity: 0.0,
+                    torque: 0.0,
+                    kp_scale: 1.0,
+                    kd_scale: 1.0,
+                    watchdog_timeout: SIM_WATCHDOG_TIMEOUT,
+                    last_command: 0.0,
+                })
+                .collect(),
+            rig,
+            line: Vec::new(),
+            out: Vec::new(),
+            seq: 0,
+            next_heartbeat: 0.0,
+            silent_until: f64::NEG_INFINITY,
+        }
+    }
+
+    pub fn rig(&self) -> MutexGuard<'_, SimRig> {
+        lock(&self.rig)
+    }
+
+    /// The CAN id of wire `wire`'s controller.
+    pub fn can_id(wire: usize) -> u32 {
+        wire as u32 + 1
+    }
+
+    /// The serial number of wire `wire`'s controller, as three 32-bit words.
+    pub fn serial(wire: usize) -> [i32; 3] {
+        [0x0031_4d42, 0x5030_3251, 0x4000 + wire as i32]
+    }
+
+    /// The mode register of wire `wire`'s controller (truth, for tests).
+    pub fn mode_of(&self, wire: usize) -> Option<i8> {
+        self.controllers.get(wire).map(|c| c.mode)
+    }
+
+    /// A fault (e.g. 33, motor driver fault) on wire `wire`'s controller: it enters fault mode.
+    pub fn raise_fault(&mut self, wire: usize, code: i8) {
+        if let Some(c) = self.controllers.get_mut(wire) {
+            c.mode = mode::FAULT;
+            c.fault = code;
+        }
+        self.command_winch(wire, Message::Idle);
+    }
+
+    /// The fdcanusb hears nothing and answers nothing for `seconds`.
+    pub fn go_silent(&mut self, seconds: f64) {
+        self.silent_until = lock(&self.rig).time() + seconds.max(0.0);
+    }
+
+    fn command_winch(&mut self, wire: usize, body: Message) {
+        self.seq = self.seq.wrapping_add(1);
+        let frame = Frame::request(Address(wire as u8 + 1), self.seq, body);
+        lock(&self.rig).handle(&frame, None);
+    }
+
+    /// Bytes from the host.
+    pub fn receive(&mut self, bytes: &[u8]) {
+        if lock(&self.rig).time() < self.silent_until {
+            return;
+        }
+        for &b in bytes {
+            if b == b'\n' || b == b'\r' {
+                let line = std::mem::take(&mut self.line);
+                if !line.is_empty() {
+                    self.command(&String::from_utf8_lossy(&line));
+                }
+            } else if self.line.len() < 512 {
+                self.line.push(b);
+            }
+        }
+    }
+
+    pub fn take_output(&mut self) -> Vec<u8> {
+        std::mem::take(&mut self.out)
+    }
+
+    pub fn step(&mut self, dt: f64) {
+        let now = lock(&self.rig).time();
+        if now >= self.next_heartbeat {
+            self.next_heartbeat = now + 0.05;
+            self.seq = self.seq.wrapping_add(1);
+            let frame = Frame::request(Address::BROADCAST, self.seq, Message::Heartbeat);
+            lock(&self.rig).handle(&frame, None);
+        }
+        for i in 0..self.controllers.len() {
+            let c = &mut self.controllers[i];
+            if c.mode == mode::POSITION && now - c.last_command > c.watchdog_timeout {
+                c.mode = mode::TIMEOUT;
+                let wire = c.wire;
+                // Timeout mode holds the motor with damping: the winch holds.
+                self.command_winch(wire, Message::Hold);
+            }
+        }
+        let mut rig = lock(&self.rig);
+        rig.step(dt);
+        let _ = rig.take_output();
+    }
+
+    fn command(&mut self, text: &str) {
+        let Some(Line::Send { id, data }) = proto::parse_line(text) else {
+            self.out.extend_from_slice(b"ERR unknown command\n");
+            return;
+        };
+        self.out.extend_from_slice(b"OK\n");
+        let dest = u32::from(id & 0x7f);
+        let reply_wanted = id & 0x8000 != 0;
+        let Some(i) = self
+            .controllers
+            .iter()
+            .position(|c| Self::can_id(c.wire) == dest)
+        else {
+            return;
+        };
+        let Some(subframes) = proto::decode(&data) else {
+            return;
+        };
+        let mut reply = Vec::new();
+        let mut wrote_mode = false;
+        for sub in subframes {
+            match sub {
+                Subframe::Write(values) => {
+                    for (r, v) in values {
+                        wrote_mode |= r == reg::MODE;
+                        self.write(i, r, v);
+                    }
+                }
+                Subframe::Read { start, count, kind } => {
+                    self.read(i, start, count, kind, &mut reply)
+                }
+                _ => {}
+            }
+        }
+        if wrote_mode {
+            self.apply(i);
+        }
+        if reply_wanted && !reply.is_empty() {
+            let src = (dest as u16) << 8;
+            self.out
+                .extend_from_slice(proto::rcv_line(src, &reply).as_bytes());
+        }
+    }
+
+    fn write(&mut self, i: usize, r: u16, v: f64) {
+        let now = lock(&self.rig).time();
+        let c = &mut self.controllers[i];
+        match r {
+            reg::MODE => {
+                let m = v as i8;
+                // Fault and timeout are left only through stop.
+                if (c.mode == mode::FAULT || c.mode == mode::TIMEOUT) && m != mode::STOPPED {
+                    return;
+                }
+                if m == mode::STOPPED {
+                    c.fault = 0;
+                }
+                c.mode = m;
+                // A new mode resets the other commands to their defaults.
+                c.position = f64::NAN;
+                c.velocity = 0.0;
+                c.torque = 0.0;
+                c.kp_scale = 1.0;
+                c.kd_scale = 1.0;
+                c.last_command = now;
+            }
+            reg::COMMAND_POSITION => c.position = v,
+            reg::COMMAND_VELOCITY => c.velocity = v,
+            reg::COMMAND_FEEDFORWARD_TORQUE => c.torque = v,
+            reg::COMMAND_KP_SCALE => c.kp_scale = v,
+            reg::COMMAND_KD_SCALE => c.kd_scale = v,
+            reg::COMMAND_WATCHDOG_TIMEOUT if v.is_finite() && v > 0.0 => c.watchdog_timeout = v,
+            _ => {}
+        }
+    }
+
+    /// Drive the winch as the controller's mode and commands say.
+    fn apply(&mut self, i: usize) {
+        let c = self.controllers[i].clone();
+        let m = c.mechanics;
+        let body = match c.mode {
+            mode::POSITION if c.kp_scale == 0.0 && c.kd_scale == 0.0 => Message::Tension {
+                setpoint: m.tension_from_torque(c.torque, 0.0).max(0.0),
+            },
+            mode::POSITION if c.kp_scale == 0.0 => Message::Velocity {
+                speed: m.speed_from_turns(c.velocity),
+            },
+            mode::POSITION if c.kp_scale >= 1.0 && c.position.is_nan() => Message::Hold,
+            mode::POSITION if c.kp_scale >= 1.0 => Message::Position {
+                length: m.length_from_turns(c.position),
+            },
+            mode::POSITION => {
+                // torque = kp·kp_scale·Δrev + kd·kd_scale·Δrev/s + ff, in cable units.
+                let per = std::f64::consts::TAU * m.drum_radius.powi(2) / m.gear_ratio.powi(2);
+                Message::Impedance {
+                    stiffness: SIM_KP * c.kp_scale / per,
+                    damping: SIM_KD * c.kd_scale / per,
+                    pretension: m.tension_from_torque(c.torque, 0.0).max(0.0),
+                }
+            }
+            _ => Message::Idle,
+        };
+        self.command_winch(c.wire, body);
+    }
+
+    fn read(&mut self, i: usize, start: u16, count: usize, kind: u8, reply: &mut Vec<u8>) {
+        let c = self.controllers[i].clone();
+        let m = c.mechanics;
+        let t = lock(&self.rig).telemetry(c.wire);
+        let tension = t.tension.unwrap_or(0.0);
+        let armed = c.mode == mode::POSITION || c.mode == mode::TIMEOUT;
+        let value = |r: u16| -> f64 {
+            match r {
+                reg::MODE => f64::from(c.mode),
+                reg::POSITION => m.turns_from_length(t.length),
+                reg::VELOCITY => m.turns_from_speed(t.speed),
+                reg::TORQUE if armed => m.torque_for_tension(tension),
+                reg::Q_CURRENT if armed => m.current_for_tension(tension),
+                reg::FAULT => f64::from(c.fault),
+                reg::FIRMWARE_VERSION => f64::from(SIM_FIRMWARE),
+                r if (reg::SERIAL_NUMBER..reg::SERIAL_NUMBER + 3).contains(&r) => {
+                    f64::from(Self::serial(c.wire)[usize::from(r - reg::SERIAL_NUMBER)])
+                }
+                _ => 0.0,
+            }
+        };
+        let regs = (0..count as u16).map(|k| value(start + k));
+        match kind {
+            0 => proto::reply_int8(reply, start, &regs.map(|v| v as i8).collect::<Vec<_>>()),
+            2 => proto::reply_int32(reply, start, &regs.map(|v| v as i32).collect::<Vec<_>>()),
+            _ => proto::reply_floats(reply, start, &regs.map(|v| v as f32).collect::<Vec<_>>()),
+        }
+    }
+}
+
+/// [`SimMoteus`] served in real time on one transport (the fdcanusb's port).
+pub struct MoteusServer {
+    moteus: Arc<Mutex<SimMoteus>>,
+    _thread: super::server::ServerThread,
+}
+
+impl MoteusServer {
+    pub fn spawn(
+        moteus: SimMoteus,
+        mut transport: Box<dyn crate::link::Transport>,
+    ) -> MoteusServer {
+        use std::sync::atomic::Ordering;
+        let moteus = Arc::new(Mutex::new(moteus));
+        let shared = Arc::clone(&moteus);
+        let thread = super::server::ServerThread::spawn(move |stop| {
+            let mut buf = [0u8; 4096];
+            let mut last = std::time::Instant::now();
+            while !stop.load(Ordering::Relaxed) {
+                let n = transport
+                    .read(&mut buf, super::SERVER_PERIOD)
+                    .unwrap_or_else(|_| {
+                        std::thread::sleep(super::SERVER_PERIOD);
+                        0
+                    });
+                let out = {
+                    let mut m = lock(&shared);
+                    if n > 0 {
+                        m.receive(&buf[..n]);
+                    }
+                    let now = std::time::Instant::now();
+                    m.step(now.duration_since(last).as_secs_f64());
+                    last = now;
+                    m.take_output()
+                };
+                if !out.is_empty() {
+                    let _ = transport.write_all(&out);
+                }
+            }
+        });
+        MoteusServer {
+            moteus,
+            _thread: thread,
+        }
+    }
+
+    pub fn moteus(&self) -> MutexGuard<'_, SimMoteus> {
+        lock(&self.moteus)
+    }
+
+    /// Stop serving and wait for the thread.
+    pub fn stop(self) {}
+}

@@ -1,0 +1,145 @@
+//! The moteus adapter over a pseudo-terminal: simulated moteus controllers (CAN ids 1–8)
+//! behind a simulated fdcanusb, in front of the simulated lab rig, and the host's link on an
+//! adapter that sees them as wirecal winch nodes: framing, telemetry through the winch
+//! mechanics, native impedance, the watchdog, e-stop, a fault by name, a silent adapter.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::link_util::*;
+use wirecal::link::adapter::moteus::{MoteusAdapter, MoteusAxis};
+use wirecal::link::adapter::moteus_protocol::mode;
+use wirecal::link::protocol::{Address, Faults, Message, Mode, NakCode, keys};
+use wirecal::link::transport::PtyGuard;
+use wirecal::link::{Link, LinkError, NodeInfo, PortSpec, Pty, SerialConfig};
+use wirecal::sim::SimRig;
+use wirecal::sim::moteus::{MoteusServer, SimMoteus};
+
+struct Bus {
+    server: MoteusServer,
+    _guard: PtyGuard,
+    path: String,
+}
+
+fn bus() -> Bus {
+    let rig = Arc::new(Mutex::new(SimRig::new(&lab())));
+    let moteus = SimMoteus::new_shared(rig, crate::odrive::mechanics);
+    let (master, guard) = Pty::open().unwrap().into_parts();
+    Bus {
+        server: MoteusServer::spawn(moteus, Box::new(master)),
+        path: guard.path().display().to_string(),
+        _guard: guard,
+    }
+}
+
+fn link(b: &Bus) -> Link {
+    let axes: Vec<MoteusAxis> = (0..8)
+        .map(|w| MoteusAxis {
+            address: Address(w as u8 + 1),
+            can_id: w as u8 + 1,
+            mechanics: crate::odrive::mechanics(w),
+        })
+        .collect();
+    let adapter = MoteusAdapter::open(&SerialConfig::new(&b.path, 115_200), &axes).unwrap();
+    adapter_link(vec![PortSpec::Transport(Box::new(adapter))])
+}
+
+fn truth_length(b: &Bus, wire: usize) -> f64 {
+    b.server.moteus().rig().winch_state(wire).unwrap().length
+}
+
+#[test]
+fn moteus_controllers_answer_as_winch_nodes_through_the_winch_mechanics() {
+    let b = bus();
+    let link = link(&b);
+    for wire in 0..8usize {
+        match link.hello(Address(wire as u8 + 1)).unwrap() {
+            NodeInfo::Winch(info) => {
+                let s = SimMoteus::serial(wire);
+                assert_eq!(
+                    info.serial.as_str(),
+                    format!("{:08X}{:08X}{:08X}", s[0], s[1], s[2])
+                );
+                assert_eq!(info.firmware.as_str(), "moteus-0x0108");
+                assert_eq!(info.drum_radius, 0.03);
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    an_adapter_moves_holds_tension_and_springs(
+        &link,
+        &|w| truth_length(&b, w),
+        &|w, m| b.server.moteus().rig().pull(w, m),
+        &[0, 1],
+        2,
+        4,
+    );
+    // What a moteus keeps is not in the register protocol: nothing to export.
+    assert!(matches!(
+        link.get(Address(1), keys::TENSION_MAX),
+        Err(LinkError::Nak {
+            code: NakCode::UnknownKey,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn the_moteus_watchdog_estop_faults_and_silence_reach_the_host() {
+    let b = bus();
+    let link = link(&b);
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    link.set_mode(Address(1), Message::Hold).unwrap();
+    telemetry_until(&link, 1, |t| t.mode == Mode::Hold).unwrap();
+    // The host goes silent: its commands are no longer repeated, the controller times out.
+    link.set_heartbeat(false);
+    let t = telemetry_until(&link, 1, |t| t.faults.contains(Faults::WATCHDOG)).unwrap();
+    assert_eq!(t.mode, Mode::Idle);
+    assert_eq!(b.server.moteus().mode_of(0), Some(mode::TIMEOUT));
+    link.set_heartbeat(true);
+    link.set_mode(Address(1), Message::Hold).unwrap();
+    telemetry_until(&link, 1, |t| t.mode == Mode::Hold && t.faults.is_empty()).unwrap();
+    // E-stop: every controller stopped until cleared.
+    link.estop().unwrap();
+    for n in [1u8, 4, 8] {
+        let t = telemetry_until(&link, n, |t| t.faults.contains(Faults::ESTOP)).unwrap();
+        assert_eq!(t.mode, Mode::Idle);
+    }
+    assert!(matches!(
+        link.set_mode(Address(4), Message::Hold),
+        Err(LinkError::Nak {
+            code: NakCode::Faulted,
+            ..
+        })
+    ));
+    link.broadcast(Message::ClearFaults { mask: Faults::ALL })
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    link.set_mode(Address(4), Message::Hold).unwrap();
+    // A motor driver fault: a DRIVE fault, the controller stopped, modes refused.
+    b.server.moteus().raise_fault(5, 33);
+    let t = telemetry_until(&link, 6, |t| t.faults.contains(Faults::DRIVE)).unwrap();
+    assert_eq!(t.mode, Mode::Idle);
+    assert!(matches!(
+        link.set_mode(Address(6), Message::Hold),
+        Err(LinkError::Nak {
+            code: NakCode::Faulted,
+            ..
+        })
+    ));
+    assert_eq!(
+        wirecal::link::adapter::moteus_protocol::fault_name(33),
+        "motor driver fault"
+    );
+    // A silent fdcanusb: requests time out, then it answers again.
+    b.server.moteus().go_silent(3.0);
+    let quiet_from = Instant::now();
+    assert!(matches!(
+        link.hello(Address(2)),
+        Err(LinkError::Timeout { .. })
+    ));
+    let back = telemetry_until(&link, 2, |_| {
+        quiet_from.elapsed() > Duration::from_millis(2900)
+    });
+    assert!(back.is_some(), "the bus never came back");
+}
