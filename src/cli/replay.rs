@@ -7,7 +7,6 @@ use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
-use super::sim::DriveKindArg;
 use super::{
     CliError, Output, check_output, check_output_dir, exit, load, read_journal_noting, to_json,
     value,
@@ -17,8 +16,7 @@ use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec};
 use crate::profile::Profile;
 use crate::session::journal::Journal;
-use crate::sim::odrive::in_process_ports;
-use crate::sim::{Scenario, SimRig, SimServer};
+use crate::sim::{Scenario, SimDrives, SimRig, SimServer};
 use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
 use crate::wizard::runtime::{Backend, LinkBackend};
 use crate::wizard::{App, Session, script};
@@ -365,8 +363,8 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
         .map_err(CliError::input)?
         .record_frames(false);
     let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
-    let (ports, server, odrive_server) = match args.kind {
-        DriveKindArg::Wirecal => {
+    let (ports, server, sim_drives) = match SimDrives::in_process(args.kind.kind(), &rig) {
+        None => {
             let (host_end, rig_end) = pipe_pair();
             let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
             (
@@ -375,10 +373,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
                 None,
             )
         }
-        DriveKindArg::Odrive => {
-            let (ports, server) = in_process_ports(&rig);
-            (ports, None, Some(server))
-        }
+        Some((ports, drives)) => (ports, None, Some(drives)),
     };
     let link = Link::open(ports, LinkConfig::default(), Some(Box::new(journal)))
         .map_err(CliError::input)?;
@@ -420,9 +415,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     if let Some(s) = server {
         s.stop();
     }
-    if let Some(s) = odrive_server {
-        s.stop();
-    }
+    drop(sim_drives);
     result.map_err(|e| CliError::failed(format!("{}: {e}", path.display())))?;
     let mut stdout = format!("journal: {}\n", journal_path.display());
     if let Some(p) = &app.export.written {

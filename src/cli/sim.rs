@@ -12,8 +12,10 @@ use std::time::Duration;
 use super::{CliError, Output};
 use crate::fsutil;
 use crate::link::Transport;
+use crate::link::adapter::WinchMechanics;
 use crate::link::transport::{Pty, PtyGuard};
 use crate::rig::{Drive, DriveKind, PoseSensorPort, Rig};
+use crate::sim::moteus::{MoteusServer, SimMoteus};
 use crate::sim::odrive::{OdriveServer, SIM_FIRMWARE, SIM_MECHANICS, SimOdrives};
 use crate::sim::{Scenario, SimRig, SimServer};
 
@@ -33,7 +35,9 @@ use crate::sim::{Scenario, SimRig, SimServer};
                   motor current through each winch's mechanics (--rig RIG gives them per \
                   wire; otherwise a 30 mm drum, 5:1 gear, 0.083 N·m/A). --write-rig PATH \
                   writes a rig file (wirecal-rig(5)) naming the ptys, for wizard --rig, \
-                  export --rig and rig check."
+                  export --rig and rig check. With --pty --as moteus, serve them as moteus \
+                  controllers (CAN id i for wire i) behind one simulated fdcanusb on a pty \
+                  (the pose sensor is not served then)."
 )]
 pub struct Args {
     /// Scenario file (YAML, format wirecal-sim/1)
@@ -68,6 +72,17 @@ pub struct Args {
 pub enum DriveKindArg {
     Wirecal,
     Odrive,
+    Moteus,
+}
+
+impl DriveKindArg {
+    pub fn kind(self) -> DriveKind {
+        match self {
+            DriveKindArg::Wirecal => DriveKind::Wirecal,
+            DriveKindArg::Odrive => DriveKind::Odrive,
+            DriveKindArg::Moteus => DriveKind::Moteus,
+        }
+    }
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -86,8 +101,10 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         return Ok(summary(&scenario).into());
     }
     install_signal_handlers();
-    if args.kind == DriveKindArg::Odrive {
-        return serve_odrives(args, &scenario);
+    match args.kind {
+        DriveKindArg::Odrive => return serve_odrives(args, &scenario),
+        DriveKindArg::Moteus => return serve_moteus(args, &scenario),
+        DriveKindArg::Wirecal => {}
     }
     let pty = Pty::open().map_err(CliError::failed)?;
     let path = pty.path().display().to_string();
@@ -139,8 +156,16 @@ fn path_of(guard: &PtyGuard) -> PathBuf {
     guard.path().to_owned()
 }
 
-/// The rig file of a scenario served as wirecal nodes on one pty.
-fn wirecal_rig(scenario: &Scenario, port: &std::path::Path) -> Rig {
+/// The rig file of what is served: wire i's drive is `kind`, on port and axis `place(i)`,
+/// with `mechanics(i)` (wirecal nodes: none); the pose sensor, if the scenario has one, on
+/// `sensor_port`.
+fn served_rig(
+    scenario: &Scenario,
+    kind: DriveKind,
+    place: impl Fn(usize) -> (PathBuf, u32),
+    mechanics: impl Fn(usize) -> Option<WinchMechanics>,
+    sensor_port: Option<PathBuf>,
+) -> Rig {
     Rig {
         robot: scenario.nominal.robot_name.clone(),
         drives: scenario
@@ -149,23 +174,40 @@ fn wirecal_rig(scenario: &Scenario, port: &std::path::Path) -> Rig {
             .wires
             .iter()
             .enumerate()
-            .map(|(i, w)| Drive {
-                wire: w.name.clone(),
-                kind: DriveKind::Wirecal,
-                port: port.to_owned(),
-                axis: i as u32 + 1,
-                baud: crate::rig::DEFAULT_BAUD,
-                mechanics: None,
-                line: None,
+            .map(|(i, w)| {
+                let (port, axis) = place(i);
+                Drive {
+                    wire: w.name.clone(),
+                    kind,
+                    port,
+                    axis,
+                    baud: crate::rig::DEFAULT_BAUD,
+                    mechanics: mechanics(i),
+                    line: None,
+                }
             })
             .collect(),
-        pose_sensor: scenario.pose_sensor.map(|s| PoseSensorPort {
-            port: port.to_owned(),
-            address: s.address.0,
-            baud: crate::rig::DEFAULT_BAUD,
-        }),
+        pose_sensor: scenario
+            .pose_sensor
+            .zip(sensor_port)
+            .map(|(s, port)| PoseSensorPort {
+                port,
+                address: s.address.0,
+                baud: crate::rig::DEFAULT_BAUD,
+            }),
         source: String::new(),
     }
+}
+
+/// The rig file of a scenario served as wirecal nodes on one pty.
+fn wirecal_rig(scenario: &Scenario, port: &std::path::Path) -> Rig {
+    served_rig(
+        scenario,
+        DriveKind::Wirecal,
+        |i| (port.to_owned(), i as u32 + 1),
+        |_| None,
+        Some(port.to_owned()),
+    )
 }
 
 /// Serve the scenario's winches as ODrive boards (wires 2k and 2k+1 on board k), one pty
@@ -204,34 +246,16 @@ fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
         Some(_) => Some(Pty::open().map_err(CliError::failed)?.into_parts()),
         None => None,
     };
-    let rig = Rig {
-        robot: scenario.nominal.robot_name.clone(),
-        drives: names
-            .iter()
-            .enumerate()
-            .map(|(i, w)| {
-                let (board, axis) = SimOdrives::place(i);
-                Drive {
-                    wire: w.clone(),
-                    kind: DriveKind::Odrive,
-                    port: path_of(&guards[board]),
-                    axis,
-                    baud: crate::rig::DEFAULT_BAUD,
-                    mechanics: Some(mechanics(i)),
-                    line: None,
-                }
-            })
-            .collect(),
-        pose_sensor: sensor
-            .as_ref()
-            .zip(scenario.pose_sensor)
-            .map(|((_, g), s)| PoseSensorPort {
-                port: path_of(g),
-                address: s.address.0,
-                baud: crate::rig::DEFAULT_BAUD,
-            }),
-        source: String::new(),
-    };
+    let rig = served_rig(
+        scenario,
+        DriveKind::Odrive,
+        |i| {
+            let (board, axis) = SimOdrives::place(i);
+            (path_of(&guards[board]), axis)
+        },
+        |i| Some(mechanics(i)),
+        sensor.as_ref().map(|(_, g)| path_of(g)),
+    );
     if let Some(path) = &args.write_rig {
         fsutil::write_atomic(path, rig.to_yaml().as_bytes())
             .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
@@ -262,6 +286,67 @@ fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
     server.stop();
     drop(guards);
     drop(sensor_guard);
+    Ok(String::new().into())
+}
+
+/// The rig's winches' mechanics: from the rig file given, by wire name, or the built-in ones.
+fn mechanics_for(args: &Args, scenario: &Scenario) -> Result<Vec<WinchMechanics>, CliError> {
+    let given = args
+        .rig
+        .as_deref()
+        .map(Rig::load)
+        .transpose()
+        .map_err(CliError::input)?;
+    Ok(scenario
+        .nominal
+        .robot
+        .wires
+        .iter()
+        .map(|w| {
+            given
+                .as_ref()
+                .and_then(|r| r.drive(&w.name))
+                .and_then(|d| d.mechanics)
+                .unwrap_or(SIM_MECHANICS)
+        })
+        .collect())
+}
+
+/// Serve the scenario's winches as moteus controllers (CAN id i + 1 for wire i) behind one
+/// fdcanusb on a pty; print its path. The pose sensor is not served.
+fn serve_moteus(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
+    let mechanics = mechanics_for(args, scenario)?;
+    let rig = std::sync::Arc::new(std::sync::Mutex::new(SimRig::new(scenario)));
+    let moteus = SimMoteus::new_shared(rig, |i| mechanics[i]);
+    let (master, guard) = Pty::open().map_err(CliError::failed)?.into_parts();
+    if let Some(path) = &args.write_rig {
+        let rig = served_rig(
+            scenario,
+            DriveKind::Moteus,
+            |i| (path_of(&guard), SimMoteus::can_id(i)),
+            |i| Some(mechanics[i]),
+            None,
+        );
+        fsutil::write_atomic(path, rig.to_yaml().as_bytes())
+            .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
+    }
+    let server = MoteusServer::spawn(moteus, Box::new(master), None);
+    let mut stdout = std::io::stdout();
+    let _ = writeln!(stdout, "{}", guard.path().display());
+    let _ = stdout.flush();
+    eprintln!(
+        "wirecal: simulating {} as {} moteus controllers (CAN ids 1–{}) behind an fdcanusb on {}; \
+         stop with Ctrl-C",
+        scenario.nominal.robot_name,
+        mechanics.len(),
+        mechanics.len(),
+        guard.path().display()
+    );
+    while !STOP.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    server.stop();
+    drop(guard);
     Ok(String::new().into())
 }
 

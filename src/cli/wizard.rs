@@ -15,7 +15,7 @@ use crate::profile::{Profile, ProfileError};
 use crate::rig::Rig;
 use crate::session::ReplayTransport;
 use crate::session::journal::{Journal, Resumed};
-use crate::sim::{Scenario, ScenarioError, SimRig, SimServer};
+use crate::sim::{Scenario, ScenarioError, SimDrives, SimRig, SimServer};
 use crate::wizard::runtime::LinkBackend;
 use crate::wizard::{App, Session, resume};
 
@@ -120,7 +120,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // At most one of --sim, --port and --replay: clap's `backend` group sees to it.
     let given_profile = args.profile.as_deref().map(load).transpose()?;
     // Simulated ODrive boards live as long as the wizard.
-    let mut odrive_server = None;
+    let mut sim_drives = None;
     // Backend: ports, and the simulated rig if there is one.
     let (ports, rig, server, backend_name, profile, profile_source) =
         if !args.ports.is_empty() || args.replay.is_some() || args.rig.is_some() {
@@ -211,8 +211,8 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 ),
             };
             let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
-            let (ports, server, name) = match args.kind {
-                super::sim::DriveKindArg::Wirecal => {
+            let (ports, server, name) = match SimDrives::in_process(args.kind.kind(), &rig) {
+                None => {
                     let (host_end, rig_end) = pipe_pair();
                     let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
                     (
@@ -221,10 +221,10 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                         name,
                     )
                 }
-                super::sim::DriveKindArg::Odrive => {
-                    let (ports, server) = crate::sim::odrive::in_process_ports(&rig);
-                    odrive_server = Some(server);
-                    (ports, None, format!("{name} as odrive"))
+                Some((ports, drives)) => {
+                    let name = format!("{name} as {}", args.kind.kind());
+                    sim_drives = Some(drives);
+                    (ports, None, name)
                 }
             };
             (ports, Some(rig), server, name, profile, source)
@@ -333,9 +333,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     if let Some(s) = backend.server.take() {
         s.stop();
     }
-    if let Some(s) = odrive_server.take() {
-        s.stop();
-    }
+    drop(sim_drives.take());
     let mut stdout = format!("journal: {}\n", journal_path.display());
     if let Some(p) = &app.export.written {
         stdout.push_str(&format!("profile: {}\n", p.display()));

@@ -59,13 +59,7 @@ pub fn check(rig: &Rig) -> RigReport {
         let found = match kind {
             DriveKind::Odrive => check_odrive(port, drives, &mut problems),
             DriveKind::Wirecal => check_wirecal(port, drives, &mut problems),
-            DriveKind::Moteus => {
-                problems.push(format!(
-                    "{}: moteus drives are not supported by this wirecal yet",
-                    port.display()
-                ));
-                drives.iter().map(|d| blank(d)).collect()
-            }
+            DriveKind::Moteus => check_moteus(port, drives, &mut problems),
         };
         for r in found {
             reports.insert(r.wire.clone(), r);
@@ -245,6 +239,73 @@ fn check_wirecal(
                 other.mnemonic()
             )),
             Err(e) => problems.push(format!("wire {}: {e}", d.wire)),
+        }
+    }
+    out
+}
+
+fn check_moteus(
+    port: &std::path::Path,
+    drives: &[&Drive],
+    problems: &mut Vec<String>,
+) -> Vec<DriveReport> {
+    use crate::link::adapter::moteus::{MoteusAdapter, MoteusAxis};
+    use crate::link::adapter::moteus_protocol::{fault_name, mode};
+    let mut out: Vec<DriveReport> = drives.iter().map(|d| blank(d)).collect();
+    let axes: Vec<MoteusAxis> = drives
+        .iter()
+        .filter_map(|d| {
+            Some(MoteusAxis {
+                address: Address(1),
+                can_id: u8::try_from(d.axis).ok()?,
+                mechanics: d.mechanics?,
+            })
+        })
+        .collect();
+    let cfg = SerialConfig::new(port, drives[0].baud);
+    let mut adapter = match MoteusAdapter::open(&cfg, &axes) {
+        Ok(mut a) => {
+            a.timeout = PATIENCE;
+            a
+        }
+        Err(e) => {
+            problems.push(format!(
+                "{e}: the port does not open (wires {})",
+                wires(drives)
+            ));
+            return out;
+        }
+    };
+    for (i, (d, r)) in drives.iter().zip(&mut out).enumerate() {
+        let Some(m) = d.mechanics else { continue };
+        let answered = adapter
+            .identity(i)
+            .ok()
+            .flatten()
+            .zip(adapter.query(i).ok().flatten());
+        let Some(((serial, firmware), q)) = answered else {
+            problems.push(format!(
+                "wire {}: moteus CAN id {} does not answer through the fdcanusb on {}",
+                d.wire,
+                d.axis,
+                port.display()
+            ));
+            continue;
+        };
+        let speed = m.speed_from_turns(q.velocity);
+        r.serial = Some(serial);
+        r.firmware = Some(firmware);
+        r.length = Some(m.length_from_turns(q.position));
+        r.tension = Some(m.tension_from_torque(q.torque, speed));
+        r.state = Some(mode::name(q.mode).to_owned());
+        if q.mode == mode::FAULT {
+            r.errors = vec![fault_name(q.fault)];
+            problems.push(format!(
+                "wire {}: moteus CAN id {} is in fault mode: {}",
+                d.wire,
+                d.axis,
+                fault_name(q.fault)
+            ));
         }
     }
     out

@@ -22,6 +22,7 @@ use crate::profile::{Profile, locate};
 pub mod check;
 
 pub use crate::link::adapter::WinchMechanics;
+use crate::link::adapter::moteus::{MoteusAdapter, MoteusAxis};
 use crate::link::adapter::odrive::{OdriveAdapter, OdriveAxis};
 use crate::link::protocol::Address;
 use crate::link::{PortSpec, SerialConfig};
@@ -412,11 +413,29 @@ impl Rig {
                     specs.push(PortSpec::Transport(Box::new(adapter)));
                 }
                 DriveKind::Moteus => {
-                    return Err(RigError(format!(
-                        "{}: {}: moteus drives are not supported by this wirecal yet",
-                        self.source,
-                        port.display()
-                    )));
+                    let axes: Vec<MoteusAxis> = on_port
+                        .filter_map(|d| {
+                            Some(MoteusAxis {
+                                address: address(&d.wire),
+                                can_id: u8::try_from(d.axis).ok()?,
+                                mechanics: d.mechanics?,
+                            })
+                        })
+                        .collect();
+                    // An fdcanusb is not waited for: it is on the host, not at the winch.
+                    let adapter = MoteusAdapter::open(&config, &axes).map_err(|e| {
+                        RigError(format!(
+                            "{}: {}{}",
+                            self.source,
+                            e.0,
+                            if wait {
+                                " (an fdcanusb is not waited for)"
+                            } else {
+                                ""
+                            }
+                        ))
+                    })?;
+                    specs.push(PortSpec::Transport(Box::new(adapter)));
                 }
             }
         }

@@ -27,3 +27,31 @@ mod tests;
 pub use rig::{LENGTH_TIME_CONSTANT, PRETENSION, SimRig, WinchState};
 pub use scenario::{DEFAULT_SENSOR_ADDRESS, PoseSensorSpec, Scenario, ScenarioError};
 pub use server::{SERVER_PERIOD, SimServer, WiredPort};
+
+/// Simulated drives in front of a rig in this process (ODrive boards, or moteus controllers
+/// behind an fdcanusb), served until dropped.
+pub enum SimDrives {
+    Odrive(odrive::OdriveServer),
+    Moteus(moteus::MoteusServer),
+}
+
+impl SimDrives {
+    /// The host's ports to the rig's winches served as `kind` drives behind their adapters;
+    /// `None` for wirecal nodes, which need no adapter.
+    pub fn in_process(
+        kind: crate::rig::DriveKind,
+        rig: &std::sync::Arc<std::sync::Mutex<SimRig>>,
+    ) -> Option<(Vec<crate::link::PortSpec>, SimDrives)> {
+        match kind {
+            crate::rig::DriveKind::Wirecal => None,
+            crate::rig::DriveKind::Odrive => {
+                let (ports, s) = odrive::in_process_ports(rig);
+                Some((ports, SimDrives::Odrive(s)))
+            }
+            crate::rig::DriveKind::Moteus => {
+                let (ports, s) = moteus::in_process_ports(rig);
+                Some((ports, SimDrives::Moteus(s)))
+            }
+        }
+    }
+}

@@ -50,6 +50,8 @@ pub struct SimMoteus {
     seq: u16,
     next_heartbeat: f64,
     silent_until: f64,
+    /// The pose sensor's frames (it speaks wirecal-protocol on a port of its own).
+    sensor_out: Vec<u8>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -84,6 +86,7 @@ impl SimMoteus {
             seq: 0,
             next_heartbeat: 0.0,
             silent_until: f64::NEG_INFINITY,
+            sensor_out: Vec::new(),
         }
     }
 
@@ -166,7 +169,24 @@ impl SimMoteus {
         }
         let mut rig = lock(&self.rig);
         rig.step(dt);
-        let _ = rig.take_output();
+        // The winches' answers stay on the bus; the pose sensor's go out on its port.
+        let bytes = rig.take_sensor_output();
+        self.sensor_out.extend_from_slice(&bytes);
+    }
+
+    /// The pose sensor's address, if the scenario has one.
+    pub fn sensor_address(&self) -> Option<Address> {
+        lock(&self.rig).sensor_address()
+    }
+
+    /// Bytes from the host on the pose sensor's port (wirecal-protocol).
+    pub fn receive_sensor(&mut self, bytes: &[u8]) {
+        lock(&self.rig).receive_sensor(bytes);
+    }
+
+    /// What the pose sensor sent since the last call.
+    pub fn take_sensor_output(&mut self) -> Vec<u8> {
+        std::mem::take(&mut self.sensor_out)
     }
 
     fn command(&mut self, text: &str) {
@@ -311,9 +331,11 @@ pub struct MoteusServer {
 }
 
 impl MoteusServer {
+    /// Serve the fdcanusb on `transport` and the pose sensor, if any, on `sensor`.
     pub fn spawn(
         moteus: SimMoteus,
         mut transport: Box<dyn crate::link::Transport>,
+        mut sensor: Option<Box<dyn crate::link::Transport>>,
     ) -> MoteusServer {
         use std::sync::atomic::Ordering;
         let moteus = Arc::new(Mutex::new(moteus));
@@ -328,18 +350,34 @@ impl MoteusServer {
                         std::thread::sleep(super::SERVER_PERIOD);
                         0
                     });
-                let out = {
+                let heard = match &mut sensor {
+                    Some(t) => {
+                        let mut b = [0u8; 1024];
+                        let k = t.read(&mut b, std::time::Duration::ZERO).unwrap_or(0);
+                        b[..k].to_vec()
+                    }
+                    None => Vec::new(),
+                };
+                let (out, sensor_out) = {
                     let mut m = lock(&shared);
                     if n > 0 {
                         m.receive(&buf[..n]);
                     }
+                    if !heard.is_empty() {
+                        m.receive_sensor(&heard);
+                    }
                     let now = std::time::Instant::now();
                     m.step(now.duration_since(last).as_secs_f64());
                     last = now;
-                    m.take_output()
+                    (m.take_output(), m.take_sensor_output())
                 };
                 if !out.is_empty() {
                     let _ = transport.write_all(&out);
+                }
+                if let Some(t) = &mut sensor
+                    && !sensor_out.is_empty()
+                {
+                    let _ = t.write_all(&sensor_out);
                 }
             }
         });
@@ -355,4 +393,35 @@ impl MoteusServer {
 
     /// Stop serving and wait for the thread.
     pub fn stop(self) {}
+}
+
+/// The rig's winches behind simulated moteus controllers with the built-in mechanics, the
+/// fdcanusb on an in-memory pipe behind the moteus adapter, and the pose sensor, if any, on a
+/// pipe of its own: the ports for a host link (`wizard --sim S --as moteus`, scripts).
+pub fn in_process_ports(rig: &Arc<Mutex<SimRig>>) -> (Vec<crate::link::PortSpec>, MoteusServer) {
+    use crate::link::adapter::moteus::{MoteusAdapter, MoteusAxis};
+    use crate::link::{PortSpec, Transport, pipe_pair};
+    let moteus = SimMoteus::new_shared(Arc::clone(rig), |_| super::odrive::SIM_MECHANICS);
+    let wires = lock(rig).wire_count();
+    let axes: Vec<MoteusAxis> = (0..wires)
+        .map(|w| MoteusAxis {
+            address: Address(u8::try_from(w + 1).unwrap_or(u8::MAX)),
+            can_id: u8::try_from(SimMoteus::can_id(w)).unwrap_or(u8::MAX),
+            mechanics: super::odrive::SIM_MECHANICS,
+        })
+        .collect();
+    let (host_end, bus_end) = pipe_pair();
+    let mut ports = vec![PortSpec::Transport(Box::new(MoteusAdapter::new(
+        Box::new(host_end),
+        &axes,
+    )))];
+    let sensor = moteus.sensor_address().map(|_| {
+        let (host_end, sensor_end) = pipe_pair();
+        ports.push(PortSpec::Transport(Box::new(host_end)));
+        Box::new(sensor_end) as Box<dyn Transport>
+    });
+    (
+        ports,
+        MoteusServer::spawn(moteus, Box::new(bus_end), sensor),
+    )
 }

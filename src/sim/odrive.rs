@@ -275,25 +275,18 @@ impl SimOdrives {
         }
         lock(&self.rig).step(dt);
         // The winches' answers to the board stay between them; the pose sensor's go out.
-        let sensor = self.sensor_address();
-        let split = lock(&self.rig).take_output_split(&[Some(sensor.into_iter().collect())]);
-        if sensor.is_some()
-            && let Some(bytes) = split.into_iter().next()
-        {
-            self.sensor_out.extend_from_slice(&bytes);
-        }
+        let bytes = lock(&self.rig).take_sensor_output();
+        self.sensor_out.extend_from_slice(&bytes);
     }
 
     /// The pose sensor's address, if the scenario has one.
     pub fn sensor_address(&self) -> Option<Address> {
-        lock(&self.rig).sensor.as_ref().map(|s| s.spec.address)
+        lock(&self.rig).sensor_address()
     }
 
     /// Bytes from the host on the pose sensor's port (wirecal-protocol).
     pub fn receive_sensor(&mut self, bytes: &[u8]) {
-        if let Some(a) = self.sensor_address() {
-            lock(&self.rig).receive_on(1, bytes, Some(&[a]));
-        }
+        lock(&self.rig).receive_sensor(bytes);
     }
 
     /// What the pose sensor sent since the last call.

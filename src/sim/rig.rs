@@ -169,6 +169,30 @@ impl SimRig {
         }
     }
 
+    /// The pose sensor's address, if the rig has one.
+    pub fn sensor_address(&self) -> Option<Address> {
+        self.sensor.as_ref().map(|s| s.spec.address)
+    }
+
+    /// Bytes from the host on a port of the pose sensor's own (when the winches are drives
+    /// behind adapters, the sensor still speaks wirecal-protocol).
+    pub fn receive_sensor(&mut self, bytes: &[u8]) {
+        if let Some(a) = self.sensor_address() {
+            self.receive_on(1, bytes, Some(&[a]));
+        }
+    }
+
+    /// What the pose sensor sent since the last call; the winches' frames are dropped (their
+    /// drives talk to them, not the host).
+    pub fn take_sensor_output(&mut self) -> Vec<u8> {
+        let sensor = self.sensor_address();
+        let split = self.take_output_split(&[Some(sensor.into_iter().collect())]);
+        match sensor {
+            Some(_) => split.into_iter().next().unwrap_or_default(),
+            None => Vec::new(),
+        }
+    }
+
     /// Everything the rig has sent since the last call, as one stream.
     pub fn take_output(&mut self) -> Vec<u8> {
         self.out.drain(..).flat_map(|(_, bytes)| bytes).collect()

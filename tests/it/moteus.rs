@@ -26,7 +26,7 @@ fn bus() -> Bus {
     let moteus = SimMoteus::new_shared(rig, crate::odrive::mechanics);
     let (master, guard) = Pty::open().unwrap().into_parts();
     Bus {
-        server: MoteusServer::spawn(moteus, Box::new(master)),
+        server: MoteusServer::spawn(moteus, Box::new(master), None),
         path: guard.path().display().to_string(),
         _guard: guard,
     }
@@ -142,4 +142,48 @@ fn the_moteus_watchdog_estop_faults_and_silence_reach_the_host() {
         quiet_from.elapsed() > Duration::from_millis(2900)
     });
     assert!(back.is_some(), "the bus never came back");
+}
+
+#[test]
+fn rig_check_reads_moteus_controllers_and_names_a_fault() {
+    let b = bus();
+    b.server.moteus().raise_fault(2, 33);
+    let mut text = String::from("format: wirecal-rig/1\nrobot: lab-8x4m\ndrives:\n");
+    for wire in 0..8 {
+        let m = crate::odrive::mechanics(wire);
+        text.push_str(&format!(
+            "  - wire: w{}\n    kind: moteus\n    port: {}\n    axis: {}\n    drum_radius: 0.03\n    \
+             gear_ratio: 5\n    direction: {}\n    torque_constant: 0.083\n",
+            wire + 1,
+            b.path,
+            wire + 1,
+            m.direction as i32
+        ));
+    }
+    // A CAN id nobody has.
+    text.push_str(&format!(
+        "  - wire: w9\n    kind: moteus\n    port: {}\n    axis: 42\n    drum_radius: 0.03\n    \
+         gear_ratio: 5\n    direction: 1\n    torque_constant: 0.083\n",
+        b.path
+    ));
+    let rig = wirecal::rig::Rig::parse(&text, "rig.yaml").unwrap();
+    let report = wirecal::rig::check::check(&rig);
+    let problems = report.problems.join("\n");
+    assert_eq!(report.problems.len(), 2, "{problems}");
+    assert!(
+        problems.contains("wire w3: moteus CAN id 3 is in fault mode: motor driver fault"),
+        "{problems}"
+    );
+    assert!(
+        problems.contains("wire w9: moteus CAN id 42 does not answer"),
+        "{problems}"
+    );
+    let s = SimMoteus::serial(0);
+    assert_eq!(
+        report.drives[0].serial.as_deref(),
+        Some(format!("{:08X}{:08X}{:08X}", s[0], s[1], s[2]).as_str())
+    );
+    assert_eq!(report.drives[0].state.as_deref(), Some("stopped"));
+    assert_eq!(report.drives[2].state.as_deref(), Some("fault"));
+    assert_eq!(report.drives[2].errors, ["motor driver fault"]);
 }

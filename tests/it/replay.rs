@@ -116,13 +116,11 @@ fn agri_replays() {
     }
 }
 
-/// The lab-moved commissioning with every winch behind a simulated ODrive (the ODrive
-/// adapter on each board, the readings and tensions through the winch mechanics): it replays,
-/// and its profile has the scenario's true geometry (every anchor and offset within 5 mm).
-#[test]
-fn lab_moved_on_odrive_winches_replays_and_recovers_the_truth() {
-    replays_to_its_expected_profile(SESSIONS[4]);
-    let p = Profile::load(Path::new(&expected("lab-moved-odrive"))).unwrap();
+/// A session recorded through a drive adapter replays, and its profile has the scenario's
+/// true geometry (every anchor and offset within 5 mm).
+fn replays_and_recovers_the_lab_truth(name: &str) {
+    replays_to_its_expected_profile(name);
+    let p = Profile::load(Path::new(&expected(name))).unwrap();
     let truth = wirecal::sim::Scenario::load(Path::new("fixtures/sim/lab-moved.yaml"))
         .unwrap()
         .truth;
@@ -130,7 +128,7 @@ fn lab_moved_on_odrive_winches_replays_and_recovers_the_truth() {
         let da = (w.anchor - t.anchor).norm();
         let doff = (w.offset - t.offset).abs();
         eprintln!(
-            "{}: anchor error {:.2} mm, offset error {:.2} mm",
+            "{name} {}: anchor error {:.2} mm, offset error {:.2} mm",
             w.name,
             da * 1e3,
             doff * 1e3
@@ -138,6 +136,13 @@ fn lab_moved_on_odrive_winches_replays_and_recovers_the_truth() {
         assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
         assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
     }
+}
+
+/// The lab-moved commissioning with every winch behind a simulated ODrive board (the ODrive
+/// adapter on each board, readings and tensions through the winch mechanics).
+#[test]
+fn lab_moved_on_odrive_winches_replays_and_recovers_the_truth() {
+    replays_and_recovers_the_lab_truth(SESSIONS[4]);
 }
 
 /// The faults session's journal shows each fault and what the wizard made of it, and the

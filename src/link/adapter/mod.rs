@@ -60,6 +60,21 @@ impl HostSide {
         let _ = frame.encode(&mut self.outbox);
     }
 
+    /// Queue a drive's telemetry for the host, as node `src` streaming it.
+    pub(crate) fn emit_telemetry(
+        &mut self,
+        src: Address,
+        seq: u16,
+        telemetry: crate::link::protocol::Telemetry,
+    ) {
+        self.emit(&Frame {
+            dst: Address::HOST,
+            src,
+            seq,
+            body: Message::Telemetry(telemetry),
+        });
+    }
+
     pub(crate) fn is_empty(&self) -> bool {
         self.outbox.is_empty()
     }

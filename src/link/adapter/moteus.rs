@@ -35,8 +35,9 @@ pub const DRIVE_KP: f64 = 4.0;
 pub const DRIVE_KD: f64 = 0.05;
 /// The watchdog timeout the adapter asks for, s: twice the host's heartbeat period and more.
 pub const WATCHDOG_TIMEOUT: f64 = 0.25;
-/// How long an answer is waited for.
-pub const ANSWER_TIMEOUT: Duration = Duration::from_millis(40);
+/// How long an answer is waited for by default: an fdcanusb answers within a millisecond,
+/// so this only bounds the wait for a controller that is not there.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_millis(60);
 /// The highest telemetry rate the adapter polls a controller at, Hz.
 pub const RATE_MAX: u16 = 200;
 
@@ -82,6 +83,8 @@ pub struct MoteusAdapter {
     host: super::HostSide,
     pending: Vec<u8>,
     start: Instant,
+    /// How long an answer is waited for.
+    pub timeout: Duration,
 }
 
 impl MoteusAdapter {
@@ -106,6 +109,7 @@ impl MoteusAdapter {
             host: super::HostSide::new(),
             pending: Vec::new(),
             start: Instant::now(),
+            timeout: ANSWER_TIMEOUT,
         }
     }
 
@@ -160,7 +164,7 @@ impl MoteusAdapter {
         self.pending.clear();
         self.port
             .write_all(proto::send_line(can, data).as_bytes())?;
-        let deadline = Instant::now() + ANSWER_TIMEOUT;
+        let deadline = Instant::now() + self.timeout;
         let ok = self.lines(deadline, |l| matches!(l, Line::Ok | Line::Err(_)))?;
         if !matches!(ok, Some(Line::Ok)) || !query {
             return Ok(None);
@@ -176,15 +180,16 @@ impl MoteusAdapter {
         })
     }
 
-    /// Query mode, position, velocity, torque, q current and fault of controller `i`.
-    pub fn query(&mut self, i: usize) -> Result<Option<Reading>, TransportError> {
+    /// The query of mode, position, velocity, torque, q current and fault.
+    fn query_data() -> Vec<u8> {
         let mut data = Vec::new();
         proto::read_int8(&mut data, reg::MODE, 1);
         proto::read_floats(&mut data, reg::POSITION, 4);
         proto::read_int8(&mut data, reg::FAULT, 1);
-        let Some(subs) = self.exchange(i, &data, true)? else {
-            return Ok(None);
-        };
+        data
+    }
+
+    fn reading_from(subs: Vec<Subframe>) -> Option<Reading> {
         let mut r = Reading {
             mode: 0,
             position: f64::NAN,
@@ -208,14 +213,50 @@ impl MoteusAdapter {
                 }
             }
         }
-        Ok(r.position.is_finite().then_some(r))
+        r.position.is_finite().then_some(r)
     }
 
-    fn emit(&mut self, frame: &Frame) {
-        self.host.emit(frame);
+    /// Query mode, position, velocity, torque, q current and fault of controller `i`.
+    pub fn query(&mut self, i: usize) -> Result<Option<Reading>, TransportError> {
+        let data = Self::query_data();
+        Ok(self.exchange(i, &data, true)?.and_then(Self::reading_from))
     }
 
-    fn hello(&mut self, i: usize) -> Result<Option<Message>, TransportError> {
+    /// Query the controllers `due` at once: every query goes out before the first answer is
+    /// waited for, so that a poll of the whole bus costs one round trip, not one per
+    /// controller.
+    fn query_many(&mut self, due: &[usize]) -> Result<Vec<Option<Reading>>, TransportError> {
+        let data = Self::query_data();
+        self.pending.clear();
+        for &i in due {
+            let id = 0x8000 | u16::from(self.axes[i].spec.can_id);
+            self.port
+                .write_all(proto::send_line(id, &data).as_bytes())?;
+        }
+        let deadline = Instant::now() + self.timeout;
+        let mut got: Vec<Option<Reading>> = vec![None; due.len()];
+        let mut left = due.len();
+        while left > 0 {
+            let Some(Line::Rcv { id, data }) =
+                self.lines(deadline, |l| matches!(l, Line::Rcv { .. }))?
+            else {
+                break;
+            };
+            if let Some(k) = due
+                .iter()
+                .position(|&i| u16::from(self.axes[i].spec.can_id) << 8 == id)
+                && got[k].is_none()
+            {
+                got[k] = proto::decode(&data).and_then(Self::reading_from);
+                left -= 1;
+            }
+        }
+        Ok(got)
+    }
+
+    /// Controller `i`'s serial number (hex, as three 32-bit words) and firmware version, read
+    /// from its registers; `None`: no answer.
+    pub fn identity(&mut self, i: usize) -> Result<Option<(String, String)>, TransportError> {
         let mut data = Vec::new();
         proto::read_int32(&mut data, reg::FIRMWARE_VERSION, 1);
         proto::read_int32(&mut data, reg::SERIAL_NUMBER, 3);
@@ -235,9 +276,18 @@ impl MoteusAdapter {
                 }
             }
         }
-        let serial = format!("{:08X}{:08X}{:08X}", serial[0], serial[1], serial[2]);
+        Ok(Some((
+            format!("{:08X}{:08X}{:08X}", serial[0], serial[1], serial[2]),
+            format!("{firmware:#06x}"),
+        )))
+    }
+
+    fn hello(&mut self, i: usize) -> Result<Option<Message>, TransportError> {
+        let Some((serial, firmware)) = self.identity(i)? else {
+            return Ok(None);
+        };
         let (Ok(firmware), Ok(serial)) = (
-            Token::new(&format!("moteus-{firmware:#06x}")),
+            Token::new(&format!("moteus-{firmware}")),
             Token::new(&serial),
         ) else {
             return Ok(Some(Message::Nak {
@@ -363,9 +413,10 @@ impl MoteusAdapter {
     }
 
     fn telemetry(&mut self, i: usize) -> Result<Option<Telemetry>, TransportError> {
-        let Some(r) = self.query(i)? else {
-            return Ok(None);
-        };
+        Ok(self.query(i)?.map(|r| self.telemetry_from(i, r)))
+    }
+
+    fn telemetry_from(&mut self, i: usize, r: Reading) -> Telemetry {
         let a = &mut self.axes[i];
         let m = a.spec.mechanics;
         a.last_position = r.position;
@@ -383,14 +434,14 @@ impl MoteusAdapter {
                 };
         }
         let speed = m.speed_from_turns(r.velocity);
-        Ok(Some(Telemetry {
+        Telemetry {
             time_us: self.start.elapsed().as_micros() as u64,
             length: m.length_from_turns(r.position),
             speed,
             tension: Some(m.tension_from_torque(r.torque, speed)),
             mode: if armed { a.mode } else { Mode::Idle },
             faults,
-        }))
+        }
     }
 
     fn answer(&mut self, i: usize, frame: &Frame) -> Result<Option<Message>, TransportError> {
@@ -461,6 +512,7 @@ impl MoteusAdapter {
 
     fn stream(&mut self) -> Result<(), TransportError> {
         let now = Instant::now();
+        let mut due = Vec::new();
         for i in 0..self.axes.len() {
             let a = &self.axes[i];
             if a.rate_hz == 0 || now < a.next_tlm {
@@ -468,17 +520,19 @@ impl MoteusAdapter {
             }
             let period = Duration::from_secs_f64(1.0 / f64::from(a.rate_hz));
             self.axes[i].next_tlm = (a.next_tlm + period).max(now);
-            if let Some(t) = self.telemetry(i)? {
-                let seq = self.axes[i].tlm_seq;
-                self.axes[i].tlm_seq = seq.wrapping_add(1);
-                let src = self.axes[i].spec.address;
-                self.emit(&Frame {
-                    dst: Address::HOST,
-                    src,
-                    seq,
-                    body: Message::Telemetry(t),
-                });
-            }
+            due.push(i);
+        }
+        if due.is_empty() {
+            return Ok(());
+        }
+        let readings = self.query_many(&due)?;
+        for (&i, r) in due.iter().zip(readings) {
+            let Some(r) = r else { continue };
+            let t = self.telemetry_from(i, r);
+            let seq = self.axes[i].tlm_seq;
+            self.axes[i].tlm_seq = seq.wrapping_add(1);
+            let src = self.axes[i].spec.address;
+            self.host.emit_telemetry(src, seq, t);
         }
         Ok(())
     }

@@ -438,10 +438,6 @@ impl OdriveAdapter {
         }
     }
 
-    fn emit(&mut self, frame: &Frame) {
-        self.host.emit(frame);
-    }
-
     /// Configure an axis at its first handshake: remember its stiff gains, set up the
     /// watchdog (fed first, then enabled, then read back).
     fn configure(&mut self, i: usize) -> Result<(), OdriveError> {
@@ -856,12 +852,7 @@ impl OdriveAdapter {
                     let seq = self.axes[i].tlm_seq;
                     self.axes[i].tlm_seq = seq.wrapping_add(1);
                     let src = self.axes[i].spec.address;
-                    self.emit(&Frame {
-                        dst: Address::HOST,
-                        src,
-                        seq,
-                        body: Message::Telemetry(t),
-                    });
+                    self.host.emit_telemetry(src, seq, t);
                 }
                 Err(e) => self.port_failed(&e),
             }
