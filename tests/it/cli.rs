@@ -367,7 +367,10 @@ fn backends_and_destinations_are_one_of_a_group() {
             vec!["wizard", "--port", "/dev/null", "--sim", "a.yaml"],
             "cannot be used with",
         ),
-        (vec!["export", p], "<--port <DEV>|--rig <RIG>|--sim <SCENARIO>>"),
+        (
+            vec!["export", p],
+            "<--port <DEV>|--rig <RIG>|--sim <SCENARIO>>",
+        ),
         (
             vec!["export", p, "--port", "/dev/null", "--sim", "a.yaml"],
             "'--port <DEV>' cannot be used with '--sim <SCENARIO>'",
