@@ -12,6 +12,7 @@ pub mod plan;
 pub mod profile;
 pub mod replay;
 pub mod report;
+pub mod rig;
 pub mod sim;
 pub mod statics;
 pub mod value;
@@ -57,6 +58,7 @@ pub enum Command {
     Sim(sim::Args),
     Profile(profile::Args),
     Export(export::Args),
+    Rig(rig::Args),
     Completions(completions::Args),
 }
 
@@ -76,6 +78,7 @@ pub fn run(cli: &Cli) -> Result<Output, CliError> {
         Command::Sim(args) => sim::run(args),
         Command::Profile(args) => profile::run(args),
         Command::Export(args) => export::run(args),
+        Command::Rig(args) => rig::run(args),
         Command::Completions(args) => completions::run(args),
     }
 }

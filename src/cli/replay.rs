@@ -16,7 +16,7 @@ use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec};
 use crate::profile::Profile;
 use crate::session::journal::Journal;
-use crate::sim::{Scenario, SimRig, SimServer};
+use crate::sim::{Scenario, SimDrives, SimRig, SimServer};
 use crate::wizard::headless::{Difference, Driver, comparable_yaml, compare, replay_session};
 use crate::wizard::runtime::{Backend, LinkBackend};
 use crate::wizard::{App, Session, script};
@@ -71,6 +71,15 @@ pub struct Args {
     /// Telemetry rate of a script session, Hz
     #[arg(long, default_value_t = 50)]
     pub telemetry_hz: u16,
+    /// The drives a script session's simulated winches are: wirecal nodes, or ODrive boards
+    /// (two axes each, the built-in winch mechanics) behind the ODrive adapter
+    #[arg(
+        long = "as",
+        value_name = "KIND",
+        default_value = "wirecal",
+        requires = "script"
+    )]
+    pub kind: super::sim::DriveKindArg,
     /// Print a JSON summary instead of text
     #[arg(long)]
     pub json: bool,
@@ -353,15 +362,21 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let journal = Journal::create(&journal_path)
         .map_err(CliError::input)?
         .record_frames(false);
-    let (host_end, rig_end) = pipe_pair();
     let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
-    let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
-    let link = Link::open(
-        vec![PortSpec::Transport(Box::new(host_end))],
-        LinkConfig::default(),
-        Some(Box::new(journal)),
-    )
-    .map_err(CliError::input)?;
+    let (ports, server, sim_drives) = match SimDrives::in_process(args.kind.kind(), &rig) {
+        None => {
+            let (host_end, rig_end) = pipe_pair();
+            let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
+            (
+                vec![PortSpec::Transport(Box::new(host_end))],
+                Some(server),
+                None,
+            )
+        }
+        Some((ports, drives)) => (ports, None, Some(drives)),
+    };
+    let link = Link::open(ports, LinkConfig::default(), Some(Box::new(journal)))
+        .map_err(CliError::input)?;
     let _ = link.broadcast(Message::Rate {
         hz: args.telemetry_hz,
     });
@@ -377,7 +392,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     let mut backend = LinkBackend {
         link,
         rig: Some(rig),
-        server: Some(server),
+        server,
         store: args.out.clone(),
     };
     for a in crate::wizard::headless::session_start_actions(&journal_path, &app.nominal) {
@@ -400,6 +415,7 @@ fn run_script(path: &Path, args: &Args) -> Result<Output, CliError> {
     if let Some(s) = server {
         s.stop();
     }
+    drop(sim_drives);
     result.map_err(|e| CliError::failed(format!("{}: {e}", path.display())))?;
     let mut stdout = format!("journal: {}\n", journal_path.display());
     if let Some(p) = &app.export.written {

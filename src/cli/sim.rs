@@ -1,6 +1,7 @@
 //! `sim`: the simulated rig, described by a scenario file (`wirecal-session(5)` documents the
 //! format). With `--pty` it serves the protocol on a pseudo-terminal until it is stopped, so
-//! that a serial session can run against it end to end.
+//! that a serial session can run against it end to end; with `--as odrive` it serves the
+//! winches as ODrive boards, one pty each.
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -9,7 +10,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use super::{CliError, Output};
-use crate::link::transport::Pty;
+use crate::fsutil;
+use crate::link::Transport;
+use crate::link::adapter::WinchMechanics;
+use crate::link::transport::{Pty, PtyGuard};
+use crate::rig::{Drive, DriveKind, PoseSensorPort, Rig};
+use crate::sim::moteus::{MoteusServer, SimMoteus};
+use crate::sim::odrive::{OdriveServer, SIM_FIRMWARE, SIM_MECHANICS, SimOdrives};
 use crate::sim::{Scenario, SimRig, SimServer};
 
 /// Run a simulated rig from a scenario file; with --pty, serve it on a pseudo-terminal
@@ -20,7 +27,17 @@ use crate::sim::{Scenario, SimRig, SimServer};
                   nominal profile as the scenario file says (see wirecal-session(5)).\n\n\
                   Without --pty, print what the scenario changes. With --pty, open a \
                   pseudo-terminal, print its path (e.g. /dev/pts/7) on stdout and serve the \
-                  protocol there (wirecal-protocol(7)) until SIGINT or SIGTERM."
+                  protocol there (wirecal-protocol(7)) until SIGINT or SIGTERM.\n\n\
+                  With --pty --as odrive, serve the winches as ODrive boards instead (firmware \
+                  0.5.x, the ODrive ASCII protocol; wires 2k and 2k+1 on board k, axes 0 and \
+                  1), one pty per board, and the pose sensor, if any, on a pty of its own: \
+                  the paths are printed one per line, boards first. The cable tension shows as \
+                  motor current through each winch's mechanics (--rig RIG gives them per \
+                  wire; otherwise a 30 mm drum, 5:1 gear, 0.083 N·m/A). --write-rig PATH \
+                  writes a rig file (wirecal-rig(5)) naming the ptys, for wizard --rig, \
+                  export --rig and rig check. With --pty --as moteus, serve them as moteus \
+                  controllers (CAN id i for wire i) behind one simulated fdcanusb on a pty \
+                  (the pose sensor is not served then)."
 )]
 pub struct Args {
     /// Scenario file (YAML, format wirecal-sim/1)
@@ -32,6 +49,40 @@ pub struct Args {
     /// Seed for the noise, instead of the scenario's
     #[arg(long)]
     pub seed: Option<u64>,
+    /// With --pty: the drives to serve the winches as: wirecal nodes on one pty, or ODrive
+    /// boards (two axes each, one pty per board)
+    #[arg(
+        long = "as",
+        value_name = "KIND",
+        default_value = "wirecal",
+        requires = "pty"
+    )]
+    pub kind: DriveKindArg,
+    /// The winches' mechanics (drum, gear, direction, torque constant) from this rig file,
+    /// by wire name; without it the simulated winches have the built-in mechanics
+    #[arg(long, value_name = "RIG", requires = "pty")]
+    pub rig: Option<PathBuf>,
+    /// Write a rig file (wirecal-rig(5)) naming the ptys served, for --rig elsewhere
+    #[arg(long, value_name = "PATH", requires = "pty")]
+    pub write_rig: Option<PathBuf>,
+}
+
+/// The drive kinds `sim --as` serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DriveKindArg {
+    Wirecal,
+    Odrive,
+    Moteus,
+}
+
+impl DriveKindArg {
+    pub fn kind(self) -> DriveKind {
+        match self {
+            DriveKindArg::Wirecal => DriveKind::Wirecal,
+            DriveKindArg::Odrive => DriveKind::Odrive,
+            DriveKindArg::Moteus => DriveKind::Moteus,
+        }
+    }
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -49,19 +100,19 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     if !args.pty {
         return Ok(summary(&scenario).into());
     }
+    install_signal_handlers();
+    match args.kind {
+        DriveKindArg::Odrive => return serve_odrives(args, &scenario),
+        DriveKindArg::Moteus => return serve_moteus(args, &scenario),
+        DriveKindArg::Wirecal => {}
+    }
     let pty = Pty::open().map_err(CliError::failed)?;
     let path = pty.path().display().to_string();
     let (master, guard) = pty.into_parts();
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(
-            libc::SIGINT,
-            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
-        );
-        libc::signal(
-            libc::SIGTERM,
-            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
-        );
+    if let Some(path) = &args.write_rig {
+        let rig = wirecal_rig(&scenario, &path_of(&guard));
+        fsutil::write_atomic(path, rig.to_yaml().as_bytes())
+            .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
     }
     let server = SimServer::spawn(SimRig::new(&scenario), master);
     // The path goes out at once (the command's output is otherwise printed when it ends), so
@@ -78,6 +129,218 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             .pose_sensor
             .map(|s| format!(", pose sensor at {}", s.address))
             .unwrap_or_default()
+    );
+    while !STOP.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    server.stop();
+    drop(guard);
+    Ok(String::new().into())
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(
+            libc::SIGINT,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGTERM,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+    }
+}
+
+fn path_of(guard: &PtyGuard) -> PathBuf {
+    guard.path().to_owned()
+}
+
+/// The rig file of what is served: wire i's drive is `kind`, on port and axis `place(i)`,
+/// with `mechanics(i)` (wirecal nodes: none); the pose sensor, if the scenario has one, on
+/// `sensor_port`.
+fn served_rig(
+    scenario: &Scenario,
+    kind: DriveKind,
+    place: impl Fn(usize) -> (PathBuf, u32),
+    mechanics: impl Fn(usize) -> Option<WinchMechanics>,
+    sensor_port: Option<PathBuf>,
+) -> Rig {
+    Rig {
+        robot: scenario.nominal.robot_name.clone(),
+        drives: scenario
+            .nominal
+            .robot
+            .wires
+            .iter()
+            .enumerate()
+            .map(|(i, w)| {
+                let (port, axis) = place(i);
+                Drive {
+                    wire: w.name.clone(),
+                    kind,
+                    port,
+                    axis,
+                    baud: crate::rig::DEFAULT_BAUD,
+                    mechanics: mechanics(i),
+                    line: None,
+                }
+            })
+            .collect(),
+        pose_sensor: scenario
+            .pose_sensor
+            .zip(sensor_port)
+            .map(|(s, port)| PoseSensorPort {
+                port,
+                address: s.address.0,
+                baud: crate::rig::DEFAULT_BAUD,
+            }),
+        source: String::new(),
+    }
+}
+
+/// The rig file of a scenario served as wirecal nodes on one pty.
+fn wirecal_rig(scenario: &Scenario, port: &std::path::Path) -> Rig {
+    served_rig(
+        scenario,
+        DriveKind::Wirecal,
+        |i| (port.to_owned(), i as u32 + 1),
+        |_| None,
+        Some(port.to_owned()),
+    )
+}
+
+/// Serve the scenario's winches as ODrive boards (wires 2k and 2k+1 on board k), one pty
+/// per board, and its pose sensor, if any, on a pty of its own; print the paths, boards
+/// first, one per line.
+fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
+    let given = args
+        .rig
+        .as_deref()
+        .map(Rig::load)
+        .transpose()
+        .map_err(CliError::input)?;
+    let names: Vec<String> = scenario
+        .nominal
+        .robot
+        .wires
+        .iter()
+        .map(|w| w.name.clone())
+        .collect();
+    let mechanics = |i: usize| {
+        given
+            .as_ref()
+            .and_then(|r| r.drive(&names[i]))
+            .and_then(|d| d.mechanics)
+            .unwrap_or(SIM_MECHANICS)
+    };
+    let odrives = SimOdrives::new(SimRig::new(scenario), mechanics);
+    let mut masters: Vec<Box<dyn Transport>> = Vec::new();
+    let mut guards = Vec::new();
+    for _ in 0..odrives.board_count() {
+        let (master, guard) = Pty::open().map_err(CliError::failed)?.into_parts();
+        masters.push(Box::new(master));
+        guards.push(guard);
+    }
+    let sensor = match scenario.pose_sensor {
+        Some(_) => Some(Pty::open().map_err(CliError::failed)?.into_parts()),
+        None => None,
+    };
+    let rig = served_rig(
+        scenario,
+        DriveKind::Odrive,
+        |i| {
+            let (board, axis) = SimOdrives::place(i);
+            (path_of(&guards[board]), axis)
+        },
+        |i| Some(mechanics(i)),
+        sensor.as_ref().map(|(_, g)| path_of(g)),
+    );
+    if let Some(path) = &args.write_rig {
+        fsutil::write_atomic(path, rig.to_yaml().as_bytes())
+            .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
+    }
+    let (sensor_master, sensor_guard) = match sensor {
+        Some((m, g)) => (Some(Box::new(m) as Box<dyn Transport>), Some(g)),
+        None => (None, None),
+    };
+    let server = OdriveServer::spawn(odrives, masters, sensor_master);
+    let mut stdout = std::io::stdout();
+    for g in guards.iter().chain(sensor_guard.iter()) {
+        let _ = writeln!(stdout, "{}", g.path().display());
+    }
+    let _ = stdout.flush();
+    eprintln!(
+        "wirecal: simulating {} as {} ODrive boards (firmware {SIM_FIRMWARE}, wires 2k and 2k+1 \
+         on board k){}; stop with Ctrl-C",
+        scenario.nominal.robot_name,
+        guards.len(),
+        sensor_guard
+            .as_ref()
+            .map(|g| format!(", pose sensor on {}", g.path().display()))
+            .unwrap_or_default()
+    );
+    while !STOP.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    server.stop();
+    drop(guards);
+    drop(sensor_guard);
+    Ok(String::new().into())
+}
+
+/// The rig's winches' mechanics: from the rig file given, by wire name, or the built-in ones.
+fn mechanics_for(args: &Args, scenario: &Scenario) -> Result<Vec<WinchMechanics>, CliError> {
+    let given = args
+        .rig
+        .as_deref()
+        .map(Rig::load)
+        .transpose()
+        .map_err(CliError::input)?;
+    Ok(scenario
+        .nominal
+        .robot
+        .wires
+        .iter()
+        .map(|w| {
+            given
+                .as_ref()
+                .and_then(|r| r.drive(&w.name))
+                .and_then(|d| d.mechanics)
+                .unwrap_or(SIM_MECHANICS)
+        })
+        .collect())
+}
+
+/// Serve the scenario's winches as moteus controllers (CAN id i + 1 for wire i) behind one
+/// fdcanusb on a pty; print its path. The pose sensor is not served.
+fn serve_moteus(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
+    let mechanics = mechanics_for(args, scenario)?;
+    let rig = std::sync::Arc::new(std::sync::Mutex::new(SimRig::new(scenario)));
+    let moteus = SimMoteus::new_shared(rig, |i| mechanics[i]);
+    let (master, guard) = Pty::open().map_err(CliError::failed)?.into_parts();
+    if let Some(path) = &args.write_rig {
+        let rig = served_rig(
+            scenario,
+            DriveKind::Moteus,
+            |i| (path_of(&guard), SimMoteus::can_id(i)),
+            |i| Some(mechanics[i]),
+            None,
+        );
+        fsutil::write_atomic(path, rig.to_yaml().as_bytes())
+            .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
+    }
+    let server = MoteusServer::spawn(moteus, Box::new(master), None);
+    let mut stdout = std::io::stdout();
+    let _ = writeln!(stdout, "{}", guard.path().display());
+    let _ = stdout.flush();
+    eprintln!(
+        "wirecal: simulating {} as {} moteus controllers (CAN ids 1–{}) behind an fdcanusb on {}; \
+         stop with Ctrl-C",
+        scenario.nominal.robot_name,
+        mechanics.len(),
+        mechanics.len(),
+        guard.path().display()
     );
     while !STOP.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));

@@ -12,9 +12,10 @@ use crate::link::transport::pipe_pair;
 use crate::link::{Link, LinkConfig, PortSpec, SerialConfig};
 use crate::profile::store::utc_stamp;
 use crate::profile::{Profile, ProfileError};
+use crate::rig::Rig;
 use crate::session::ReplayTransport;
 use crate::session::journal::{Journal, Resumed};
-use crate::sim::{Scenario, ScenarioError, SimRig, SimServer};
+use crate::sim::{Scenario, ScenarioError, SimDrives, SimRig, SimServer};
 use crate::wizard::runtime::LinkBackend;
 use crate::wizard::{App, Session, resume};
 
@@ -83,7 +84,7 @@ pub fn builtin_scenario() -> Result<Scenario, BuiltinError> {
                   6: w write the profile, p push to the controllers (it reads them, lists what changes on \
                   each and asks y/n first).\n\n\
                   Works down to 80x24; NO_COLOR turns colours off.",
-    group(clap::ArgGroup::new("backend").args(["sim", "ports", "replay"]))
+    group(clap::ArgGroup::new("backend").args(["sim", "ports", "rig", "replay"]))
 )]
 pub struct Args {
     /// Nominal robot profile (default: the simulated rig's)
@@ -99,6 +100,10 @@ pub struct Args {
     /// Baud rate of the serial ports
     #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
+    /// The rig file (wirecal-rig(5)): which drive (ODrive or wirecal controller) moves which
+    /// wire, and the pose sensor's port; a port not there yet is waited for
+    #[arg(long, value_name = "RIG")]
+    pub rig: Option<PathBuf>,
     /// Play a recorded session journal back as the rig
     #[arg(long, value_name = "SESSION")]
     pub replay: Option<PathBuf>,
@@ -116,100 +121,125 @@ pub struct Args {
     /// sensor's σ give it (see wirecal-calibrate(1) --noise)
     #[arg(long, default_value = "estimated", value_parser = super::value::noise(), hide_possible_values = true)]
     pub noise: crate::calib::Noise,
+    /// The drives the simulated rig's winches are: wirecal nodes, or ODrive boards (two axes
+    /// each, the built-in winch mechanics) behind the ODrive adapter
+    #[arg(long = "as", value_name = "KIND", default_value = "wirecal")]
+    pub kind: super::sim::DriveKindArg,
 }
 
 pub fn run(args: &Args) -> Result<Output, CliError> {
     // At most one of --sim, --port and --replay: clap's `backend` group sees to it.
     let given_profile = args.profile.as_deref().map(load).transpose()?;
+    // Simulated ODrive boards live as long as the wizard.
+    let mut sim_drives = None;
     // Backend: ports, and the simulated rig if there is one.
-    let (ports, rig, server, backend_name, profile, profile_source) = if !args.ports.is_empty()
-        || args.replay.is_some()
-    {
-        let Some(profile) = given_profile else {
-            return Err(CliError::input(
-                "--port and --replay need --profile (the robot's nominal profile)",
-            ));
-        };
-        let source = args
-            .profile
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_default();
-        if let Some(replay) = &args.replay {
-            let contents = read_journal_noting(replay)?;
-            let t = ReplayTransport::from_contents(replay, &contents, 0)
-                .map_err(CliError::input)?
-                .paced();
-            (
-                vec![PortSpec::Transport(Box::new(t))],
-                None,
-                None,
-                format!("replay {}", replay.display()),
-                profile,
-                source,
-            )
-        } else {
-            let ports = args
-                .ports
-                .iter()
-                .map(|p| PortSpec::Serial(SerialConfig::new(p.clone(), args.baud)))
-                .collect();
-            let names: Vec<String> = args.ports.iter().map(|p| p.display().to_string()).collect();
-            (
-                ports,
-                None,
-                None,
-                format!("serial {}", names.join(",")),
-                profile,
-                source,
-            )
-        }
-    } else {
-        let (mut scenario, name) = match &args.sim {
-            Some(path) => (
-                Scenario::load(path).map_err(CliError::input)?,
-                format!("sim {}", path.display()),
-            ),
-            None => (
-                builtin_scenario().map_err(CliError::failed)?,
-                "built-in sim".to_owned(),
-            ),
-        };
-        if let Some(seed) = args.seed {
-            scenario.seed = seed;
-        }
-        let (profile, source) = match (given_profile, &args.profile) {
-            (Some(p), Some(path)) => {
-                if p.robot.wire_count() != scenario.nominal.robot.wire_count() {
-                    return Err(CliError::input(format!(
-                        "--profile {} has {} wires but the simulated rig {}",
-                        path.display(),
-                        p.robot.wire_count(),
-                        scenario.nominal.robot.wire_count()
-                    )));
-                }
-                (p, path.display().to_string())
+    let (ports, rig, server, backend_name, profile, profile_source) =
+        if !args.ports.is_empty() || args.replay.is_some() || args.rig.is_some() {
+            let Some(profile) = given_profile else {
+                return Err(CliError::input(
+                    "--port, --rig and --replay need --profile (the robot's nominal profile)",
+                ));
+            };
+            let source = args
+                .profile
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default();
+            if let Some(replay) = &args.replay {
+                let contents = read_journal_noting(replay)?;
+                let t = ReplayTransport::from_contents(replay, &contents, 0)
+                    .map_err(CliError::input)?
+                    .paced();
+                (
+                    vec![PortSpec::Transport(Box::new(t))],
+                    None,
+                    None,
+                    format!("replay {}", replay.display()),
+                    profile,
+                    source,
+                )
+            } else if let Some(path) = &args.rig {
+                let ports = Rig::load(path)
+                    .and_then(|rig| rig.link_ports_for(&profile, true))
+                    .map_err(CliError::input)?;
+                (
+                    ports,
+                    None,
+                    None,
+                    format!("rig {}", path.display()),
+                    profile,
+                    source,
+                )
+            } else {
+                let ports = args
+                    .ports
+                    .iter()
+                    .map(|p| PortSpec::Serial(SerialConfig::new(p.clone(), args.baud)))
+                    .collect();
+                let names: Vec<String> =
+                    args.ports.iter().map(|p| p.display().to_string()).collect();
+                (
+                    ports,
+                    None,
+                    None,
+                    format!("serial {}", names.join(",")),
+                    profile,
+                    source,
+                )
             }
-            _ => (
-                scenario.nominal.clone(),
-                match args.sim {
-                    Some(_) => format!("{} (the scenario's)", scenario.nominal.robot_name),
-                    None => "built-in lab-8x4m.yaml".to_owned(),
-                },
-            ),
+        } else {
+            let (mut scenario, name) = match &args.sim {
+                Some(path) => (
+                    Scenario::load(path).map_err(CliError::input)?,
+                    format!("sim {}", path.display()),
+                ),
+                None => (
+                    builtin_scenario().map_err(CliError::failed)?,
+                    "built-in sim".to_owned(),
+                ),
+            };
+            if let Some(seed) = args.seed {
+                scenario.seed = seed;
+            }
+            let (profile, source) = match (given_profile, &args.profile) {
+                (Some(p), Some(path)) => {
+                    if p.robot.wire_count() != scenario.nominal.robot.wire_count() {
+                        return Err(CliError::input(format!(
+                            "--profile {} has {} wires but the simulated rig {}",
+                            path.display(),
+                            p.robot.wire_count(),
+                            scenario.nominal.robot.wire_count()
+                        )));
+                    }
+                    (p, path.display().to_string())
+                }
+                _ => (
+                    scenario.nominal.clone(),
+                    match args.sim {
+                        Some(_) => format!("{} (the scenario's)", scenario.nominal.robot_name),
+                        None => "built-in lab-8x4m.yaml".to_owned(),
+                    },
+                ),
+            };
+            let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
+            let (ports, server, name) = match SimDrives::in_process(args.kind.kind(), &rig) {
+                None => {
+                    let (host_end, rig_end) = pipe_pair();
+                    let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
+                    (
+                        vec![PortSpec::Transport(Box::new(host_end))],
+                        Some(server),
+                        name,
+                    )
+                }
+                Some((ports, drives)) => {
+                    let name = format!("{name} as {}", args.kind.kind());
+                    sim_drives = Some(drives);
+                    (ports, None, name)
+                }
+            };
+            (ports, Some(rig), server, name, profile, source)
         };
-        let (host_end, rig_end) = pipe_pair();
-        let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
-        let server = SimServer::spawn_shared(Arc::clone(&rig), rig_end);
-        (
-            vec![PortSpec::Transport(Box::new(host_end))],
-            Some(rig),
-            Some(server),
-            name,
-            profile,
-            source,
-        )
-    };
     // The session journal: appended to when resuming (after the journal's verdict on its
     // samples, before anything is written to it), else a new one beside the profiles, its
     // name unique.
@@ -315,6 +345,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     if let Some(s) = backend.server.take() {
         s.stop();
     }
+    drop(sim_drives.take());
     let mut stdout = format!("journal: {}\n", journal_path.display());
     if let Some(p) = &app.export.written {
         stdout.push_str(&format!("profile: {}\n", p.display()));

@@ -1,0 +1,469 @@
+//! The ODrive adapter over pseudo-terminals: simulated ODrive boards (firmware 0.5.x, the
+//! ASCII protocol) in front of the simulated lab rig, one pty per board, and the host's link
+//! on adapters that see them as wirecal winch nodes. Framing and checksums, the firmware's
+//! traps, telemetry through the winch mechanics, the watchdog, e-stop, a silent board and a
+//! drive in an error state.
+
+use std::time::{Duration, Instant};
+
+use crate::link_util::*;
+use wirecal::link::adapter::WinchMechanics;
+use wirecal::link::adapter::odrive::{OdriveAdapter, OdriveAxis, OdriveClient, error_names};
+use wirecal::link::protocol::{Address, Faults, Message, Mode, NakCode, keys};
+use wirecal::link::transport::{PtyGuard, SerialTransport};
+use wirecal::link::{Link, LinkError, LinkEvent, NodeInfo, PortSpec, Pty, SerialConfig};
+use wirecal::sim::SimRig;
+use wirecal::sim::odrive::{OdriveServer, SIM_MECHANICS, SimOdrives};
+
+/// Odd wires wind the other way, so that both signs of `direction` are exercised.
+pub fn mechanics(wire: usize) -> WinchMechanics {
+    WinchMechanics {
+        direction: if wire % 2 == 1 { -1.0 } else { 1.0 },
+        ..SIM_MECHANICS
+    }
+}
+
+/// The lab rig behind simulated ODrives, one pty per board.
+pub struct Boards {
+    pub server: OdriveServer,
+    pub paths: Vec<String>,
+    _guards: Vec<PtyGuard>,
+}
+
+pub fn boards() -> Boards {
+    let odrives = SimOdrives::new(SimRig::new(&lab()), mechanics);
+    let mut masters: Vec<Box<dyn wirecal::link::Transport>> = Vec::new();
+    let mut guards = Vec::new();
+    let mut paths = Vec::new();
+    for _ in 0..odrives.board_count() {
+        let (master, guard) = Pty::open().unwrap().into_parts();
+        paths.push(guard.path().display().to_string());
+        masters.push(Box::new(master));
+        guards.push(guard);
+    }
+    Boards {
+        server: OdriveServer::spawn(odrives, masters, None),
+        paths,
+        _guards: guards,
+    }
+}
+
+fn axes_of_board(k: usize) -> Vec<OdriveAxis> {
+    (0..2)
+        .map(|a| {
+            let wire = 2 * k + a;
+            OdriveAxis {
+                address: Address(wire as u8 + 1),
+                axis: a as u32,
+                mechanics: mechanics(wire),
+            }
+        })
+        .collect()
+}
+
+/// A host link with one ODrive adapter per board.
+pub fn link(b: &Boards) -> Link {
+    let ports = b
+        .paths
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let a = OdriveAdapter::open(&SerialConfig::new(p, 115_200), &axes_of_board(k)).unwrap();
+            PortSpec::Transport(Box::new(a))
+        })
+        .collect();
+    adapter_link(ports)
+}
+
+fn truth_length(b: &Boards, wire: usize) -> f64 {
+    b.server.odrives().rig().winch_state(wire).unwrap().length
+}
+
+#[test]
+fn the_firmware_traps_and_checksums_over_a_pty() {
+    let b = boards();
+    let port = SerialTransport::open(&SerialConfig::new(&b.paths[0], 115_200)).unwrap();
+    let mut c = OdriveClient::new(port);
+    c.timeout = Duration::from_millis(500);
+    // `r serial_number` is cut to nine characters; `i` has the full serial.
+    let cut = c.query("r serial_number").unwrap();
+    assert_eq!(cut.len(), 9, "{cut}");
+    let info = c.board_info().unwrap();
+    assert_eq!(info.serial, b.server.odrives().serial(0).unwrap());
+    assert_eq!(info.firmware, "0.5.6");
+    // `es` is a 0.6 command.
+    assert!(matches!(
+        c.query("es 0 1.0"),
+        Err(wirecal::link::adapter::odrive::OdriveError::Unexpected { .. })
+    ));
+    // A boolean written as `true` is ignored; as 1 it is taken.
+    c.send("w axis0.config.enable_watchdog true").unwrap();
+    assert_eq!(c.read_u64("axis0.config.enable_watchdog").unwrap(), 0);
+    // An enabled watchdog that was never fed trips at once and the axis will not arm.
+    c.send("w axis0.config.watchdog_timeout 0.5").unwrap();
+    c.write_bool("axis0.config.enable_watchdog", true).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    let errors = c.errors(0).unwrap();
+    assert_eq!(error_names(&errors), ["AXIS_ERROR_WATCHDOG_TIMER_EXPIRED"]);
+    c.send("w axis0.requested_state 8").unwrap();
+    assert_eq!(c.read_u64("axis0.current_state").unwrap(), 1);
+    // Fed, cleared and armed: `ss` is ignored while armed, taken when idle.
+    c.send("u 0").unwrap();
+    c.send("sc").unwrap();
+    c.send("w axis0.requested_state 8").unwrap();
+    assert_eq!(c.read_u64("axis0.current_state").unwrap(), 8);
+    c.write_checked("axis0.controller.config.vel_limit", 7.5)
+        .unwrap();
+    c.send("ss").unwrap();
+    c.send("u 0").unwrap();
+    assert!(b.server.odrives().saved_config(0).unwrap().vel_limit != 7.5);
+    c.send("w axis0.requested_state 1").unwrap();
+    c.send("ss").unwrap();
+    let _ = c.read_u64("axis0.current_state").unwrap();
+    assert_eq!(b.server.odrives().saved_config(0).unwrap().vel_limit, 7.5);
+    assert_eq!(c.bad_lines, 0);
+
+    // Raw lines: a CR LF is two lines, the empty one answered `unknown command`; a wrong
+    // checksum is not answered at all; a right one is answered with a checksum.
+    let mut raw = SerialTransport::open(&SerialConfig::new(&b.paths[1], 115_200)).unwrap();
+    use wirecal::link::Transport as _;
+    let read_all = |raw: &mut SerialTransport| {
+        let mut got = Vec::new();
+        let mut buf = [0u8; 256];
+        let deadline = Instant::now() + Duration::from_millis(400);
+        while Instant::now() < deadline {
+            let n = raw.read(&mut buf, Duration::from_millis(20)).unwrap();
+            got.extend_from_slice(&buf[..n]);
+        }
+        String::from_utf8(got).unwrap()
+    };
+    raw.write_all(b"r vbus_voltage\r\n").unwrap();
+    assert_eq!(read_all(&mut raw), "24.000000\r\nunknown command\r\n");
+    raw.write_all(b"r vbus_voltage *1\n").unwrap();
+    assert_eq!(read_all(&mut raw), "");
+    let cs = b"r vbus_voltage ".iter().fold(0u8, |a, x| a ^ x);
+    raw.write_all(format!("r vbus_voltage *{cs}\n").as_bytes())
+        .unwrap();
+    let answer = read_all(&mut raw);
+    let reply_cs = b"24.000000 ".iter().fold(0u8, |a, x| a ^ x);
+    assert_eq!(answer, format!("24.000000 *{reply_cs}\r\n"));
+}
+
+#[test]
+fn odrive_axes_answer_as_winch_nodes_through_the_winch_mechanics() {
+    let b = boards();
+    let link = link(&b);
+    for wire in 0..8u8 {
+        match link.hello(Address(wire + 1)).unwrap() {
+            NodeInfo::Winch(info) => {
+                assert_eq!(info.firmware.as_str(), "odrive-0.5.6");
+                let serial = b
+                    .server
+                    .odrives()
+                    .serial(usize::from(wire) / 2)
+                    .unwrap()
+                    .to_owned();
+                assert_eq!(info.serial.as_str(), format!("{serial}-{}", wire % 2));
+                assert_eq!(info.drum_radius, 0.03);
+                // vel_limit 20 turns/s through a 5:1 gear on a 30 mm drum.
+                assert!((info.speed_max - 20.0 / 5.0 * std::f64::consts::TAU * 0.03).abs() < 1e-6);
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    an_adapter_moves_holds_tension_and_springs(
+        &link,
+        &|w| truth_length(&b, w),
+        &|w, m| b.server.odrives().rig().pull(w, m),
+        &[2, 3],
+        4,
+        6,
+    );
+    // Limits read and written through the drive's properties, in cable units.
+    let v = link.get(Address(1), keys::SPEED_MAX).unwrap();
+    link.set(Address(1), keys::SPEED_MAX, v / 2.0).unwrap();
+    assert!((link.get(Address(1), keys::SPEED_MAX).unwrap() - v / 2.0).abs() < 1e-5);
+    let tmax = link.get(Address(1), keys::TENSION_MAX).unwrap();
+    // current_lim 30 A × 0.083 N·m/A × 5 / 0.03 m.
+    assert!((tmax - 30.0 * 0.083 * 5.0 / 0.03).abs() < 1e-3, "{tmax}");
+    assert!(matches!(
+        link.get(Address(1), keys::ANCHOR_X),
+        Err(LinkError::Nak {
+            code: NakCode::UnknownKey,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn the_drive_watchdog_estop_silence_and_errors_reach_the_host() {
+    let b = boards();
+    let link = link(&b);
+    for n in 1..=8 {
+        link.hello(Address(n)).unwrap();
+    }
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    link.set_mode(Address(1), Message::Hold).unwrap();
+    telemetry_until(&link, 1, |t| t.mode == Mode::Hold).unwrap();
+    // The host goes silent: the drive disarms by itself.
+    link.set_heartbeat(false);
+    let t = telemetry_until(&link, 1, |t| t.faults.contains(Faults::WATCHDOG)).unwrap();
+    assert_eq!(t.mode, Mode::Idle);
+    assert_eq!(b.server.odrives().axis_state(0), Some(1));
+    assert_eq!(
+        wirecal::sim::odrive::error_names(&b.server.odrives(), 0),
+        ["AXIS_ERROR_WATCHDOG_TIMER_EXPIRED"]
+    );
+    // Back: a mode command clears it.
+    link.set_heartbeat(true);
+    link.set_mode(Address(1), Message::Hold).unwrap();
+    telemetry_until(&link, 1, |t| t.mode == Mode::Hold && t.faults.is_empty()).unwrap();
+
+    // E-stop: every axis disarms and stays stopped until cleared.
+    link.set_mode(Address(4), Message::Hold).unwrap();
+    link.estop().unwrap();
+    for n in [1u8, 4, 8] {
+        let t = telemetry_until(&link, n, |t| t.faults.contains(Faults::ESTOP)).unwrap();
+        assert_eq!(t.mode, Mode::Idle);
+    }
+    assert!(matches!(
+        link.set_mode(Address(4), Message::Hold),
+        Err(LinkError::Nak {
+            code: NakCode::Faulted,
+            ..
+        })
+    ));
+    link.clear_faults(Address(4), Faults::ALL).unwrap();
+    link.set_mode(Address(4), Message::Hold).unwrap();
+    link.broadcast(Message::ClearFaults { mask: Faults::ALL })
+        .unwrap();
+
+    // A silent board: no telemetry from its axes, requests time out; then it is back.
+    b.server.odrives().go_silent(1, 1.0);
+    let quiet_from = Instant::now();
+    assert!(matches!(
+        link.get(Address(3), keys::SPEED_MAX),
+        Err(LinkError::Timeout { .. })
+    ));
+    let back = telemetry_until(&link, 3, |_| {
+        quiet_from.elapsed() > Duration::from_millis(900)
+    });
+    assert!(back.is_some(), "board 1 never came back");
+
+    // A motor error: reported as a DRIVE fault, the axis idle; its name from the drive.
+    link.set_mode(Address(6), Message::Hold).unwrap();
+    b.server.odrives().raise_motor_error(5, 0x8);
+    let t = telemetry_until(&link, 6, |t| t.faults.contains(Faults::DRIVE)).unwrap();
+    assert_eq!(t.mode, Mode::Idle);
+    assert!(matches!(
+        link.set_mode(Address(6), Message::Hold),
+        Err(LinkError::Nak {
+            code: NakCode::Faulted,
+            ..
+        })
+    ));
+    let _ = wait_for(&link, |e| matches!(e, LinkEvent::Health(_)).then_some(()));
+}
+
+fn rig_file(paths: &[String], extra: &str, kt: impl Fn(usize) -> f64) -> wirecal::rig::Rig {
+    let mut text = String::from("format: wirecal-rig/1\nrobot: lab-8x4m\ndrives:\n");
+    for wire in 0..8 {
+        let m = mechanics(wire);
+        text.push_str(&format!(
+            "  - wire: w{}\n    kind: odrive\n    port: {}\n    axis: {}\n    drum_radius: {}\n    \
+             gear_ratio: {}\n    direction: {}\n    torque_constant: {}\n",
+            wire + 1,
+            paths[wire / 2],
+            wire % 2,
+            m.drum_radius,
+            m.gear_ratio,
+            m.direction as i32,
+            kt(wire)
+        ));
+    }
+    text.push_str(extra);
+    wirecal::rig::Rig::parse(&text, "rig.yaml").unwrap()
+}
+
+#[test]
+fn rig_check_reads_every_drive_and_names_every_problem() {
+    let b = boards();
+    // All well: every drive identified and read, nothing moved.
+    let rig = rig_file(&b.paths, "", |w| mechanics(w).torque_constant);
+    let report = wirecal::rig::check::check(&rig);
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    assert_eq!(report.drives.len(), 8);
+    for (wire, d) in report.drives.iter().enumerate() {
+        assert_eq!(d.serial.as_deref(), b.server.odrives().serial(wire / 2));
+        assert_eq!(d.firmware.as_deref(), Some("0.5.6"));
+        assert_eq!(d.state.as_deref(), Some("IDLE"));
+        assert_eq!(d.tension, Some(0.0));
+        let length = d.length.unwrap();
+        assert!(length > 2.0 && length < 4.0, "{}: {length}", d.wire);
+        assert_eq!(b.server.odrives().axis_state(wire), Some(1));
+    }
+    // A drive in an error state, a board gone silent, a port that does not open, a torque
+    // constant the drive does not have.
+    b.server.odrives().raise_motor_error(2, 0x8);
+    b.server.odrives().go_silent(3, 30.0);
+    let extra = "  - wire: w9\n    kind: odrive\n    port: /dev/wirecal-no-such-port\n    axis: 0\n    \
+                 drum_radius: 0.03\n    gear_ratio: 5\n    direction: 1\n    torque_constant: 0.083\n";
+    let rig = rig_file(&b.paths, extra, |w| {
+        if w == 5 {
+            0.05
+        } else {
+            mechanics(w).torque_constant
+        }
+    });
+    let report = wirecal::rig::check::check(&rig);
+    let problems = report.problems.join("\n");
+    eprintln!("{problems}");
+    assert!(
+        problems.contains(
+            "wire w3: ODrive 208737853549 axis 0 is in an error state: AXIS_ERROR_MOTOR_FAILED, MOTOR_ERROR_DRV_FAULT"
+        ),
+        "{problems}"
+    );
+    assert!(
+        problems.contains("the ODrive does not answer (wires w7, w8)"),
+        "{problems}"
+    );
+    assert!(
+        problems.contains("/dev/wirecal-no-such-port")
+            && problems.contains("the port does not open (wires w9)"),
+        "{problems}"
+    );
+    assert!(
+        problems.contains("wire w6: the rig file's torque_constant 0.05"),
+        "{problems}"
+    );
+    assert_eq!(report.problems.len(), 4, "{problems}");
+    let w3 = &report.drives[2];
+    assert_eq!(
+        w3.errors,
+        ["AXIS_ERROR_MOTOR_FAILED", "MOTOR_ERROR_DRV_FAULT"]
+    );
+    assert_eq!(report.drives[6].serial, None);
+}
+
+/// `wirecal sim --pty --as odrive --write-rig`, then `rig check --json`, `export --rig` with
+/// its backup, an idempotent second export, and `export --restore --rig`.
+#[test]
+fn rig_check_and_export_through_the_cli_on_simulated_odrives() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let dir = std::env::temp_dir().join(format!("wirecal-odrive-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let rig = dir.join("rig.yaml");
+    let mut child = Command::new(bin)
+        .args(["sim", "--pty", "--as", "odrive", "--scenario"])
+        .arg(fixture("lab-moved.yaml"))
+        .arg("--write-rig")
+        .arg(&rig)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut paths = Vec::new();
+    for _ in 0..5 {
+        let mut line = String::new();
+        stdout.read_line(&mut line).unwrap();
+        paths.push(line.trim().to_owned());
+    }
+    assert!(paths.iter().all(|p| p.starts_with("/dev/")), "{paths:?}");
+    let run = |args: &[&str]| {
+        let o = Command::new(bin).args(args).output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let rig_arg = rig.to_str().unwrap();
+    let (code, out, err) = run(&["rig", "check", rig_arg, "--json"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let drives = v["drives"].as_array().unwrap();
+    assert_eq!(drives.len(), 8);
+    for key in [
+        "wire", "kind", "port", "axis", "serial", "firmware", "length", "tension", "state",
+    ] {
+        assert!(drives[0].get(key).is_some(), "{key} missing: {out}");
+    }
+    assert_eq!(drives[7]["kind"], "odrive");
+    assert_eq!(drives[7]["port"], paths[3].as_str());
+    assert_eq!(drives[7]["state"], "IDLE");
+
+    let profile = crate::common::repo_path("profiles/lab-8x4m.yaml");
+    let profile = profile.to_str().unwrap();
+    let store = dir.join("store");
+    let store = store.to_str().unwrap();
+    let (code, out, err) = run(&[
+        "export", profile, "--rig", rig_arg, "--yes", "--store", store, "--json",
+    ]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    // What an ODrive keeps: the tension limit, as its current limit (1500 N through the
+    // winch: 1500 × 0.03 / (5 × 0.083) A); no names, no geometry.
+    let changes = v["plan"][0]["changes"].as_array().unwrap();
+    assert_eq!(changes.len(), 1, "{out}");
+    assert_eq!(changes[0]["key"], "tension.max");
+    assert!(v["plan"][0]["names"].as_array().unwrap().is_empty());
+    assert_eq!(
+        v["outcome"]["updated"].as_array().unwrap().len(),
+        8,
+        "{out}"
+    );
+    let backup = v["backup"].as_str().unwrap().to_owned();
+    let dry_run = || {
+        let (code, out, err) = run(&[
+            "export",
+            profile,
+            "--rig",
+            rig_arg,
+            "--dry-run",
+            "--json",
+            "--store",
+            store,
+        ]);
+        assert_eq!(code, Some(0), "{out}{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        (v, out)
+    };
+    let (v, out) = dry_run();
+    assert!(
+        v["plan"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|p| p["changes"].as_array().unwrap().is_empty()),
+        "a second export has nothing to write: {out}"
+    );
+    let (code, out, err) = run(&[
+        "export",
+        "--restore",
+        &backup,
+        "--rig",
+        rig_arg,
+        "--yes",
+        "--store",
+        store,
+        "--json",
+    ]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let (v, out) = dry_run();
+    assert_eq!(
+        v["plan"][0]["changes"][0]["current"]
+            .as_f64()
+            .map(|c| (c - 30.0 * 0.083 * 5.0 / 0.03).abs() < 1e-2),
+        Some(true),
+        "restored: {out}"
+    );
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}
