@@ -306,6 +306,12 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             }
         }
     }
+    // Step 1 plans with the reading noise the robot's last calibration estimated, where one
+    // did (wirecal plan --noise-from does the same).
+    app.planning_noise = app
+        .profiles
+        .iter()
+        .find_map(|(path, p)| p.estimated_length_sigma().map(|s| (path.clone(), s)));
     let mut initial = match restored {
         Some(r) => {
             let fx = resume::restore(&mut app, r);

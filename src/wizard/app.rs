@@ -486,6 +486,9 @@ pub struct App {
     /// then the robot's stored profiles, newest first. Step 1's `p` picks.
     pub profiles: Vec<(String, Profile)>,
     pub profile_choice: usize,
+    /// The reading noise (m, per wire) the robot's last calibration estimated, and the
+    /// profile that records it: step 1 plans with it instead of the profile's assumption.
+    pub planning_noise: Option<(String, Vec<f64>)>,
     pub wires: Vec<WinchLive>,
     pub pose_sensor: Option<SensedPose>,
     pub health: Vec<LinkHealth>,
@@ -585,6 +588,7 @@ impl App {
             reconfig,
             profiles: vec![(session_source.clone(), nominal.clone())],
             profile_choice: 0,
+            planning_noise: None,
             nominal,
             now: 0.0,
             notice: None,
@@ -659,9 +663,13 @@ impl App {
         };
         self.plan_job += 1;
         self.plan = PlanState::Planning;
+        let mut profile = self.nominal.clone();
+        if let Some((_, sigma)) = &self.planning_noise {
+            profile.set_length_sigma(sigma);
+        }
         Effect::Plan(Box::new(PlanRequest {
             job: self.plan_job,
-            profile: self.nominal.clone(),
+            profile,
             changes: self.reconfig.changes.clone(),
             pose_sigma,
             start,

@@ -1689,3 +1689,38 @@ fn unchanged_setpoints_are_repeated_once_a_second() {
     assert!((2..=4).contains(&held.len()), "3 s held: {held:?}");
     assert!(held.windows(2).all(|w| w[1] - w[0] >= 0.99), "{held:?}");
 }
+
+/// Step 1 plans with the reading noise the robot's last calibration estimated (from the
+/// profile store), and says so; without one, with the profile's own assumption.
+#[test]
+fn step_1_plans_with_the_noise_the_last_calibration_estimated() {
+    let mut a = app();
+    let plan_profile = |fx: Effect| match fx {
+        Effect::Plan(r) => r.profile,
+        other => panic!("{other:?}"),
+    };
+    let assumed = plan_profile(a.request_plan());
+    assert!(
+        assumed
+            .uncertainty
+            .iter()
+            .all(|u| u.length_sigma() == 0.001),
+        "{:?}",
+        assumed.uncertainty
+    );
+    let estimated = vec![4e-5; a.wire_count()];
+    a.planning_noise = Some((
+        "profiles/lab-8x4m/20261214T101010Z-field.yaml".into(),
+        estimated.clone(),
+    ));
+    let p = plan_profile(a.request_plan());
+    let used: Vec<f64> = p.uncertainty.iter().map(|u| u.length_sigma()).collect();
+    assert_eq!(used, estimated);
+    // The nominal itself is not changed (it is what the calibration starts from).
+    assert!(
+        a.nominal
+            .uncertainty
+            .iter()
+            .all(|u| u.length.is_none() || u.length == Some(0.001))
+    );
+}

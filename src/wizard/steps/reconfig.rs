@@ -195,6 +195,20 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
                 Span::styled("External pose   ", t.dim()),
                 Span::raw(app.poses.external.label()),
             ]));
+            if let Some((path, sigma)) = &app.planning_noise {
+                let worst = sigma.iter().copied().fold(0.0, f64::max);
+                lines.push(Line::from(vec![
+                    Span::styled("Reading noise   ", t.dim()),
+                    Span::raw(format!(
+                        "≤ {:.3} mm, estimated by {}",
+                        worst * 1e3,
+                        std::path::Path::new(path)
+                            .file_name()
+                            .map(|f| f.to_string_lossy().into_owned())
+                            .unwrap_or_else(|| path.clone())
+                    )),
+                ]));
+            }
             lines.push(Line::from(""));
             lines.push(Line::from(Span::styled(
                 "Predicted accuracy (worst 1σ, Cramér–Rao)",
