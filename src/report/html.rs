@@ -4,6 +4,11 @@
 //!
 //! Written as XHTML-compatible markup (every element closed, attributes quoted, only the
 //! five XML entities) so that an XML parser accepts it too.
+//!
+//! One file of about 800 lines because it is one document: one function per section, in
+//! the document's order, sharing the escaping and table helpers; split up, the order of the
+//! report would no longer be readable in one place. The drawing primitives are in
+//! [`super::svg`].
 
 use std::fmt::Write as _;
 

@@ -26,6 +26,10 @@
 //! (fed once before it is enabled: an enabled, unfed watchdog trips at once). When the host
 //! goes silent the drive disarms by itself, which is the point: nothing on the host side
 //! has to survive for the winch to stop. The adapter reports it as the `WATCHDOG` fault.
+//!
+//! One file of about 900 lines because it is one state machine: the handshake, the modes
+//! above, the polling schedule and the read-back all act on the same per-axis state and
+//! the same serial budget; the ASCII codec is apart, in [`super::odrive_ascii`].
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
