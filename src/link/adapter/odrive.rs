@@ -1,7 +1,9 @@
 //! The ODrive adapter (firmware 0.5.x, ASCII protocol: see [`super::odrive_ascii`] and
 //! <https://docs.odriverobotics.com/v/0.5.6/ascii-protocol.html>): one ODrive board on one
 //! serial port, its axes seen by the host as wirecal winch nodes at the addresses the rig
-//! gives them.
+//! gives them. One file of about 900 lines because it is one state machine: the handshake,
+//! the modes below, the polling schedule and the read-back all act on the same per-axis
+//! state and the same serial budget; the ASCII codec is apart, in [`super::odrive_ascii`].
 //!
 //! ODrive neither streams nor acknowledges: the adapter polls each axis (`f`, then `r` of
 //! the motor current, the axis error and state) at the rate the host asked for, within a
@@ -26,10 +28,6 @@
 //! (fed once before it is enabled: an enabled, unfed watchdog trips at once). When the host
 //! goes silent the drive disarms by itself, which is the point: nothing on the host side
 //! has to survive for the winch to stop. The adapter reports it as the `WATCHDOG` fault.
-//!
-//! One file of about 900 lines because it is one state machine: the handshake, the modes
-//! above, the polling schedule and the read-back all act on the same per-axis state and
-//! the same serial budget; the ASCII codec is apart, in [`super::odrive_ascii`].
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
