@@ -687,6 +687,23 @@ fn fit(o: &mut String, r: &Report) {
         }
         None => o.push_str("<p><b>Fit:</b> not computed (no joint stage).</p>"),
     }
+    // The noise per group of observations: assumed, estimated from the residuals, and
+    // which the weights and the ±1σ used.
+    if let Some(n) = &s.noise {
+        let _ = write!(
+            o,
+            "<p class=\"keep\"><b>Noise</b> ({}):</p><ul>",
+            match n.mode {
+                crate::calib::Noise::Estimated =>
+                    "estimated from the residuals; the weights and the ±1σ use it",
+                crate::calib::Noise::Assumed => "as given; the weights and the ±1σ use it",
+            }
+        );
+        for line in n.lines() {
+            let _ = write!(o, "<li>{}</li>", esc(&line));
+        }
+        o.push_str("</ul>");
+    }
     let id = &s.identifiability;
     let _ = write!(
         o,

@@ -317,6 +317,31 @@ fn every_recorded_session_reports_its_profile() {
         if let Some(sha) = sha {
             assert!(html.contains(&sha), "{name}: no session SHA-256 {sha}");
         }
+        // The estimated noise, as the calibrated profile records it.
+        assert!(
+            html.contains("<b>Noise</b> (estimated from the residuals"),
+            "{name}: no noise section"
+        );
+        let li = html
+            .split("<li>cable readings")
+            .nth(1)
+            .unwrap_or_else(|| panic!("{name}: no reading noise line"));
+        let text = li
+            .split("estimated ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .unwrap_or_else(|| panic!("{name}: no estimated reading σ in {li:.120}"));
+        let shown: f64 = text.parse().unwrap();
+        // Shown to its uncertainty's first digit: within half of the last digit shown.
+        let decimals = text.split('.').nth(1).map_or(0, str::len) as i32;
+        let recorded = expected
+            .estimated_length_sigma()
+            .expect("the profile's noise")[0]
+            * 1e3;
+        assert!(
+            (shown - recorded).abs() <= 0.5001 * 10f64.powi(-decimals),
+            "{name}: reading σ {text} mm in the report, {recorded} mm in the profile"
+        );
     }
 }
 
