@@ -119,6 +119,44 @@ impl Tmux {
         self.wait_for("idle (holding)", 30);
     }
 
+    fn wait_for_step(&self, title: &str) {
+        self.wait_for(title, 30);
+    }
+
+    /// Step 3 on the simulated operator: every wire attached by hand under impedance
+    /// (`i`, pull, attach, confirm), then pretensioned; on to step 4.
+    fn attach_all(&self, wires: usize, seconds: u64) {
+        self.wait_for_step("3. Wire attachment");
+        for w in 1..=wires {
+            self.keys(&["i", "p", "a"]);
+            self.wait_for(&format!("w{w}: attachment detected"), seconds);
+            self.keys(&["Enter"]);
+        }
+        self.keys(&["t"]);
+        self.wait_for(&format!("{wires} of {wires} attached, pretensioned"), 30);
+        self.keys(&["Tab"]);
+        self.wait_for_step("4. Pose sequence");
+    }
+
+    /// Jog to each of `poses` and capture it.
+    fn capture(&self, poses: std::ops::RangeInclusive<usize>, seconds: u64) {
+        for p in poses {
+            self.keys(&["g", "Enter"]);
+            self.wait_for(&format!("captured p{p} "), seconds);
+        }
+    }
+
+    /// Step 4 → 5: calibrate, accept, and write the profile in step 6.
+    fn calibrate_and_write(&self) {
+        self.keys(&["Tab"]);
+        self.wait_for_step("5. Calibration");
+        self.wait_for("a accepts", 180);
+        self.keys(&["a"]);
+        self.wait_for_step("6. Export");
+        self.keys(&["w"]);
+        self.wait_for("written ", 20);
+    }
+
     fn wait_gone(&self, seconds: u64) {
         let start = Instant::now();
         while self.alive() {
@@ -136,6 +174,28 @@ impl Drop for Tmux {
             .args(["-L", &self.socket, "kill-server"])
             .output();
     }
+}
+
+/// Every anchor and offset of the profile written in `dir` within 5 mm of the lab scenario's
+/// truth (printed per wire, `label` first); the profile.
+fn written_profile_near_the_truth(dir: &Path, label: &str) -> Profile {
+    let written = profiles_in(dir);
+    assert_eq!(written.len(), 1, "{written:?}");
+    let profile = Profile::load(&written[0]).unwrap();
+    let truth = crate::wizard_util::scenario().truth;
+    for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
+        let da = (w.anchor - t.anchor).norm();
+        let doff = (w.offset - t.offset).abs();
+        eprintln!(
+            "{label}{}: anchor error {:.2} mm, offset error {:.2} mm",
+            w.name,
+            da * 1e3,
+            doff * 1e3
+        );
+        assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
+        assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
+    }
+    profile
 }
 
 fn tmux_available() -> bool {
@@ -181,16 +241,7 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.wait_for("Poses to hold   12", 20);
     // 1 → 2 → 3.
     t.keys(&["Tab", "Tab"]);
-    t.wait_for("3. Wire attachment", 30);
-    for w in 1..=8 {
-        t.keys(&["i", "p", "a"]);
-        t.wait_for(&format!("w{w}: attachment detected"), 20);
-        t.keys(&["Enter"]);
-    }
-    t.keys(&["t"]);
-    t.wait_for("8 of 8 attached, pretensioned", 30);
-    t.keys(&["Tab"]);
-    t.wait_for("4. Pose sequence", 30);
+    t.attach_all(8, 20);
     for p in 1..=6 {
         t.keys(&["g", "Enter"]);
         t.wait_for(&format!("captured p{p} "), 60);
@@ -229,17 +280,8 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.wait_for("w1 IDLE", 20);
     t.wait_for("next   p7", 60);
     t.retension();
-    for p in 7..=12 {
-        t.keys(&["g", "Enter"]);
-        t.wait_for(&format!("captured p{p} "), 60);
-    }
-    t.keys(&["Tab"]);
-    t.wait_for("5. Calibration", 30);
-    t.wait_for("a accepts", 180);
-    t.keys(&["a"]);
-    t.wait_for("6. Export", 30);
-    t.keys(&["w"]);
-    t.wait_for("written ", 20);
+    t.capture(7..=12, 60);
+    t.calibrate_and_write();
     t.keys(&["p"]);
     t.wait_for("push into the controllers?", 30);
     t.keys(&["y"]);
@@ -252,29 +294,14 @@ fn a_whole_commissioning_on_the_built_in_sim_recovers_the_true_geometry() {
     t.keys(&["q"]);
     t.wait_gone(20);
 
-    let written = profiles_in(&out.join("lab-8x4m"));
-    assert_eq!(written.len(), 1, "{written:?}");
-    let profile = Profile::load(&written[0]).unwrap();
-    assert_eq!(profile.label, "recommissioning");
-    assert!(profile.calibration.is_some());
     // The scenario moved three anchors by 13 to 23 cm and re-homed w6 by 35 cm. The plan
     // predicts at most 8 mm 1σ assuming the profile's default 1 mm reading noise; the
     // scenario's readings carry 0.2 mm and each sample averages a 1 s dwell at 50 Hz, as it
     // does the pose sensor's 0.5 mm / 1 mrad, so the 1σ here is well under a millimetre
     // (runs land within 1 mm). 5 mm is many σ, yet a twentieth of the smallest move.
-    let truth = crate::wizard_util::scenario().truth;
-    for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
-        let da = (w.anchor - t.anchor).norm();
-        let doff = (w.offset - t.offset).abs();
-        eprintln!(
-            "{}: anchor error {:.2} mm, offset error {:.2} mm",
-            w.name,
-            da * 1e3,
-            doff * 1e3
-        );
-        assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
-        assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
-    }
+    let profile = written_profile_near_the_truth(&out.join("lab-8x4m"), "");
+    assert_eq!(profile.label, "recommissioning");
+    assert!(profile.calibration.is_some());
     // The journal holds every sample.
     let journals = std::fs::read_dir(out.join("sessions"))
         .unwrap()
@@ -464,45 +491,12 @@ fn a_whole_commissioning_on_simulated_odrive_winches_recovers_the_true_geometry(
     t.wait_for("watchdog ok", 30);
     t.wait_for("Poses to hold   12", 60);
     t.keys(&["Tab", "Tab"]);
-    t.wait_for("3. Wire attachment", 30);
-    for w in 1..=8 {
-        t.keys(&["i", "p", "a"]);
-        t.wait_for(&format!("w{w}: attachment detected"), 30);
-        t.keys(&["Enter"]);
-    }
-    t.keys(&["t"]);
-    t.wait_for("8 of 8 attached, pretensioned", 30);
-    t.keys(&["Tab"]);
-    t.wait_for("4. Pose sequence", 30);
-    for p in 1..=12 {
-        t.keys(&["g", "Enter"]);
-        t.wait_for(&format!("captured p{p} "), 90);
-    }
-    t.keys(&["Tab"]);
-    t.wait_for("5. Calibration", 30);
-    t.wait_for("a accepts", 180);
-    t.keys(&["a"]);
-    t.wait_for("6. Export", 30);
-    t.keys(&["w"]);
-    t.wait_for("written ", 20);
+    t.attach_all(8, 30);
+    t.capture(1..=12, 90);
+    t.calibrate_and_write();
     t.keys(&["q"]);
     t.wait_gone(20);
-    let written = profiles_in(&out.join("lab-8x4m"));
-    assert_eq!(written.len(), 1, "{written:?}");
-    let profile = Profile::load(&written[0]).unwrap();
-    let truth = crate::wizard_util::scenario().truth;
-    for (w, t) in profile.robot.wires.iter().zip(&truth.wires) {
-        let da = (w.anchor - t.anchor).norm();
-        let doff = (w.offset - t.offset).abs();
-        eprintln!(
-            "odrive {}: anchor error {:.2} mm, offset error {:.2} mm",
-            w.name,
-            da * 1e3,
-            doff * 1e3
-        );
-        assert!(da < 0.005, "{}: anchor off by {da} m", w.name);
-        assert!(doff < 0.005, "{}: offset off by {doff} m", w.name);
-    }
+    written_profile_near_the_truth(&out.join("lab-8x4m"), "odrive ");
     let _ = std::fs::remove_dir_all(&out);
 }
 
