@@ -14,7 +14,9 @@ use wirecal::model::Sample;
 use wirecal::profile::Profile;
 use wirecal::rng::Rng;
 
-fn lab_samples(truth: &Profile, count: usize, noise: Noise, seed: u64) -> Vec<Sample> {
+/// `count` samples of the lab robot in a box about its centre, with `noise` (also used by
+/// the noise-estimation tests).
+pub(crate) fn lab_samples(truth: &Profile, count: usize, noise: Noise, seed: u64) -> Vec<Sample> {
     let mut rng = Rng::new(seed);
     let poses = synth::poses_in_box(
         &truth.robot,

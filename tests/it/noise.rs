@@ -4,7 +4,7 @@
 
 use crate::common::{repo_path, shipped_profile};
 use nalgebra::Vector3;
-use wirecal::calib::synth::{self, Noise as SynthNoise};
+use wirecal::calib::synth::Noise as SynthNoise;
 use wirecal::calib::{Layout, Loss, Noise, Options, PoseSigma, Problem, Solution, Stage, solve};
 use wirecal::model::Sample;
 use wirecal::profile::Profile;
@@ -15,24 +15,11 @@ const FREE: &str = "anchors,offsets";
 const TRACKER: (f64, f64) = (1e-4, 2e-4);
 
 fn samples(truth: &Profile, count: usize, reading: f64, seed: u64) -> Vec<Sample> {
-    let mut rng = Rng::new(seed);
-    let poses = synth::poses_in_box(
-        &truth.robot,
-        Vector3::new(0.0, 0.0, 1.3),
-        Vector3::new(1.2, 0.9, 0.6),
-        0.3,
-        count,
-        &mut rng,
-    );
     let noise = SynthNoise {
         reading,
         external: Some(TRACKER),
     };
-    poses
-        .iter()
-        .enumerate()
-        .map(|(j, p)| synth::sample(&truth.robot, &format!("p{j}"), p, &noise, &mut rng).unwrap())
-        .collect()
+    crate::calibration::lab_samples(truth, count, noise, seed)
 }
 
 /// Calibrate from a nominal 2 cm off the truth, the profile stating 1 mm for the readings.
