@@ -5,7 +5,8 @@
 use nalgebra::DMatrix;
 
 use super::counts::equation_count;
-use super::normal::{pseudo_inverse, reduce};
+use super::dense;
+use super::normal::{pseudo_inverse, reduce_reusing};
 use super::problem::{self, Estimate, Problem};
 use super::report::Fit;
 
@@ -54,6 +55,34 @@ pub struct Information {
 }
 
 impl Information {
+    /// Let this information stand for `est`, an estimate a negligible step away from where
+    /// it was taken (the joint stage's converged last step), whose reading residuals `res`
+    /// (m) are known. The residuals become those at `est`, so the noise estimate sees the
+    /// estimate's own; the derivatives, robust weights and the reduced system stay those of
+    /// the linearisation point, which differ from those at `est` in the step's order (the
+    /// seventh digit of a 1σ), far below their own uncertainty.
+    pub(crate) fn stands_for(&mut self, problem: &Problem, est: &Estimate, res: &[Vec<f64>]) {
+        let n = problem.wires();
+        for (rows, r) in self.lin.rows.chunks_mut(n.max(1)).zip(res) {
+            for ((row, &v), s) in rows.iter_mut().zip(r).zip(&problem.length_sigma) {
+                row.residual = v;
+                row.z = v / s;
+            }
+        }
+        for (j, (prior, pose)) in self.lin.pose_priors.iter_mut().zip(&est.poses).enumerate() {
+            if let (Some(prior), Some(now)) = (prior, problem::pose_prior(problem, j, pose)) {
+                prior.z = now.z;
+            }
+        }
+        let dev = problem.deviation(&est.robot);
+        for (prior, d) in self.lin.param_priors.iter_mut().zip(dev) {
+            if let Some((z, inv)) = prior {
+                *z = d * *inv;
+            }
+        }
+        self.at = est.clone();
+    }
+
     /// 1σ of the free parameters at this estimate (computed once).
     pub(crate) fn sigma(&mut self) -> Vec<Option<f64>> {
         if self.sigma.is_none() {
@@ -78,7 +107,9 @@ impl Information {
         if self.covariance.is_none() {
             let c = match self.inverse_factor() {
                 // S⁻¹ = L⁻ᵀ L⁻¹.
-                Some(l_inv) if l_inv.iter().all(|v| v.is_finite()) => l_inv.tr_mul(l_inv),
+                Some(l_inv) if l_inv.iter().all(|v| v.is_finite()) => {
+                    dense::inverse_from_inverse_factor(l_inv)
+                }
                 _ => pseudo_inverse(&self.red.s),
             };
             self.covariance = Some(c);
@@ -94,11 +125,14 @@ pub(crate) fn information<'a>(
 ) -> Result<&'a mut Information, problem::AtSample> {
     let fresh = cache.as_ref().is_some_and(|c| c.at == *est);
     if !fresh {
-        // The stale linearisation goes first: two at once would double the peak memory
-        // (about 10 kB a pose with 64 wires).
-        *cache = None;
-        let lin = problem::linearise(problem, est)?;
-        let red = reduce(problem, &lin, 0.0, true);
+        // The stale linearisation's rows are reused, not kept beside the new ones: two at
+        // once would double the peak memory (about 10 kB a pose with 64 wires).
+        let (lin, red) = match cache.take() {
+            Some(c) => (Some(c.lin), Some(c.red)),
+            None => (None, None),
+        };
+        let lin = problem::linearise_reusing(problem, est, lin)?;
+        let red = reduce_reusing(problem, &lin, 0.0, true, red);
         *cache = Some(Information {
             at: est.clone(),
             lin,
@@ -132,11 +166,7 @@ pub fn sigma_from_information(s: &DMatrix<f64>) -> Vec<Option<f64>> {
 
 /// `L⁻¹` for the Cholesky factor of `s`, if it has one.
 fn inverse_factor(s: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let p = s.nrows();
-    s.clone()
-        .cholesky()?
-        .l()
-        .solve_lower_triangular(&DMatrix::identity(p, p))
+    dense::cholesky(s).map(|l| dense::lower_inverse(&l))
 }
 
 /// (S⁻¹)_kk is the squared norm of column k of L⁻¹: no need for the whole inverse.

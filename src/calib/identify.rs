@@ -148,7 +148,7 @@ fn spectrum(scaled: &DMatrix<f64>) -> (Vec<f64>, bool) {
     if p <= FULL_SPECTRUM {
         return full(scaled);
     }
-    let Some(chol) = scaled.clone().cholesky() else {
+    let Some(chol) = super::dense::cholesky(scaled) else {
         return full(scaled);
     };
     // Largest: power iteration (the scaled matrix has unit diagonal, so λ_max ∈ [1, P]).
@@ -176,7 +176,8 @@ fn spectrum(scaled: &DMatrix<f64>) -> (Vec<f64>, bool) {
         }
     });
     for _ in 0..12 {
-        q = chol.solve(&q).qr().q();
+        super::dense::solve_columns(&chol, &mut q);
+        q = q.qr().q();
     }
     let ritz = (q.transpose() * scaled * &q).symmetric_eigenvalues();
     let mut small: Vec<f64> = ritz.iter().map(|l| l.max(0.0).sqrt()).collect();
@@ -206,7 +207,7 @@ fn weakest_directions(
     // path, where cost does not matter) the full decomposition gives clean vectors.
     let smallest = values.last().map(|v| v * v).unwrap_or(0.0);
     let chol = if smallest > UNOBSERVABLE * UNOBSERVABLE * max {
-        scaled.clone().cholesky()
+        super::dense::cholesky(scaled)
     } else {
         None
     };
@@ -223,7 +224,7 @@ fn weakest_directions(
             }
         });
         for _ in 0..12 {
-            x = chol.solve(&x);
+            super::dense::solve_columns(&chol, &mut x);
             x = x.qr().q();
         }
         let t = x.transpose() * scaled * &x;

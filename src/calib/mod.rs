@@ -10,6 +10,7 @@
 pub mod bounded;
 mod counts;
 pub mod covariance;
+mod dense;
 pub mod error;
 mod gauge;
 pub mod identify;

@@ -27,6 +27,9 @@ pub struct Reduced {
     pub pose_inverse: Vec<Matrix6<f64>>,
     /// Gradient of each pose block.
     pub pose_gradient: Vec<Vector6<f64>>,
+    /// The elimination's per-thread buffers, kept for the next reduction of the same
+    /// problem ([`reduce_reusing`]): megabytes that would otherwise be faulted in again.
+    scratch: Vec<ChunkPart>,
 }
 
 /// Marquardt damping: scale the diagonal by `1 + λ`, keeping a floor so that a direction with
@@ -116,11 +119,23 @@ pub fn reduce(
     lambda: f64,
     with_pose_priors: bool,
 ) -> Reduced {
-    reduce_on(problem, lin, lambda, with_pose_priors, None, None)
+    reduce_on(problem, lin, lambda, with_pose_priors, None, None, None)
+}
+
+/// [`reduce`] with the buffers of a `spare` reduced system that is no longer needed (the
+/// joint stage reduces once an iteration).
+pub fn reduce_reusing(
+    problem: &Problem,
+    lin: &Linearisation,
+    lambda: f64,
+    with_pose_priors: bool,
+    spare: Option<Reduced>,
+) -> Reduced {
+    reduce_on(problem, lin, lambda, with_pose_priors, None, None, spare)
 }
 
 /// [`reduce`] on `threads` threads (`None`: as many as the work is worth), `chunk` poses at
-/// a time (`None`: as many as [`chunk_poses`] allows).
+/// a time (`None`: as many as [`chunk_poses`] allows), reusing the buffers of `spare`.
 pub(crate) fn reduce_on(
     problem: &Problem,
     lin: &Linearisation,
@@ -128,6 +143,7 @@ pub(crate) fn reduce_on(
     with_pose_priors: bool,
     threads: Option<usize>,
     chunk: Option<usize>,
+    spare: Option<Reduced>,
 ) -> Reduced {
     let p = problem.layout.count;
     let n = problem.wires();
@@ -148,12 +164,25 @@ pub(crate) fn reduce_on(
     let chunk = chunk
         .unwrap_or_else(|| chunk_poses(n))
         .clamp(1, samples.max(1));
+    let (mut scratch, mut pose_inverse, mut pose_gradient) = match spare {
+        Some(r) => (r.scratch, r.pose_inverse, r.pose_gradient),
+        None => Default::default(),
+    };
     // Per thread: its share of a chunk's poses (written by it, then read by all).
+    let stride = chunk.div_ceil(threads);
     let parts: Vec<RwLock<ChunkPart>> = (0..threads)
-        .map(|_| RwLock::new(ChunkPart::new(n, pairs.len(), chunk.div_ceil(threads))))
+        .map(|_| {
+            let part = scratch
+                .pop()
+                .filter(|p| p.fits(n, pairs.len(), stride))
+                .unwrap_or_else(|| ChunkPart::new(n, pairs.len(), stride));
+            RwLock::new(part)
+        })
         .collect();
-    let mut pose_inverse = Vec::with_capacity(samples);
-    let mut pose_gradient = Vec::with_capacity(samples);
+    pose_inverse.clear();
+    pose_inverse.reserve(samples);
+    pose_gradient.clear();
+    pose_gradient.reserve(samples);
     // Per thread: the accumulators of its share of the pairs.
     let share = |t: usize| (pairs.len() * t / threads)..(pairs.len() * (t + 1) / threads);
     let barrier = Barrier::new(threads);
@@ -276,6 +305,13 @@ pub(crate) fn reduce_on(
         b,
         pose_inverse,
         pose_gradient,
+        scratch: parts
+            .into_iter()
+            .map(|p| {
+                p.into_inner()
+                    .unwrap_or_else(|poisoned| poisoned.into_inner())
+            })
+            .collect(),
     }
 }
 
@@ -317,6 +353,14 @@ impl ChunkPart {
             pose_inverse: vec![Matrix6::zeros(); stride],
             pose_gradient: vec![Vector6::zeros(); stride],
         }
+    }
+
+    /// Whether this part has the shape [`ChunkPart::new`] would give (every slot a chunk
+    /// uses is written before it is read, so a reused part needs no clearing).
+    fn fits(&self, wires: usize, pairs: usize, stride: usize) -> bool {
+        self.stride == stride
+            && self.coupling.len() == pairs * stride
+            && self.by_wire.len() == wires * stride
     }
 
     /// Eliminate the poses `poses`: their inverse blocks, gradients and couplings.
@@ -491,8 +535,8 @@ pub const RANK_TOLERANCE: f64 = 1e-12;
 /// Minimum-norm solution of `H x = r` for a symmetric positive semi-definite `H`, and
 /// whether `H` was singular (a direction the data does not determine is left unchanged).
 pub fn solve_psd(h: &DMatrix<f64>, r: &DVector<f64>) -> (DVector<f64>, bool) {
-    if let Some(c) = h.clone().cholesky() {
-        let x = c.solve(r);
+    if let Some(l) = super::dense::cholesky(h) {
+        let x = super::dense::solve(&l, r);
         if x.iter().all(|v| v.is_finite()) {
             return (x, false);
         }
@@ -574,17 +618,33 @@ pub(crate) mod tests {
     #[test]
     fn the_reduction_is_bit_identical_for_any_number_of_threads() {
         let (problem, lin) = lab_linearisation();
-        let one = reduce_on(&problem, &lin, 1e-3, true, Some(1), None);
+        let one = reduce_on(&problem, &lin, 1e-3, true, Some(1), None, None);
         // Chunks of 7 poses: the accumulators and the pose order carried across chunks
         // (the default chunk holds every pose of this small problem).
         for chunk in [None, Some(7)] {
             for threads in [1, 2, 3, 7] {
-                let many = reduce_on(&problem, &lin, 1e-3, true, Some(threads), chunk);
+                let many = reduce_on(&problem, &lin, 1e-3, true, Some(threads), chunk, None);
                 let what = format!("{threads} threads, chunk {chunk:?}");
                 assert_eq!(one.s, many.s, "{what}");
                 assert_eq!(one.b, many.b, "{what}");
                 assert_eq!(one.pose_inverse, many.pose_inverse, "{what}");
                 assert_eq!(one.pose_gradient, many.pose_gradient, "{what}");
+                // Reusing the buffers of another reduction (other damping, so every buffer
+                // holds other values) changes nothing either.
+                let stale = reduce_on(&problem, &lin, 0.5, false, Some(threads), chunk, None);
+                let reused = reduce_on(
+                    &problem,
+                    &lin,
+                    1e-3,
+                    true,
+                    Some(threads),
+                    chunk,
+                    Some(stale),
+                );
+                assert_eq!(one.s, reused.s, "{what}, reused");
+                assert_eq!(one.b, reused.b, "{what}, reused");
+                assert_eq!(one.pose_inverse, reused.pose_inverse, "{what}, reused");
+                assert_eq!(one.pose_gradient, reused.pose_gradient, "{what}, reused");
             }
         }
     }
@@ -592,7 +652,7 @@ pub(crate) mod tests {
     #[test]
     fn the_reduction_matches_the_dense_schur_complement() {
         let (problem, lin) = lab_linearisation();
-        let red = reduce_on(&problem, &lin, 0.0, true, Some(2), Some(7));
+        let red = reduce_on(&problem, &lin, 0.0, true, Some(2), Some(7), None);
         // S = H_θθ − Σ_j H_θx,j H_xx,j⁻¹ H_xθ,j and b = b_θ − Σ_j H_θx,j H_xx,j⁻¹ g_j, built
         // from dense per-pose blocks.
         let (mut s, mut b) = parameter_system(&problem, &lin, |_| true);

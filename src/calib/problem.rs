@@ -441,6 +441,17 @@ pub fn pose_prior(problem: &Problem, j: usize, pose: &Pose) -> Option<PosePrior>
 
 /// Linearise the whole problem at `est` (the samples on all cores).
 pub fn linearise(problem: &Problem, est: &Estimate) -> Result<Linearisation, AtSample> {
+    linearise_reusing(problem, est, None)
+}
+
+/// [`linearise`] into the rows of a `spare` linearisation that is no longer needed: the joint
+/// stage linearises once an iteration, and a fresh buffer of some 150 bytes a reading would
+/// be faulted in page by page each time (a third of the process's time at 1000 poses).
+pub fn linearise_reusing(
+    problem: &Problem,
+    est: &Estimate,
+    spare: Option<Linearisation>,
+) -> Result<Linearisation, AtSample> {
     let n = problem.wires();
     let empty = ReadingRow {
         z: 0.0,
@@ -449,7 +460,9 @@ pub fn linearise(problem: &Problem, est: &Estimate) -> Result<Linearisation, AtS
         weight: 0.0,
         residual: 0.0,
     };
-    let mut rows = vec![empty; problem.samples.len() * n];
+    let mut rows = spare.map(|l| l.rows).unwrap_or_default();
+    rows.clear();
+    rows.resize(problem.samples.len() * n, empty);
     let gravity = &est.robot.platform.gravity;
     parallel::fill(&mut rows, n, n * 2 * READING_WORK, |j, out| {
         let (sample, pose) = (&problem.samples[j], &est.poses[j]);

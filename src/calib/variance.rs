@@ -332,21 +332,28 @@ fn leverages(
     let mut g = DMatrix::zeros(n, n);
     let mut y = nalgebra::OMatrix::<f64, nalgebra::Dyn, nalgebra::U6>::zeros(n);
     let mut q = y.clone();
+    let p = cov.nrows();
+    let mut x = vec![0.0; p];
     for (o, j) in (first..first + readings.len() / n.max(1)).enumerate() {
         let rows = &lin.rows[j * n..(j + 1) * n];
         let m = red.pose_inverse[j];
         for i in 0..n {
             let (si, pi) = (layout.start[i], layout.free[i].len());
-            let ai = &rows[i].params[..pi];
+            // `x = S⁻¹ B_i a_i` from wire i's block on (S⁻¹ is symmetric, so the rows below
+            // its block are enough for the pairs k ≥ i): whole columns of the column-major
+            // S⁻¹ scaled and added, which vectorises, then one short dot product per pair.
+            let x = &mut x[si..];
+            x.fill(0.0);
+            for (u, &a) in rows[i].params[..pi].iter().enumerate() {
+                super::dense::axpy(x, a, &cov.as_slice()[(si + u) * p + si..(si + u + 1) * p]);
+            }
             for k in i..n {
                 let (sk, pk) = (layout.start[k], layout.free[k].len());
-                let mut v = 0.0;
-                // Down the columns of S⁻¹ (column-major storage; it is symmetric).
-                for (col, &b) in (sk..sk + pk).zip(&rows[k].params[..pk]) {
-                    let at = col * cov.nrows() + si;
-                    let column = &cov.as_slice()[at..at + pi];
-                    v += b * column.iter().zip(ai).map(|(c, a)| c * a).sum::<f64>();
-                }
+                let v: f64 = x[sk - si..sk - si + pk]
+                    .iter()
+                    .zip(&rows[k].params[..pk])
+                    .map(|(x, b)| x * b)
+                    .sum();
                 g[(i, k)] = v;
                 g[(k, i)] = v;
             }

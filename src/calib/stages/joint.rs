@@ -64,7 +64,7 @@ pub(super) fn run(
                     lambda *= (1.0 / 3.0f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
                     lambda = lambda.max(1e-15);
                     nu = 2.0;
-                    accepted = Some((trial, c, step.norm(), res));
+                    accepted = Some((trial, c, step.norm(), res, predicted));
                     break;
                 }
                 _ => {
@@ -73,7 +73,7 @@ pub(super) fn run(
                 }
             }
         }
-        let Some((next, new_cost, step_norm, res)) = accepted else {
+        let Some((next, new_cost, step_norm, res, predicted)) = accepted else {
             run.no_improvement();
             break;
         };
@@ -83,6 +83,17 @@ pub(super) fn run(
             || cost - new_cost <= t.joint_chi2.max(1e-12 * cost)
             || run.exact(new_cost);
         cost = new_cost;
+        // A last step the data cannot tell from none (the model's decrease below the
+        // tolerance) leaves the information where it was taken standing for the estimate it
+        // reached: the 1σ and the noise estimate then do not linearise and reduce the whole
+        // problem once more (a quarter of the stage at 1000 poses) for a difference in the
+        // seventh digit.
+        if done
+            && predicted <= t.joint_chi2
+            && let Some(info) = cache.as_mut()
+        {
+            info.stands_for(problem, est, &res);
+        }
         if run.iterated(iteration, new_cost, step_norm, &res, done) {
             break;
         }
