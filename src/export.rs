@@ -39,6 +39,9 @@ pub fn controller_values(profile: &Profile, wire: usize) -> Vec<(&'static str, f
         (keys::ATTACHMENT_Z, w.attachment.z),
         (keys::TENSION_MIN, w.tension.min),
         (keys::TENSION_MAX, w.tension.max),
+        // A drive that keeps its direction (a moteus) is to report its position growing as
+        // cable pays out, so that with `encoder.offset` it reports the calibrated length.
+        (keys::DRIVE_DIRECTION, 1.0),
     ]
 }
 
@@ -97,14 +100,16 @@ pub struct ControllerState {
     pub keeps_no_names: bool,
 }
 
-/// The parameters a backup keeps: every standard key but the node's address.
-pub const BACKUP_KEYS: [&str; 16] = {
-    let mut out = [""; 16];
+/// The parameters a backup keeps: every standard key but the node's address, and the
+/// optional ones.
+pub const BACKUP_KEYS: [&str; 17] = {
+    let mut out = [""; 17];
     let mut i = 0;
     while i < 16 {
         out[i] = keys::ALL[i];
         i += 1;
     }
+    out[16] = keys::OPTIONAL[0];
     out
 };
 

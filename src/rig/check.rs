@@ -288,22 +288,29 @@ fn check_moteus(
     };
     for (i, (d, r)) in drives.iter().zip(&mut out).enumerate() {
         let Some(m) = d.mechanics else { continue };
-        let answered = adapter
-            .identity(i)
-            .ok()
-            .flatten()
-            .zip(adapter.query(i).ok().flatten());
-        let Some(((serial, firmware), q)) = answered else {
-            problems.push(format!(
+        let silent = || {
+            format!(
                 "wire {}: moteus CAN id {} does not answer through the fdcanusb on {}",
                 d.wire,
                 d.axis,
                 port.display()
-            ));
+            )
+        };
+        let Some((serial, firmware)) = adapter.identity(i).ok().flatten() else {
+            problems.push(silent());
             continue;
         };
         r.serial = Some(serial);
         r.firmware = Some(firmware);
+        // Without its output sign and offset nothing it reports can be read as cable.
+        if let Err(e) = adapter.read_output_frame(i) {
+            problems.push(format!("wire {}: moteus CAN id {}: {e}", d.wire, d.axis));
+            continue;
+        }
+        let Some(q) = adapter.query(i).ok().flatten() else {
+            problems.push(silent());
+            continue;
+        };
         r.length = Some(m.length_from_turns(q.position));
         r.tension = adapter.tension(i, &q);
         r.tension_source = Some(match d.tension_sensor {

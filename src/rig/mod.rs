@@ -435,16 +435,19 @@ impl Rig {
                     specs.push(PortSpec::Transport(Box::new(adapter)));
                 }
                 DriveKind::Moteus => {
-                    let axes: Vec<MoteusAxis> = on_port
+                    let (wires_on_port, axes): (Vec<&str>, Vec<MoteusAxis>) = on_port
                         .filter_map(|d| {
-                            Some(MoteusAxis {
-                                address: address(&d.wire),
-                                can_id: u8::try_from(d.axis).ok()?,
-                                mechanics: d.mechanics?,
-                                tension_sensor: d.tension_sensor,
-                            })
+                            Some((
+                                d.wire.as_str(),
+                                MoteusAxis {
+                                    address: address(&d.wire),
+                                    can_id: u8::try_from(d.axis).ok()?,
+                                    mechanics: d.mechanics?,
+                                    tension_sensor: d.tension_sensor,
+                                },
+                            ))
                         })
-                        .collect();
+                        .unzip();
                     // An fdcanusb is not waited for: it is on the host, not at the winch.
                     let adapter = MoteusAdapter::open(&config, &axes).map_err(|e| {
                         RigError(format!(
@@ -458,6 +461,7 @@ impl Rig {
                             }
                         ))
                     })?;
+                    let adapter = self.with_output_frames(adapter, &wires_on_port, &port)?;
                     specs.push(PortSpec::Transport(Box::new(adapter)));
                 }
             }
@@ -468,6 +472,32 @@ impl Rig {
             specs.push(PortSpec::Serial(SerialConfig::new(p.port.clone(), p.baud)));
         }
         Ok(specs)
+    }
+
+    /// Read every moteus controller's output sign and offset before the link starts, so that
+    /// a controller configured in a way the adapter cannot map is named here, with its wire,
+    /// controller and key. One that does not answer is left to the link (its `HELLO`).
+    fn with_output_frames(
+        &self,
+        mut adapter: MoteusAdapter,
+        wires: &[&str],
+        port: &Path,
+    ) -> Result<MoteusAdapter, RigError> {
+        use crate::link::adapter::moteus::OutputFrameError;
+        for (i, wire) in wires.iter().enumerate() {
+            match adapter.read_output_frame(i) {
+                Ok(_) | Err(OutputFrameError::NoAnswer { .. }) => {}
+                Err(e) => {
+                    let id = self.drive(wire).map_or(0, |d| d.axis);
+                    return Err(RigError(format!(
+                        "{}: wire {wire}: moteus CAN id {id} on {}: {e}",
+                        self.source,
+                        port.display()
+                    )));
+                }
+            }
+        }
+        Ok(adapter)
     }
 
     /// The rig file's text (`format: wirecal-rig/1`); reads back as this rig.

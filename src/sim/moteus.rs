@@ -17,6 +17,18 @@
 //! analog input's register, the cable's true tension through the load cell's scale and
 //! offset, with a load cell's own noise ([`SIM_LOAD_CELL_NOISE`]) and clamped to the ADC's
 //! range 0–1 as the real input is.
+//!
+//! The reported output position follows `motor_position.output.sign` and `.offset` as the
+//! firmware applies them (mjbots' moteus `fw/motor_position.h`, `ISR_UpdateOutput`; the
+//! reference's "motor_position.output.offset/sign"): position = sign × (raw + offset), where
+//! raw is the output position with sign 1 and offset 0; velocity and torque (reported and
+//! commanded) are signed the same way (`fw/bldc_servo.h`: the PID's torque and the measured
+//! q current are multiplied by the sign). Writing either value (`conf set`, `conf load`)
+//! resets the position tracking as the firmware's `HandleConfigUpdate` does: the position
+//! starts again from the absolute encoder, within half an output revolution, losing whole
+//! turns. `d exact`, `d nearest` and `d cfg-set-output` (the reference's diagnostic
+//! protocol, "d exact", "d nearest", "d cfg-set-output"; `fw/board_debug.cc`) set it again.
+//! A simulated controller powers on as though referenced: its position is the raw one.
 
 use std::sync::{Arc, Mutex, MutexGuard};
 
@@ -52,6 +64,11 @@ pub const SIM_CONFIG: [(&str, f64); 3] = [
     ("servo.default_timeout_s", SIM_WATCHDOG_TIMEOUT),
 ];
 
+/// The output position's sign and offset (reference.md "motor_position.output.offset/sign":
+/// the offset in output revolutions, the sign −1 or 1), as they leave the factory.
+pub const OUTPUT_SIGN: &str = "motor_position.output.sign";
+pub const OUTPUT_OFFSET: &str = "motor_position.output.offset";
+
 /// The mode of each aux pin (`aux[12].pins.X.mode`, reference.md "C. Configurable values"):
 /// 0, not connected, from the factory; 16 (analog input) on the pin of a load cell.
 pub const SIM_AUX_PIN_MODES: [&str; 10] = [
@@ -73,6 +90,7 @@ pub const AUX_PIN_ANALOG_IN: f64 = 16.0;
 /// The factory configuration: [`SIM_CONFIG`] and every aux pin not connected.
 fn factory_config() -> Vec<(&'static str, f64)> {
     let mut config = SIM_CONFIG.to_vec();
+    config.extend([(OUTPUT_SIGN, 1.0), (OUTPUT_OFFSET, 0.0)]);
     config.extend(SIM_AUX_PIN_MODES.iter().map(|&k| (k, 0.0)));
     config
 }
@@ -98,6 +116,59 @@ struct Controller {
     diagnostic_out: Vec<u8>,
     /// A load cell on an aux analog input.
     tension_sensor: Option<TensionSensor>,
+    /// Output revolutions added to sign × (raw + offset) by the position tracking: 0 at
+    /// power-on, set by a reset and by `d exact`/`d nearest` (RAM only, as in the firmware).
+    shift: f64,
+}
+
+impl Controller {
+    fn value(&self, item: &str) -> Option<f64> {
+        self.config.iter().find(|(k, _)| *k == item).map(|(_, v)| *v)
+    }
+
+    /// The output sign and offset in force: the firmware takes any sign ≥ 0 as 1 and any
+    /// other as −1 (`HandleConfigUpdate`).
+    fn output(&self) -> (f64, f64) {
+        let sign = match self.value(OUTPUT_SIGN) {
+            Some(s) if s < 0.0 => -1.0,
+            _ => 1.0,
+        };
+        (sign, self.value(OUTPUT_OFFSET).unwrap_or(0.0))
+    }
+
+    /// The reported output position, rev, for the raw one.
+    fn reported(&self, raw: f64) -> f64 {
+        let (sign, offset) = self.output();
+        sign * (raw + offset) + self.shift
+    }
+
+    /// The raw output position, rev, of a position in the controller's own frame.
+    fn raw_of(&self, position: f64) -> f64 {
+        let (sign, offset) = self.output();
+        sign * (position - self.shift) - offset
+    }
+
+    /// The position tracking starts again (a configuration change): from the absolute
+    /// encoder, within half an output revolution (`WrapBalancedCpr` over one revolution,
+    /// `rotor_to_output_ratio` 1).
+    fn reset_position(&mut self, raw: f64) {
+        self.shift = 0.0;
+        let p = self.reported(raw);
+        self.shift = wrap_balanced(p) - p;
+    }
+
+    /// `d nearest`: the position consistent with the absolute encoder nearest `value`.
+    fn nearest(&mut self, raw: f64, value: f64) {
+        self.shift = 0.0;
+        let p = self.reported(raw);
+        let w = wrap_balanced(p);
+        self.shift = w + (value - w).round() - p;
+    }
+}
+
+/// `value` wrapped into [−0.5, 0.5) revolutions.
+fn wrap_balanced(value: f64) -> f64 {
+    value - (value + 0.5).floor()
 }
 
 /// The simulated fdcanusb and its controllers: a pure state machine like [`SimRig`].
@@ -143,6 +214,7 @@ impl SimMoteus {
                     diagnostic_in: Vec::new(),
                     diagnostic_out: Vec::new(),
                     tension_sensor: None,
+                    shift: 0.0,
                 })
                 .collect(),
             rig,
@@ -171,6 +243,29 @@ impl SimMoteus {
                 }
             }
         }
+    }
+
+    /// Set a configurable value of wire `wire`'s controller in RAM and flash as it is, or
+    /// remove it (`None`: a firmware without that item, which answers `conf get` with an
+    /// error): a controller configured by other software, or an older firmware.
+    pub fn set_config_raw(&mut self, wire: usize, item: &'static str, value: Option<f64>) {
+        let Some(c) = self.controllers.iter_mut().find(|c| c.wire == wire) else {
+            return;
+        };
+        for table in [&mut c.config, &mut c.stored] {
+            table.retain(|(k, _)| *k != item);
+            if let Some(v) = value {
+                table.push((item, v));
+            }
+        }
+    }
+
+    /// The output position wire `wire`'s controller reports, rev, without the reading's
+    /// noise (truth, for tests).
+    pub fn reported_position(&self, wire: usize) -> Option<f64> {
+        let c = self.controllers.iter().find(|c| c.wire == wire)?;
+        let raw = c.mechanics.turns_from_length(lock(&self.rig).true_reading(wire));
+        Some(c.reported(raw))
     }
 
     pub fn rig(&self) -> MutexGuard<'_, SimRig> {
@@ -340,6 +435,10 @@ impl SimMoteus {
     /// Host text on the diagnostic stream: each whole line is a command, answered on the
     /// stream (reference.md "B.3 conf"; lines end in CR LF).
     fn diagnostic_text(&mut self, i: usize, text: &[u8]) {
+        let (wire, m) = (self.controllers[i].wire, self.controllers[i].mechanics);
+        // The raw output position now, exactly (a drive's encoder has no reading noise).
+        let raw = m.turns_from_length(lock(&self.rig).true_reading(wire));
+        let mut moved = false;
         let c = &mut self.controllers[i];
         c.diagnostic_in.extend_from_slice(text);
         while let Some(nl) = c.diagnostic_in.iter().position(|&b| b == b'\n') {
@@ -356,6 +455,10 @@ impl SimMoteus {
                 ["conf", "set", name, value] => match (item(c, name), value.parse::<f64>()) {
                     (Some(k), Ok(v)) if v.is_finite() => {
                         c.config[k].1 = v;
+                        if name.starts_with("motor_position.") {
+                            c.reset_position(raw);
+                            moved = true;
+                        }
                         "OK".into()
                     }
                     (None, _) => "ERR unknown item".into(),
@@ -367,8 +470,45 @@ impl SimMoteus {
                 }
                 ["conf", "load"] => {
                     c.config = c.stored.clone();
+                    c.reset_position(raw);
+                    moved = true;
                     "OK".into()
                 }
+                ["d", "exact", value] => match value.parse::<f64>() {
+                    Ok(v) if v.is_finite() => {
+                        c.shift = 0.0;
+                        c.shift = v - c.reported(raw);
+                        moved = true;
+                        "OK".into()
+                    }
+                    _ => "ERR missing index value".into(),
+                },
+                ["d", "nearest" | "rezero", value] => match value.parse::<f64>() {
+                    Ok(v) if v.is_finite() => {
+                        c.nearest(raw, v);
+                        moved = true;
+                        "OK".into()
+                    }
+                    _ => "ERR bad value".into(),
+                },
+                ["d", "cfg-set-output", value] => match value.parse::<f64>() {
+                    Ok(v) if v.is_finite() => {
+                        // As fw/board_debug.cc: the offset written directly (no reset),
+                        // within one revolution, then the position set nearest.
+                        if let Some(k) = item(c, OUTPUT_OFFSET) {
+                            c.config[k].1 = 0.0;
+                            c.nearest(raw, v);
+                            let error = v - c.reported(raw);
+                            c.config[k].1 += error * c.output().0;
+                            c.nearest(raw, v);
+                            moved = true;
+                            "OK".into()
+                        } else {
+                            "ERR unknown command".into()
+                        }
+                    }
+                    _ => "ERR bad value".into(),
+                },
                 [] => continue,
                 _ => "ERR unknown command".into(),
             };
@@ -377,6 +517,12 @@ impl SimMoteus {
         }
         if c.diagnostic_in.len() > 4096 {
             c.diagnostic_in.clear();
+        }
+        // A controller in position mode keeps its command in its own frame: when that frame
+        // moves under it, the winch goes where the command now points (the jump `export`
+        // refuses to cause).
+        if moved && self.controllers[i].mode == mode::POSITION {
+            self.apply(i);
         }
     }
 
@@ -422,16 +568,20 @@ impl SimMoteus {
     fn apply(&mut self, i: usize) {
         let c = self.controllers[i].clone();
         let m = c.mechanics;
+        // Commands are in the controller's frame: velocity and torque signed by the output
+        // sign, the position through sign, offset and the tracking's shift.
+        let sign = c.output().0;
+        let torque = sign * c.torque;
         let body = match c.mode {
             mode::POSITION if c.kp_scale == 0.0 && c.kd_scale == 0.0 => Message::Tension {
-                setpoint: m.tension_from_torque(c.torque, 0.0).max(0.0),
+                setpoint: m.tension_from_torque(torque, 0.0).max(0.0),
             },
             mode::POSITION if c.kp_scale == 0.0 => Message::Velocity {
-                speed: m.speed_from_turns(c.velocity),
+                speed: m.speed_from_turns(sign * c.velocity),
             },
             mode::POSITION if c.kp_scale >= 1.0 && c.position.is_nan() => Message::Hold,
             mode::POSITION if c.kp_scale >= 1.0 => Message::Position {
-                length: m.length_from_turns(c.position),
+                length: m.length_from_turns(c.raw_of(c.position)),
             },
             mode::POSITION => {
                 // torque = kp·kp_scale·Δrev + kd·kd_scale·Δrev/s + ff, in cable units.
@@ -439,7 +589,7 @@ impl SimMoteus {
                 Message::Impedance {
                     stiffness: SIM_KP * c.kp_scale / per,
                     damping: SIM_KD * c.kd_scale / per,
-                    pretension: m.tension_from_torque(c.torque, 0.0).max(0.0),
+                    pretension: m.tension_from_torque(torque, 0.0).max(0.0),
                 }
             }
             _ => Message::Idle,
@@ -460,13 +610,14 @@ impl SimMoteus {
             (s.input.register(), s.reading_for(measured).clamp(0.0, 1.0))
         });
         let armed = c.mode == mode::POSITION || c.mode == mode::TIMEOUT;
+        let sign = c.output().0;
         let value = |r: u16| -> f64 {
             match r {
                 reg::MODE => f64::from(c.mode),
-                reg::POSITION => m.turns_from_length(t.length),
-                reg::VELOCITY => m.turns_from_speed(t.speed),
-                reg::TORQUE if armed => m.torque_for_tension(tension),
-                reg::Q_CURRENT if armed => m.current_for_tension(tension),
+                reg::POSITION => c.reported(m.turns_from_length(t.length)),
+                reg::VELOCITY => sign * m.turns_from_speed(t.speed),
+                reg::TORQUE if armed => sign * m.torque_for_tension(tension),
+                reg::Q_CURRENT if armed => sign * m.current_for_tension(tension),
                 reg::FAULT => f64::from(c.fault),
                 r if let Some((at, reading)) = load_cell
                     && at == r =>

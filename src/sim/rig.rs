@@ -191,6 +191,13 @@ impl SimRig {
         self.held.as_ref().and_then(|(_, t)| t.as_deref())
     }
 
+    /// Wire `i`'s cable length reading, m, without the reading's noise and without drawing
+    /// from the noise stream (what a drive's own encoder has exactly, for the simulated
+    /// moteus' position resets: they must not change the rig's random draws).
+    pub(super) fn true_reading(&self, i: usize) -> f64 {
+        self.winches[i].length + self.true_offset[i]
+    }
+
     /// The tension in wire `i`'s cable, N, before any sensor's noise (what a load cell on
     /// the cable measures).
     pub(super) fn true_tension(&mut self, i: usize) -> f64 {

@@ -28,11 +28,21 @@
 //! in the same CAN frames (`conf get`/`conf set`, `conf write` to flash): the tension limit
 //! as its phase current limit `servo.max_current_A`, the speed limit as
 //! `servo.max_velocity`, the watchdog timeout as `servo.default_timeout_s`, in cable units
-//! through the winch mechanics. Every write is read back. The geometry and names stay in the
-//! profile (`NAK 6`). The position reference (registers 0x130/0x131, write-only and in RAM)
-//! and `motor_position.output.sign` are not written: the profile's encoder offset and the
-//! rig's `direction` already apply them, and writing them into the drive as well would apply
-//! them twice (`wirecal-rig(5)`).
+//! through the winch mechanics; and the direction and position reference as
+//! `motor_position.output.sign` and `.offset` ([`OutputFrame`]). Every write is read back.
+//! The geometry and names stay in the profile (`NAK 6`).
+//!
+//! The rig file's `direction`, `gear_ratio` and `drum_radius` describe the winch against
+//! the controller's raw output position: the one it would report with sign 1 and offset 0.
+//! The adapter reads each controller's sign and offset when it connects (`HELLO`) and maps
+//! every position, velocity and torque it reads back into that raw frame, and every one it
+//! commands out of it, so that what wirecal reads and commands, and the profile's encoder
+//! offset, do not depend on how the controller is configured. `export` writes
+//! `drive.direction` (sign = direction × it) and `encoder.offset` (offset = −offset /
+//! metres per raw revolution, so that the controller reports the calibrated cable length in
+//! output revolutions); writing either makes moteus restart its position tracking, which
+//! the adapter puts back where it was with `d nearest`, and it is refused while the
+//! controller is armed (`wirecal-rig(5)`).
 //!
 //! A winch with a load cell on an aux port analog input ([`TensionSensor`]) reports the
 //! load cell's tension instead of the one from the motor torque: the input's register is
@@ -58,8 +68,65 @@ pub const WATCHDOG_TIMEOUT: f64 = 0.25;
 pub const ANSWER_TIMEOUT: Duration = Duration::from_millis(60);
 /// The highest telemetry rate the adapter polls a controller at, Hz.
 pub const RATE_MAX: u16 = 200;
+/// How far, in output revolutions, the position put back after a write of the output frame
+/// may be from where it was: more, and the controller could not find it again (an output
+/// source that is not absolute over a revolution; `d nearest` then does nothing).
+const RESTORE_TOLERANCE: f64 = 0.1;
 /// How many polls of a diagnostic stream may bring a stale answer before a command is sent.
 const STALE_POLLS: usize = 8;
+
+/// How a controller's output position relates to the raw one (sign 1, offset 0), from its
+/// `motor_position.output.sign` and `.offset` (reference.md "motor_position.output.offset/
+/// sign"; the firmware applies them as position = sign × (raw + offset), `fw/motor_position.h`
+/// `ISR_UpdateOutput`). Velocity and torque, reported and commanded, carry the sign alone
+/// (`fw/bldc_servo.h`: the PID's torque and the measured q current are multiplied by it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutputFrame {
+    /// ±1.
+    pub sign: f64,
+    /// Output revolutions.
+    pub offset: f64,
+}
+
+impl OutputFrame {
+    /// The raw frame: what the rig file's mechanics describe.
+    pub const RAW: OutputFrame = OutputFrame {
+        sign: 1.0,
+        offset: 0.0,
+    };
+
+    /// The controller's position, rev, for a raw one.
+    pub fn position(&self, raw: f64) -> f64 {
+        self.sign * (raw + self.offset)
+    }
+
+    /// The raw position, rev, for one the controller reports.
+    pub fn raw_position(&self, position: f64) -> f64 {
+        self.sign * position - self.offset
+    }
+
+    /// A velocity or torque (either way between the frames).
+    pub fn signed(&self, value: f64) -> f64 {
+        self.sign * value
+    }
+}
+
+/// The configuration items behind [`OutputFrame`].
+pub const OUTPUT_SIGN: &str = "motor_position.output.sign";
+pub const OUTPUT_OFFSET: &str = "motor_position.output.offset";
+
+/// Why a controller's output frame could not be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OutputFrameError {
+    #[error("{key}: no answer to conf get")]
+    NoAnswer { key: &'static str },
+    #[error("{key}: conf get answers `{answer}`, not a number (a firmware without it?)")]
+    NotANumber { key: &'static str, answer: String },
+    #[error("{key} is {value}, not 1 or -1")]
+    BadSign { key: &'static str, value: f64 },
+    #[error("the port failed: {0}")]
+    Port(String),
+}
 
 /// One moteus controller as a wirecal node.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -147,6 +214,8 @@ struct AxisState {
     last_position: f64,
     /// The watchdog timeout each position-mode command asks for, s.
     watchdog_timeout: f64,
+    /// The controller's output frame as last read (at `HELLO`); `None`: not read yet.
+    output: Option<Result<OutputFrame, OutputFrameError>>,
 }
 
 /// What a query of one controller read.
@@ -194,6 +263,7 @@ impl MoteusAdapter {
                     tlm_seq: 0,
                     last_position: 0.0,
                     watchdog_timeout: WATCHDOG_TIMEOUT,
+                    output: None,
                 })
                 .collect(),
             host: super::HostSide::new(),
@@ -313,13 +383,74 @@ impl MoteusAdapter {
         r.position.is_finite().then_some(r)
     }
 
-    /// Query mode, position, velocity, torque, q current and fault of controller `i`.
-    pub fn query(&mut self, i: usize) -> Result<Option<Reading>, TransportError> {
+    /// Query mode, position, velocity, torque, q current and fault of controller `i`, as
+    /// it reports them (its own output frame).
+    pub fn query_controller(&mut self, i: usize) -> Result<Option<Reading>, TransportError> {
         let sensor = self.axes[i].spec.tension_sensor;
         let data = Self::query_data(sensor);
         Ok(self
             .exchange(i, &data, true)?
             .and_then(|subs| Self::reading_from(subs, sensor)))
+    }
+
+    /// [`MoteusAdapter::query_controller`] in the raw frame the rig file describes; `None`
+    /// also when the controller's output frame cannot be read.
+    pub fn query(&mut self, i: usize) -> Result<Option<Reading>, TransportError> {
+        let Some(frame) = self.frame(i)? else {
+            return Ok(None);
+        };
+        Ok(self.query_controller(i)?.map(|r| Self::to_raw(frame, r)))
+    }
+
+    fn to_raw(frame: OutputFrame, r: Reading) -> Reading {
+        Reading {
+            position: frame.raw_position(r.position),
+            velocity: frame.signed(r.velocity),
+            torque: frame.signed(r.torque),
+            q_current: frame.signed(r.q_current),
+            ..r
+        }
+    }
+
+    /// `conf get` of a number, for the output frame.
+    fn conf_number(&mut self, i: usize, key: &'static str) -> Result<f64, OutputFrameError> {
+        let answer = self
+            .diagnostic(i, &format!("conf get {key}"))
+            .map_err(|e| OutputFrameError::Port(e.0))?
+            .ok_or(OutputFrameError::NoAnswer { key })?;
+        answer
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or(OutputFrameError::NotANumber { key, answer })
+    }
+
+    /// Read controller `i`'s output sign and offset (and keep them for the mapping).
+    pub fn read_output_frame(&mut self, i: usize) -> Result<OutputFrame, OutputFrameError> {
+        let read = (|| {
+            let sign = self.conf_number(i, OUTPUT_SIGN)?;
+            if sign != 1.0 && sign != -1.0 {
+                return Err(OutputFrameError::BadSign {
+                    key: OUTPUT_SIGN,
+                    value: sign,
+                });
+            }
+            let offset = self.conf_number(i, OUTPUT_OFFSET)?;
+            Ok(OutputFrame { sign, offset })
+        })();
+        self.axes[i].output = Some(read.clone());
+        read
+    }
+
+    /// Controller `i`'s output frame, read once; `None`: it cannot be read.
+    fn frame(&mut self, i: usize) -> Result<Option<OutputFrame>, TransportError> {
+        if self.axes[i].output.is_none() {
+            match self.read_output_frame(i) {
+                Err(OutputFrameError::Port(e)) => return Err(TransportError(e)),
+                _ => {}
+            }
+        }
+        Ok(self.axes[i].output.clone().and_then(Result::ok))
     }
 
     /// Cable tension, N, of controller `i` from a reading: from its tension sensor when it
@@ -362,7 +493,12 @@ impl MoteusAdapter {
                 && got[k].is_none()
             {
                 let sensor = self.axes[due[k]].spec.tension_sensor;
-                got[k] = proto::decode(&data).and_then(|subs| Self::reading_from(subs, sensor));
+                // An axis whose output frame is not known gives no reading (its HELLO failed).
+                let frame = self.axes[due[k]].output.clone().and_then(Result::ok);
+                got[k] = proto::decode(&data)
+                    .and_then(|subs| Self::reading_from(subs, sensor))
+                    .zip(frame)
+                    .map(|(r, f)| Self::to_raw(f, r));
                 left -= 1;
             }
         }
@@ -401,6 +537,17 @@ impl MoteusAdapter {
         let Some((serial, firmware)) = self.identity(i)? else {
             return Ok(None);
         };
+        // Connecting reads the output frame afresh: the controller may have been configured
+        // since. Without it nothing read or commanded could be mapped.
+        match self.read_output_frame(i) {
+            Ok(_) => {}
+            Err(OutputFrameError::Port(e)) => return Err(TransportError(e)),
+            Err(_) => {
+                return Ok(Some(Message::Nak {
+                    code: NakCode::Unsupported,
+                }));
+            }
+        }
         let (Ok(firmware), Ok(serial)) = (
             Token::new(&format!("moteus-{firmware}")),
             Token::new(&serial),
@@ -437,6 +584,9 @@ impl MoteusAdapter {
             return nak(NakCode::Faulted);
         }
         let m = self.axes[i].spec.mechanics;
+        let Some(frame) = self.frame(i)? else {
+            return nak(NakCode::Unsupported);
+        };
         let Some(now) = self.query(i)? else {
             return Ok(None);
         };
@@ -462,7 +612,11 @@ impl MoteusAdapter {
                     _ => now.position,
                 };
                 proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
-                proto::write_floats(&mut data, reg::COMMAND_POSITION, &[turns as f32, 0.0]);
+                proto::write_floats(
+                    &mut data,
+                    reg::COMMAND_POSITION,
+                    &[frame.position(turns) as f32, 0.0],
+                );
                 if *body == Message::Hold {
                     Mode::Hold
                 } else {
@@ -471,7 +625,7 @@ impl MoteusAdapter {
             }
             Message::Velocity { speed } => {
                 proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
-                let v = m.turns_from_speed(speed) as f32;
+                let v = frame.signed(m.turns_from_speed(speed)) as f32;
                 proto::write_floats(
                     &mut data,
                     reg::COMMAND_POSITION,
@@ -484,7 +638,7 @@ impl MoteusAdapter {
                     return nak(NakCode::OutOfRange);
                 }
                 proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
-                let torque = m.torque_for_tension(setpoint) as f32;
+                let torque = frame.signed(m.torque_for_tension(setpoint)) as f32;
                 proto::write_floats(
                     &mut data,
                     reg::COMMAND_POSITION,
@@ -502,12 +656,18 @@ impl MoteusAdapter {
                 }
                 let kp_scale = (stiffness * per / DRIVE_KP) as f32;
                 let kd_scale = (damping * per / DRIVE_KD) as f32;
-                let torque = m.torque_for_tension(pretension) as f32;
+                let torque = frame.signed(m.torque_for_tension(pretension)) as f32;
                 proto::write_int8(&mut data, reg::MODE, &[mode::POSITION]);
                 proto::write_floats(
                     &mut data,
                     reg::COMMAND_POSITION,
-                    &[now.position as f32, 0.0, torque, kp_scale, kd_scale],
+                    &[
+                        frame.position(now.position) as f32,
+                        0.0,
+                        torque,
+                        kp_scale,
+                        kd_scale,
+                    ],
                 );
                 Mode::Impedance
             }
@@ -611,7 +771,34 @@ impl MoteusAdapter {
             .map(|line| line.parse::<f64>().map_err(|_| NakCode::UnknownKey)))
     }
 
+    /// The output frame, freshly read, for a `GET` or `SET`: `Err(answer)` when it cannot be.
+    fn frame_now(&mut self, i: usize) -> Result<Result<OutputFrame, Option<Message>>, TransportError> {
+        Ok(match self.read_output_frame(i) {
+            Ok(f) => Ok(f),
+            Err(OutputFrameError::Port(e)) => return Err(TransportError(e)),
+            Err(OutputFrameError::NoAnswer { .. }) => Err(None),
+            // A firmware without the items does not keep them.
+            Err(_) => Err(Some(Message::Nak {
+                code: NakCode::UnknownKey,
+            })),
+        })
+    }
+
     fn get(&mut self, i: usize, key: Token) -> Result<Option<Message>, TransportError> {
+        if [keys::ENCODER_OFFSET, keys::DRIVE_DIRECTION].contains(&key.as_str()) {
+            let frame = match self.frame_now(i)? {
+                Ok(f) => f,
+                Err(answer) => return Ok(answer),
+            };
+            let m = self.axes[i].spec.mechanics;
+            // `+ 0.0`: no negative zero.
+            let value = if key.as_str() == keys::ENCODER_OFFSET {
+                -frame.offset * m.length_from_turns(1.0) + 0.0
+            } else {
+                frame.sign * m.direction
+            };
+            return Ok(Some(Message::Value { key, value }));
+        }
         if key.as_str() == keys::DRUM_RADIUS {
             return Ok(Some(Message::Value {
                 key,
@@ -638,6 +825,9 @@ impl MoteusAdapter {
         if key.as_str() == keys::DRUM_RADIUS {
             return nak(NakCode::ReadOnly);
         }
+        if [keys::ENCODER_OFFSET, keys::DRIVE_DIRECTION].contains(&key.as_str()) {
+            return self.set_output(i, key.as_str(), value);
+        }
         let Some((item, factor)) = self.config_item(i, key.as_str()) else {
             return nak(NakCode::UnknownKey);
         };
@@ -660,6 +850,85 @@ impl MoteusAdapter {
             }
             Some(_) => nak(NakCode::StorageFailed),
         }
+    }
+
+    /// `SET` of `encoder.offset` or `drive.direction`: the output frame that makes the
+    /// controller report the calibrated cable length (offset) in output revolutions growing
+    /// as cable pays out (direction +1). Refused (`NAK 10`) unless the controller is stopped
+    /// or in fault: moteus restarts its position tracking whenever `motor_position` changes
+    /// (`HandleConfigUpdate`), so a controller in position mode would jump, and a new sign
+    /// would turn a tension hold's torque around. After the write the position is put back
+    /// where it was, in the new frame, with `d nearest` (the reference's "d nearest"), and
+    /// checked: the raw frame, and with it the profile's offset, stays where it was.
+    fn set_output(
+        &mut self,
+        i: usize,
+        key: &str,
+        value: f64,
+    ) -> Result<Option<Message>, TransportError> {
+        let nak = |code| Ok(Some(Message::Nak { code }));
+        let m = self.axes[i].spec.mechanics;
+        if !value.is_finite()
+            || value.abs() > 1e6
+            || (key == keys::DRIVE_DIRECTION && value != 1.0 && value != -1.0)
+        {
+            return nak(NakCode::OutOfRange);
+        }
+        let Some(now) = self.query_controller(i)? else {
+            return Ok(None);
+        };
+        if now.mode != mode::STOPPED && now.mode != mode::FAULT {
+            return nak(NakCode::Busy);
+        }
+        let old = match self.frame_now(i)? {
+            Ok(f) => f,
+            Err(answer) => return Ok(answer),
+        };
+        let raw = old.raw_position(now.position);
+        let mut new = old;
+        if key == keys::DRIVE_DIRECTION {
+            new.sign = value * m.direction;
+        } else {
+            new.offset = -value / m.length_from_turns(1.0) + 0.0;
+        }
+        let mut wrote = false;
+        for (item, want, have) in [
+            (OUTPUT_SIGN, new.sign, old.sign),
+            (OUTPUT_OFFSET, new.offset, old.offset),
+        ] {
+            if want == have {
+                continue;
+            }
+            match self.diagnostic(i, &format!("conf set {item} {want}"))? {
+                None => return Ok(None),
+                Some(answer) if answer != "OK" => return nak(NakCode::OutOfRange),
+                Some(_) => wrote = true,
+            }
+        }
+        if !wrote {
+            return Ok(Some(Message::Ack));
+        }
+        let back = match self.frame_now(i)? {
+            Ok(f) => f,
+            Err(answer) => return Ok(answer),
+        };
+        // moteus keeps the offset in single precision.
+        if back.sign != new.sign || (back.offset - new.offset).abs() > 1e-6 * new.offset.abs().max(1.0)
+        {
+            return nak(NakCode::StorageFailed);
+        }
+        match self.diagnostic(i, &format!("d nearest {}", back.position(raw)))? {
+            None => return Ok(None),
+            Some(answer) if answer != "OK" => return nak(NakCode::Unsupported),
+            Some(_) => {}
+        }
+        let Some(after) = self.query_controller(i)? else {
+            return Ok(None);
+        };
+        if (back.raw_position(after.position) - raw).abs() > RESTORE_TOLERANCE {
+            return nak(NakCode::Unsupported);
+        }
+        Ok(Some(Message::Ack))
     }
 
     /// `conf write`: controller `i`'s configuration from RAM to its flash.
@@ -782,6 +1051,10 @@ impl MoteusAdapter {
         }
         if due.is_empty() {
             return Ok(());
+        }
+        // An axis streaming before its HELLO: its output frame is read once, first.
+        for &i in &due {
+            self.frame(i)?;
         }
         let readings = self.query_many(&due)?;
         for (&i, r) in due.iter().zip(readings) {

@@ -119,6 +119,12 @@ pub mod keys {
     /// The node's own address, 1–254; takes effect after `SAVE` and a restart.
     pub const ADDRESS: &str = "address";
 
+    /// Optional (a drive behind an adapter may have it, `NAK 6` otherwise): +1 when the
+    /// drive's own position grows as cable pays out, −1 when it shrinks.
+    pub const DRIVE_DIRECTION: &str = "drive.direction";
+    /// The optional numeric keys a controller may have beside [`ALL`].
+    pub const OPTIONAL: [&str; 1] = [DRIVE_DIRECTION];
+
     /// The robot this controller was last exported for (a word, see [`WORDS`]).
     pub const ROBOT_NAME: &str = "robot.name";
     /// The name of this controller's wire in that robot's profile (a word).
