@@ -13,6 +13,7 @@ use super::{CliError, Output};
 use crate::fsutil;
 use crate::link::Transport;
 use crate::link::adapter::WinchMechanics;
+use crate::link::adapter::moteus::{AuxAnalogInput, TensionSensor};
 use crate::link::transport::{Pty, PtyGuard};
 use crate::rig::{Drive, DriveKind, PoseSensorPort, Rig};
 use crate::sim::moteus::{MoteusServer, SimMoteus};
@@ -41,7 +42,8 @@ use crate::sim::{Scenario, SimRig, SimServer};
                   export --rig and rig check. With --pty --as moteus, serve them as moteus \
                   controllers (CAN id i for wire i) behind one simulated fdcanusb on a pty, \
                   and the pose sensor, if any, on a pty of its own (the fdcanusb's path \
-                  first)."
+                  first); --load-cell WIRE,... gives those wires' controllers a load cell on \
+                  an aux analog input, read by the rig file's tension_sensor (wirecal-rig(5))."
 )]
 pub struct Args {
     /// Scenario file (YAML, format wirecal-sim/1)
@@ -69,7 +71,20 @@ pub struct Args {
     /// Write a rig file (wirecal-rig(5)) naming the ptys served, for --rig elsewhere
     #[arg(long, value_name = "PATH", requires = "pty")]
     pub write_rig: Option<PathBuf>,
+    /// With --as moteus: these wires' controllers have a load cell on an aux analog input,
+    /// the one their --rig entry's tension_sensor names, or aux2.0 at 2000 N over the ADC's
+    /// range; --write-rig writes their tension_sensor
+    #[arg(long, value_name = "WIRE,...", value_delimiter = ',', requires = "pty")]
+    pub load_cell: Vec<String>,
 }
+
+/// The load cell `sim --load-cell` gives a wire whose `--rig` entry has none: pin 0 of aux2,
+/// 2000 N over the ADC's range, 0 N at a reading of zero.
+pub const DEFAULT_LOAD_CELL: TensionSensor = TensionSensor {
+    input: AuxAnalogInput { port: 2, pin: 0 },
+    scale: 2000.0,
+    offset: 0.0,
+};
 
 /// The drive kinds `sim --as` serves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -103,6 +118,12 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     }
     if !args.pty {
         return Ok(summary(&scenario).into());
+    }
+    if !args.load_cell.is_empty() && args.kind != DriveKindArg::Moteus {
+        return Err(CliError::input(
+            "--load-cell needs --as moteus: the simulated load cell is a moteus aux analog \
+             input (ODrive 0.5 cannot report one; a wirecal node reports its own tension)",
+        ));
     }
     install_signal_handlers();
     match args.kind {
@@ -219,12 +240,7 @@ fn wirecal_rig(scenario: &Scenario, port: &std::path::Path) -> Rig {
 /// per board, and its pose sensor, if any, on a pty of its own; print the paths, boards
 /// first, one per line.
 fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
-    let given = args
-        .rig
-        .as_deref()
-        .map(Rig::load)
-        .transpose()
-        .map_err(CliError::input)?;
+    let given = given_rig(args)?;
     let names: Vec<String> = scenario
         .nominal
         .robot
@@ -294,14 +310,18 @@ fn serve_odrives(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
     Ok(String::new().into())
 }
 
-/// The rig's winches' mechanics: from the rig file given, by wire name, or the built-in ones.
-fn mechanics_for(args: &Args, scenario: &Scenario) -> Result<Vec<WinchMechanics>, CliError> {
-    let given = args
-        .rig
+/// The rig file of `--rig`, if given.
+fn given_rig(args: &Args) -> Result<Option<Rig>, CliError> {
+    args.rig
         .as_deref()
         .map(Rig::load)
         .transpose()
-        .map_err(CliError::input)?;
+        .map_err(CliError::input)
+}
+
+/// The rig's winches' mechanics: from the rig file given, by wire name, or the built-in ones.
+fn mechanics_for(args: &Args, scenario: &Scenario) -> Result<Vec<WinchMechanics>, CliError> {
+    let given = given_rig(args)?;
     Ok(scenario
         .nominal
         .robot
@@ -317,25 +337,69 @@ fn mechanics_for(args: &Args, scenario: &Scenario) -> Result<Vec<WinchMechanics>
         .collect())
 }
 
+/// The load cell of each wire (`None`: none), from `--load-cell`: the wire's `--rig` entry's
+/// tension sensor, or [`DEFAULT_LOAD_CELL`]. A name that is not one of the scenario's wires
+/// is a usage error.
+fn load_cells_for(
+    args: &Args,
+    scenario: &Scenario,
+) -> Result<Vec<Option<TensionSensor>>, CliError> {
+    let names: Vec<&str> = scenario
+        .nominal
+        .robot
+        .wires
+        .iter()
+        .map(|w| w.name.as_str())
+        .collect();
+    if let Some(bad) = args.load_cell.iter().find(|w| !names.contains(&w.as_str())) {
+        return Err(CliError::input(format!(
+            "--load-cell {bad}: the scenario's robot has no wire `{bad}` (wires: {})",
+            names.join(", ")
+        )));
+    }
+    let given = given_rig(args)?;
+    Ok(names
+        .iter()
+        .map(|name| {
+            args.load_cell.iter().any(|w| w == name).then(|| {
+                given
+                    .as_ref()
+                    .and_then(|r| r.drive(name))
+                    .and_then(|d| d.tension_sensor)
+                    .unwrap_or(DEFAULT_LOAD_CELL)
+            })
+        })
+        .collect())
+}
+
 /// Serve the scenario's winches as moteus controllers (CAN id i + 1 for wire i) behind one
 /// fdcanusb on a pty, and its pose sensor, if any, on a pty of its own; print the paths.
 fn serve_moteus(args: &Args, scenario: &Scenario) -> Result<Output, CliError> {
     let mechanics = mechanics_for(args, scenario)?;
+    let sensors = load_cells_for(args, scenario)?;
     let rig = std::sync::Arc::new(std::sync::Mutex::new(SimRig::new(scenario)));
-    let moteus = SimMoteus::new_shared(rig, |i| mechanics[i]);
+    let mut moteus = SimMoteus::new_shared(rig, |i| mechanics[i]);
+    for (i, sensor) in sensors.iter().enumerate() {
+        if let Some(s) = sensor {
+            moteus.set_tension_sensor(i, *s);
+        }
+    }
     let (master, guard) = Pty::open().map_err(CliError::failed)?.into_parts();
     let sensor = match scenario.pose_sensor {
         Some(_) => Some(Pty::open().map_err(CliError::failed)?.into_parts()),
         None => None,
     };
     if let Some(path) = &args.write_rig {
-        let rig = served_rig(
+        let mut rig = served_rig(
             scenario,
             DriveKind::Moteus,
             |i| (path_of(&guard), SimMoteus::can_id(i)),
             |i| Some(mechanics[i]),
             sensor.as_ref().map(|(_, g)| path_of(g)),
         );
+        for (d, s) in rig.drives.iter_mut().zip(&sensors) {
+            d.tension_sensor = *s;
+        }
         fsutil::write_atomic(path, rig.to_yaml().as_bytes())
             .map_err(|e| CliError::input(format!("--write-rig {}: {e}", path.display())))?;
     }

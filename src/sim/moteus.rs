@@ -123,7 +123,10 @@ struct Controller {
 
 impl Controller {
     fn value(&self, item: &str) -> Option<f64> {
-        self.config.iter().find(|(k, _)| *k == item).map(|(_, v)| *v)
+        self.config
+            .iter()
+            .find(|(k, _)| *k == item)
+            .map(|(_, v)| *v)
     }
 
     /// The output sign and offset in force: the firmware takes any sign ≥ 0 as 1 and any
@@ -264,7 +267,9 @@ impl SimMoteus {
     /// noise (truth, for tests).
     pub fn reported_position(&self, wire: usize) -> Option<f64> {
         let c = self.controllers.iter().find(|c| c.wire == wire)?;
-        let raw = c.mechanics.turns_from_length(lock(&self.rig).true_reading(wire));
+        let raw = c
+            .mechanics
+            .turns_from_length(lock(&self.rig).true_reading(wire));
         Some(c.reported(raw))
     }
 

@@ -362,3 +362,371 @@ fn a_bad_tension_sensor_is_named_with_file_and_line() {
         "{e}"
     );
 }
+
+/// The rig file of the bus: wire w on CAN id w + 1, [`drive_mechanics`] (odd wires wind the
+/// other way).
+fn bus_rig(b: &Bus) -> wirecal::rig::Rig {
+    drive_rig(
+        "moteus",
+        |_| b.path.clone(),
+        |w| w + 1,
+        |w| drive_mechanics(w).torque_constant,
+        "",
+    )
+}
+
+fn lengths(rig: &wirecal::rig::Rig) -> Vec<f64> {
+    let report = wirecal::rig::check::check(rig);
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    report.drives.iter().map(|d| d.length.unwrap()).collect()
+}
+
+fn wire_names() -> Vec<&'static str> {
+    vec!["w1", "w2", "w3", "w4", "w5", "w6", "w7", "w8"]
+}
+
+/// The lab robot's profile with an encoder offset on every wire (some negative).
+fn offset_profile() -> wirecal::profile::Profile {
+    let mut p =
+        wirecal::profile::Profile::load(&crate::common::repo_path("profiles/lab-8x4m.yaml"))
+            .unwrap();
+    for (i, w) in p.robot.wires.iter_mut().enumerate() {
+        w.offset = 0.05 * i as f64 - 0.17;
+    }
+    p
+}
+
+/// Wire 3's controller (direction +1) configured by other software to count the other way
+/// from 3.25 output revolutions.
+fn configured_by_hand(b: &Bus) {
+    let mut m = b.server.moteus();
+    m.set_config_raw(2, "motor_position.output.sign", Some(-1.0));
+    m.set_config_raw(2, "motor_position.output.offset", Some(3.25));
+}
+
+/// The simulated rig's reading noise, m (1σ), from the scenario.
+const LENGTH_NOISE: f64 = 0.0002;
+
+#[test]
+fn a_controller_configured_with_its_own_sign_and_offset_reads_the_same_cable() {
+    let b = bus();
+    let rig = bus_rig(&b);
+    let before = lengths(&rig);
+    // Other software set wire 3's controller (direction +1) to count the other way from
+    // 3.25 revolutions, and wire 4's (direction −1) to an offset of −7.5.
+    configured_by_hand(&b);
+    b.server
+        .moteus()
+        .set_config_raw(3, "motor_position.output.offset", Some(-7.5));
+    {
+        let m = b.server.moteus();
+        // What the controller itself reports has moved by many centimetres of cable.
+        assert!((m.reported_position(2).unwrap() + m.reported_position(3).unwrap()).abs() > 1.0);
+    }
+    let after = lengths(&rig);
+    for (w, (a, b)) in before.iter().zip(&after).enumerate() {
+        assert!(
+            (a - b).abs() < 6.0 * LENGTH_NOISE,
+            "w{}: {a} then {b}",
+            w + 1
+        );
+    }
+    // Tension and motion through the new sign: wire 3 holds 80 N (the torque turned round
+    // to the controller's frame) and a position command pays out where it is asked.
+    let link = adapter_link(rig.link_ports(&wire_names(), false).unwrap());
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    link.set_mode(Address(3), Message::Tension { setpoint: 80.0 })
+        .unwrap();
+    let t = telemetry_until(&link, 3, |t| {
+        t.mode == Mode::Tension && t.tension.is_some_and(|v| (v - 80.0).abs() < 10.0)
+    });
+    assert!(t.is_some(), "no 80 N on wire 3");
+    let w = b.server.moteus().rig().winch_state(2).unwrap();
+    assert_eq!(w.mode, Mode::Tension);
+    let target = after[3] + 0.02;
+    link.set_mode(Address(4), Message::Position { length: target })
+        .unwrap();
+    let t = telemetry_until(&link, 4, |t| (t.length - target).abs() < 1e-3);
+    assert!(t.is_some(), "wire 4 never reached {target}");
+}
+
+#[test]
+fn export_writes_the_direction_and_position_reference_and_restore_brings_the_old_back() {
+    use wirecal::export::{apply, plan, read_rig, restore_plan, write_backup};
+    let b = bus();
+    let rig = bus_rig(&b);
+    configured_by_hand(&b);
+    let before = lengths(&rig);
+    let profile = offset_profile();
+    let store = std::env::temp_dir().join(format!("wirecal-moteus-frame-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&store);
+
+    let link = adapter_link(rig.link_ports(&wire_names(), false).unwrap());
+    let h = link.handle();
+    // Armed, a controller refuses: a new frame would make moteus restart its position
+    // tracking under the position loop (a jump), a new sign would turn the torque round.
+    link.set_mode(Address(1), Message::Tension { setpoint: 40.0 })
+        .unwrap();
+    assert!(matches!(
+        h.set(Address(1), keys::ENCODER_OFFSET, 0.3),
+        Err(LinkError::Nak {
+            code: NakCode::Busy,
+            ..
+        })
+    ));
+    link.set_mode(Address(1), Message::Idle).unwrap();
+
+    let (states, _) = read_rig(&h, &profile).unwrap();
+    let backup_path =
+        write_backup(&store, "lab-8x4m", &states, std::time::SystemTime::now()).unwrap();
+    let plans = wirecal::export::plan_from(&profile, &states);
+    let keys_of = |w: usize| -> Vec<&str> {
+        let mut k: Vec<&str> = plans[w].changes.iter().map(|c| c.key.as_str()).collect();
+        k.sort_unstable();
+        k
+    };
+    // Wire 1 counts the right way already; wire 2 winds the other way (direction −1, sign
+    // 1 from the factory); wire 3 was set the other way by hand.
+    assert_eq!(keys_of(0), ["encoder.offset", "tension.max"]);
+    assert_eq!(
+        keys_of(1),
+        ["drive.direction", "encoder.offset", "tension.max"]
+    );
+    assert_eq!(
+        keys_of(2),
+        ["drive.direction", "encoder.offset", "tension.max"]
+    );
+    let outcome = apply(&h, &plans);
+    assert!(outcome.complete(), "{outcome:?}");
+    // Idempotent: nothing left to write.
+    let again = plan(&h, &profile).unwrap();
+    assert!(again.iter().all(|p| p.is_empty()), "{again:?}");
+    drop(h);
+    drop(link);
+
+    // Compensated: the same cable as before the export.
+    let after = lengths(&rig);
+    for (w, (a, c)) in before.iter().zip(&after).enumerate() {
+        assert!(
+            (a - c).abs() < 6.0 * LENGTH_NOISE,
+            "w{}: {a} then {c}",
+            w + 1
+        );
+    }
+    // Each controller itself now reports the calibrated cable length, in output
+    // revolutions, growing as cable pays out: (reading − offset) / metres per revolution.
+    let per_rev = std::f64::consts::TAU * 0.03 / 5.0;
+    for (w, wire) in profile.robot.wires.iter().enumerate() {
+        let own = b.server.moteus().reported_position(w).unwrap();
+        let calibrated = (after[w] - wire.offset) / per_rev;
+        assert!(
+            (own - calibrated).abs() < 6.0 * LENGTH_NOISE / per_rev,
+            "w{}: reports {own} rev, calibrated {calibrated}",
+            w + 1
+        );
+        let m = b.server.moteus();
+        assert_eq!(
+            m.config_of(w, "motor_position.output.sign", true),
+            Some(drive_mechanics(w).direction),
+            "w{}: sign in flash",
+            w + 1
+        );
+    }
+
+    // Restore: the old sign and offset, in RAM and flash, and still the same cable.
+    let link = adapter_link(rig.link_ports(&wire_names(), false).unwrap());
+    let h = link.handle();
+    let backup = wirecal::export::load_backup(&backup_path).unwrap();
+    let (now, _) = read_rig(&h, &profile).unwrap();
+    let outcome = apply(&h, &restore_plan(&backup, &now));
+    assert!(outcome.complete(), "{outcome:?}");
+    drop(h);
+    drop(link);
+    {
+        let m = b.server.moteus();
+        for stored in [false, true] {
+            assert_eq!(
+                m.config_of(2, "motor_position.output.sign", stored),
+                Some(-1.0)
+            );
+            assert_eq!(
+                m.config_of(2, "motor_position.output.offset", stored),
+                Some(3.25)
+            );
+            assert_eq!(
+                m.config_of(1, "motor_position.output.sign", stored),
+                Some(1.0)
+            );
+            assert_eq!(
+                m.config_of(1, "motor_position.output.offset", stored),
+                Some(0.0)
+            );
+        }
+    }
+    let restored = lengths(&rig);
+    for (w, (a, c)) in before.iter().zip(&restored).enumerate() {
+        assert!(
+            (a - c).abs() < 6.0 * LENGTH_NOISE,
+            "w{}: {a} then {c}",
+            w + 1
+        );
+    }
+    let _ = std::fs::remove_dir_all(&store);
+}
+
+#[test]
+fn a_controller_whose_output_frame_cannot_be_read_is_named_with_wire_and_key() {
+    let b = bus();
+    let rig = bus_rig(&b);
+    // An older firmware without motor_position.output.offset on wire 5.
+    b.server
+        .moteus()
+        .set_config_raw(4, "motor_position.output.offset", None);
+    let report = wirecal::rig::check::check(&rig);
+    assert_eq!(
+        report.problems,
+        [
+            "wire w5: moteus CAN id 5: motor_position.output.offset: conf get answers \
+          `ERR unknown item`, not a number (a firmware without it?)"
+        ]
+    );
+    let Err(e) = rig.link_ports(&wire_names(), false) else {
+        panic!("the link opened");
+    };
+    assert!(
+        e.0.contains("wire w5: moteus CAN id 5 on") && e.0.contains("motor_position.output.offset"),
+        "{e}"
+    );
+    // A sign that is not ±1 (set without the firmware's own normalisation).
+    b.server
+        .moteus()
+        .set_config_raw(4, "motor_position.output.offset", Some(0.0));
+    b.server
+        .moteus()
+        .set_config_raw(6, "motor_position.output.sign", Some(0.5));
+    let report = wirecal::rig::check::check(&rig);
+    assert_eq!(
+        report.problems,
+        ["wire w7: moteus CAN id 7: motor_position.output.sign is 0.5, not 1 or -1"]
+    );
+}
+
+#[test]
+fn sim_as_moteus_with_a_load_cell_serves_it_and_rig_check_reads_it() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let bin = env!("CARGO_BIN_EXE_wirecal");
+    let dir = std::env::temp_dir().join(format!("wirecal-moteus-cell-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |args: &[&str]| {
+        let o = Command::new(bin).args(args).output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let scenario = fixture("lab-moved.yaml");
+    let scenario = scenario.to_str().unwrap();
+    let sim = |kind: &'static str, cells: &'static str| {
+        [
+            "sim",
+            "--pty",
+            "--as",
+            kind,
+            "--scenario",
+            scenario,
+            "--load-cell",
+            cells,
+        ]
+    };
+    // Refused: a wire the robot does not have, and a drive kind without aux inputs.
+    let (code, err) = run(&sim("moteus", "w3,w99"));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("--load-cell w99: the scenario's robot has no wire `w99`"),
+        "{err}"
+    );
+    let (code, err) = run(&sim("odrive", "w3"));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--load-cell needs --as moteus"), "{err}");
+
+    // Wire 3's load cell as a rig file describes it: aux1.2, 2000 N over the range, −20 N
+    // at a reading of zero; wire 5 gets the default one.
+    let mut given = drive_rig(
+        "moteus",
+        |_| "/dev/null".into(),
+        |w| w + 1,
+        |w| drive_mechanics(w).torque_constant,
+        "",
+    );
+    given.drives[2].tension_sensor = Some(load_cell("aux1.2", 2000.0, -20.0));
+    let given_path = dir.join("given.yaml");
+    std::fs::write(&given_path, given.to_yaml()).unwrap();
+    let written = dir.join("rig.yaml");
+    let mut child = Command::new(bin)
+        .args(sim("moteus", "w3,w5"))
+        .arg("--rig")
+        .arg(&given_path)
+        .arg("--write-rig")
+        .arg(&written)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    for _ in 0..2 {
+        let mut line = String::new();
+        stdout.read_line(&mut line).unwrap();
+        assert!(line.starts_with("/dev/"), "{line}");
+    }
+    let text = std::fs::read_to_string(&written).unwrap();
+    assert!(
+        text.contains(
+            "    tension_sensor:\n      input: aux1.2\n      scale: 2000.0\n      offset: -20.0\n"
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains("    tension_sensor:\n      input: aux2.0\n"),
+        "{text}"
+    );
+    let check = |rig_file: &std::path::Path| {
+        let o = Command::new(bin)
+            .args(["rig", "check", "--json"])
+            .arg(rig_file)
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{out}{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()
+    };
+    let v = check(&written);
+    let drive = |v: &serde_json::Value, w: usize| v["drives"][w].clone();
+    assert_eq!(drive(&v, 2)["tension_source"], "load cell aux1.2");
+    assert_eq!(drive(&v, 4)["tension_source"], "load cell aux2.0");
+    assert_eq!(drive(&v, 0)["tension_source"], "motor torque");
+    // The cables hang attached at their pretension: both load cells read it (through
+    // different inputs, scales and offsets, within their 0.3 N noise), the stopped motor's
+    // torque says nothing.
+    let tension = |v: &serde_json::Value, w: usize| drive(v, w)["tension"].as_f64().unwrap();
+    let (t3, t5) = (tension(&v, 2), tension(&v, 4));
+    assert!(t3 > 10.0 && (t3 - t5).abs() < 2.0, "{t3} {t5}");
+    assert_eq!(tension(&v, 0), 0.0);
+    // The same reading through another offset (50 N more): the tension is the load cell's
+    // reading through the rig file.
+    let shifted = dir.join("shifted.yaml");
+    std::fs::write(&shifted, text.replace("offset: -20.0", "offset: 30.0")).unwrap();
+    let t = tension(&check(&shifted), 2);
+    assert!((t - t3 - 50.0).abs() < 2.0, "{t} against {t3}");
+    eprintln!("load cells: w3 {t3:.2} N, w5 {t5:.2} N; w3 through +50 N offset {t:.2} N");
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -444,11 +444,10 @@ impl MoteusAdapter {
 
     /// Controller `i`'s output frame, read once; `None`: it cannot be read.
     fn frame(&mut self, i: usize) -> Result<Option<OutputFrame>, TransportError> {
-        if self.axes[i].output.is_none() {
-            match self.read_output_frame(i) {
-                Err(OutputFrameError::Port(e)) => return Err(TransportError(e)),
-                _ => {}
-            }
+        if self.axes[i].output.is_none()
+            && let Err(OutputFrameError::Port(e)) = self.read_output_frame(i)
+        {
+            return Err(TransportError(e));
         }
         Ok(self.axes[i].output.clone().and_then(Result::ok))
     }
@@ -772,7 +771,10 @@ impl MoteusAdapter {
     }
 
     /// The output frame, freshly read, for a `GET` or `SET`: `Err(answer)` when it cannot be.
-    fn frame_now(&mut self, i: usize) -> Result<Result<OutputFrame, Option<Message>>, TransportError> {
+    fn frame_now(
+        &mut self,
+        i: usize,
+    ) -> Result<Result<OutputFrame, Option<Message>>, TransportError> {
         Ok(match self.read_output_frame(i) {
             Ok(f) => Ok(f),
             Err(OutputFrameError::Port(e)) => return Err(TransportError(e)),
@@ -913,7 +915,8 @@ impl MoteusAdapter {
             Err(answer) => return Ok(answer),
         };
         // moteus keeps the offset in single precision.
-        if back.sign != new.sign || (back.offset - new.offset).abs() > 1e-6 * new.offset.abs().max(1.0)
+        if back.sign != new.sign
+            || (back.offset - new.offset).abs() > 1e-6 * new.offset.abs().max(1.0)
         {
             return nak(NakCode::StorageFailed);
         }
