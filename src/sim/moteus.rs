@@ -459,7 +459,13 @@ impl SimMoteus {
                 },
                 ["conf", "set", name, value] => match (item(c, name), value.parse::<f64>()) {
                     (Some(k), Ok(v)) if v.is_finite() => {
-                        c.config[k].1 = v;
+                        // The firmware keeps a sign ≥ 0 as 1, any other as −1
+                        // (`HandleConfigUpdate` writes it back).
+                        c.config[k].1 = match *name {
+                            OUTPUT_SIGN if v >= 0.0 => 1.0,
+                            OUTPUT_SIGN => -1.0,
+                            _ => v,
+                        };
                         if name.starts_with("motor_position.") {
                             c.reset_position(raw);
                             moved = true;

@@ -597,6 +597,22 @@ fn a_controller_whose_output_frame_cannot_be_read_is_named_with_wire_and_key() {
         e.0.contains("wire w5: moteus CAN id 5 on") && e.0.contains("motor_position.output.offset"),
         "{e}"
     );
+    // Through an adapter opened without the rig's check: the controller does not connect
+    // (NAK 11) and takes no mode it would need the frame for, but it can always be stopped.
+    let direct = link(&b);
+    let unsupported = |r: Result<_, LinkError>| {
+        matches!(
+            r,
+            Err(LinkError::Nak {
+                code: NakCode::Unsupported,
+                ..
+            })
+        )
+    };
+    assert!(unsupported(direct.hello(Address(5)).map(|_| ())));
+    assert!(unsupported(direct.set_mode(Address(5), Message::Hold)));
+    direct.set_mode(Address(5), Message::Idle).unwrap();
+    drop(direct);
     // A sign that is not ±1 (set without the firmware's own normalisation).
     b.server
         .moteus()

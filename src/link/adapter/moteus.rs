@@ -583,10 +583,13 @@ impl MoteusAdapter {
             return nak(NakCode::Faulted);
         }
         let m = self.axes[i].spec.mechanics;
-        let Some(frame) = self.frame(i)? else {
-            return nak(NakCode::Unsupported);
+        // Stopping needs no output frame: it must work however the controller is configured.
+        let frame = match self.frame(i)? {
+            Some(f) => f,
+            None if *body == Message::Idle => OutputFrame::RAW,
+            None => return nak(NakCode::Unsupported),
         };
-        let Some(now) = self.query(i)? else {
+        let Some(now) = self.query_controller(i)?.map(|r| Self::to_raw(frame, r)) else {
             return Ok(None);
         };
         if now.mode == mode::FAULT && *body != Message::Idle {
