@@ -571,6 +571,25 @@ fn export_writes_the_direction_and_position_reference_and_restore_brings_the_old
             w + 1
         );
     }
+
+    // Exported again, tension through the new signs: wires 2 and 3 (both signs turned)
+    // hold 80 N, the torque commanded in each controller's new frame.
+    let link = adapter_link(rig.link_ports(&wire_names(), false).unwrap());
+    let h = link.handle();
+    let (states, _) = read_rig(&h, &profile).unwrap();
+    let outcome = apply(&h, &wirecal::export::plan_from(&profile, &states));
+    assert!(outcome.complete(), "{outcome:?}");
+    link.broadcast(Message::Rate { hz: 50 }).unwrap();
+    for n in [2u8, 3] {
+        link.set_mode(Address(n), Message::Tension { setpoint: 80.0 })
+            .unwrap();
+        let held = telemetry_until(&link, n, |t| {
+            t.mode == Mode::Tension && t.tension.is_some_and(|v| (v - 80.0).abs() < 10.0)
+        });
+        assert!(held.is_some(), "no 80 N on wire {n}");
+    }
+    drop(h);
+    drop(link);
     let _ = std::fs::remove_dir_all(&store);
 }
 
