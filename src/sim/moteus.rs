@@ -273,6 +273,12 @@ impl SimMoteus {
         Some(c.reported(raw))
     }
 
+    /// Wire `wire`'s cable length reading, m, without the reading's noise (truth, for
+    /// tests).
+    pub fn true_reading(&self, wire: usize) -> f64 {
+        lock(&self.rig).true_reading(wire)
+    }
+
     pub fn rig(&self) -> MutexGuard<'_, SimRig> {
         lock(&self.rig)
     }

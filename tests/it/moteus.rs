@@ -516,11 +516,21 @@ fn export_writes_the_direction_and_position_reference_and_restore_brings_the_old
     // Each controller itself now reports the calibrated cable length, in output
     // revolutions, growing as cable pays out: (reading − offset) / metres per revolution.
     let per_rev = std::f64::consts::TAU * 0.03 / 5.0;
+    let moved = before
+        .iter()
+        .zip(&after)
+        .map(|(a, c)| (a - c).abs())
+        .fold(0.0, f64::max);
+    let mut worst: f64 = 0.0;
     for (w, wire) in profile.robot.wires.iter().enumerate() {
-        let own = b.server.moteus().reported_position(w).unwrap();
-        let calibrated = (after[w] - wire.offset) / per_rev;
+        let (own, reading) = {
+            let m = b.server.moteus();
+            (m.reported_position(w).unwrap(), m.true_reading(w))
+        };
+        let calibrated = (reading - wire.offset) / per_rev;
+        worst = worst.max((own - calibrated).abs());
         assert!(
-            (own - calibrated).abs() < 6.0 * LENGTH_NOISE / per_rev,
+            (own - calibrated).abs() < 1e-9,
             "w{}: reports {own} rev, calibrated {calibrated}",
             w + 1
         );
@@ -532,6 +542,13 @@ fn export_writes_the_direction_and_position_reference_and_restore_brings_the_old
             w + 1
         );
     }
+    eprintln!(
+        "export: rig check lengths moved at most {:.3} mm; controllers' own positions within \
+         {:.1e} rev ({:.1e} mm) of the calibrated lengths (noise-free truth)",
+        moved * 1e3,
+        worst,
+        worst * per_rev * 1e3
+    );
 
     // Restore: the old sign and offset, in RAM and flash, and still the same cable.
     let link = adapter_link(rig.link_ports(&wire_names(), false).unwrap());
