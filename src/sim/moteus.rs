@@ -759,3 +759,70 @@ pub fn in_process_ports(rig: &Arc<Mutex<SimRig>>) -> (Vec<crate::link::PortSpec>
         MoteusServer::spawn(moteus, Box::new(bus_end), sensor),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn moteus() -> SimMoteus {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/sim/lab-moved.yaml");
+        let scenario = super::super::Scenario::load(&path).unwrap();
+        let rig = Arc::new(Mutex::new(SimRig::new(&scenario)));
+        SimMoteus::new_shared(rig, |_| super::super::odrive::SIM_MECHANICS)
+    }
+
+    /// Send controller `i` one diagnostic line and return its answer.
+    fn say(m: &mut SimMoteus, i: usize, line: &str) -> String {
+        m.diagnostic_text(i, format!("{line}\n").as_bytes());
+        let out = std::mem::take(&mut m.controllers[i].diagnostic_out);
+        String::from_utf8(out).unwrap().trim().to_owned()
+    }
+
+    #[test]
+    fn sign_and_offset_apply_as_the_firmware_applies_them() {
+        let mut m = moteus();
+        let raw = m.reported_position(0).unwrap();
+        assert!(
+            raw.abs() > 1.0,
+            "{raw}: more than a turn out, to see whole turns lost"
+        );
+        // A write of motor_position restarts the tracking: within half a revolution of
+        // sign × (raw + offset), whole turns lost.
+        assert_eq!(
+            say(&mut m, 0, "conf set motor_position.output.sign -1"),
+            "OK"
+        );
+        assert_eq!(
+            say(&mut m, 0, "conf set motor_position.output.offset 2.25"),
+            "OK"
+        );
+        let p = m.reported_position(0).unwrap();
+        let unwrapped = -(raw + 2.25);
+        assert!(p.abs() <= 0.5, "{p}");
+        assert!(
+            ((p - unwrapped) - (p - unwrapped).round()).abs() < 1e-9,
+            "{p} {unwrapped}"
+        );
+        // `d nearest` finds the whole turns again; `d exact` sets any value.
+        assert_eq!(
+            say(&mut m, 0, &format!("d nearest {}", unwrapped + 0.3)),
+            "OK"
+        );
+        assert!((m.reported_position(0).unwrap() - unwrapped).abs() < 1e-9);
+        assert_eq!(say(&mut m, 0, "d exact 7.5"), "OK");
+        assert!((m.reported_position(0).unwrap() - 7.5).abs() < 1e-12);
+        // `d cfg-set-output` changes the offset in RAM, within a revolution, not in flash.
+        assert_eq!(say(&mut m, 0, "d cfg-set-output 12.125"), "OK");
+        assert!((m.reported_position(0).unwrap() - 12.125).abs() < 1e-9);
+        let offset = m.config_of(0, OUTPUT_OFFSET, false).unwrap();
+        assert!(offset.abs() <= 0.5 + 1e-9, "{offset}");
+        assert_eq!(m.config_of(0, OUTPUT_OFFSET, true), Some(0.0));
+        // A sign is kept as ±1, as the firmware keeps it.
+        assert_eq!(
+            say(&mut m, 1, "conf set motor_position.output.sign 0.5"),
+            "OK"
+        );
+        assert_eq!(say(&mut m, 1, "conf get motor_position.output.sign"), "1");
+    }
+}
