@@ -590,18 +590,34 @@ fn write_order(changes: &[ParameterChange]) -> Vec<&ParameterChange> {
     ordered
 }
 
+/// What a failed write says. A controller that takes its configuration only while its
+/// winch is stopped (moteus: any frame change restarts its position tracking; ODrive: `ss`
+/// does nothing while armed) refuses with NAK 10: say what to do about it.
+fn write_failed(what: &str, e: &LinkError) -> String {
+    match e {
+        LinkError::Nak {
+            code: NakCode::Busy,
+            ..
+        } => format!(
+            "{what} refused: this controller takes its configuration only while its winch is \
+             stopped; rest the platform on its support, stop the winches, then write again"
+        ),
+        _ => format!("{what} failed: {e}"),
+    }
+}
+
 fn write_one(link: &LinkHandle, p: &WinchPlan) -> Result<(), String> {
     let node = Address(p.node);
     for c in write_order(&p.changes) {
         link.set(node, &c.key, c.target)
-            .map_err(|e| format!("SET {} failed: {e}", c.key))?;
+            .map_err(|e| write_failed(&format!("SET {}", c.key), &e))?;
     }
     for n in &p.names {
         let word = n.target.as_deref().map(robot_word).transpose()?;
         link.set_word(node, n.key, word)
-            .map_err(|e| format!("SET {} failed: {e}", n.key))?;
+            .map_err(|e| write_failed(&format!("SET {}", n.key), &e))?;
     }
-    link.save(node).map_err(|e| format!("SAVE failed: {e}"))?;
+    link.save(node).map_err(|e| write_failed("SAVE", &e))?;
     for n in &p.names {
         let back = link
             .get_word(node, n.key)

@@ -3,6 +3,10 @@
 //! (`can send` / `OK` / `rcv`) carrying the moteus register protocol
 //! (`link::adapter::moteus_protocol`, after mjbots' reference documentation).
 //!
+//! One file of about 760 lines and its tests because it is one simulated controller: the
+//! modes, the watchdog, the configuration in RAM and flash, the output frame and the load
+//! cell all act on the same per-controller state that each CAN frame reads and writes.
+//!
 //! The physics is the rig's, as for the simulated ODrive boards: position mode with full
 //! gains holds or goes to a position, with `kp_scale` 0 it follows a velocity, with both
 //! scales 0 it holds the feed-forward torque (a tension), and with scales between it is a

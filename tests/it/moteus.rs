@@ -474,6 +474,15 @@ fn export_writes_the_direction_and_position_reference_and_restore_brings_the_old
             ..
         })
     ));
+    // An export then says what to do instead of only "NAK Busy".
+    let (states, _) = read_rig(&h, &profile).unwrap();
+    let refused = apply(&h, &wirecal::export::plan_from(&profile, &states));
+    let (wire, message) = refused.failed.clone().expect("refused while armed");
+    assert_eq!(wire, "w1", "{refused:?}");
+    assert!(
+        message.contains("only while its winch is stopped") && message.contains("stop the winches"),
+        "{message}"
+    );
     link.set_mode(Address(1), Message::Idle).unwrap();
 
     let (states, _) = read_rig(&h, &profile).unwrap();

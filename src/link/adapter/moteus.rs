@@ -2,9 +2,10 @@
 //! [`super::moteus_protocol`] for the protocols and their documentation), each seen by the
 //! host as a wirecal winch node at the address the rig gives it.
 //!
-//! One file of about 830 lines because it is one translation: the modes, the telemetry
-//! poll, the watchdog heartbeat, the configuration through the diagnostic stream and the
-//! load cell all read and write the same per-axis state; the bytes on the wire (register
+//! One file of about 1100 lines because it is one translation: the modes, the telemetry
+//! poll, the watchdog heartbeat, the configuration through the diagnostic stream, the
+//! output frame (sign and offset) and the load cell all read and write the same per-axis
+//! state; the bytes on the wire (register
 //! and tunnel encodings) are apart, in [`super::moteus_protocol`].
 //!
 //! Every mode is position mode with the gains scaled, as moteus intends:
