@@ -12,8 +12,17 @@ use super::report::Fit;
 
 /// χ² of the whitened residuals at `est` (readings, external poses, parameter priors) and
 /// its degrees of freedom; `None` when nothing is left over.
-pub(crate) fn fit_statistic(problem: &Problem, est: &Estimate) -> Option<Fit> {
-    let res = problem::residuals(problem, est).ok()?;
+/// `cache`, when it holds the information at `est`, gives the residuals without evaluating
+/// the readings again (residuals in metres do not depend on the σ that weigh them).
+pub(crate) fn fit_statistic(
+    problem: &Problem,
+    est: &Estimate,
+    cache: &Option<Information>,
+) -> Option<Fit> {
+    let res = match cache {
+        Some(info) if info.at == *est => info.lin.residuals(problem.wires()),
+        _ => problem::residuals(problem, est).ok()?,
+    };
     let mut chi2 = 0.0;
     for r in &res {
         for (i, v) in r.iter().enumerate() {

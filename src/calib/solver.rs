@@ -364,7 +364,7 @@ fn drive(
     // that); the noise report says what was estimated and used.
     let joint_last = options.stages.last() == Some(&Stage::Joint);
     let fit = if joint_last {
-        fit_statistic(&noise.assumed_problem(&problem), &est).map(|mut f| {
+        fit_statistic(&noise.assumed_problem(&problem), &est, &cache).map(|mut f| {
             f.noise = options.noise;
             f
         })
