@@ -68,8 +68,8 @@ impl Information {
     /// it was taken (the joint stage's converged last step), whose reading residuals `res`
     /// (m) are known. The residuals become those at `est`, so the noise estimate sees the
     /// estimate's own; the derivatives, robust weights and the reduced system stay those of
-    /// the linearisation point, which differ from those at `est` in the step's order (the
-    /// seventh digit of a 1σ), far below their own uncertainty.
+    /// the linearisation point, which differ from those at `est` in the step's order (a
+    /// 1σ by a few parts in 10⁹ on 32 wires × 1000 poses), far below their own uncertainty.
     pub(crate) fn stands_for(&mut self, problem: &Problem, est: &Estimate, res: &[Vec<f64>]) {
         let n = problem.wires();
         for (rows, r) in self.lin.rows.chunks_mut(n.max(1)).zip(res) {
