@@ -68,8 +68,10 @@ impl Information {
     /// it was taken (the joint stage's converged last step), whose reading residuals `res`
     /// (m) are known. The residuals become those at `est`, so the noise estimate sees the
     /// estimate's own; the derivatives, robust weights and the reduced system stay those of
-    /// the linearisation point, which differ from those at `est` in the step's order (a
-    /// 1σ by a few parts in 10⁹ on 32 wires × 1000 poses), far below their own uncertainty.
+    /// the linearisation point, which differ from those at `est` in the step's order, far
+    /// below their own uncertainty: a 1σ by 6e-9 relative with plain least squares on 32
+    /// wires × 1000 poses, 1e-6 on 8 × 60, and 6e-5 with the Huber loss, whose weights move
+    /// with the residuals (`calibration::the_reported_sigma_are_those_at_the_reported_estimate`).
     pub(crate) fn stands_for(&mut self, problem: &Problem, est: &Estimate, res: &[Vec<f64>]) {
         let n = problem.wires();
         for (rows, r) in self.lin.rows.chunks_mut(n.max(1)).zip(res) {

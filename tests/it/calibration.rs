@@ -876,3 +876,44 @@ fn a_profile_with_a_non_finite_value_is_never_written() {
     assert!(e.contains("refusing to write"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The joint stage's last step is usually one the data cannot tell from none; its 1σ then
+/// come from the information where that step was taken, not from a linearisation at the
+/// estimate it reports. They must agree with a fresh one at that estimate to far below
+/// their own uncertainty (a σ from 480 readings is uncertain by about 3 %), yet not to the
+/// bit (which would mean the path was not taken). Measured: 1e-6 relative with plain least
+/// squares, 6e-5 with the Huber loss, whose robust weights move with the residuals.
+#[test]
+fn the_reported_sigma_are_those_at_the_reported_estimate() {
+    let truth = shipped_profile("lab-8x4m");
+    let nominal = moved(&truth, 0.02, 3);
+    let samples = lab_samples(&truth, 60, TRACKER, 11);
+    for loss in [Loss::None, Loss::DEFAULT] {
+        let layout = Layout::parse("anchors,attachments,offsets", &nominal.robot).unwrap();
+        let problem = tracked(&nominal, layout, samples.clone(), loss);
+        let options = Options::default()
+            .stages(vec![Stage::Joint])
+            .noise(wirecal::calib::Noise::Assumed);
+        let solution = solve(&problem, &options, &mut |_| {}).unwrap();
+        let fresh = wirecal::calib::covariance_sigma(&problem, &solution.estimate).unwrap();
+        let worst = solution
+            .sigma
+            .iter()
+            .zip(&fresh)
+            .map(|(a, b)| {
+                let (a, b) = (a.expect("determined"), b.expect("determined"));
+                (a - b).abs() / b
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            worst < 1e-4,
+            "{}: 1σ off by {worst:e} relative",
+            loss.name()
+        );
+        assert!(
+            worst > 0.0,
+            "{}: the last linearisation was not reused",
+            loss.name()
+        );
+    }
+}

@@ -86,8 +86,8 @@ pub(super) fn run(
         // A last step the data cannot tell from none (the model's decrease below the
         // tolerance) leaves the information where it was taken standing for the estimate it
         // reached: the 1σ and the noise estimate then do not linearise and reduce the whole
-        // problem once more (a quarter of the stage at 1000 poses) for a difference of a few
-        // parts in 10⁹.
+        // problem once more (a quarter of the stage at 1000 poses) for a difference far below
+        // their own uncertainty (`Information::stands_for`).
         if done
             && predicted <= t.joint_chi2
             && let Some(info) = cache.as_mut()
