@@ -14,8 +14,8 @@ use crate::link::protocol::{Faults, Message, NakCode};
 use crate::link::{LinkEvent, LinkHealth};
 
 use super::app::{
-    App, Confirm, Editing, Motion, Overlay, PlanState, SILENT_AFTER, SensedPose, Step, TextInput,
-    fault_names,
+    App, AttachPhase, Confirm, Editing, Motion, Overlay, PlanState, SILENT_AFTER, SensedPose, Step,
+    TextInput, fault_names,
 };
 use super::capture::{self, DWELL};
 use super::motion;
@@ -494,6 +494,18 @@ fn on_link_event(app: &mut App, event: LinkEvent, fx: &mut Vec<Effect>) {
             {
                 let name = app.nominal.robot.wires[i].name.clone();
                 app.tension_lost(&format!("the watchdog of {name} fired"));
+            }
+            // A winch whose watchdog stopped it while its wire was being attached is no
+            // longer soft: say so, and how to go on, rather than wait for a hook-on that
+            // cannot be felt.
+            if telemetry.faults.contains(Faults::WATCHDOG)
+                && !previous.contains(Faults::WATCHDOG)
+                && app.attach.phase[i] == AttachPhase::Impedance
+            {
+                let name = &app.nominal.robot.wires[i].name;
+                app.notice = Some(format!(
+                    "the watchdog of {name} fired during its attachment: i puts it under impedance again"
+                ));
             }
             attach::detect_attachment(app, i);
         }

@@ -125,11 +125,43 @@ impl Tmux {
 
     /// Step 3 on the simulated operator: every wire attached by hand under impedance
     /// (`i`, pull, attach, confirm), then pretensioned; on to step 4.
+    ///
+    /// A winch whose own watchdog tripped while the loaded machine held the host up (a moteus
+    /// or an ODrive then stops, as a real one does) shows IDLE in the middle of its
+    /// attachment: the operator, as one would, puts it under impedance again and goes on.
     fn attach_all(&self, wires: usize, seconds: u64) {
         self.wait_for_step("3. Wire attachment");
         for w in 1..=wires {
             self.keys(&["i", "p", "a"]);
-            self.wait_for(&format!("w{w}: attachment detected"), seconds);
+            let detected = format!("w{w}: attachment detected");
+            let row = format!("│w{w} ");
+            let start = Instant::now();
+            let mut last_retry = Instant::now();
+            loop {
+                let screen = self.screen();
+                if screen.contains(&detected) {
+                    break;
+                }
+                let stopped = screen.lines().any(|l| {
+                    l.starts_with(&row) && l.contains(" IDLE ") && l.contains("impedance")
+                });
+                if stopped && last_retry.elapsed() > Duration::from_secs(3) {
+                    eprintln!(
+                        "{}: w{w} stopped during its attachment; impedance again",
+                        self.socket
+                    );
+                    self.keys(&["i", "p", "a"]);
+                    last_retry = Instant::now();
+                }
+                if start.elapsed() > Duration::from_secs(seconds * PATIENCE) {
+                    panic!(
+                        "waited for `{detected}`; the wizard is {}; the screen:\n{screen}{}",
+                        if self.alive() { "running" } else { "gone" },
+                        self.stderr_text()
+                    );
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
             self.keys(&["Enter"]);
         }
         self.keys(&["t"]);

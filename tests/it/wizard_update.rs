@@ -1499,6 +1499,44 @@ fn after_an_estop_step_4_jogs_only_once_every_wire_holds_again() {
     );
 }
 
+/// A winch whose own watchdog stopped it while its wire was being attached (a moteus or an
+/// ODrive on a host that stalled) is named, with how to go on; `i` puts it under impedance
+/// again.
+#[test]
+fn a_watchdog_during_an_attachment_says_how_to_go_on() {
+    let mut a = app();
+    a.step = Step::Attachment;
+    rig_at(&mut a, &scenario().start_pose, 50.0, Mode::Idle);
+    let r0 = a.wires[0].reading;
+    send(&mut a, [ch('i')]);
+    assert_eq!(a.attach.phase[0], AttachPhase::Impedance);
+    send(
+        &mut a,
+        [telemetry_faulted(
+            0,
+            r0,
+            0.0,
+            0.0,
+            Mode::Idle,
+            wirecal::link::protocol::Faults::WATCHDOG,
+        )],
+    );
+    let notice = a.notice.clone().unwrap_or_default();
+    assert!(
+        notice.contains("watchdog of w1 fired during its attachment")
+            && notice.contains("i puts it under impedance again"),
+        "{notice}"
+    );
+    let fx = send(&mut a, [ch('i')]);
+    assert!(has(&fx, |e| matches!(
+        e,
+        Effect::Mode {
+            wire: 0,
+            mode: Message::Impedance { .. }
+        }
+    )));
+}
+
 /// A watchdog that fired or a port that came back: the wizard no longer knows what the
 /// winches hold, and asks for `t` again.
 #[test]
