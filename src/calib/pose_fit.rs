@@ -2,7 +2,7 @@
 //! nominal, Gauss–Newton steps from a nearby pose, and the readings-only pose the outlier
 //! test compares a tracker with.
 
-use nalgebra::Vector6;
+use nalgebra::{Matrix6, Vector6};
 
 use super::problem::{self, Problem};
 use crate::model::{ForwardOptions, KinematicsError, Pose, Robot, forward_kinematics};
@@ -15,12 +15,12 @@ pub(crate) fn readings_pose(
     robot: &Robot,
     j: usize,
     start: &Pose,
-) -> Option<(Pose, nalgebra::Matrix6<f64>, f64)> {
+) -> Option<(Pose, Matrix6<f64>, f64)> {
     let sample = &problem.samples[j];
     let readings = &sample.readings;
     // Normal matrix, gradient and largest whitened residual of the readings at `pose`.
-    let normal = |pose: &Pose| -> Option<(nalgebra::Matrix6<f64>, Vector6<f64>, f64)> {
-        let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let normal = |pose: &Pose| -> Option<(Matrix6<f64>, Vector6<f64>, f64)> {
+        let mut h = Matrix6::<f64>::zeros();
         let mut g = Vector6::zeros();
         let mut worst = 0.0f64;
         for (i, w) in robot.wires.iter().enumerate() {
@@ -38,7 +38,7 @@ pub(crate) fn readings_pose(
     let mut pose = *start;
     for _ in 0..20 {
         let (h, g, _) = normal(&pose)?;
-        let step = -h.cholesky()?.solve(&g);
+        let step = newton_step(&h, &g)?;
         pose = pose.perturbed(&step);
         if step.norm() < 1e-12 {
             break;
@@ -108,7 +108,7 @@ pub(crate) fn pose_step(
 ) -> Result<Option<Vector6<f64>>, KinematicsError> {
     let sample = &problem.samples[j];
     let readings = &sample.readings;
-    let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let mut h = Matrix6::<f64>::zeros();
     let mut g = Vector6::zeros();
     for (i, w) in robot.wires.iter().enumerate() {
         let (length, pose_row) =
@@ -132,7 +132,51 @@ pub(crate) fn pose_step(
             g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
         }
     }
-    Ok(h.cholesky().map(|c| -c.solve(&g)))
+    Ok(newton_step(&h, &g))
+}
+
+/// The Gauss–Newton step `−H⁻¹ g` of a pose's 6 × 6 normal equations by Cholesky, `None`
+/// where `H` is not positive definite. Placing poses solves thousands of these per
+/// calibration: this is nalgebra's `h.cholesky()?.solve(g)` unrolled on the stack, the same
+/// operations in the same order (so the steps agree to the bit), without its generic views.
+/// Only the lower triangle of `h` is read.
+pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<f64>> {
+    let mut l = *h;
+    for j in 0..6 {
+        for k in 0..j {
+            let factor = l[(j, k)];
+            for i in j..6 {
+                l[(i, j)] -= factor * l[(i, k)];
+            }
+        }
+        let diag = l[(j, j)];
+        // Zero, negative or NaN: not positive definite (nalgebra's test, as it makes it).
+        if diag == 0.0 || !(diag >= 0.0) {
+            return None;
+        }
+        let denom = diag.sqrt();
+        l[(j, j)] = denom;
+        for i in j + 1..6 {
+            l[(i, j)] /= denom;
+        }
+    }
+    // L y = g, then Lᵀ x = y.
+    let mut x = *g;
+    for i in 0..6 {
+        let coeff = x[i] / l[(i, i)];
+        x[i] = coeff;
+        for k in i + 1..6 {
+            x[k] -= coeff * l[(k, i)];
+        }
+    }
+    for i in (0..6).rev() {
+        let mut dot = 0.0;
+        for k in i + 1..6 {
+            dot += l[(k, i)] * x[k];
+        }
+        x[i] = (x[i] - dot) / l[(i, i)];
+    }
+    Some(-x)
 }
 
 /// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small

@@ -3,7 +3,7 @@
 use nalgebra::{Dyn, OMatrix, U6, Vector3, Vector6};
 
 use super::pose::Pose;
-use super::pulley::{Singularity, WireState, wire_length, wire_state};
+use super::pulley::{Singularity, WireState, wire_length, wire_length_direction, wire_state};
 use super::robot::{Robot, Wire};
 
 /// `n × 6` matrix: row `i` maps the platform twist `[v; ω]` to the rate of cable length `i`.
@@ -39,6 +39,7 @@ impl WireKinematics {
 }
 
 /// Inverse kinematics of one wire at a platform pose.
+#[inline]
 pub fn wire_kinematics(wire: &Wire, pose: &Pose) -> Result<WireKinematics, KinematicsError> {
     let lever = pose.rotation * wire.attachment;
     let b_world = pose.position + lever;
@@ -57,6 +58,22 @@ pub fn wire_cable_length(wire: &Wire, pose: &Pose) -> Result<f64, KinematicsErro
         wire: wire.name.clone(),
         reason,
     })
+}
+
+/// The cable length of one wire at a platform pose and its Jacobian row: [`wire_kinematics`]'s
+/// length and [`WireKinematics::jacobian_row`], the same arithmetic without the rest of the
+/// state (placing a pose needs nothing else).
+#[inline]
+pub fn wire_length_row(wire: &Wire, pose: &Pose) -> Result<(f64, Vector6<f64>), KinematicsError> {
+    let lever = pose.rotation * wire.attachment;
+    let b_world = pose.position + lever;
+    let (length, w) =
+        wire_length_direction(wire, &b_world).map_err(|reason| KinematicsError::Singular {
+            wire: wire.name.clone(),
+            reason,
+        })?;
+    let m = lever.cross(&w);
+    Ok((length, Vector6::new(w.x, w.y, w.z, m.x, m.y, m.z)))
 }
 
 /// Inverse kinematics of every wire at `pose`, in profile order.

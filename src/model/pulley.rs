@@ -112,13 +112,23 @@ fn wrap(wire: &Wire, b_world: &Vector3<f64>) -> Result<Wrap, Singularity> {
     })
 }
 
+impl Wrap {
+    /// The tangent point `T` where the cable leaves the pulley.
+    #[inline(always)]
+    fn tangent(&self, wire: &Wire) -> Vector3<f64> {
+        let r = wire.radius;
+        let centre = wire.anchor + self.u_hat * r;
+        centre + (self.u_hat * self.cos_phi + wire.axis.as_ref() * self.sin_phi) * r
+    }
+}
+
 /// Inverse kinematics of `wire` for the world platform point `b_world`.
+#[inline]
 pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Singularity> {
     let e = wire.axis.as_ref();
     let r = wire.radius;
     let w = wrap(wire, b_world)?;
-    let centre = wire.anchor + w.u_hat * r;
-    let tangent = centre + (w.u_hat * w.cos_phi + e * w.sin_phi) * r;
+    let tangent = w.tangent(wire);
     Ok(WireState {
         length: w.length(r),
         free_length: w.free_length,
@@ -139,6 +149,18 @@ pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Sing
 /// directions are not computed.
 pub fn wire_length(wire: &Wire, b_world: &Vector3<f64>) -> Result<f64, Singularity> {
     wrap(wire, b_world).map(|w| w.length(wire.radius))
+}
+
+/// The cable length of [`wire_state`] and its direction `w = ∂s/∂B` alone, for placing a
+/// pose: the same arithmetic, so the two agree to the bit, without the rest of the state.
+#[inline]
+pub(crate) fn wire_length_direction(
+    wire: &Wire,
+    b_world: &Vector3<f64>,
+) -> Result<(f64, Vector3<f64>), Singularity> {
+    let w = wrap(wire, b_world)?;
+    let direction = (b_world - w.tangent(wire)) / w.free_length;
+    Ok((w.length(wire.radius), direction))
 }
 
 impl WireState {

@@ -5,7 +5,9 @@
 use nalgebra::{Vector2, Vector3, Vector6};
 
 use super::catenary::{CatenaryError, SaggingState, sagging_state};
-use super::kinematics::{KinematicsError, WireKinematics, wire_cable_length, wire_kinematics};
+use super::kinematics::{
+    KinematicsError, WireKinematics, wire_cable_length, wire_kinematics, wire_length_row,
+};
 use super::pose::Pose;
 use super::robot::{Robot, Wire};
 
@@ -98,8 +100,7 @@ pub fn pose_reading(
     gravity: &Vector3<f64>,
 ) -> Result<(f64, Vector6<f64>), KinematicsError> {
     if wire.mass_per_length <= 0.0 {
-        let k = wire_kinematics(wire, pose)?;
-        return Ok((k.state.length, k.jacobian_row()));
+        return wire_length_row(wire, pose);
     }
     wire_reading(wire, pose, tension, gravity).map(|r| (r.length, r.sensitivity.pose))
 }
