@@ -106,6 +106,20 @@ pub(crate) fn pose_step(
     pose: &Pose,
     with_prior: bool,
 ) -> Result<Option<Vector6<f64>>, KinematicsError> {
+    pose_step_with_residuals(problem, robot, j, pose, with_prior, |_, _| {})
+}
+
+/// [`pose_step`], handing each reading's residual `model − reading` (m) to `residual` as it
+/// is evaluated: the same value as [`problem::residuals`] gives, so a caller that needs both
+/// evaluates the readings once.
+pub(crate) fn pose_step_with_residuals(
+    problem: &Problem,
+    robot: &Robot,
+    j: usize,
+    pose: &Pose,
+    with_prior: bool,
+    mut residual: impl FnMut(usize, f64),
+) -> Result<Option<Vector6<f64>>, KinematicsError> {
     let sample = &problem.samples[j];
     let readings = &sample.readings;
     let mut h = Matrix6::<f64>::zeros();
@@ -114,7 +128,10 @@ pub(crate) fn pose_step(
         let (length, pose_row) =
             problem::model_pose_reading(sample, i, w, pose, &robot.platform.gravity)?;
         let inv = 1.0 / problem.length_sigma[i];
-        let z = (length + w.offset - readings[i]) * inv;
+        // The same expression as `problem::residuals`, so the two agree to the bit.
+        let r = length + w.offset - readings[i];
+        residual(i, r);
+        let z = r * inv;
         let row = pose_row * inv;
         let weight = problem.loss.weight(z);
         // `h += row rowᵀ weight`, one triangle (the products are symmetric to the bit).

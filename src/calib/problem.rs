@@ -383,7 +383,7 @@ pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Residuals, AtSampl
 }
 
 /// About the cost of one reading's model in multiply-adds, for splitting work over threads.
-const READING_WORK: usize = 150;
+pub(crate) const READING_WORK: usize = 150;
 
 /// The measurement model of wire `i`'s reading in `sample` at `pose`, without the offset:
 /// the straight cable (readings already mapped to geometric lengths at build) or, for a wire
@@ -530,8 +530,18 @@ pub fn evaluate(
     with_pose_priors: bool,
 ) -> Result<(f64, Residuals), AtSample> {
     let res = residuals(problem, est)?;
+    Ok((cost_of_residuals(problem, est, &res, with_pose_priors), res))
+}
+
+/// [`cost`] at `est` from its reading residuals `res` (m), as [`residuals`] gives them.
+pub(crate) fn cost_of_residuals(
+    problem: &Problem,
+    est: &Estimate,
+    res: &Residuals,
+    with_pose_priors: bool,
+) -> f64 {
     let mut total = 0.0;
-    for r in &res {
+    for r in res {
         for (i, v) in r.iter().enumerate() {
             total += problem.loss.cost(v / problem.length_sigma[i]);
         }
@@ -549,7 +559,7 @@ pub fn evaluate(
             total += (d / s).powi(2);
         }
     }
-    Ok((total, res))
+    total
 }
 
 /// Transform the world frame of an estimate by `t` (x ↦ R x + p): anchors, axes and poses

@@ -30,10 +30,18 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         }
     };
     place(est, &mut failed);
-    let mut cost = problem::cost(problem, est, false).map_err(|e| kin_error(problem, e))?;
+    let linearise =
+        |est: &Estimate| problem::linearise(problem, est).map_err(|e| kin_error(problem, e));
+    // The first iteration's linearisation prices the placed poses too.
+    let mut at_start = Some(linearise(est)?);
+    let start_res = at_start.as_ref().expect("just computed").residuals(problem.wires());
+    let mut cost = problem::cost_of_residuals(problem, est, &start_res, false);
     let free_gauge = matches!(gauge(problem), Ok(Gauge::ExternalPoses { .. }));
     for iteration in 1..=run.options.max_iterations {
-        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let lin = match at_start.take() {
+            Some(lin) => lin,
+            None => linearise(est)?,
+        };
         let red = reduce(problem, &lin, 0.0, false);
         // Along the gauge directions the loop closures carry no information at all: keep the
         // steps out of them, and let the external poses fix the frame at the end.

@@ -217,18 +217,7 @@ fn report_from_residuals(
     }
 }
 
-/// Cost of the readings of the selected samples plus parameter priors, poses as they are,
-/// and the reading residuals (m) of all samples.
-pub(crate) fn params_cost(
-    problem: &Problem,
-    est: &Estimate,
-    include: &[bool],
-) -> Result<(f64, problem::Residuals), CalibError> {
-    let res = problem::residuals(problem, est).map_err(|e| kin_error(problem, e))?;
-    Ok(params_cost_of(problem, est, include, res))
-}
-
-/// [`params_cost`] of the estimate `lin` was taken at, from its residuals.
+/// [`params_cost_of`] the estimate `lin` was taken at, from its residuals.
 pub(crate) fn linearised_params_cost(
     problem: &Problem,
     est: &Estimate,
@@ -238,7 +227,9 @@ pub(crate) fn linearised_params_cost(
     params_cost_of(problem, est, include, lin.residuals(problem.wires()))
 }
 
-fn params_cost_of(
+/// Cost of the readings of the selected samples plus parameter priors at `est`, from the
+/// reading residuals `res` (m) of all samples, which it hands back.
+pub(super) fn params_cost_of(
     problem: &Problem,
     est: &Estimate,
     include: &[bool],

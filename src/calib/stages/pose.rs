@@ -1,12 +1,15 @@
 //! Algorithm 2 (the paper's pose-error calibration): per-pose corrections through the wire
 //! Jacobian with the external measurement as a prior, alternating with parameter re-fits.
 
-use super::{StageRun, linearised_params_cost, params_cost};
+use nalgebra::Vector6;
+
+use super::{StageRun, linearised_params_cost, params_cost_of};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
+use crate::calib::parallel;
 use crate::calib::params;
-use crate::calib::pose_fit::pose_step;
-use crate::calib::problem::{self, Estimate, Problem};
+use crate::calib::pose_fit::{pose_step, pose_step_with_residuals};
+use crate::calib::problem::{self, Estimate, Problem, READING_WORK, Residuals};
 
 /// The external-pose part of the cost.
 fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
@@ -21,12 +24,49 @@ fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
 /// Gauss–Newton steps per pose and alternation of Algorithm 2.
 const POSE_STEPS: usize = 3;
 
+/// The first Gauss–Newton step of every pose at `est` (`None` where its normal matrix is
+/// singular) and the reading residuals (m) there. The residuals price `est`; the steps,
+/// if `est` is kept, start the next round of pose corrections, so the readings are
+/// evaluated once for both (the same arithmetic as [`pose_step`] and `problem::residuals`).
+fn first_steps(problem: &Problem, est: &Estimate) -> Result<FirstSteps, CalibError> {
+    let n = problem.wires();
+    let per_sample = |j: usize| {
+        let mut res = vec![0.0; n];
+        pose_step_with_residuals(problem, &est.robot, j, &est.poses[j], true, |i, r| {
+            res[i] = r
+        })
+        .map(|step| (step, res))
+        .map_err(|e| kin_error(problem, (j, e)))
+    };
+    // The first failing sample's error, as a sequential loop would give it.
+    let per_sample: Vec<_> = parallel::map(problem.samples.len(), n * READING_WORK, per_sample)
+        .into_iter()
+        .collect::<Result<_, _>>()?;
+    let (steps, res) = per_sample.into_iter().unzip();
+    Ok(FirstSteps { steps, res })
+}
+
+struct FirstSteps {
+    steps: Vec<Option<Vector6<f64>>>,
+    res: Residuals,
+}
+
 /// Refine one pose by Gauss–Newton on its readings and its external measurement (the prior),
-/// parameters held: the paper's per-pose correction through the wire Jacobian.
-fn refine_pose(problem: &Problem, est: &mut Estimate, j: usize) -> Result<(), CalibError> {
+/// parameters held: the paper's per-pose correction through the wire Jacobian. `first` is
+/// the first step when it is already known (see [`first_steps`]).
+fn refine_pose(
+    problem: &Problem,
+    est: &mut Estimate,
+    j: usize,
+    first: Option<Option<Vector6<f64>>>,
+) -> Result<(), CalibError> {
+    let mut first = first;
     for _ in 0..POSE_STEPS {
-        let step = pose_step(problem, &est.robot, j, &est.poses[j], true)
-            .map_err(|e| kin_error(problem, (j, e)))?;
+        let step = match first.take() {
+            Some(step) => step,
+            None => pose_step(problem, &est.robot, j, &est.poses[j], true)
+                .map_err(|e| kin_error(problem, (j, e)))?,
+        };
         let Some(step) = step else {
             return Ok(());
         };
@@ -43,10 +83,17 @@ fn refine_pose(problem: &Problem, est: &mut Estimate, j: usize) -> Result<(), Ca
 pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibError> {
     let problem = run.problem;
     let all = vec![true; problem.samples.len()];
-    let mut cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
+    let mut first = Some(first_steps(problem, est)?);
+    let mut cost = problem::cost_of_residuals(
+        problem,
+        est,
+        &first.as_ref().expect("just computed").res,
+        true,
+    );
     for iteration in 1..=run.options.max_iterations {
+        let steps = first.take().map(|f| f.steps);
         for j in 0..problem.samples.len() {
-            refine_pose(problem, est, j)?;
+            refine_pose(problem, est, j, steps.as_ref().map(|s| s[j]))?;
         }
         let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
         let (h, b) = parameter_system(problem, &lin, |_| true);
@@ -55,11 +102,14 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         params::apply(&mut trial.robot, &problem.layout, step.as_slice());
         // Keep the re-fit only if it helps with the poses as they are (it always should for
         // a Gauss–Newton step on a convex sub-problem; this guards the nonlinearity).
-        // The poses have not moved since the linearisation: its residuals price them.
+        // The poses have not moved since the linearisation: its residuals price them. The
+        // re-fit is priced by the residuals its first pose steps come with.
         let current = linearised_params_cost(problem, est, &lin, &all);
-        let refit = params_cost(problem, &trial, &all)?;
+        let mut at_trial = first_steps(problem, &trial)?;
+        let refit = params_cost_of(problem, &trial, &all, std::mem::take(&mut at_trial.res));
         let (readings_cost, res) = if refit.0 <= current.0 {
             *est = trial;
+            first = Some(at_trial);
             refit
         } else {
             current
