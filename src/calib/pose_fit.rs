@@ -134,15 +134,24 @@ pub(crate) fn pose_step_with_residuals(
         let z = r * inv;
         let row = pose_row * inv;
         let weight = problem.loss.weight(z);
-        // `h += row rowᵀ weight`, one triangle (the products are symmetric to the bit).
-        for c in 0..6 {
-            for r in c..6 {
-                h[(r, c)] += row[r] * row[c] * weight;
+        // `h += row rowᵀ weight`, the lower triangle (all `newton_step` reads). A full
+        // weight (every reading of the plain loss, most of a robust one) multiplies by 1,
+        // which changes nothing: skip it.
+        if weight == 1.0 {
+            for c in 0..6 {
+                for r in c..6 {
+                    h[(r, c)] += row[r] * row[c];
+                }
+            }
+        } else {
+            for c in 0..6 {
+                for r in c..6 {
+                    h[(r, c)] += row[r] * row[c] * weight;
+                }
             }
         }
         g += row * (weight * z);
     }
-    h.fill_upper_triangle_with_lower_triangle();
     if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
         for d in 0..6 {
             h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];

@@ -39,7 +39,7 @@ impl WireKinematics {
 }
 
 /// Inverse kinematics of one wire at a platform pose.
-#[inline]
+#[inline(always)]
 pub fn wire_kinematics(wire: &Wire, pose: &Pose) -> Result<WireKinematics, KinematicsError> {
     let lever = pose.rotation * wire.attachment;
     let b_world = pose.position + lever;

@@ -123,7 +123,7 @@ impl Wrap {
 }
 
 /// Inverse kinematics of `wire` for the world platform point `b_world`.
-#[inline]
+#[inline(always)]
 pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Singularity> {
     let e = wire.axis.as_ref();
     let r = wire.radius;

@@ -2,6 +2,7 @@
 //! measurements, iterated linear regression of the parameters.
 
 use super::{StageRun, linearised_params_cost};
+use crate::calib::covariance::{Information, information};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
 use crate::calib::params;
@@ -11,7 +12,11 @@ use crate::calib::report::Termination;
 /// The poses are held at their external measurements and the parameters are fitted by
 /// iterated linear regression on the reading residuals through the sensitivity model.
 /// Samples without an external pose take no part.
-pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibError> {
+pub(super) fn run(
+    run: &mut StageRun,
+    est: &mut Estimate,
+    cache: &mut Option<Information>,
+) -> Result<(), CalibError> {
     let problem = run.problem;
     let with_external: Vec<bool> = problem
         .samples
@@ -26,8 +31,10 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
             .push("skipped: no sample has an external pose measurement to hold".into());
         return Ok(());
     }
+    let mut moved = false;
     for (j, s) in problem.samples.iter().enumerate() {
         if let Some(e) = &s.external {
+            moved |= est.poses[j] != e.pose;
             est.poses[j] = e.pose;
         }
     }
@@ -41,7 +48,16 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
     // Each estimate is linearised once: the linearisation prices it and gives the next step.
     let linearise =
         |est: &Estimate| problem::linearise(problem, est).map_err(|e| kin_error(problem, e));
-    let mut lin = linearise(est)?;
+    // Every stage starts where the information cache stands (the solve fills it at the
+    // start, each stage at its end): unless the poses moved to their measurements, its
+    // linearisation is this estimate's.
+    let mut lin = match cache {
+        Some(_) if !moved => information(problem, est, cache)
+            .map_err(|e| kin_error(problem, e))?
+            .lin
+            .clone(),
+        _ => linearise(est)?,
+    };
     let mut cost = linearised_params_cost(problem, est, &lin, &with_external).0;
     for iteration in 1..=run.options.max_iterations {
         let (h, b) = parameter_system(problem, &lin, |j| with_external[j]);

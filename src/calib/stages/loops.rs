@@ -34,7 +34,10 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         |est: &Estimate| problem::linearise(problem, est).map_err(|e| kin_error(problem, e));
     // The first iteration's linearisation prices the placed poses too.
     let mut at_start = Some(linearise(est)?);
-    let start_res = at_start.as_ref().expect("just computed").residuals(problem.wires());
+    let start_res = at_start
+        .as_ref()
+        .expect("just computed")
+        .residuals(problem.wires());
     let mut cost = problem::cost_of_residuals(problem, est, &start_res, false);
     let free_gauge = matches!(gauge(problem), Ok(Gauge::ExternalPoses { .. }));
     for iteration in 1..=run.options.max_iterations {

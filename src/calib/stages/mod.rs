@@ -122,7 +122,7 @@ fn solve_stage(
         observe,
     };
     match stage {
-        Stage::Explicit => explicit::run(&mut run, est)?,
+        Stage::Explicit => explicit::run(&mut run, est, cache)?,
         Stage::Pose => pose::run(&mut run, est)?,
         Stage::Loop => loops::run(&mut run, est)?,
         Stage::Joint => joint::run(&mut run, est, cache)?,
