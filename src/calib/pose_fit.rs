@@ -221,3 +221,51 @@ pub(crate) fn place_pose(problem: &Problem, robot: &Robot, j: usize, start: &Pos
     }
     None
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A random `J Jᵀ`-like normal matrix of `rows` wires (singular below six), its scale
+    /// spread over decades like a pose's position and orientation columns.
+    fn normal_matrix(rng: &mut Rng, rows: usize) -> Matrix6<f64> {
+        let scale = Vector6::from_fn(|_, _| 10f64.powf(rng.uniform(-3.0, 3.0)));
+        let mut h = Matrix6::zeros();
+        for _ in 0..rows {
+            let row = Vector6::from_fn(|k, _| rng.normal() * scale[k]);
+            h += row * row.transpose();
+        }
+        h
+    }
+
+    #[test]
+    fn newton_step_is_nalgebras_cholesky_solve_to_the_bit() {
+        let mut rng = Rng::new(16);
+        let (mut solved, mut refused) = (0, 0);
+        for k in 0..2000 {
+            let mut h = normal_matrix(&mut rng, 4 + k % 8);
+            if k % 50 == 0 {
+                // Indefinite: a negative pivot somewhere down the factorisation.
+                h[(5, 5)] = -h[(5, 5)];
+            }
+            let g = Vector6::from_fn(|_, _| rng.normal());
+            let ours = newton_step(&h, &g);
+            let theirs = h.cholesky().map(|c| -c.solve(&g));
+            match (ours, theirs) {
+                (Some(a), Some(b)) => {
+                    let bits = |v: Vector6<f64>| v.map(f64::to_bits);
+                    assert_eq!(bits(a), bits(b), "matrix {k}");
+                    solved += 1;
+                }
+                (None, None) => refused += 1,
+                (a, b) => panic!("matrix {k}: ours {a:?}, nalgebra's {b:?}"),
+            }
+        }
+        // Both outcomes were exercised: positive definite and not.
+        assert!(
+            solved > 1000 && refused > 100,
+            "{solved} solved, {refused} refused"
+        );
+    }
+}

@@ -156,6 +156,34 @@ fn singular_geometry_is_a_typed_error() {
     assert!(err.to_string().contains("swivel axis"), "{err}");
 }
 
+/// Placing a pose and pricing residuals evaluate only the length (and the Jacobian row):
+/// they must give what the full inverse kinematics and the reading model give, to the bit,
+/// or the stages would drift from the covariance and the joint stage.
+#[test]
+fn the_lean_reading_paths_agree_with_the_full_model_to_the_bit() {
+    let mut rng = Rng::new(16);
+    let g = Vector3::new(0.0, 0.0, -9.81);
+    for trial in 0..TRIALS {
+        let (w, pose) = random_geometry(&mut rng, trial % 5 == 0);
+        let k = wire_kinematics(&w, &pose).unwrap();
+        let full = model::wire_reading(&w, &pose, None, &g).unwrap();
+        let (length, row) = model::pose_reading(&w, &pose, None, &g).unwrap();
+        let tag = format!("trial {trial}");
+        assert_eq!(length.to_bits(), k.state.length.to_bits(), "{tag}");
+        assert_eq!(full.length.to_bits(), length.to_bits(), "{tag}");
+        assert_eq!(
+            model::reading_length(&w, &pose, None, &g)
+                .unwrap()
+                .to_bits(),
+            length.to_bits(),
+            "{tag}"
+        );
+        let bits = |v: Vector6<f64>| v.map(f64::to_bits);
+        assert_eq!(bits(row), bits(k.jacobian_row()), "{tag}");
+        assert_eq!(bits(row), bits(full.sensitivity.pose), "{tag}");
+    }
+}
+
 #[test]
 fn sensitivities_match_central_differences() {
     let mut rng = Rng::new(3);
