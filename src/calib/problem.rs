@@ -362,23 +362,31 @@ pub type Residuals = Vec<Vec<f64>>;
 /// Reading residuals `model − reading` in metres at an estimate, per sample and wire.
 pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Residuals, AtSample> {
     let n = problem.wires();
-    let per_sample = |j: usize| -> Result<Vec<f64>, AtSample> {
-        let (s, pose) = (&problem.samples[j], &est.poses[j]);
-        est.robot
-            .wires
-            .iter()
-            .zip(&s.readings)
-            .enumerate()
-            .map(|(i, (w, m))| {
-                model_length(s, i, w, pose, &est.robot.platform.gravity)
-                    .map(|l| l + w.offset - m)
-                    .map_err(|e| (j, e))
-            })
-            .collect()
-    };
     // The first failing sample's error, as a sequential loop would give it.
-    parallel::map(problem.samples.len(), n * READING_WORK, per_sample)
-        .into_iter()
+    parallel::map(problem.samples.len(), n * READING_WORK, |j| {
+        sample_residuals(problem, est, j)
+    })
+    .into_iter()
+    .collect()
+}
+
+/// [`residuals`] of sample `j` alone.
+pub(crate) fn sample_residuals(
+    problem: &Problem,
+    est: &Estimate,
+    j: usize,
+) -> Result<Vec<f64>, AtSample> {
+    let (s, pose) = (&problem.samples[j], &est.poses[j]);
+    est.robot
+        .wires
+        .iter()
+        .zip(&s.readings)
+        .enumerate()
+        .map(|(i, (w, m))| {
+            model_length(s, i, w, pose, &est.robot.platform.gravity)
+                .map(|l| l + w.offset - m)
+                .map_err(|e| (j, e))
+        })
         .collect()
 }
 

@@ -7,7 +7,7 @@ use crate::calib::gauge::{align_to_external, gauge, gauge_basis, gauge_rotations
 use crate::calib::normal::{reduce, solve_psd};
 use crate::calib::params;
 use crate::calib::pose_fit::{fk_pose, place_pose};
-use crate::calib::problem::{self, Estimate};
+use crate::calib::problem::{self, Estimate, Problem, Residuals};
 use crate::calib::report::Gauge;
 
 /// Self-calibration through the kinematic loop closures. The poses come from
@@ -19,17 +19,12 @@ use crate::calib::report::Gauge;
 pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibError> {
     let problem = run.problem;
     let mut failed: Vec<String> = Vec::new();
-    let place = |est: &mut Estimate, failed: &mut Vec<String>| {
-        for j in 0..problem.samples.len() {
-            let placed = place_pose(problem, &est.robot, j, &est.poses[j])
-                .or_else(|| fk_pose(problem, &est.robot, j, Some(&est.poses[j])).ok());
-            match placed.ok_or_else(|| "forward kinematics cannot place this pose".to_owned()) {
-                Ok(p) => est.poses[j] = p,
-                Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
-            }
+    for j in 0..problem.samples.len() {
+        match placed(problem, est, j) {
+            Ok(p) => est.poses[j] = p,
+            Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
         }
-    };
-    place(est, &mut failed);
+    }
     let linearise =
         |est: &Estimate| problem::linearise(problem, est).map_err(|e| kin_error(problem, e));
     // The first iteration's linearisation prices the placed poses too.
@@ -67,11 +62,7 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
                 &problem.layout,
                 (&step * scale).as_slice(),
             );
-            let mut trial_failed = Vec::new();
-            place(&mut trial, &mut trial_failed);
-            if let Ok((c, res)) = problem::evaluate(problem, &trial, false)
-                && c <= cost
-            {
+            if let Some((c, res)) = placed_and_priced(problem, &mut trial, cost) {
                 accepted = Some((trial, c, res));
                 break;
             }
@@ -122,4 +113,41 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         });
     }
     Ok(())
+}
+
+/// Sample `j`'s pose on `est`'s robot, placed from its current pose.
+fn placed(problem: &Problem, est: &Estimate, j: usize) -> Result<crate::model::Pose, String> {
+    place_pose(problem, &est.robot, j, &est.poses[j])
+        .or_else(|| fk_pose(problem, &est.robot, j, Some(&est.poses[j])).ok())
+        .ok_or_else(|| "forward kinematics cannot place this pose".to_owned())
+}
+
+/// Place every pose of `trial` (a pose that cannot be placed keeps its place) and price the
+/// trial: its cost and reading residuals if the cost is at most `cost`, else `None`. Every
+/// term of the cost is non-negative, so once the readings of the poses placed so far cost
+/// more than `cost` the trial is refused without placing the rest (the same decision as
+/// pricing it whole: a sum in the same order only grows).
+fn placed_and_priced(
+    problem: &Problem,
+    trial: &mut Estimate,
+    cost: f64,
+) -> Option<(f64, Residuals)> {
+    let mut res = Vec::with_capacity(problem.samples.len());
+    let mut so_far = 0.0;
+    for j in 0..problem.samples.len() {
+        if let Ok(p) = placed(problem, trial, j) {
+            trial.poses[j] = p;
+        }
+        let r = problem::sample_residuals(problem, trial, j).ok()?;
+        // The terms of `problem::cost_of_residuals`, in its order.
+        for (i, v) in r.iter().enumerate() {
+            so_far += problem.loss.cost(v / problem.length_sigma[i]);
+        }
+        if so_far > cost {
+            return None;
+        }
+        res.push(r);
+    }
+    let c = problem::cost_of_residuals(problem, trial, &res, false);
+    (c <= cost).then_some((c, res))
 }
