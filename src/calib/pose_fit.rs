@@ -176,8 +176,9 @@ pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<
             }
         }
         let diag = l[(j, j)];
-        // Zero, negative or NaN: not positive definite (nalgebra's test, as it makes it).
-        if diag == 0.0 || !(diag >= 0.0) {
+        // Zero, negative or NaN: not positive definite (nalgebra's test: zero, or no
+        // square root).
+        if diag.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let denom = diag.sqrt();
