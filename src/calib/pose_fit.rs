@@ -2,7 +2,7 @@
 //! nominal, Gauss–Newton steps from a nearby pose, and the readings-only pose the outlier
 //! test compares a tracker with.
 
-use nalgebra::Vector6;
+use nalgebra::{Matrix6, Vector6};
 
 use super::problem::{self, Problem};
 use crate::model::{ForwardOptions, KinematicsError, Pose, Robot, forward_kinematics};
@@ -15,12 +15,12 @@ pub(crate) fn readings_pose(
     robot: &Robot,
     j: usize,
     start: &Pose,
-) -> Option<(Pose, nalgebra::Matrix6<f64>, f64)> {
+) -> Option<(Pose, Matrix6<f64>, f64)> {
     let sample = &problem.samples[j];
     let readings = &sample.readings;
     // Normal matrix, gradient and largest whitened residual of the readings at `pose`.
-    let normal = |pose: &Pose| -> Option<(nalgebra::Matrix6<f64>, Vector6<f64>, f64)> {
-        let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let normal = |pose: &Pose| -> Option<(Matrix6<f64>, Vector6<f64>, f64)> {
+        let mut h = Matrix6::<f64>::zeros();
         let mut g = Vector6::zeros();
         let mut worst = 0.0f64;
         for (i, w) in robot.wires.iter().enumerate() {
@@ -38,7 +38,7 @@ pub(crate) fn readings_pose(
     let mut pose = *start;
     for _ in 0..20 {
         let (h, g, _) = normal(&pose)?;
-        let step = -h.cholesky()?.solve(&g);
+        let step = newton_step(&h, &g)?;
         pose = pose.perturbed(&step);
         if step.norm() < 1e-12 {
             break;
@@ -106,33 +106,104 @@ pub(crate) fn pose_step(
     pose: &Pose,
     with_prior: bool,
 ) -> Result<Option<Vector6<f64>>, KinematicsError> {
+    pose_step_with_residuals(problem, robot, j, pose, with_prior, |_, _| {})
+}
+
+/// [`pose_step`], handing each reading's residual `model − reading` (m) to `residual` as it
+/// is evaluated: the same value as [`problem::residuals`] gives, so a caller that needs both
+/// evaluates the readings once.
+pub(crate) fn pose_step_with_residuals(
+    problem: &Problem,
+    robot: &Robot,
+    j: usize,
+    pose: &Pose,
+    with_prior: bool,
+    mut residual: impl FnMut(usize, f64),
+) -> Result<Option<Vector6<f64>>, KinematicsError> {
     let sample = &problem.samples[j];
     let readings = &sample.readings;
-    let mut h = nalgebra::Matrix6::<f64>::zeros();
+    let mut h = Matrix6::<f64>::zeros();
     let mut g = Vector6::zeros();
     for (i, w) in robot.wires.iter().enumerate() {
         let (length, pose_row) =
             problem::model_pose_reading(sample, i, w, pose, &robot.platform.gravity)?;
         let inv = 1.0 / problem.length_sigma[i];
-        let z = (length + w.offset - readings[i]) * inv;
+        // The same expression as `problem::residuals`, so the two agree to the bit.
+        let r = length + w.offset - readings[i];
+        residual(i, r);
+        let z = r * inv;
         let row = pose_row * inv;
         let weight = problem.loss.weight(z);
-        // `h += row rowᵀ weight`, one triangle (the products are symmetric to the bit).
-        for c in 0..6 {
-            for r in c..6 {
-                h[(r, c)] += row[r] * row[c] * weight;
+        // `h += row rowᵀ weight`, the lower triangle (all `newton_step` reads). A full
+        // weight (every reading of the plain loss, most of a robust one) multiplies by 1,
+        // which changes nothing: skip it.
+        if weight == 1.0 {
+            for c in 0..6 {
+                for r in c..6 {
+                    h[(r, c)] += row[r] * row[c];
+                }
+            }
+        } else {
+            for c in 0..6 {
+                for r in c..6 {
+                    h[(r, c)] += row[r] * row[c] * weight;
+                }
             }
         }
         g += row * (weight * z);
     }
-    h.fill_upper_triangle_with_lower_triangle();
     if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
         for d in 0..6 {
             h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
             g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
         }
     }
-    Ok(h.cholesky().map(|c| -c.solve(&g)))
+    Ok(newton_step(&h, &g))
+}
+
+/// The Gauss–Newton step `−H⁻¹ g` of a pose's 6 × 6 normal equations by Cholesky, `None`
+/// where `H` is not positive definite. Placing poses solves thousands of these per
+/// calibration: this is nalgebra's `h.cholesky()?.solve(g)` unrolled on the stack, the same
+/// operations in the same order (so the steps agree to the bit), without its generic views.
+/// Only the lower triangle of `h` is read.
+pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<f64>> {
+    let mut l = *h;
+    for j in 0..6 {
+        for k in 0..j {
+            let factor = l[(j, k)];
+            for i in j..6 {
+                l[(i, j)] -= factor * l[(i, k)];
+            }
+        }
+        let diag = l[(j, j)];
+        // Zero, negative or NaN: not positive definite (nalgebra's test: zero, or no
+        // square root).
+        if diag.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+            return None;
+        }
+        let denom = diag.sqrt();
+        l[(j, j)] = denom;
+        for i in j + 1..6 {
+            l[(i, j)] /= denom;
+        }
+    }
+    // L y = g, then Lᵀ x = y.
+    let mut x = *g;
+    for i in 0..6 {
+        let coeff = x[i] / l[(i, i)];
+        x[i] = coeff;
+        for k in i + 1..6 {
+            x[k] -= coeff * l[(k, i)];
+        }
+    }
+    for i in (0..6).rev() {
+        let mut dot = 0.0;
+        for k in i + 1..6 {
+            dot += l[(k, i)] * x[k];
+        }
+        x[i] = (x[i] - dot) / l[(i, i)];
+    }
+    Some(-x)
 }
 
 /// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
@@ -150,4 +221,52 @@ pub(crate) fn place_pose(problem: &Problem, robot: &Robot, j: usize, start: &Pos
         }
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A random `J Jᵀ`-like normal matrix of `rows` wires (singular below six), its scale
+    /// spread over decades like a pose's position and orientation columns.
+    fn normal_matrix(rng: &mut Rng, rows: usize) -> Matrix6<f64> {
+        let scale = Vector6::from_fn(|_, _| 10f64.powf(rng.uniform(-3.0, 3.0)));
+        let mut h = Matrix6::zeros();
+        for _ in 0..rows {
+            let row = Vector6::from_fn(|k, _| rng.normal() * scale[k]);
+            h += row * row.transpose();
+        }
+        h
+    }
+
+    #[test]
+    fn newton_step_is_nalgebras_cholesky_solve_to_the_bit() {
+        let mut rng = Rng::new(16);
+        let (mut solved, mut refused) = (0, 0);
+        for k in 0..2000 {
+            let mut h = normal_matrix(&mut rng, 4 + k % 8);
+            if k % 50 == 0 {
+                // Indefinite: a negative pivot somewhere down the factorisation.
+                h[(5, 5)] = -h[(5, 5)];
+            }
+            let g = Vector6::from_fn(|_, _| rng.normal());
+            let ours = newton_step(&h, &g);
+            let theirs = h.cholesky().map(|c| -c.solve(&g));
+            match (ours, theirs) {
+                (Some(a), Some(b)) => {
+                    let bits = |v: Vector6<f64>| v.map(f64::to_bits);
+                    assert_eq!(bits(a), bits(b), "matrix {k}");
+                    solved += 1;
+                }
+                (None, None) => refused += 1,
+                (a, b) => panic!("matrix {k}: ours {a:?}, nalgebra's {b:?}"),
+            }
+        }
+        // Both outcomes were exercised: positive definite and not.
+        assert!(
+            solved > 1000 && refused > 100,
+            "{solved} solved, {refused} refused"
+        );
+    }
 }

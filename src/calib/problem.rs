@@ -362,28 +362,36 @@ pub type Residuals = Vec<Vec<f64>>;
 /// Reading residuals `model − reading` in metres at an estimate, per sample and wire.
 pub fn residuals(problem: &Problem, est: &Estimate) -> Result<Residuals, AtSample> {
     let n = problem.wires();
-    let per_sample = |j: usize| -> Result<Vec<f64>, AtSample> {
-        let (s, pose) = (&problem.samples[j], &est.poses[j]);
-        est.robot
-            .wires
-            .iter()
-            .zip(&s.readings)
-            .enumerate()
-            .map(|(i, (w, m))| {
-                model_length(s, i, w, pose, &est.robot.platform.gravity)
-                    .map(|l| l + w.offset - m)
-                    .map_err(|e| (j, e))
-            })
-            .collect()
-    };
     // The first failing sample's error, as a sequential loop would give it.
-    parallel::map(problem.samples.len(), n * READING_WORK, per_sample)
-        .into_iter()
+    parallel::map(problem.samples.len(), n * READING_WORK, |j| {
+        sample_residuals(problem, est, j)
+    })
+    .into_iter()
+    .collect()
+}
+
+/// [`residuals`] of sample `j` alone.
+pub(crate) fn sample_residuals(
+    problem: &Problem,
+    est: &Estimate,
+    j: usize,
+) -> Result<Vec<f64>, AtSample> {
+    let (s, pose) = (&problem.samples[j], &est.poses[j]);
+    est.robot
+        .wires
+        .iter()
+        .zip(&s.readings)
+        .enumerate()
+        .map(|(i, (w, m))| {
+            model_length(s, i, w, pose, &est.robot.platform.gravity)
+                .map(|l| l + w.offset - m)
+                .map_err(|e| (j, e))
+        })
         .collect()
 }
 
 /// About the cost of one reading's model in multiply-adds, for splitting work over threads.
-const READING_WORK: usize = 150;
+pub(crate) const READING_WORK: usize = 150;
 
 /// The measurement model of wire `i`'s reading in `sample` at `pose`, without the offset:
 /// the straight cable (readings already mapped to geometric lengths at build) or, for a wire
@@ -543,8 +551,18 @@ pub fn evaluate(
     with_pose_priors: bool,
 ) -> Result<(f64, Residuals), AtSample> {
     let res = residuals(problem, est)?;
+    Ok((cost_of_residuals(problem, est, &res, with_pose_priors), res))
+}
+
+/// [`cost`] at `est` from its reading residuals `res` (m), as [`residuals`] gives them.
+pub(crate) fn cost_of_residuals(
+    problem: &Problem,
+    est: &Estimate,
+    res: &Residuals,
+    with_pose_priors: bool,
+) -> f64 {
     let mut total = 0.0;
-    for r in &res {
+    for r in res {
         for (i, v) in r.iter().enumerate() {
             total += problem.loss.cost(v / problem.length_sigma[i]);
         }
@@ -562,7 +580,7 @@ pub fn evaluate(
             total += (d / s).powi(2);
         }
     }
-    Ok((total, res))
+    total
 }
 
 /// Transform the world frame of an estimate by `t` (x ↦ R x + p): anchors, axes and poses
