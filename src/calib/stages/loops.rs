@@ -4,7 +4,7 @@
 use super::StageRun;
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::gauge::{align_to_external, gauge, gauge_basis, gauge_rotations, project_out};
-use crate::calib::normal::{reduce, solve_psd};
+use crate::calib::normal::{reduce_reusing, solve_psd};
 use crate::calib::params;
 use crate::calib::pose_fit::{fk_pose, place_pose};
 use crate::calib::problem::{self, Estimate, Problem, Residuals};
@@ -25,22 +25,25 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
             Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
         }
     }
-    let linearise =
-        |est: &Estimate| problem::linearise(problem, est).map_err(|e| kin_error(problem, e));
+    let linearise = |est: &Estimate, spare| {
+        problem::linearise_reusing(problem, est, spare).map_err(|e| kin_error(problem, e))
+    };
     // The first iteration's linearisation prices the placed poses too.
-    let mut at_start = Some(linearise(est)?);
+    let mut at_start = Some(linearise(est, None)?);
     let start_res = at_start
         .as_ref()
         .expect("just computed")
         .residuals(problem.wires());
     let mut cost = problem::cost_of_residuals(problem, est, &start_res, false);
     let free_gauge = matches!(gauge(problem), Ok(Gauge::ExternalPoses { .. }));
+    // Each iteration's linearisation and reduction reuse the last one's buffers.
+    let (mut spare_lin, mut spare_red) = (None, None);
     for iteration in 1..=run.options.max_iterations {
         let lin = match at_start.take() {
             Some(lin) => lin,
-            None => linearise(est)?,
+            None => linearise(est, spare_lin.take())?,
         };
-        let red = reduce(problem, &lin, 0.0, false);
+        let red = reduce_reusing(problem, &lin, 0.0, false, spare_red.take());
         // Along the gauge directions the loop closures carry no information at all: keep the
         // steps out of them, and let the external poses fix the frame at the end.
         // The basis follows the current anchors: a stale one would cut off real directions.
@@ -69,6 +72,7 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
             scale *= 0.5;
         }
         let step_norm = step.norm() * scale;
+        (spare_lin, spare_red) = (Some(lin), Some(red));
         let Some((next, new_cost, res)) = accepted else {
             run.no_improvement();
             run.report
