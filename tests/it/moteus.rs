@@ -725,17 +725,20 @@ fn sim_as_moteus_with_a_load_cell_serves_it_and_rig_check_reads_it() {
     let given_path = dir.join("given.yaml");
     std::fs::write(&given_path, given.to_yaml()).unwrap();
     let written = dir.join("rig.yaml");
-    let mut child = Command::new(bin)
-        .args(sim("moteus", "w3,w5"))
-        .arg("--rig")
-        .arg(&given_path)
-        .arg("--write-rig")
-        .arg(&written)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    // Killed when dropped: a failing assertion must not leave the simulator running.
+    let mut child = crate::link_util::KillOnDrop(
+        Command::new(bin)
+            .args(sim("moteus", "w3,w5"))
+            .arg("--rig")
+            .arg(&given_path)
+            .arg("--write-rig")
+            .arg(&written)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut stdout = BufReader::new(child.0.stdout.take().unwrap());
     for _ in 0..2 {
         let mut line = String::new();
         stdout.read_line(&mut line).unwrap();
@@ -787,7 +790,7 @@ fn sim_as_moteus_with_a_load_cell_serves_it_and_rig_check_reads_it() {
     assert!((t - t3 - 50.0).abs() < 2.0, "{t} against {t3}");
     eprintln!("load cells: w3 {t3:.2} N, w5 {t5:.2} N; w3 through +50 N offset {t:.2} N");
     // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
-    let _ = child.wait();
+    unsafe { libc::kill(child.0.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = child.0.wait();
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -291,6 +291,17 @@ pub fn the_watchdog_and_estop_reach_the_host(link: &Link, timed_out: &dyn Fn()) 
     link.set_mode(Address(4), Message::Hold).unwrap();
 }
 
+/// A child process killed and reaped when dropped (a test that fails half-way must not leave
+/// its simulator running).
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// `rig check` and `export` (backup, write, read back, idempotent, restore) through the
 /// CLI on `wirecal sim --pty --as KIND`: `ports` lines of pty paths (the drives', then the
 /// pose sensor's), wire w8 on `paths[w8_port]`, a drive in the state `idle_state` at rest,
@@ -309,16 +320,19 @@ pub fn rig_check_and_export_through_the_cli(
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let rig = dir.join("rig.yaml");
-    let mut child = Command::new(bin)
-        .args(["sim", "--pty", "--as", kind, "--scenario"])
-        .arg(fixture("lab-moved.yaml"))
-        .arg("--write-rig")
-        .arg(&rig)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    // Killed when dropped: a failing assertion must not leave the simulator running.
+    let mut child = crate::link_util::KillOnDrop(
+        Command::new(bin)
+            .args(["sim", "--pty", "--as", kind, "--scenario"])
+            .arg(fixture("lab-moved.yaml"))
+            .arg("--write-rig")
+            .arg(&rig)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut stdout = BufReader::new(child.0.stdout.take().unwrap());
     let mut paths = Vec::new();
     for _ in 0..ports {
         let mut line = String::new();
@@ -415,7 +429,7 @@ pub fn rig_check_and_export_through_the_cli(
         "restored: {out}"
     );
     // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
-    let _ = child.wait();
+    unsafe { libc::kill(child.0.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = child.0.wait();
     let _ = std::fs::remove_dir_all(&dir);
 }
