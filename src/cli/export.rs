@@ -138,6 +138,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     }
     // The simulated rig lives as long as this command.
     let mut _server = None;
+    let mut config = LinkConfig::default();
     let specs = match &args.sim {
         Some(path) => {
             let scenario = Scenario::load(path).map_err(CliError::input)?;
@@ -148,6 +149,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         None => match &args.rig {
             Some(path) => {
                 let rig = Rig::load(path).map_err(CliError::input)?;
+                config = rig.link_config(config);
                 match &job {
                     Job::Export(p) => rig.link_ports_for(p, false),
                     Job::Restore(b) => {
@@ -165,7 +167,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                 .collect(),
         },
     };
-    let link = Link::open(specs, LinkConfig::default(), None)
+    let link = Link::open(specs, config, None)
         .map_err(|e| CliError::failed(format!("cannot open the link: {e}")))?;
     let handle = link.handle();
     let unreadable = |e: ExportError| {

@@ -133,6 +133,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // Simulated ODrive boards live as long as the wizard.
     let mut sim_drives = None;
     // Backend: ports, and the simulated rig if there is one.
+    let mut rig_config = LinkConfig::default();
     let (ports, rig, server, backend_name, profile, profile_source) =
         if !args.ports.is_empty() || args.replay.is_some() || args.rig.is_some() {
             let Some(profile) = given_profile else {
@@ -159,9 +160,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
                     source,
                 )
             } else if let Some(path) = &args.rig {
-                let ports = Rig::load(path)
-                    .and_then(|rig| rig.link_ports_for(&profile, true))
+                let rig = Rig::load(path).map_err(CliError::input)?;
+                let ports = rig
+                    .link_ports_for(&profile, true)
                     .map_err(CliError::input)?;
+                rig_config = rig.link_config(rig_config);
                 (
                     ports,
                     None,
@@ -281,7 +284,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // as lost until it appears.
     let config = LinkConfig {
         wait_for_ports: true,
-        ..LinkConfig::default()
+        ..rig_config
     };
     let link = Link::open(ports, config, Some(Box::new(journal))).map_err(CliError::input)?;
     // Telemetry at 50 Hz from every node (winches and the pose sensor).

@@ -26,7 +26,7 @@ pub use crate::link::adapter::moteus::{AuxAnalogInput, TensionSensor};
 use crate::link::adapter::moteus::{MoteusAdapter, MoteusAxis};
 use crate::link::adapter::odrive::{OdriveAdapter, OdriveAxis};
 use crate::link::protocol::Address;
-use crate::link::{PortSpec, SerialConfig};
+use crate::link::{LinkConfig, PortSpec, SerialConfig};
 
 pub const FORMAT: &str = "wirecal-rig/1";
 
@@ -36,6 +36,10 @@ pub const MAX_RIG_BYTES: u64 = 1 << 20;
 /// The serial speed used when a drive gives none: what ODrive's UART and the wirecal
 /// firmware default to (USB CDC ports ignore it).
 pub const DEFAULT_BAUD: u32 = 115_200;
+
+/// How long a request to a drive behind an adapter is waited for before it is sent again
+/// ([`Rig::link_config`]); with the link's 3 resends, 1 s before it counts as unanswered.
+pub const ADAPTER_REQUEST_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(250);
 
 /// What a drive is, and so which protocol its port speaks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, serde::Serialize)]
@@ -546,6 +550,21 @@ impl Rig {
     }
 
     /// The ports in the order of their first drive, each with its kind and baud.
+    /// The link's timing for this rig: a drive behind an adapter (ODrive, moteus) answers a
+    /// request only after the adapter's own exchanges with it (an ODrive property read per
+    /// value, the moteus diagnostic stream's round trips at `HELLO`), which on a busy USB
+    /// bus or host take longer than the 50 ms a wirecal node is given. Resending such a
+    /// request early only makes the adapter do the whole exchange again.
+    pub fn link_config(&self, base: LinkConfig) -> LinkConfig {
+        if self.drives.iter().all(|d| d.kind == DriveKind::Wirecal) {
+            return base;
+        }
+        LinkConfig {
+            request_timeout: base.request_timeout.max(ADAPTER_REQUEST_TIMEOUT),
+            ..base
+        }
+    }
+
     pub fn ports(&self) -> Vec<(PathBuf, DriveKind, u32)> {
         let mut out: Vec<(PathBuf, DriveKind, u32)> = Vec::new();
         for d in &self.drives {

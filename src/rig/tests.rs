@@ -134,3 +134,24 @@ fn the_rig_must_drive_exactly_the_profiles_wires() {
         "{e}"
     );
 }
+
+#[test]
+fn a_rig_with_adapter_drives_waits_longer_for_answers() {
+    let base = LinkConfig::default();
+    let mixed = Rig::parse(GOOD, "rig.yaml").unwrap();
+    let config = mixed.link_config(base);
+    assert_eq!(config.request_timeout, ADAPTER_REQUEST_TIMEOUT);
+    assert_eq!(config.retries, base.retries);
+    assert_eq!(config.heartbeat, base.heartbeat);
+    let wirecal_only = "\
+format: wirecal-rig/1
+robot: lab-8x4m
+drives:
+  - wire: w3
+    kind: wirecal
+    port: /dev/ttyUSB0
+    axis: 3
+";
+    let rig = Rig::parse(wirecal_only, "rig.yaml").unwrap();
+    assert_eq!(rig.link_config(base), base);
+}
