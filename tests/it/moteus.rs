@@ -381,6 +381,20 @@ fn lengths(rig: &wirecal::rig::Rig) -> Vec<f64> {
     report.drives.iter().map(|d| d.length.unwrap()).collect()
 }
 
+/// Every wire's `rig check` length now is the one `before`, within the reading noise; the
+/// lengths read now.
+fn same_lengths(rig: &wirecal::rig::Rig, before: &[f64]) -> Vec<f64> {
+    let now = lengths(rig);
+    for (w, (a, b)) in before.iter().zip(&now).enumerate() {
+        assert!(
+            (a - b).abs() < 6.0 * LENGTH_NOISE,
+            "w{}: {a} then {b}",
+            w + 1
+        );
+    }
+    now
+}
+
 fn wire_names() -> Vec<&'static str> {
     vec!["w1", "w2", "w3", "w4", "w5", "w6", "w7", "w8"]
 }
@@ -423,14 +437,7 @@ fn a_controller_configured_with_its_own_sign_and_offset_reads_the_same_cable() {
         // What the controller itself reports has moved by many centimetres of cable.
         assert!((m.reported_position(2).unwrap() + m.reported_position(3).unwrap()).abs() > 1.0);
     }
-    let after = lengths(&rig);
-    for (w, (a, b)) in before.iter().zip(&after).enumerate() {
-        assert!(
-            (a - b).abs() < 6.0 * LENGTH_NOISE,
-            "w{}: {a} then {b}",
-            w + 1
-        );
-    }
+    let after = same_lengths(&rig, &before);
     // Tension and motion through the new sign: wire 3 holds 80 N (the torque turned round
     // to the controller's frame) and a position command pays out where it is asked.
     let link = adapter_link(rig.link_ports(&wire_names(), false).unwrap());
@@ -514,14 +521,7 @@ fn export_writes_the_direction_and_position_reference_and_restore_brings_the_old
     drop(link);
 
     // Compensated: the same cable as before the export.
-    let after = lengths(&rig);
-    for (w, (a, c)) in before.iter().zip(&after).enumerate() {
-        assert!(
-            (a - c).abs() < 6.0 * LENGTH_NOISE,
-            "w{}: {a} then {c}",
-            w + 1
-        );
-    }
+    let after = same_lengths(&rig, &before);
     // Each controller itself now reports the calibrated cable length, in output
     // revolutions, growing as cable pays out: (reading − offset) / metres per revolution.
     let per_rev = std::f64::consts::TAU * 0.03 / 5.0;
@@ -589,14 +589,7 @@ fn export_writes_the_direction_and_position_reference_and_restore_brings_the_old
             );
         }
     }
-    let restored = lengths(&rig);
-    for (w, (a, c)) in before.iter().zip(&restored).enumerate() {
-        assert!(
-            (a - c).abs() < 6.0 * LENGTH_NOISE,
-            "w{}: {a} then {c}",
-            w + 1
-        );
-    }
+    same_lengths(&rig, &before);
 
     // Exported again, tension through the new signs: wires 2 and 3 (both signs turned)
     // hold 80 N, the torque commanded in each controller's new frame.
