@@ -6,6 +6,7 @@ use nalgebra::DMatrix;
 
 use super::counts::equation_count;
 use super::dense;
+use super::identify::{self, Identifiability};
 use super::normal::{pseudo_inverse, reduce_reusing};
 use super::problem::{self, Estimate, Problem};
 use super::report::Fit;
@@ -61,6 +62,7 @@ pub struct Information {
     /// `L⁻¹` of the Cholesky factor `S = L Lᵀ` (`None` inside: `S` is not positive definite).
     inverse_factor: Option<Option<DMatrix<f64>>>,
     covariance: Option<DMatrix<f64>>,
+    identifiability: Option<Identifiability>,
 }
 
 impl Information {
@@ -92,6 +94,41 @@ impl Information {
             }
         }
         self.at = est.clone();
+        self.identifiability = None;
+    }
+
+    /// The identifiability analysis of the reduced system at this estimate (computed once).
+    pub(crate) fn identifiability(&mut self, problem: &Problem) -> Identifiability {
+        if self.identifiability.is_none() {
+            self.identifiability = Some(identify::analyse(problem, &self.at, &self.red.s));
+        }
+        self.identifiability.clone().expect("filled above")
+    }
+
+    /// [`Information::identifiability`] computed on another core while `beside` runs on this
+    /// one: the two read the same information and neither changes it. The end of the joint
+    /// stage runs the noise estimate's leverages beside it, work of about the same size.
+    pub(crate) fn identifiability_beside<T: Send>(
+        &mut self,
+        problem: &Problem,
+        beside: impl FnOnce(&Information) -> T + Send,
+    ) -> T {
+        if self.identifiability.is_some() {
+            return beside(self);
+        }
+        let this = &*self;
+        let (identified, out) = std::thread::scope(|scope| {
+            let analysis = scope.spawn(|| identify::analyse(problem, &this.at, &this.red.s));
+            let out = beside(this);
+            (
+                analysis
+                    .join()
+                    .expect("the identifiability analysis panicked"),
+                out,
+            )
+        });
+        self.identifiability = Some(identified);
+        out
     }
 
     /// 1σ of the free parameters at this estimate (computed once).
@@ -151,6 +188,7 @@ pub(crate) fn information<'a>(
             sigma: None,
             inverse_factor: None,
             covariance: None,
+            identifiability: None,
         });
     }
     // Just filled if it was not fresh.

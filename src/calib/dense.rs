@@ -134,6 +134,71 @@ fn axpy_fma(y: &mut [f64], f: f64, x: &[f64]) {
     }
 }
 
+/// `y = Σ_u f_u x_u` over the length of `y` (every `x_u` at least as long): the same fused
+/// operations in the same order as `y = 0` followed by one [`axpy`] per column, in one pass
+/// over `y` instead of one per column (the leverages' inner loop).
+pub(crate) fn combine(y: &mut [f64], f: &[f64], x: &[&[f64]]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the processor supports the features `combine_fma` is compiled for.
+            return unsafe { combine_fma(y, f, x) };
+        }
+    }
+    combine_by_count(y, f, x, |f, x, y| y + f * x)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn combine_fma(y: &mut [f64], f: &[f64], x: &[&[f64]]) {
+    combine_by_count(y, f, x, |f, x, y| f.mul_add(x, y))
+}
+
+#[inline(always)]
+fn combine_by_count(y: &mut [f64], f: &[f64], x: &[&[f64]], madd: impl Fn(f64, f64, f64) -> f64) {
+    match f.len().min(x.len()) {
+        0 => y.fill(0.0),
+        1 => combine_n::<1>(y, f, x, madd),
+        2 => combine_n::<2>(y, f, x, madd),
+        3 => combine_n::<3>(y, f, x, madd),
+        4 => combine_n::<4>(y, f, x, madd),
+        5 => combine_n::<5>(y, f, x, madd),
+        6 => combine_n::<6>(y, f, x, madd),
+        7 => combine_n::<7>(y, f, x, madd),
+        8 => combine_n::<8>(y, f, x, madd),
+        9 => combine_n::<9>(y, f, x, madd),
+        10 => combine_n::<10>(y, f, x, madd),
+        _ => {
+            y.fill(0.0);
+            for (&f, x) in f.iter().zip(x) {
+                for (y, x) in y.iter_mut().zip(*x) {
+                    *y = madd(f, *x, *y);
+                }
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn combine_n<const W: usize>(
+    y: &mut [f64],
+    f: &[f64],
+    x: &[&[f64]],
+    madd: impl Fn(f64, f64, f64) -> f64,
+) {
+    let len = y.len();
+    let f: [f64; W] = std::array::from_fn(|u| f[u]);
+    let x: [&[f64]; W] = std::array::from_fn(|u| &x[u][..len]);
+    for (r, y) in y.iter_mut().enumerate() {
+        // `madd(f, x, 0) = f x` exactly: the first column needs no special case.
+        let mut acc = madd(f[0], x[0][r], 0.0);
+        for u in 1..W {
+            acc = madd(f[u], x[u][r], acc);
+        }
+        *y = acc;
+    }
+}
+
 /// `Σ a_i b_i` in four interleaved partial sums (so it vectorises; the order is fixed, so
 /// the result is the same on every run).
 fn dot(a: &[f64], b: &[f64]) -> f64 {

@@ -7,14 +7,9 @@
 //! `ω_i ω_k g_iᵀ M g_k` times the outer product of their parameter rows. That costs
 //! `n² p²/2` per pose instead of the `6 P²` of a dense update.
 
-use std::any::Any;
-use std::panic::{self, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Barrier, Mutex, RwLock};
-
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 
-use super::parallel::threads_for;
+use super::parallel::{share, threads_for};
 use super::params::LOCAL;
 
 use super::problem::{Linearisation, Problem};
@@ -63,6 +58,10 @@ pub fn pose_block(
 
 /// The parameter block `H_θθ` (with priors) and gradient `b_θ`, poses held fixed.
 /// `include(j)` selects the samples that take part.
+///
+/// Each wire's block is summed in a small local accumulator (the blocks of all wires stay in
+/// the first-level cache while the rows stream past once), then written into the matrix:
+/// every entry still sums its samples in sample order, from zero.
 pub fn parameter_system(
     problem: &Problem,
     lin: &Linearisation,
@@ -70,23 +69,51 @@ pub fn parameter_system(
 ) -> (DMatrix<f64>, DVector<f64>) {
     let p = problem.layout.count;
     let n = problem.wires();
+    let mut blocks = vec![([[0.0; LOCAL]; LOCAL], [0.0; LOCAL]); n];
+    for j in (0..problem.samples.len()).filter(|&j| include(j)) {
+        for ((row, (block, grad)), free) in lin.rows[j * n..(j + 1) * n]
+            .iter()
+            .zip(blocks.iter_mut())
+            .zip(&problem.layout.free)
+        {
+            let a = &row.params[..free.len()];
+            for ((column, g), &av) in block.iter_mut().zip(grad.iter_mut()).zip(a) {
+                let f = row.weight * av;
+                *g += f * row.z;
+                for (slot, &au) in column.iter_mut().zip(a) {
+                    *slot += f * au;
+                }
+            }
+        }
+    }
     let mut h = DMatrix::zeros(p, p);
     let mut b = DVector::zeros(p);
-    for j in (0..problem.samples.len()).filter(|&j| include(j)) {
-        for (i, row) in lin.rows[j * n..(j + 1) * n].iter().enumerate() {
-            let start = problem.layout.start[i];
-            let pi = problem.layout.free[i].len();
-            for v in 0..pi {
-                let f = row.weight * row.params[v];
-                b[start + v] += f * row.z;
-                for u in 0..pi {
-                    h[(start + u, start + v)] += f * row.params[u];
-                }
+    for (i, (block, grad)) in blocks.iter().enumerate() {
+        let start = problem.layout.start[i];
+        for v in 0..problem.layout.free[i].len() {
+            b[start + v] = grad[v];
+            for u in 0..problem.layout.free[i].len() {
+                h[(start + u, start + v)] = block[v][u];
             }
         }
     }
     add_parameter_priors(lin, &mut h, &mut b);
     (h, b)
+}
+
+/// The diagonal of `H_θθ` (priors excluded): what the damping of the reduced system scales.
+fn parameter_diagonal(problem: &Problem, lin: &Linearisation) -> Vec<f64> {
+    let n = problem.wires();
+    let mut d = vec![0.0; problem.layout.count];
+    for rows in lin.rows.chunks(n.max(1)) {
+        for (i, row) in rows.iter().enumerate() {
+            let start = problem.layout.start[i];
+            for u in 0..problem.layout.free[i].len() {
+                d[start + u] += row.weight * row.params[u] * row.params[u];
+            }
+        }
+    }
+    d
 }
 
 fn add_parameter_priors(lin: &Linearisation, h: &mut DMatrix<f64>, b: &mut DVector<f64>) {
@@ -102,17 +129,18 @@ fn add_parameter_priors(lin: &Linearisation, h: &mut DMatrix<f64>, b: &mut DVect
 /// blocks and the parameter block (Levenberg–Marquardt); 0 gives the undamped system whose
 /// inverse is the parameters' covariance.
 ///
-/// The elimination subtracts, for each pair of wires `i ≤ k`, `Σ_j c_ik,j a_ij a_kjᵀ` from
-/// their parameter block, with `c_ik,j = ω_i ω_k g_ijᵀ M_j g_kj`. The poses stream past in
-/// chunks small enough to stay in cache: per chunk, the pose blocks, their inverses and the
-/// couplings `c` are computed pose by pose, then every pair of wires adds the chunk to its
-/// own `LOCAL × LOCAL` accumulator (which stays in registers while the chunk streams past).
+/// The elimination adds, for each pair of wires `i ≤ k`, `−Σ_j c_ik,j a_ij a_kjᵀ` to their
+/// parameter block, with `c_ik,j = ω_i ω_k g_ijᵀ M_j g_kj` (and a reading's own `ω a aᵀ` to
+/// its wire's diagonal pair). The poses stream past in chunks small enough to stay in cache:
+/// per chunk, the pose blocks, their inverses and the couplings `c` are computed pose by
+/// pose, then every pair of wires adds the chunk to its own `LOCAL × LOCAL` accumulator
+/// (which stays in registers while the chunk streams past).
 ///
-/// Both steps run on the machine's cores ([`threads_for`]): the poses of a chunk are split
-/// between the threads, and so are the pairs of wires. Each pair's accumulator sums its poses
-/// in pose order whatever the split, and the gradient is reduced in pose order on one
-/// thread, so the result is bit-identical run to run and for any number of threads. Memory
-/// is bounded by the chunk, not the number of poses.
+/// The poses are split into [`LANES`] contiguous lanes, each summed on its own into its own
+/// accumulators, and the lanes are added in lane order at the end. The machine's cores
+/// ([`threads_for`]) take whole lanes and never wait for each other, and the result does not
+/// depend on how many there are: bit-identical run to run and for any number of threads.
+/// Memory is bounded by the chunk and the lanes' accumulators, not the number of poses.
 pub fn reduce(
     problem: &Problem,
     lin: &Linearisation,
@@ -148,150 +176,144 @@ pub(crate) fn reduce_on(
     let p = problem.layout.count;
     let n = problem.wires();
     let samples = problem.samples.len();
-    let (mut h, mut b) = parameter_system(problem, lin, |_| true);
-    for k in 0..p {
-        h[(k, k)] = damp(h[(k, k)], lambda);
-    }
     let width = |i: usize| problem.layout.free[i].len();
     // The pairs of wires with free parameters, i ≤ k, in row-major order.
     let pairs: Vec<(usize, usize)> = (0..n)
         .filter(|&i| width(i) > 0)
         .flat_map(|i| (i..n).filter(move |&k| width(k) > 0).map(move |k| (i, k)))
         .collect();
+    let lanes = LANES.min(samples).max(1);
     let threads = threads
         .unwrap_or_else(|| threads_for(samples * pairs.len() * LOCAL * LOCAL))
-        .max(1);
-    let chunk = chunk
-        .unwrap_or_else(|| chunk_poses(n))
-        .clamp(1, samples.max(1));
+        .clamp(1, lanes);
+    let chunk = chunk.unwrap_or(CHUNK).clamp(1, samples.max(1));
+    let of = Eliminated {
+        problem,
+        lin,
+        lambda,
+        with_pose_priors,
+    };
     let (mut scratch, mut pose_inverse, mut pose_gradient) = match spare {
         Some(r) => (r.scratch, r.pose_inverse, r.pose_gradient),
         None => Default::default(),
     };
-    // Per thread: its share of a chunk's poses (written by it, then read by all).
-    let stride = chunk.div_ceil(threads);
-    let parts: Vec<RwLock<ChunkPart>> = (0..threads)
+    let mut parts: Vec<ChunkPart> = (0..threads)
         .map(|_| {
-            let part = scratch
+            scratch
                 .pop()
-                .filter(|p| p.fits(n, pairs.len(), stride))
-                .unwrap_or_else(|| ChunkPart::new(n, pairs.len(), stride));
-            RwLock::new(part)
+                .filter(|part| part.fits(n, pairs.len(), chunk))
+                .unwrap_or_else(|| ChunkPart::new(n, pairs.len(), chunk))
         })
         .collect();
     pose_inverse.clear();
-    pose_inverse.reserve(samples);
+    pose_inverse.resize(samples, Matrix6::zeros());
     pose_gradient.clear();
-    pose_gradient.reserve(samples);
-    // Per thread: the accumulators of its share of the pairs.
-    let share = |t: usize| (pairs.len() * t / threads)..(pairs.len() * (t + 1) / threads);
-    let barrier = Barrier::new(threads);
-    // A panic on one thread must not leave the others waiting at a barrier for ever: each
-    // phase runs under `catch_unwind`, after a failure every thread still meets the
-    // barriers but does no more work, and the first panic is raised again at the end.
-    let failed = AtomicBool::new(false);
-    let first_panic: Mutex<Option<Box<dyn Any + Send>>> = Mutex::new(None);
-    let guarded = |phase: &mut dyn FnMut()| {
-        if failed.load(Ordering::Relaxed) {
-            return;
-        }
-        if let Err(e) = panic::catch_unwind(AssertUnwindSafe(phase)) {
-            failed.store(true, Ordering::Relaxed);
-            first_panic
-                .lock()
-                .unwrap_or_else(|poisoned| poisoned.into_inner())
-                .get_or_insert(e);
-        }
-    };
-    let mut accumulators: Vec<Vec<[[f64; LOCAL]; LOCAL]>> = Vec::with_capacity(threads);
-    let work = |t: usize, collect: &mut dyn FnMut(&ChunkPart)| {
-        let mine = share(t);
-        let mut acc = vec![[[0.0; LOCAL]; LOCAL]; mine.len()];
-        for first in (0..samples).step_by(chunk) {
-            let len = chunk.min(samples - first);
-            let poses = (first + len * t / threads)..(first + len * (t + 1) / threads);
-            guarded(&mut || {
-                let mut part = parts[t].write().expect("no thread panics while holding it");
-                part.fill(
-                    problem,
-                    lin,
-                    lambda,
-                    with_pose_priors,
-                    &pairs,
-                    poses.clone(),
+    pose_gradient.resize(samples, Vector6::zeros());
+    // One lane: its poses in chunks, each pair's accumulator and the gradient summed in pose
+    // order, the poses' inverse blocks and gradients written to their slots.
+    let run_lane = |part: &mut ChunkPart,
+                    poses: std::ops::Range<usize>,
+                    inverse: &mut [Matrix6<f64>],
+                    gradient: &mut [Vector6<f64>]|
+     -> Lane {
+        // A spare lane's buffers, zeroed: fresh ones would be faulted in page by page.
+        let mut lane = part.spare_lanes.pop().unwrap_or_default();
+        lane.acc.clear();
+        lane.acc.resize(pairs.len(), [[0.0; LOCAL]; LOCAL]);
+        lane.b.clear();
+        lane.b.resize(p, 0.0);
+        for first in poses.clone().step_by(chunk) {
+            let these = first..(first + chunk).min(poses.end);
+            part.fill(&of, these.clone());
+            let len = these.len();
+            for (q, (a, &(i, k))) in lane.acc.iter_mut().zip(&pairs).enumerate() {
+                pair_block(
+                    a,
+                    (width(i), width(k)),
+                    &part.by_wire[i * chunk..i * chunk + len],
+                    &part.by_wire[k * chunk..k * chunk + len],
+                    &part.coupling[q * chunk..q * chunk + len],
                 );
-            });
-            barrier.wait();
-            guarded(&mut || {
-                let read: Vec<_> = parts
-                    .iter()
-                    .map(|p| p.read().expect("no thread panics while holding it"))
-                    .collect();
-                for (a, q) in acc.iter_mut().zip(mine.clone()) {
-                    let (i, k) = pairs[q];
-                    for part in &read {
-                        let c = &part.coupling[q * part.stride..q * part.stride + part.len];
-                        pair_block(
-                            a,
-                            (width(i), width(k)),
-                            &part.by_wire[i * part.stride..i * part.stride + part.len],
-                            &part.by_wire[k * part.stride..k * part.stride + part.len],
-                            c,
-                        );
+            }
+            for o in 0..len {
+                for i in 0..n {
+                    let si = problem.layout.start[i];
+                    let beta = part.b_coupling[o * n + i];
+                    let a = &part.by_wire[i * chunk + o][..width(i)];
+                    for (slot, &au) in lane.b[si..].iter_mut().zip(a) {
+                        *slot += beta * au;
                     }
                 }
-                if t == 0 {
-                    for part in &read {
-                        collect(part);
-                    }
-                }
-            });
-            barrier.wait();
-        }
-        acc
-    };
-    let mut collect = |part: &ChunkPart| {
-        for (o, j) in part.poses.clone().enumerate() {
-            for (i, row) in lin.rows[j * n..(j + 1) * n].iter().enumerate() {
-                let si = problem.layout.start[i];
-                let bi = part.b_coupling[o * n + i];
-                for u in 0..width(i) {
-                    b[si + u] -= bi * row.params[u];
-                }
             }
+            let at = first - poses.start;
+            inverse[at..at + len].copy_from_slice(&part.pose_inverse[..len]);
+            gradient[at..at + len].copy_from_slice(&part.pose_gradient[..len]);
         }
-        pose_inverse.extend_from_slice(&part.pose_inverse[..part.len]);
-        pose_gradient.extend_from_slice(&part.pose_gradient[..part.len]);
+        lane
     };
-    if threads == 1 {
-        accumulators.push(work(0, &mut collect));
-    } else {
-        std::thread::scope(|scope| {
-            let others: Vec<_> = (1..threads)
-                .map(|t| {
-                    let work = &work;
-                    scope.spawn(move || work(t, &mut |_| {}))
-                })
-                .collect();
-            accumulators.push(work(0, &mut collect));
-            for o in others {
-                accumulators.push(o.join().expect("a reduction thread panicked"));
-            }
-        });
-    }
-    if let Some(e) = first_panic
-        .into_inner()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
+    // Thread t takes the lanes `share(lanes, t, threads)`, and with them their poses' slots.
+    let lane_poses = |l: usize| share(samples, l, lanes);
+    let mut results: Vec<Vec<Lane>> = Vec::with_capacity(threads);
     {
-        panic::resume_unwind(e);
+        let mut jobs = Vec::with_capacity(threads);
+        let (mut inverse, mut gradient) = (&mut pose_inverse[..], &mut pose_gradient[..]);
+        for (t, part) in parts.iter_mut().enumerate() {
+            let mine = share(lanes, t, threads);
+            let count = mine.clone().map(|l| lane_poses(l).len()).sum::<usize>();
+            let (inv, inv_rest) = inverse.split_at_mut(count);
+            let (grad, grad_rest) = gradient.split_at_mut(count);
+            (inverse, gradient) = (inv_rest, grad_rest);
+            jobs.push((mine, part, inv, grad));
+        }
+        let run_thread = |(mine, part, inv, grad): Job| {
+            let base = lane_poses(mine.start).start;
+            mine.map(|l| {
+                let poses = lane_poses(l);
+                let at = poses.start - base;
+                let len = poses.len();
+                run_lane(part, poses, &mut inv[at..at + len], &mut grad[at..at + len])
+            })
+            .collect::<Vec<Lane>>()
+        };
+        if threads == 1 {
+            results.extend(jobs.into_iter().map(run_thread));
+        } else {
+            std::thread::scope(|scope| {
+                let run_thread = &run_thread;
+                let mut jobs = jobs.into_iter();
+                let first = jobs.next().expect("at least one thread");
+                let others: Vec<_> = jobs
+                    .map(|job| scope.spawn(move || run_thread(job)))
+                    .collect();
+                results.push(run_thread(first));
+                for o in others {
+                    results.push(o.join().expect("a reduction thread panicked"));
+                }
+            });
+        }
     }
-    for (q, acc) in accumulators.iter().flatten().enumerate() {
-        let (i, k) = pairs[q];
-        let (si, sk) = (problem.layout.start[i], problem.layout.start[k]);
-        for v in 0..width(k) {
-            for u in 0..width(i) {
-                h[(si + u, sk + v)] -= acc[v][u];
+    let mut h = DMatrix::zeros(p, p);
+    let mut b = DVector::zeros(p);
+    // `H_θθ` itself is summed with the couplings: a reading's own block enters its wire's
+    // diagonal pair with the weight `ω − c_ii` (and its gradient with `ω z − β`), so the
+    // rows stream past once. Only the damping needs the diagonal of `H_θθ` on its own.
+    if lambda != 0.0 {
+        for (k, d) in parameter_diagonal(problem, lin).into_iter().enumerate() {
+            h[(k, k)] = damp(d, lambda) - d;
+        }
+    }
+    add_parameter_priors(lin, &mut h, &mut b);
+    for lane in results.iter().flatten() {
+        for (acc, &(i, k)) in lane.acc.iter().zip(&pairs) {
+            let (si, sk) = (problem.layout.start[i], problem.layout.start[k]);
+            for v in 0..width(k) {
+                for u in 0..width(i) {
+                    h[(si + u, sk + v)] -= acc[v][u];
+                }
             }
+        }
+        for (bk, lb) in b.iter_mut().zip(&lane.b) {
+            *bk += lb;
         }
     }
     // Only blocks with row wire ≤ column wire were updated: mirror them.
@@ -300,58 +322,85 @@ pub(crate) fn reduce_on(
             h[(r, c)] = h[(c, r)];
         }
     }
+    for (part, lanes) in parts.iter_mut().zip(results) {
+        part.spare_lanes.extend(lanes);
+    }
     Reduced {
         s: h,
         b,
         pose_inverse,
         pose_gradient,
-        scratch: parts
-            .into_iter()
-            .map(|p| {
-                p.into_inner()
-                    .unwrap_or_else(|poisoned| poisoned.into_inner())
-            })
-            .collect(),
+        scratch: parts,
     }
 }
 
-/// Poses per chunk of the elimination: as many as about 16 MB of couplings and parameter
-/// rows hold (all of them, up to a few thousand poses of 32 wires). Every chunk costs the
-/// threads two meetings, which on a loaded machine wait for a descheduled thread: few and
-/// large chunks, with memory still bounded by the chunk.
-fn chunk_poses(wires: usize) -> usize {
-    let pairs = wires * (wires + 1) / 2;
-    let per_pose = pairs * std::mem::size_of::<f64>() + wires * std::mem::size_of::<[f64; LOCAL]>();
-    ((16 << 20) / per_pose.max(1)).max(64)
+/// The poses are summed in this many lanes, whatever the number of threads (see [`reduce`]).
+const LANES: usize = 4;
+
+/// Poses per chunk of the elimination: their couplings and parameter rows stay in the
+/// second-level cache while every pair of wires reads them (about 400 kB with 32 wires).
+const CHUNK: usize = 64;
+
+/// What the poses are eliminated from: the linearised problem, the damping, and whether
+/// the external poses' priors take part.
+struct Eliminated<'a> {
+    problem: &'a Problem,
+    lin: &'a Linearisation,
+    lambda: f64,
+    with_pose_priors: bool,
 }
 
-/// One thread's share of a chunk of poses, as the pairs of wires read it.
+/// One thread's lanes, its buffers, and its lanes' slots of the pose inverses and gradients.
+type Job<'a> = (
+    std::ops::Range<usize>,
+    &'a mut ChunkPart,
+    &'a mut [Matrix6<f64>],
+    &'a mut [Vector6<f64>],
+);
+
+/// One lane's share of the reduced system: per pair of wires, and of the gradient.
+#[derive(Default)]
+struct Lane {
+    acc: Vec<[[f64; LOCAL]; LOCAL]>,
+    b: Vec<f64>,
+}
+
+/// One chunk of poses as the pairs of wires read it (a thread's buffers, reused chunk after
+/// chunk and, through [`Reduced`], reduction after reduction).
 struct ChunkPart {
-    poses: std::ops::Range<usize>,
-    len: usize,
     /// Capacity per pair and per wire.
     stride: usize,
     /// `c_ik,j` per pair (in `pairs` order), pose-contiguous.
     coupling: Vec<f64>,
     /// Each wire's parameter rows, pose-contiguous.
     by_wire: Vec<[f64; LOCAL]>,
-    /// `ω_i g_ijᵀ M_j g_j` per pose and wire: its share of the reduced gradient.
+    /// `ω_i z_ij − ω_i g_ijᵀ M_j g_j` per pose and wire: its reading's weight in the reduced
+    /// gradient.
     b_coupling: Vec<f64>,
     pose_inverse: Vec<Matrix6<f64>>,
     pose_gradient: Vec<Vector6<f64>>,
+    /// One pose's `ω_i g_i` per wire, `M ω_k g_k` by dimension then wire, and one wire's
+    /// couplings to the wires after it.
+    weighted: Vec<[f64; 6]>,
+    moved: Vec<f64>,
+    row_coupling: Vec<f64>,
+    /// The lanes this thread summed last time, their buffers kept for the next reduction.
+    spare_lanes: Vec<Lane>,
 }
 
 impl ChunkPart {
     fn new(wires: usize, pairs: usize, stride: usize) -> ChunkPart {
         ChunkPart {
-            poses: 0..0,
-            len: 0,
             stride,
             coupling: vec![0.0; pairs * stride],
             by_wire: vec![[0.0; LOCAL]; wires * stride],
             b_coupling: vec![0.0; wires * stride],
             pose_inverse: vec![Matrix6::zeros(); stride],
             pose_gradient: vec![Vector6::zeros(); stride],
+            weighted: Vec::new(),
+            moved: Vec::new(),
+            row_coupling: Vec::new(),
+            spare_lanes: Vec::new(),
         }
     }
 
@@ -363,55 +412,122 @@ impl ChunkPart {
             && self.by_wire.len() == wires * stride
     }
 
-    /// Eliminate the poses `poses`: their inverse blocks, gradients and couplings.
-    fn fill(
+    /// Eliminate the poses `poses`: their inverse blocks, gradients and couplings. With
+    /// fused multiply-adds where the processor has them (checked at run time).
+    fn fill(&mut self, of: &Eliminated, poses: std::ops::Range<usize>) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the processor supports the features `fill_fma` is compiled for.
+                return unsafe { self.fill_fma(of, poses) };
+            }
+        }
+        self.fill_with(of, poses, |f, a, s| s + f * a)
+    }
+
+    /// [`ChunkPart::fill`] compiled for AVX2 + FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn fill_fma(&mut self, of: &Eliminated, poses: std::ops::Range<usize>) {
+        self.fill_with(of, poses, |f, a, s| f.mul_add(a, s))
+    }
+
+    /// Per pose: the weighted pose rows `ω_i g_i`, the pose block `Σ ω g gᵀ` and gradient,
+    /// its inverse `M`, then `M ω_k g_k` for every wire, laid out by pose dimension so that
+    /// each wire's couplings to all the wires after it are one vectorised loop:
+    /// `c_ik = Σ_d (ω_i g_i)_d (M ω_k g_k)_d`.
+    #[inline(always)]
+    fn fill_with(
         &mut self,
-        problem: &Problem,
-        lin: &Linearisation,
-        lambda: f64,
-        with_pose_priors: bool,
-        pairs: &[(usize, usize)],
+        of: &Eliminated,
         poses: std::ops::Range<usize>,
+        madd: impl Fn(f64, f64, f64) -> f64,
     ) {
+        let &Eliminated {
+            problem,
+            lin,
+            lambda,
+            with_pose_priors,
+        } = of;
         let n = problem.wires();
         let stride = self.stride;
-        self.len = poses.len();
-        self.poses = poses.clone();
-        let mut mg = [Vector6::zeros(); MAX_WIRES_ON_STACK];
-        let mut mg_heap = Vec::new();
-        let mg: &mut [Vector6<f64>] = if n <= MAX_WIRES_ON_STACK {
-            &mut mg[..n]
-        } else {
-            mg_heap.resize(n, Vector6::zeros());
-            &mut mg_heap
-        };
+        self.weighted.resize(n, [0.0; 6]);
+        self.moved.resize(6 * n, 0.0);
+        self.row_coupling.resize(n, 0.0);
+        let has_params: Vec<bool> = problem.layout.free.iter().map(|f| !f.is_empty()).collect();
         for (o, j) in poses.enumerate() {
-            let (mut hxx, gx) = pose_block(problem, lin, j, with_pose_priors);
+            let rows = &lin.rows[j * n..(j + 1) * n];
+            let mut hxx = Matrix6::zeros();
+            let mut gx = Vector6::zeros();
+            for (row, wg) in rows.iter().zip(self.weighted.iter_mut()) {
+                let g = &row.pose;
+                for d in 0..6 {
+                    wg[d] = row.weight * g[d];
+                }
+                let z = row.z;
+                for v in 0..6 {
+                    gx[v] = madd(wg[v], z, gx[v]);
+                    for u in v..6 {
+                        hxx[(u, v)] = madd(wg[u], g[v], hxx[(u, v)]);
+                    }
+                }
+            }
+            for v in 0..6 {
+                for u in (v + 1)..6 {
+                    hxx[(v, u)] = hxx[(u, v)];
+                }
+            }
+            if with_pose_priors && let Some(pp) = &lin.pose_priors[j] {
+                for d in 0..6 {
+                    hxx[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
+                    gx[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
+                }
+            }
             for d in 0..6 {
                 hxx[(d, d)] = damp(hxx[(d, d)], lambda);
             }
             let m = invert6(&hxx);
-            let rows = &lin.rows[j * n..(j + 1) * n];
-            for (k, row) in rows.iter().enumerate() {
-                mg[k] = m * row.pose * row.weight;
+            let t = m * gx;
+            for (k, (row, wg)) in rows.iter().zip(&self.weighted).enumerate() {
+                // M ω_k g_k, dimension-major; the gradient's share `ω z − ω gᵀ M g_x`.
+                let mut beta = 0.0;
+                for d in 0..6 {
+                    let mut acc = 0.0;
+                    for e in 0..6 {
+                        acc = madd(m[(d, e)], wg[e], acc);
+                    }
+                    self.moved[d * n + k] = acc;
+                    beta = madd(wg[d], t[d], beta);
+                }
+                self.b_coupling[o * n + k] = row.weight * row.z - beta;
                 self.by_wire[k * stride + o] = row.params;
             }
-            let t = m * gx;
-            for (i, ri) in rows.iter().enumerate() {
-                self.b_coupling[o * n + i] = (ri.pose * ri.weight).dot(&t);
-            }
-            for (q, &(i, k)) in pairs.iter().enumerate() {
-                let ri = &rows[i];
-                self.coupling[q * stride + o] = (ri.pose * ri.weight).dot(&mg[k]);
+            let mut q = 0;
+            for i in (0..n).filter(|&i| has_params[i]) {
+                let w = self.weighted[i];
+                let c = &mut self.row_coupling[i..];
+                let m: [&[f64]; 6] = std::array::from_fn(|d| &self.moved[d * n + i..(d + 1) * n]);
+                for (k, c) in c.iter_mut().enumerate() {
+                    let mut acc = w[0] * m[0][k];
+                    for d in 1..6 {
+                        acc = madd(w[d], m[d][k], acc);
+                    }
+                    *c = acc;
+                }
+                // The wire's own block enters with the reading's weight: `c_ii − ω_i`.
+                c[0] -= rows[i].weight;
+                for (k, &cik) in c.iter().enumerate() {
+                    if has_params[i + k] {
+                        self.coupling[q * stride + o] = cik;
+                        q += 1;
+                    }
+                }
             }
             self.pose_inverse[o] = m;
             self.pose_gradient[o] = gx;
         }
     }
 }
-
-/// Wires whose per-pose scratch lives on the stack.
-const MAX_WIRES_ON_STACK: usize = 64;
 
 /// Adds `Σ_j c_j a_ij a_kjᵀ` for wires `i` and `k` (`pi` and `pk` free parameters) over a
 /// run of poses to `acc` (column-major). This is the innermost loop of the whole
@@ -428,12 +544,74 @@ fn pair_block(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
+        if pi == pk && pi <= 8 && std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the processor supports the features `pair_block_avx512` is compiled for.
+            return unsafe { pair_block_avx512(acc, pi, a_i, a_k, c) };
+        }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the processor supports the features `pair_block_fma` is compiled for.
             return unsafe { pair_block_fma(acc, (pi, pk), a_i, a_k, c) };
         }
     }
     by_width(acc, (pi, pk), a_i, a_k, c, |f, a, s| s + f * a)
+}
+
+/// [`pair_block`] for two wires of the same width `w ≤ 8` on AVX-512: each column of the
+/// accumulator is one 8-lane register (the lanes past `w` stay zero: a parameter row's
+/// unused slots are zero), so a pose costs one load of `a_i` and `w` fused multiply-adds.
+/// Every slot gets the same fused operations in the same order as [`pair_block_fma`]'s,
+/// so the two give the same result to the bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn pair_block_avx512(
+    acc: &mut [[f64; LOCAL]; LOCAL],
+    w: usize,
+    a_i: &[[f64; LOCAL]],
+    a_k: &[[f64; LOCAL]],
+    c: &[f64],
+) {
+    match w {
+        1 => columns_avx512::<1>(acc, a_i, a_k, c),
+        2 => columns_avx512::<2>(acc, a_i, a_k, c),
+        3 => columns_avx512::<3>(acc, a_i, a_k, c),
+        4 => columns_avx512::<4>(acc, a_i, a_k, c),
+        5 => columns_avx512::<5>(acc, a_i, a_k, c),
+        6 => columns_avx512::<6>(acc, a_i, a_k, c),
+        7 => columns_avx512::<7>(acc, a_i, a_k, c),
+        _ => columns_avx512::<8>(acc, a_i, a_k, c),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn columns_avx512<const W: usize>(
+    out: &mut [[f64; LOCAL]; LOCAL],
+    a_i: &[[f64; LOCAL]],
+    a_k: &[[f64; LOCAL]],
+    c: &[f64],
+) {
+    use std::arch::x86_64::{
+        __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_maskz_loadu_pd, _mm512_set1_pd,
+        _mm512_storeu_pd,
+    };
+    const { assert!(W <= 8 && LOCAL >= 8) };
+    let lanes: u8 = if W == 8 { 0xff } else { (1u8 << W) - 1 };
+    // SAFETY (all loads and stores): every row is `LOCAL ≥ 8` doubles, so eight lanes from
+    // its start stay inside it; the masked load reads only the first `W`.
+    let mut acc: [__m512d; W] =
+        std::array::from_fn(|v| unsafe { _mm512_loadu_pd(out[v].as_ptr()) });
+    for ((&cj, ai), ak) in c.iter().zip(a_i).zip(a_k) {
+        let x = unsafe { _mm512_maskz_loadu_pd(lanes, ai.as_ptr()) };
+        for (col, &akv) in acc.iter_mut().zip(&ak[..W]) {
+            *col = _mm512_fmadd_pd(_mm512_set1_pd(cj * akv), x, *col);
+        }
+    }
+    // Only the first `W` lanes hold sums; the others were loaded from `out` and kept.
+    let mut column = [0.0; 8];
+    for (v, col) in acc.iter().enumerate() {
+        unsafe { _mm512_storeu_pd(column.as_mut_ptr(), *col) };
+        out[v][..W].copy_from_slice(&column[..W]);
+    }
 }
 
 /// The same loop compiled for AVX2 + FMA (the body is inlined here, so it gets the features).
@@ -520,6 +698,7 @@ pub fn back_substitute(
         .collect()
 }
 
+#[inline(never)]
 fn invert6(h: &Matrix6<f64>) -> Matrix6<f64> {
     match h.cholesky() {
         Some(c) => c.inverse(),

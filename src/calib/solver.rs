@@ -374,7 +374,7 @@ fn drive(
     let noise = joint_last.then(|| noise.report(options.noise, &problem));
     let (identifiability, sigma) = {
         let info = information(&problem, &est, &mut cache).map_err(|e| kin_error(&problem, e))?;
-        (identify::analyse(&problem, &est, &info.red.s), info.sigma())
+        (info.identifiability(&problem), info.sigma())
     };
     sanity::check_solution(&problem, &start, &est, &sigma, fit.as_ref())?;
     Ok(Solution {

@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use super::normal::Reduced;
 use super::parallel::threads_for;
+use super::params::LOCAL;
 use super::problem::{Linearisation, Loss, Problem};
 
 /// Which noise levels weight the data and give the ±1σ.
@@ -249,6 +250,25 @@ fn consistency(k: Option<f64>) -> f64 {
     inner + k * k * (1.0 - mass)
 }
 
+/// The groups' residuals and redundancy numbers at a solution: per wire, then the external
+/// positions and orientations. Taking them is the noise estimate's costly part (the
+/// leverages); [`Components::update_from`] estimates the σ from them.
+pub(crate) struct Tallies(Vec<Tally>, Tally, Tally);
+
+impl Tallies {
+    /// At the linearisation `lin` with its undamped reduced system `red` and the parameters'
+    /// covariance `cov = S⁻¹`.
+    pub(crate) fn at(
+        problem: &Problem,
+        lin: &Linearisation,
+        red: &Reduced,
+        cov: &DMatrix<f64>,
+    ) -> Tallies {
+        let (wires, positions, orientations) = tally(problem, lin, red, cov);
+        Tallies(wires, positions, orientations)
+    }
+}
+
 /// One group's whitened residuals and redundancy numbers at an estimate.
 #[derive(Debug, Clone, Default)]
 struct Tally {
@@ -343,10 +363,12 @@ fn leverages(
             // its block are enough for the pairs k ≥ i): whole columns of the column-major
             // S⁻¹ scaled and added, which vectorises, then one short dot product per pair.
             let x = &mut x[si..];
-            x.fill(0.0);
-            for (u, &a) in rows[i].params[..pi].iter().enumerate() {
-                super::dense::axpy(x, a, &cov.as_slice()[(si + u) * p + si..(si + u + 1) * p]);
+            let mut columns: [&[f64]; LOCAL] = [&[]; LOCAL];
+            for (u, column) in columns.iter_mut().take(pi).enumerate() {
+                let c = (si + u) * p;
+                *column = &cov.as_slice()[c + si..c + p];
             }
+            super::dense::combine(x, &rows[i].params[..pi], &columns[..pi]);
             for k in i..n {
                 let (sk, pk) = (layout.start[k], layout.free[k].len());
                 let v: f64 = x[sk - si..sk - si + pk]
@@ -498,7 +520,18 @@ impl Components {
         cov: &DMatrix<f64>,
         apply: bool,
     ) -> bool {
-        let (wires, positions, orientations) = tally(problem, lin, red, cov);
+        let tallies = Tallies::at(problem, lin, red, cov);
+        self.update_from(problem, tallies, apply)
+    }
+
+    /// [`Components::update`] from the tallies already taken at the solution.
+    pub(crate) fn update_from(
+        &mut self,
+        problem: &mut Problem,
+        tallies: Tallies,
+        apply: bool,
+    ) -> bool {
+        let Tallies(wires, positions, orientations) = tallies;
         let k = clip(&problem.loss);
         let kappa = consistency(k);
         let splittable = wires.iter().all(|w| w.redundancy >= PER_WIRE_REDUNDANCY);

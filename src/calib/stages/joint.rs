@@ -23,7 +23,14 @@ pub(super) fn run(
 ) -> Result<(), CalibError> {
     let problem = run.problem;
     let options = run.options;
-    let mut cost = problem::cost(problem, est, true).map_err(|e| kin_error(problem, e))?;
+    // The starting cost from the residuals of the linearisation the first iteration needs
+    // anyway (the same arithmetic as `problem::cost`, so the same value to the bit): the
+    // readings are not evaluated twice at the start.
+    let mut cost = {
+        let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
+        let res = info.lin.residuals(problem.wires());
+        problem::cost_of_residuals(problem, est, &res, true)
+    };
     let mut lambda = options.damping.initial;
     let mut nu = 2.0;
     let mut qp_steps = 0;

@@ -12,7 +12,7 @@ use super::problem::{self, Estimate, Problem};
 use super::report::{Event, IterationReport, ParameterEstimate, StageReport, Termination};
 use super::solver::Options;
 use super::stage::Stage;
-use super::variance::{Components, MAX_ROUNDS, Noise};
+use super::variance::{Components, MAX_ROUNDS, Noise, Tallies};
 
 /// Run one stage from `est` and report it.
 pub(crate) fn run_stage(
@@ -69,7 +69,16 @@ pub(crate) fn reweight_by_noise(
     loop {
         let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
         let cov = info.covariance().clone();
-        let settled = noise.update(problem, &info.lin, &info.red, &cov, apply);
+        let settled = if apply {
+            noise.update(problem, &info.lin, &info.red, &cov, apply)
+        } else {
+            // The noise as given: this information is the final one, and the report's
+            // identifiability analysis of it runs beside the noise estimate's leverages.
+            let p = &*problem;
+            let tallies =
+                info.identifiability_beside(p, |info| Tallies::at(p, &info.lin, &info.red, &cov));
+            noise.update_from(problem, tallies, apply)
+        };
         if !apply {
             return Ok(());
         }
