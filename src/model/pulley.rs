@@ -58,12 +58,27 @@ struct Wrap {
     free_length: f64,
     cos_phi: f64,
     sin_phi: f64,
-    wrap: f64,
 }
 
 impl Wrap {
+    /// The wrap angle `δ = π − φ`, `φ = atan2(sin φ, cos φ)`: the one transcendental call of
+    /// the inverse kinematics (a quarter of a staged calibration's time), so only on demand.
+    fn wrap(&self) -> f64 {
+        std::f64::consts::PI - self.sin_phi.atan2(self.cos_phi)
+    }
+
+    /// `s = r δ + l`. A point anchor (`r` 0) adds `0 × δ = 0` to `l`: its length is `l` to
+    /// the bit without the wrap angle.
     fn length(&self, r: f64) -> f64 {
-        r * self.wrap + self.free_length
+        if r == 0.0 {
+            self.free_length
+        } else {
+            self.length_with_wrap(r, self.wrap())
+        }
+    }
+
+    fn length_with_wrap(&self, r: f64, wrap: f64) -> f64 {
+        r * wrap + self.free_length
     }
 }
 
@@ -97,7 +112,6 @@ fn wrap(wire: &Wire, b_world: &Vector3<f64>) -> Result<Wrap, Singularity> {
     // φ = atan2(h, d) + acos(r / c); its cosine and sine follow without trigonometry.
     let cos_phi = (d * r - h * l) / c2;
     let sin_phi = (h * r + d * l) / c2;
-    let phi = sin_phi.atan2(cos_phi);
     Ok(Wrap {
         span,
         u_hat,
@@ -108,7 +122,6 @@ fn wrap(wire: &Wire, b_world: &Vector3<f64>) -> Result<Wrap, Singularity> {
         free_length: l,
         cos_phi,
         sin_phi,
-        wrap: std::f64::consts::PI - phi,
     })
 }
 
@@ -129,10 +142,12 @@ pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Sing
     let r = wire.radius;
     let w = wrap(wire, b_world)?;
     let tangent = w.tangent(wire);
+    // The state keeps the wrap angle even for a point anchor: the radius sensitivity needs it.
+    let wrap = w.wrap();
     Ok(WireState {
-        length: w.length(r),
+        length: w.length_with_wrap(r, wrap),
         free_length: w.free_length,
-        wrap: w.wrap,
+        wrap,
         tangent,
         direction: (b_world - tangent) / w.free_length,
         span: w.span,

@@ -38,6 +38,14 @@ fn point_anchor_is_the_straight_line() {
         let straight = (b - w.anchor).norm();
         assert!((k.state.length - straight).abs() < 1e-12 * straight.max(1.0));
         assert_eq!(k.state.length, k.state.free_length);
+        // The lean paths skip the wrap angle of a point anchor (0 × δ adds nothing): the
+        // same length to the bit. The state still carries δ for the radius sensitivity.
+        let g = Vector3::new(0.0, 0.0, -9.81);
+        let lean = model::reading_length(&w, &pose, None, &g).unwrap();
+        assert_eq!(lean.to_bits(), k.state.free_length.to_bits());
+        let (placed, _) = model::pose_reading(&w, &pose, None, &g).unwrap();
+        assert_eq!(placed.to_bits(), k.state.free_length.to_bits());
+        assert!((0.0..2.0 * PI).contains(&k.state.wrap), "{}", k.state.wrap);
         assert!((k.state.tangent - w.anchor).norm() == 0.0);
         assert!((k.state.direction - (b - w.anchor) / straight).norm() < 1e-14);
     }
