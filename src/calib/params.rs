@@ -194,8 +194,19 @@ impl Layout {
     /// Name of parameter `k`, e.g. `w3.anchor.z`.
     pub fn name(&self, robot: &Robot, k: usize) -> String {
         let (w, l) = self.entries()[k];
-        format!("{}.{}", robot.wires[w].name, local_name(l))
+        parameter_name(robot, w, l)
     }
+}
+
+/// Name of wire `w`'s local parameter `l`, e.g. `w3.anchor.z` (what [`Layout::name`] gives
+/// for its entry `(w, l)`).
+pub fn parameter_name(robot: &Robot, w: usize, l: usize) -> String {
+    let (wire, local) = (robot.wires[w].name.as_str(), local_name(l));
+    let mut name = String::with_capacity(wire.len() + 1 + local.len());
+    name.push_str(wire);
+    name.push('.');
+    name.push_str(local);
+    name
 }
 
 fn select(

@@ -89,9 +89,13 @@ fn wrap(wire: &Wire, b_world: &Vector3<f64>) -> Result<Wrap, Singularity> {
     let span = b_world - wire.anchor;
     let h = e.dot(&span);
     let u = span - e * h;
-    let rho = u.norm();
-    let scale = span.norm().max(r).max(f64::MIN_POSITIVE);
-    let on_axis = rho <= SINGULAR_TOLERANCE * scale;
+    let rho2 = u.norm_squared();
+    let rho = rho2.sqrt();
+    // The tolerances scale with the geometry; compared in squares, which spares the square
+    // root of `|L|` (decisions differ only within rounding of the threshold).
+    let scale2 = span.norm_squared().max(r * r).max(f64::MIN_POSITIVE);
+    let tolerance2 = SINGULAR_TOLERANCE * SINGULAR_TOLERANCE * scale2;
+    let on_axis = rho2 <= tolerance2;
     if on_axis && r > 0.0 {
         return Err(Singularity::OnSwivelAxis);
     }
@@ -105,7 +109,7 @@ fn wrap(wire: &Wire, b_world: &Vector3<f64>) -> Result<Wrap, Singularity> {
     let c2 = d * d + h * h;
     let l2 = c2 - r * r;
     // For a point anchor this only trips when B coincides with the anchor.
-    if l2 <= (SINGULAR_TOLERANCE * scale).powi(2) {
+    if l2 <= tolerance2 {
         return Err(Singularity::InsidePulley);
     }
     let l = l2.sqrt();

@@ -46,8 +46,11 @@ pub(super) fn run(
         ));
     }
     // Each estimate is linearised once: the linearisation prices it and gives the next step.
-    let linearise =
-        |est: &Estimate| problem::linearise(problem, est).map_err(|e| kin_error(problem, e));
+    // Each linearisation is taken into the rows of the one before (no longer needed once
+    // its step is solved).
+    let linearise = |est: &Estimate, spare| {
+        problem::linearise_reusing(problem, est, spare).map_err(|e| kin_error(problem, e))
+    };
     // Every stage starts where the information cache stands (the solve fills it at the
     // start, each stage at its end): unless the poses moved to their measurements, its
     // linearisation is this estimate's.
@@ -56,7 +59,7 @@ pub(super) fn run(
             .map_err(|e| kin_error(problem, e))?
             .lin
             .clone(),
-        _ => linearise(est)?,
+        _ => linearise(est, None)?,
     };
     let mut cost = linearised_params_cost(problem, est, &lin, &with_external).0;
     for iteration in 1..=run.options.max_iterations {
@@ -69,7 +72,7 @@ pub(super) fn run(
         }
         let mut trial = est.clone();
         params::apply(&mut trial.robot, &problem.layout, step.as_slice());
-        lin = linearise(&trial)?;
+        lin = linearise(&trial, Some(lin))?;
         let (new_cost, res) = linearised_params_cost(problem, &trial, &lin, &with_external);
         let step_norm = step.norm();
         *est = trial;

@@ -266,7 +266,7 @@ fn parameter_table(
         .map(|(k, &(w, l))| {
             let nominal = nominal_value(&problem.nominal.wires[w], l);
             ParameterEstimate {
-                name: problem.layout.name(&est.robot, k),
+                name: super::params::parameter_name(&est.robot, w, l),
                 nominal,
                 estimate: nominal + dev[k],
                 sigma: sigma[k],

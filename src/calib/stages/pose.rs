@@ -90,12 +90,15 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         &first.as_ref().expect("just computed").res,
         true,
     );
+    // Each iteration's linearisation is taken into the rows of the last one.
+    let mut spare = None;
     for iteration in 1..=run.options.max_iterations {
         let steps = first.take().map(|f| f.steps);
         for j in 0..problem.samples.len() {
             refine_pose(problem, est, j, steps.as_ref().map(|s| s[j]))?;
         }
-        let lin = problem::linearise(problem, est).map_err(|e| kin_error(problem, e))?;
+        let lin = problem::linearise_reusing(problem, est, spare.take())
+            .map_err(|e| kin_error(problem, e))?;
         let (h, b) = parameter_system(problem, &lin, |_| true);
         let (step, _) = solve_psd(&h, &(-b));
         let mut trial = est.clone();
@@ -105,6 +108,7 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         // The poses have not moved since the linearisation: its residuals price them. The
         // re-fit is priced by the residuals its first pose steps come with.
         let current = linearised_params_cost(problem, est, &lin, &all);
+        spare = Some(lin);
         let mut at_trial = first_steps(problem, &trial)?;
         let refit = params_cost_of(problem, &trial, &all, std::mem::take(&mut at_trial.res));
         let (readings_cost, res) = if refit.0 <= current.0 {
