@@ -100,9 +100,19 @@ impl Information {
     /// The identifiability analysis of the reduced system at this estimate (computed once).
     pub(crate) fn identifiability(&mut self, problem: &Problem) -> Identifiability {
         if self.identifiability.is_none() {
-            self.identifiability = Some(identify::analyse(problem, &self.at, &self.red.s));
+            let identified =
+                identify::analyse_with(problem, &self.at, &self.red.s, self.definite_inverse());
+            self.identifiability = Some(identified);
         }
         self.identifiability.clone().expect("filled above")
+    }
+
+    /// `S⁻¹` if it has been computed and `S` is positive definite (not a pseudo-inverse).
+    fn definite_inverse(&self) -> Option<&DMatrix<f64>> {
+        match &self.inverse_factor {
+            Some(Some(l_inv)) if l_inv.iter().all(|v| v.is_finite()) => self.covariance.as_ref(),
+            _ => None,
+        }
     }
 
     /// [`Information::identifiability`] computed on another core while `beside` runs on this
@@ -118,7 +128,9 @@ impl Information {
         }
         let this = &*self;
         let (identified, out) = std::thread::scope(|scope| {
-            let analysis = scope.spawn(|| identify::analyse(problem, &this.at, &this.red.s));
+            let analysis = scope.spawn(|| {
+                identify::analyse_with(problem, &this.at, &this.red.s, this.definite_inverse())
+            });
             let out = beside(this);
             (
                 analysis

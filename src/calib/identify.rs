@@ -43,6 +43,18 @@ pub struct WeakCombination {
 
 /// Analyse the undamped reduced information matrix `s` (poses eliminated, priors included).
 pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifiability {
+    analyse_with(problem, est, s, None)
+}
+
+/// [`analyse`] with `S⁻¹` at hand (the parameters' covariance, `S` positive definite): for a
+/// large problem the smallest singular values then come from products with it rather than
+/// from a Cholesky factorisation and triangular solves.
+pub(crate) fn analyse_with(
+    problem: &Problem,
+    est: &Estimate,
+    s: &DMatrix<f64>,
+    inverse: Option<&DMatrix<f64>>,
+) -> Identifiability {
     let p = s.nrows();
     let scale: Vec<f64> = (0..p)
         .map(|k| {
@@ -51,7 +63,11 @@ pub fn analyse(problem: &Problem, est: &Estimate, s: &DMatrix<f64>) -> Identifia
         })
         .collect();
     let scaled = DMatrix::from_fn(p, p, |r, c| s[(r, c)] * scale[r] * scale[c]);
-    let (values, spectrum_complete) = spectrum(&scaled);
+    // (D S D)⁻¹ = D⁻¹ S⁻¹ D⁻¹, with every diagonal entry of S positive.
+    let scaled_inverse = inverse
+        .filter(|inv| inv.nrows() == p && scale.iter().all(|&k| k > 0.0))
+        .map(|inv| DMatrix::from_fn(p, p, |r, c| inv[(r, c)] / (scale[r] * scale[c])));
+    let (values, spectrum_complete) = spectrum(&scaled, scaled_inverse.as_ref());
     let max = values.first().copied().unwrap_or(0.0);
     let min = values.last().copied().unwrap_or(0.0);
     let condition_number = if min > 0.0 { max / min } else { f64::INFINITY };
@@ -133,7 +149,7 @@ const SMALLEST: usize = 8;
 /// [`SMALLEST`] smallest (block inverse iteration on the Cholesky factor) are computed: that
 /// is what the condition number and the weak directions need, at a fraction of the cost of
 /// a full eigendecomposition.
-fn spectrum(scaled: &DMatrix<f64>) -> (Vec<f64>, bool) {
+fn spectrum(scaled: &DMatrix<f64>, scaled_inverse: Option<&DMatrix<f64>>) -> (Vec<f64>, bool) {
     let p = scaled.nrows();
     let full = |m: &DMatrix<f64>| {
         let mut v: Vec<f64> = m
@@ -148,8 +164,21 @@ fn spectrum(scaled: &DMatrix<f64>) -> (Vec<f64>, bool) {
     if p <= FULL_SPECTRUM {
         return full(scaled);
     }
-    let Some(chol) = super::dense::cholesky(scaled) else {
-        return full(scaled);
+    // Inverse iteration multiplies by the inverse: the one given, or solves with the
+    // Cholesky factor (which also proves the matrix positive definite).
+    let chol = match scaled_inverse {
+        Some(_) => None,
+        None => match super::dense::cholesky(scaled) {
+            Some(l) => Some(l),
+            None => return full(scaled),
+        },
+    };
+    let inverse_step = |q: &mut DMatrix<f64>| {
+        if let Some(inv) = scaled_inverse {
+            *q = inv * &*q;
+        } else if let Some(l) = &chol {
+            super::dense::solve_columns(l, q);
+        }
     };
     // Largest: power iteration (the scaled matrix has unit diagonal, so λ_max ∈ [1, P]).
     let mut x = nalgebra::DVector::<f64>::from_element(p, 1.0 / (p as f64).sqrt());
@@ -176,7 +205,7 @@ fn spectrum(scaled: &DMatrix<f64>) -> (Vec<f64>, bool) {
         }
     });
     for _ in 0..12 {
-        super::dense::solve_columns(&chol, &mut q);
+        inverse_step(&mut q);
         q = q.qr().q();
     }
     let ritz = (q.transpose() * scaled * &q).symmetric_eigenvalues();
@@ -325,5 +354,59 @@ fn join_groups(groups: &[String]) -> String {
             shown[shown.len() - 1]
         ),
         _ => format!("{} and {rest} more", shown.join(", ")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A large scaled information matrix (unit diagonal) with a spread of eigenvalues: every
+    /// tenth column of the Jacobian nearly repeats the one before (a poorly spread set of
+    /// poses), the rest are independent.
+    fn scaled_information(p: usize) -> DMatrix<f64> {
+        let mut rng = Rng::new(7);
+        let mut a = DMatrix::from_fn(3 * p, p, |_, _| rng.normal());
+        for k in (9..p).step_by(10) {
+            let near = a.column(k - 1) + a.column(k) * (0.001 * k as f64 / p as f64);
+            a.set_column(k, &near);
+        }
+        let s = a.transpose() * a;
+        let d: Vec<f64> = (0..p).map(|k| 1.0 / s[(k, k)].sqrt()).collect();
+        DMatrix::from_fn(p, p, |r, c| s[(r, c)] * d[r] * d[c])
+    }
+
+    #[test]
+    fn the_spectrum_from_the_inverse_is_the_one_from_the_factor() {
+        let p = FULL_SPECTRUM + 24;
+        let s = scaled_information(p);
+        let inverse = s.clone().try_inverse().expect("positive definite");
+        let (from_factor, complete) = spectrum(&s, None);
+        let (from_inverse, _) = spectrum(&s, Some(&inverse));
+        assert!(!complete);
+        let mut exact: Vec<f64> = s
+            .clone()
+            .symmetric_eigenvalues()
+            .iter()
+            .map(|l| l.max(0.0).sqrt())
+            .collect();
+        exact.sort_by(|a, b| b.total_cmp(a));
+        assert_eq!(from_factor.len(), from_inverse.len());
+        // The largest comes from the same power iteration both ways (which stops at 100
+        // steps, within 1e-5 here); the smallest few, both ways, against the full
+        // decomposition, to well below the digits the report prints.
+        assert_eq!(from_factor[0], from_inverse[0]);
+        assert!((from_factor[0] - exact[0]).abs() <= 1e-5 * exact[0]);
+        let smallest = &exact[p - SMALLEST..];
+        assert!(smallest[SMALLEST - 1] < 1e-3 * exact[0], "{smallest:?}");
+        for ((a, b), e) in from_factor[1..]
+            .iter()
+            .zip(&from_inverse[1..])
+            .zip(smallest)
+        {
+            assert!((a - e).abs() <= 1e-6 * e, "{a} against {e}");
+            assert!((b - e).abs() <= 1e-6 * e, "{b} against {e}");
+        }
     }
 }

@@ -9,7 +9,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 
-use super::parallel::{share, threads_for};
+use super::parallel::{run_blocks, share, threads_for};
 use super::params::LOCAL;
 
 use super::problem::{Linearisation, Problem};
@@ -138,8 +138,9 @@ fn add_parameter_priors(lin: &Linearisation, h: &mut DMatrix<f64>, b: &mut DVect
 ///
 /// The poses are split into [`LANES`] contiguous lanes, each summed on its own into its own
 /// accumulators, and the lanes are added in lane order at the end. The machine's cores
-/// ([`threads_for`]) take whole lanes and never wait for each other, and the result does not
-/// depend on how many there are: bit-identical run to run and for any number of threads.
+/// ([`threads_for`]) take the lanes one after another and never wait for each other, and the
+/// result does not depend on which took which: bit-identical run to run and for any number of
+/// threads.
 /// Memory is bounded by the chunk and the lanes' accumulators, not the number of poses.
 pub fn reduce(
     problem: &Problem,
@@ -232,7 +233,7 @@ pub(crate) fn reduce_on(
                     (width(i), width(k)),
                     &part.by_wire[i * chunk..i * chunk + len],
                     &part.by_wire[k * chunk..k * chunk + len],
-                    &part.coupling[q * chunk..q * chunk + len],
+                    (&part.coupling[q..], pairs.len()),
                 );
             }
             for o in 0..len {
@@ -251,47 +252,23 @@ pub(crate) fn reduce_on(
         }
         lane
     };
-    // Thread t takes the lanes `share(lanes, t, threads)`, and with them their poses' slots.
-    let lane_poses = |l: usize| share(samples, l, lanes);
-    let mut results: Vec<Vec<Lane>> = Vec::with_capacity(threads);
+    // Each lane with its poses' slots; the threads take the lanes one after another.
+    let mut results: Vec<Option<Lane>> = (0..lanes).map(|_| None).collect();
     {
-        let mut jobs = Vec::with_capacity(threads);
+        let mut jobs = Vec::with_capacity(lanes);
         let (mut inverse, mut gradient) = (&mut pose_inverse[..], &mut pose_gradient[..]);
-        for (t, part) in parts.iter_mut().enumerate() {
-            let mine = share(lanes, t, threads);
-            let count = mine.clone().map(|l| lane_poses(l).len()).sum::<usize>();
-            let (inv, inv_rest) = inverse.split_at_mut(count);
-            let (grad, grad_rest) = gradient.split_at_mut(count);
+        for (l, out) in results.iter_mut().enumerate() {
+            let poses = share(samples, l, lanes);
+            let (inv, inv_rest) = inverse.split_at_mut(poses.len());
+            let (grad, grad_rest) = gradient.split_at_mut(poses.len());
             (inverse, gradient) = (inv_rest, grad_rest);
-            jobs.push((mine, part, inv, grad));
+            jobs.push((poses, inv, grad, out));
         }
-        let run_thread = |(mine, part, inv, grad): Job| {
-            let base = lane_poses(mine.start).start;
-            mine.map(|l| {
-                let poses = lane_poses(l);
-                let at = poses.start - base;
-                let len = poses.len();
-                run_lane(part, poses, &mut inv[at..at + len], &mut grad[at..at + len])
-            })
-            .collect::<Vec<Lane>>()
-        };
-        if threads == 1 {
-            results.extend(jobs.into_iter().map(run_thread));
-        } else {
-            std::thread::scope(|scope| {
-                let run_thread = &run_thread;
-                let mut jobs = jobs.into_iter();
-                let first = jobs.next().expect("at least one thread");
-                let others: Vec<_> = jobs
-                    .map(|job| scope.spawn(move || run_thread(job)))
-                    .collect();
-                results.push(run_thread(first));
-                for o in others {
-                    results.push(o.join().expect("a reduction thread panicked"));
-                }
-            });
-        }
+        run_blocks(&mut parts, jobs, |part, (poses, inv, grad, out): Job| {
+            *out = Some(run_lane(part, poses, inv, grad));
+        });
     }
+    let results: Vec<Lane> = results.into_iter().flatten().collect();
     let mut h = DMatrix::zeros(p, p);
     let mut b = DVector::zeros(p);
     // `H_θθ` itself is summed with the couplings: a reading's own block enters its wire's
@@ -303,7 +280,7 @@ pub(crate) fn reduce_on(
         }
     }
     add_parameter_priors(lin, &mut h, &mut b);
-    for lane in results.iter().flatten() {
+    for lane in &results {
         for (acc, &(i, k)) in lane.acc.iter().zip(&pairs) {
             let (si, sk) = (problem.layout.start[i], problem.layout.start[k]);
             for v in 0..width(k) {
@@ -322,8 +299,9 @@ pub(crate) fn reduce_on(
             h[(r, c)] = h[(c, r)];
         }
     }
-    for (part, lanes) in parts.iter_mut().zip(results) {
-        part.spare_lanes.extend(lanes);
+    for (k, lane) in results.into_iter().enumerate() {
+        let t = k % parts.len();
+        parts[t].spare_lanes.push(lane);
     }
     Reduced {
         s: h,
@@ -334,8 +312,9 @@ pub(crate) fn reduce_on(
     }
 }
 
-/// The poses are summed in this many lanes, whatever the number of threads (see [`reduce`]).
-const LANES: usize = 4;
+/// The poses are summed in this many lanes, whatever the number of threads (see [`reduce`]):
+/// enough that the threads share them out evenly when one of them starts late.
+const LANES: usize = 8;
 
 /// Poses per chunk of the elimination: their couplings and parameter rows stay in the
 /// second-level cache while every pair of wires reads them (about 400 kB with 32 wires).
@@ -350,12 +329,12 @@ struct Eliminated<'a> {
     with_pose_priors: bool,
 }
 
-/// One thread's lanes, its buffers, and its lanes' slots of the pose inverses and gradients.
+/// One lane: its poses, their slots of the pose inverses and gradients, and where its sums go.
 type Job<'a> = (
     std::ops::Range<usize>,
-    &'a mut ChunkPart,
     &'a mut [Matrix6<f64>],
     &'a mut [Vector6<f64>],
+    &'a mut Option<Lane>,
 );
 
 /// One lane's share of the reduced system: per pair of wires, and of the gradient.
@@ -370,7 +349,8 @@ struct Lane {
 struct ChunkPart {
     /// Capacity per pair and per wire.
     stride: usize,
-    /// `c_ik,j` per pair (in `pairs` order), pose-contiguous.
+    /// `c_ik,j` per pose, then per pair (in `pairs` order): a pose's couplings are written
+    /// together, and each pair reads one a pose.
     coupling: Vec<f64>,
     /// Each wire's parameter rows, pose-contiguous.
     by_wire: Vec<[f64; LOCAL]>,
@@ -455,6 +435,8 @@ impl ChunkPart {
         self.moved.resize(6 * n, 0.0);
         self.row_coupling.resize(n, 0.0);
         let has_params: Vec<bool> = problem.layout.free.iter().map(|f| !f.is_empty()).collect();
+        let every_wire = has_params.iter().all(|&h| h);
+        let pairs = self.coupling.len() / stride.max(1);
         for (o, j) in poses.enumerate() {
             let rows = &lin.rows[j * n..(j + 1) * n];
             let mut hxx = Matrix6::zeros();
@@ -516,10 +498,16 @@ impl ChunkPart {
                 }
                 // The wire's own block enters with the reading's weight: `c_ii − ω_i`.
                 c[0] -= rows[i].weight;
-                for (k, &cik) in c.iter().enumerate() {
-                    if has_params[i + k] {
-                        self.coupling[q * stride + o] = cik;
-                        q += 1;
+                let out = &mut self.coupling[o * pairs..(o + 1) * pairs];
+                if every_wire {
+                    out[q..q + c.len()].copy_from_slice(c);
+                    q += c.len();
+                } else {
+                    for (k, &cik) in c.iter().enumerate() {
+                        if has_params[i + k] {
+                            out[q] = cik;
+                            q += 1;
+                        }
                     }
                 }
             }
@@ -534,13 +522,13 @@ impl ChunkPart {
 /// calibration: two wires with the same number of free parameters (the usual case) run a
 /// loop of exactly that width, and on x86-64 it runs with fused multiply-adds where the
 /// processor has them (checked at run time). Every slot sums its poses in the same order
-/// whatever the width.
+/// whatever the width. `c` holds the couplings of successive poses `stride` apart.
 fn pair_block(
     acc: &mut [[f64; LOCAL]; LOCAL],
     (pi, pk): (usize, usize),
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
-    c: &[f64],
+    c: (&[f64], usize),
 ) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -568,7 +556,7 @@ fn pair_block_avx512(
     w: usize,
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
-    c: &[f64],
+    c: (&[f64], usize),
 ) {
     match w {
         1 => columns_avx512::<1>(acc, a_i, a_k, c),
@@ -588,7 +576,7 @@ fn columns_avx512<const W: usize>(
     out: &mut [[f64; LOCAL]; LOCAL],
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
-    c: &[f64],
+    (c, stride): (&[f64], usize),
 ) {
     use std::arch::x86_64::{
         __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_maskz_loadu_pd, _mm512_set1_pd,
@@ -600,7 +588,7 @@ fn columns_avx512<const W: usize>(
     // its start stay inside it; the masked load reads only the first `W`.
     let mut acc: [__m512d; W] =
         std::array::from_fn(|v| unsafe { _mm512_loadu_pd(out[v].as_ptr()) });
-    for ((&cj, ai), ak) in c.iter().zip(a_i).zip(a_k) {
+    for ((&cj, ai), ak) in c.iter().step_by(stride).zip(a_i).zip(a_k) {
         let x = unsafe { _mm512_maskz_loadu_pd(lanes, ai.as_ptr()) };
         for (col, &akv) in acc.iter_mut().zip(&ak[..W]) {
             *col = _mm512_fmadd_pd(_mm512_set1_pd(cj * akv), x, *col);
@@ -622,7 +610,7 @@ fn pair_block_fma(
     widths: (usize, usize),
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
-    c: &[f64],
+    c: (&[f64], usize),
 ) {
     by_width(acc, widths, a_i, a_k, c, |f, a, s| f.mul_add(a, s))
 }
@@ -634,7 +622,7 @@ fn by_width(
     (pi, pk): (usize, usize),
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
-    c: &[f64],
+    c: (&[f64], usize),
     madd: impl Fn(f64, f64, f64) -> f64,
 ) {
     match (pi, pk) {
@@ -656,14 +644,14 @@ fn accumulate<const W: usize>(
     out: &mut [[f64; LOCAL]; LOCAL],
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
-    c: &[f64],
+    (c, stride): (&[f64], usize),
     madd: impl Fn(f64, f64, f64) -> f64,
 ) {
     let mut acc = [[0.0; W]; W];
     for (v, col) in acc.iter_mut().enumerate() {
         col.copy_from_slice(&out[v][..W]);
     }
-    for ((&cj, ai), ak) in c.iter().zip(a_i).zip(a_k) {
+    for ((&cj, ai), ak) in c.iter().step_by(stride).zip(a_i).zip(a_k) {
         for (col, &akv) in acc.iter_mut().zip(&ak[..W]) {
             let f = cj * akv;
             for (slot, &aiu) in col.iter_mut().zip(&ai[..W]) {

@@ -16,7 +16,7 @@ use nalgebra::DMatrix;
 use serde::Serialize;
 
 use super::normal::Reduced;
-use super::parallel::threads_for;
+use super::parallel::{run_blocks, threads_for};
 use super::params::LOCAL;
 use super::problem::{Linearisation, Loss, Problem};
 
@@ -292,18 +292,17 @@ fn tally(
     let mut readings = vec![0.0; samples * n];
     let mut priors = vec![0.0; samples * 6];
     let width = problem.layout.count / n.max(1);
-    let threads = threads_for(samples * n * n * width * width / 2);
-    let per = samples.div_ceil(threads.max(1)).max(1);
-    std::thread::scope(|scope| {
-        let mut parts = readings.chunks_mut(per * n).zip(priors.chunks_mut(per * 6));
-        let first = parts.next();
-        for (t, (r, q)) in parts.enumerate() {
-            let start = (t + 1) * per;
-            scope.spawn(move || leverages(problem, lin, red, cov, start, r, q));
-        }
-        if let Some((r, q)) = first {
-            leverages(problem, lin, red, cov, 0, r, q);
-        }
+    let threads = threads_for(samples * n * n * width * width / 2).min(samples.max(1));
+    // Blocks of poses taken by the threads as they come free.
+    let per = samples.div_ceil(8 * threads).max(1);
+    let jobs: Vec<_> = readings
+        .chunks_mut(per * n.max(1))
+        .zip(priors.chunks_mut(per * 6))
+        .enumerate()
+        .map(|(k, (r, q))| (k * per, r, q))
+        .collect();
+    run_blocks(&mut vec![(); threads], jobs, |_, (start, r, q)| {
+        leverages(problem, lin, red, cov, start, r, q)
     });
     let mut wires = vec![Tally::default(); n];
     let (mut positions, mut orientations) = (Tally::default(), Tally::default());
