@@ -233,7 +233,10 @@ pub(crate) fn reduce_on(
                     (width(i), width(k)),
                     &part.by_wire[i * chunk..i * chunk + len],
                     &part.by_wire[k * chunk..k * chunk + len],
-                    (&part.coupling[q..], pairs.len()),
+                    (
+                        &part.coupling[q * COUPLING_BLOCK..],
+                        pairs.len() * COUPLING_BLOCK,
+                    ),
                 );
             }
             for o in 0..len {
@@ -337,6 +340,9 @@ type Job<'a> = (
     &'a mut Option<Lane>,
 );
 
+/// Poses whose couplings lie side by side (one cache line).
+const COUPLING_BLOCK: usize = 8;
+
 /// One lane's share of the reduced system: per pair of wires, and of the gradient.
 #[derive(Default)]
 struct Lane {
@@ -349,8 +355,9 @@ struct Lane {
 struct ChunkPart {
     /// Capacity per pair and per wire.
     stride: usize,
-    /// `c_ik,j` per pose, then per pair (in `pairs` order): a pose's couplings are written
-    /// together, and each pair reads one a pose.
+    /// `c_ik,j` in blocks of [`COUPLING_BLOCK`] poses: per block, per pair (in `pairs`
+    /// order), its poses side by side. A pose's couplings are written within one block
+    /// (which stays in the first-level cache), and a pair reads a block's poses together.
     coupling: Vec<f64>,
     /// Each wire's parameter rows, pose-contiguous.
     by_wire: Vec<[f64; LOCAL]>,
@@ -372,7 +379,7 @@ impl ChunkPart {
     fn new(wires: usize, pairs: usize, stride: usize) -> ChunkPart {
         ChunkPart {
             stride,
-            coupling: vec![0.0; pairs * stride],
+            coupling: vec![0.0; pairs * stride.next_multiple_of(COUPLING_BLOCK)],
             by_wire: vec![[0.0; LOCAL]; wires * stride],
             b_coupling: vec![0.0; wires * stride],
             pose_inverse: vec![Matrix6::zeros(); stride],
@@ -388,7 +395,7 @@ impl ChunkPart {
     /// uses is written before it is read, so a reused part needs no clearing).
     fn fits(&self, wires: usize, pairs: usize, stride: usize) -> bool {
         self.stride == stride
-            && self.coupling.len() == pairs * stride
+            && self.coupling.len() == pairs * stride.next_multiple_of(COUPLING_BLOCK)
             && self.by_wire.len() == wires * stride
     }
 
@@ -436,7 +443,7 @@ impl ChunkPart {
         self.row_coupling.resize(n, 0.0);
         let has_params: Vec<bool> = problem.layout.free.iter().map(|f| !f.is_empty()).collect();
         let every_wire = has_params.iter().all(|&h| h);
-        let pairs = self.coupling.len() / stride.max(1);
+        let pairs = self.coupling.len() / stride.next_multiple_of(COUPLING_BLOCK).max(1);
         for (o, j) in poses.enumerate() {
             let rows = &lin.rows[j * n..(j + 1) * n];
             let mut hxx = Matrix6::zeros();
@@ -498,16 +505,12 @@ impl ChunkPart {
                 }
                 // The wire's own block enters with the reading's weight: `c_ii − ω_i`.
                 c[0] -= rows[i].weight;
-                let out = &mut self.coupling[o * pairs..(o + 1) * pairs];
-                if every_wire {
-                    out[q..q + c.len()].copy_from_slice(c);
-                    q += c.len();
-                } else {
-                    for (k, &cik) in c.iter().enumerate() {
-                        if has_params[i + k] {
-                            out[q] = cik;
-                            q += 1;
-                        }
+                // Pose o's coupling of pair q (see `coupling`).
+                let base = (o / COUPLING_BLOCK) * pairs * COUPLING_BLOCK + o % COUPLING_BLOCK;
+                for (k, &cik) in c.iter().enumerate() {
+                    if every_wire || has_params[i + k] {
+                        self.coupling[base + q * COUPLING_BLOCK] = cik;
+                        q += 1;
                     }
                 }
             }
@@ -522,7 +525,8 @@ impl ChunkPart {
 /// calibration: two wires with the same number of free parameters (the usual case) run a
 /// loop of exactly that width, and on x86-64 it runs with fused multiply-adds where the
 /// processor has them (checked at run time). Every slot sums its poses in the same order
-/// whatever the width. `c` holds the couplings of successive poses `stride` apart.
+/// whatever the width. `c` holds the couplings in blocks of [`COUPLING_BLOCK`] poses,
+/// `stride` apart.
 fn pair_block(
     acc: &mut [[f64; LOCAL]; LOCAL],
     (pi, pk): (usize, usize),
@@ -546,7 +550,8 @@ fn pair_block(
 
 /// [`pair_block`] for two wires of the same width `w ≤ 8` on AVX-512: each column of the
 /// accumulator is one 8-lane register (the lanes past `w` stay zero: a parameter row's
-/// unused slots are zero), so a pose costs one load of `a_i` and `w` fused multiply-adds.
+/// unused slots are zero), so a pose costs one load of `a_i`, its product with `c_j`, and `w`
+/// fused multiply-adds with `a_k`'s entries broadcast from memory.
 /// Every slot gets the same fused operations in the same order as [`pair_block_fma`]'s,
 /// so the two give the same result to the bit.
 #[cfg(target_arch = "x86_64")]
@@ -579,8 +584,8 @@ fn columns_avx512<const W: usize>(
     (c, stride): (&[f64], usize),
 ) {
     use std::arch::x86_64::{
-        __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_maskz_loadu_pd, _mm512_set1_pd,
-        _mm512_storeu_pd,
+        __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_maskz_loadu_pd, _mm512_mul_pd,
+        _mm512_set1_pd, _mm512_storeu_pd,
     };
     const { assert!(W <= 8 && LOCAL >= 8) };
     let lanes: u8 = if W == 8 { 0xff } else { (1u8 << W) - 1 };
@@ -588,10 +593,13 @@ fn columns_avx512<const W: usize>(
     // its start stay inside it; the masked load reads only the first `W`.
     let mut acc: [__m512d; W] =
         std::array::from_fn(|v| unsafe { _mm512_loadu_pd(out[v].as_ptr()) });
-    for ((&cj, ai), ak) in c.iter().step_by(stride).zip(a_i).zip(a_k) {
-        let x = unsafe { _mm512_maskz_loadu_pd(lanes, ai.as_ptr()) };
+    for (o, (ai, ak)) in a_i.iter().zip(a_k).enumerate() {
+        let cj = c[(o / COUPLING_BLOCK) * stride + o % COUPLING_BLOCK];
+        let x = _mm512_mul_pd(_mm512_set1_pd(cj), unsafe {
+            _mm512_maskz_loadu_pd(lanes, ai.as_ptr())
+        });
         for (col, &akv) in acc.iter_mut().zip(&ak[..W]) {
-            *col = _mm512_fmadd_pd(_mm512_set1_pd(cj * akv), x, *col);
+            *col = _mm512_fmadd_pd(_mm512_set1_pd(akv), x, *col);
         }
     }
     // Only the first `W` lanes hold sums; the others were loaded from `out` and kept.
@@ -635,7 +643,7 @@ fn by_width(
     }
 }
 
-/// `acc[v][u] = madd(c_j a_k[v], a_i[u], acc[v][u])` over the poses, for `u, v < W`;
+/// `acc[v][u] = madd(a_k[v], c_j a_i[u], acc[v][u])` over the poses, for `u, v < W`;
 /// `madd` is a plain multiply-add or a fused one (without hardware FMA, `mul_add` would
 /// call a slow library routine). The accumulator is copied into a local so that it stays
 /// in registers.
@@ -651,11 +659,12 @@ fn accumulate<const W: usize>(
     for (v, col) in acc.iter_mut().enumerate() {
         col.copy_from_slice(&out[v][..W]);
     }
-    for ((&cj, ai), ak) in c.iter().step_by(stride).zip(a_i).zip(a_k) {
+    for (o, (ai, ak)) in a_i.iter().zip(a_k).enumerate() {
+        let cj = c[(o / COUPLING_BLOCK) * stride + o % COUPLING_BLOCK];
+        let x: [f64; W] = std::array::from_fn(|u| cj * ai[u]);
         for (col, &akv) in acc.iter_mut().zip(&ak[..W]) {
-            let f = cj * akv;
-            for (slot, &aiu) in col.iter_mut().zip(&ai[..W]) {
-                *slot = madd(f, aiu, *slot);
+            for (slot, &xu) in col.iter_mut().zip(&x) {
+                *slot = madd(akv, xu, *slot);
             }
         }
     }

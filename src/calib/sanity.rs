@@ -7,9 +7,11 @@
 use std::fmt::Write as _;
 
 use super::error::CalibError;
+use super::parallel;
 use super::problem::{self, Estimate, Problem};
 use super::report::Fit;
-use crate::model::{Pose, wire_kinematics};
+use crate::model::Pose;
+use crate::model::kinematics::wire_cable_length;
 
 /// A reading further than this share of its cable's modelled length from the nominal robot
 /// (and further than [`SPAN_SHARE`] of the robot's size) is not a survey error but garbage.
@@ -46,14 +48,16 @@ fn join_limited(items: &[String]) -> String {
 /// the robot.
 pub(crate) fn implausible_readings(problem: &Problem, poses: &[Pose]) -> Result<(), CalibError> {
     let floor = SPAN_SHARE * span(problem);
-    let mut bad = Vec::new();
-    for (s, pose) in problem.samples.iter().zip(poses) {
+    let n = problem.wires();
+    // The samples on all cores, their findings in sample order.
+    let found = parallel::map(problem.samples.len(), n * problem::READING_WORK, |j| {
+        let (s, pose) = (&problem.samples[j], &poses[j]);
+        let mut bad = Vec::new();
         for (w, &m) in problem.nominal.wires.iter().zip(&s.readings) {
             let length = m - w.offset;
-            let Ok(k) = wire_kinematics(w, pose) else {
+            let Ok(model) = wire_cable_length(w, pose) else {
                 continue;
             };
-            let model = k.state.length;
             if length <= 0.0 || (length - model).abs() > (LENGTH_SHARE * model).max(floor) {
                 bad.push(format!(
                     "sample {} {} reads {m:.4} m where the nominal robot needs about {:.4} m",
@@ -63,7 +67,9 @@ pub(crate) fn implausible_readings(problem: &Problem, poses: &[Pose]) -> Result<
                 ));
             }
         }
-    }
+        bad
+    });
+    let bad: Vec<String> = found.into_iter().flatten().collect();
     if bad.is_empty() {
         Ok(())
     } else {

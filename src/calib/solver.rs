@@ -254,7 +254,17 @@ fn drive(
             }),
         }
     }
-    problem.samples = keep.iter().map(|&j| problem.samples[j].clone()).collect();
+    if keep.len() < problem.samples.len() {
+        let mut kept = vec![false; problem.samples.len()];
+        for &j in &keep {
+            kept[j] = true;
+        }
+        let mut j = 0;
+        problem.samples.retain(|_| {
+            j += 1;
+            kept[j - 1]
+        });
+    }
     if problem.samples.is_empty() {
         return Err(CalibError::NoSamples);
     }
