@@ -29,9 +29,20 @@ pub(crate) fn readings_pose(
             let inv = 1.0 / problem.length_sigma[i];
             let z = (length + w.offset - readings[i]) * inv;
             let row = pose_row * inv;
-            h += row * row.transpose();
+            // `h += row rowᵀ` on and below the diagonal, mirrored below: the same products
+            // and sums as the full outer product, entry by entry.
+            for v in 0..6 {
+                for u in v..6 {
+                    h[(u, v)] += row[u] * row[v];
+                }
+            }
             g += row * z;
             worst = worst.max(z.abs());
+        }
+        for v in 0..6 {
+            for u in (v + 1)..6 {
+                h[(v, u)] = h[(u, v)];
+            }
         }
         Some((h, g, worst))
     };
