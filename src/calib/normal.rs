@@ -6,6 +6,10 @@
 //! inverse block `M`, wires `i` and `k` couple their parameters through the scalar
 //! `ω_i ω_k g_iᵀ M g_k` times the outer product of their parameter rows. That costs
 //! `n² p²/2` per pose instead of the `6 P²` of a dense update.
+//!
+//! One file because it is one algorithm: the elimination's lanes and chunks, the per-pose
+//! fill and the pair kernels (AVX-512, AVX2, plain) share one data layout that only makes
+//! sense read together; the tests are the last eighth.
 
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 

@@ -11,6 +11,10 @@
 //! estimator. With a robust loss `ψ` clips at the loss's scale `k` (Huber's proposal 2) and
 //! `κ = E[min(Z², k²)]` keeps it consistent for Gaussian noise: a single 50σ reading then adds
 //! `k²` to the sum, not 2500, and cannot inflate the group's variance.
+//!
+//! One file because the estimator, its leverages, its report and its tests (the last seventh)
+//! are one piece: the report states what the estimation did and the tests check the two
+//! together.
 
 use nalgebra::DMatrix;
 use serde::Serialize;
