@@ -112,8 +112,8 @@ pub fn inverse_from_inverse_factor(l_inv: &DMatrix<f64>) -> DMatrix<f64> {
     out
 }
 
-/// `y += f · x` over the shorter of the two (also the leverages' inner loop).
-pub(crate) fn axpy(y: &mut [f64], f: f64, x: &[f64]) {
+/// `y += f · x` over the shorter of the two.
+fn axpy(y: &mut [f64], f: f64, x: &[f64]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {

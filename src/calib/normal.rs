@@ -197,6 +197,7 @@ pub(crate) fn reduce_on(
         lin,
         lambda,
         with_pose_priors,
+        has_params: (0..n).map(|i| width(i) > 0).collect(),
     };
     let (mut scratch, mut pose_inverse, mut pose_gradient) = match spare {
         Some(r) => (r.scratch, r.pose_inverse, r.pose_gradient),
@@ -334,6 +335,8 @@ struct Eliminated<'a> {
     lin: &'a Linearisation,
     lambda: f64,
     with_pose_priors: bool,
+    /// Per wire: whether it has free parameters (takes part in the pairs).
+    has_params: Vec<bool>,
 }
 
 /// One lane: its poses, their slots of the pose inverses and gradients, and where its sums go.
@@ -439,14 +442,13 @@ impl ChunkPart {
             lin,
             lambda,
             with_pose_priors,
+            ref has_params,
         } = of;
         let n = problem.wires();
         let stride = self.stride;
         self.weighted.resize(n, [0.0; 6]);
         self.moved.resize(6 * n, 0.0);
         self.row_coupling.resize(n, 0.0);
-        let has_params: Vec<bool> = problem.layout.free.iter().map(|f| !f.is_empty()).collect();
-        let every_wire = has_params.iter().all(|&h| h);
         let pairs = self.coupling.len() / stride.next_multiple_of(COUPLING_BLOCK).max(1);
         for (o, j) in poses.enumerate() {
             let rows = &lin.rows[j * n..(j + 1) * n];
@@ -512,7 +514,7 @@ impl ChunkPart {
                 // Pose o's coupling of pair q (see `coupling`).
                 let base = (o / COUPLING_BLOCK) * pairs * COUPLING_BLOCK + o % COUPLING_BLOCK;
                 for (k, &cik) in c.iter().enumerate() {
-                    if every_wire || has_params[i + k] {
+                    if has_params[i + k] {
                         self.coupling[base + q * COUPLING_BLOCK] = cik;
                         q += 1;
                     }

@@ -118,7 +118,7 @@ impl Layout {
     /// Parse `anchors,offsets` or `anchors:w1,w2,offsets` — a class applies to every wire
     /// unless followed by `:` and wire names (which run until the next class name).
     pub fn parse(spec: &str, robot: &Robot) -> Result<Layout, LayoutError> {
-        let names: Vec<&str> = robot.wires.iter().map(|w| w.name.as_str()).collect();
+        let names = robot.wire_names();
         let mut chosen = vec![[false; 5]; names.len()];
         let mut current: Option<(usize, bool)> = None; // (class index, has wire list)
         let class_of = |t: &str| Class::ALL.iter().position(|c| c.name() == t);

@@ -344,13 +344,7 @@ fn load_cells_for(
     args: &Args,
     scenario: &Scenario,
 ) -> Result<Vec<Option<TensionSensor>>, CliError> {
-    let names: Vec<&str> = scenario
-        .nominal
-        .robot
-        .wires
-        .iter()
-        .map(|w| w.name.as_str())
-        .collect();
+    let names = scenario.nominal.robot.wire_names();
     if let Some(bad) = args.load_cell.iter().find(|w| !names.contains(&w.as_str())) {
         return Err(CliError::input(format!(
             "--load-cell {bad}: the scenario's robot has no wire `{bad}` (wires: {})",

@@ -94,6 +94,11 @@ impl Robot {
         self.wires.len()
     }
 
+    /// The wires' names, in profile order.
+    pub fn wire_names(&self) -> Vec<&str> {
+        self.wires.iter().map(|w| w.name.as_str()).collect()
+    }
+
     /// Axis-aligned bounding box of the anchors, `(min, max)`.
     pub fn anchor_bounds(&self) -> (Vector3<f64>, Vector3<f64>) {
         let mut lo = Vector3::repeat(f64::INFINITY);

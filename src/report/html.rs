@@ -250,13 +250,7 @@ fn residuals(o: &mut String, r: &Report) {
         return;
     };
     let stages = &cal.residuals;
-    let names: Vec<&str> = r
-        .calibrated
-        .robot
-        .wires
-        .iter()
-        .map(|w| w.name.as_str())
-        .collect();
+    let names = r.calibrated.robot.wire_names();
     if !stages.is_empty() && !names.is_empty() {
         let hi = stages
             .iter()
@@ -436,13 +430,7 @@ fn per_wire(o: &mut String, r: &Report) {
     let (Some(sol), Some(res)) = (&r.solution, &r.residuals) else {
         return;
     };
-    let names: Vec<&str> = r
-        .calibrated
-        .robot
-        .wires
-        .iter()
-        .map(|w| w.name.as_str())
-        .collect();
+    let names = r.calibrated.robot.wire_names();
     let largest = res
         .iter()
         .flatten()

@@ -348,7 +348,7 @@ impl Rig {
                 self.source, self.robot, profile.robot_name
             )));
         }
-        self.check_wires(&wire_names(profile))
+        self.check_wires(&profile.robot.wire_names())
     }
 
     /// Check that the rig drives exactly `wires`, wire i of which the host addresses as
@@ -401,7 +401,7 @@ impl Rig {
     /// [`Rig::check_profile`]); see [`Rig::link_ports`].
     pub fn link_ports_for(&self, profile: &Profile, wait: bool) -> Result<Vec<PortSpec>, RigError> {
         self.check_profile(profile)?;
-        self.link_ports(&wire_names(profile), wait)
+        self.link_ports(&profile.robot.wire_names(), wait)
     }
 
     /// The link's ports for this rig, driving `wires` (wire i at node address i + 1, checked
@@ -574,16 +574,6 @@ impl Rig {
         }
         out
     }
-}
-
-/// The profile's wire names, in its order (wire i at node address i + 1).
-fn wire_names(profile: &Profile) -> Vec<&str> {
-    profile
-        .robot
-        .wires
-        .iter()
-        .map(|w| w.name.as_str())
-        .collect()
 }
 
 /// A drive's `tension_sensor:` checked against its kind; `Err`: what is wrong, for the

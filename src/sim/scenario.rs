@@ -178,12 +178,7 @@ impl Scenario {
         if file.format != "wirecal-sim/1" {
             return Err(format!("format: `{}` is not `wirecal-sim/1`", file.format));
         }
-        let names: Vec<&str> = nominal
-            .robot
-            .wires
-            .iter()
-            .map(|w| w.name.as_str())
-            .collect();
+        let names = nominal.robot.wire_names();
         let index = |name: &str, what: &str| {
             names.iter().position(|n| *n == name).ok_or_else(|| {
                 format!(

@@ -265,13 +265,7 @@ pub fn draw(frame: &mut Frame, area: Rect, app: &App, t: Theme) {
         Constraint::Percentage(if wide { 30 } else { 25 }),
     ])
     .areas(top);
-    let names: Vec<&str> = app
-        .nominal
-        .robot
-        .wires
-        .iter()
-        .map(|w| w.name.as_str())
-        .collect();
+    let names = app.nominal.robot.wire_names();
     let status = match (&c.stage, c.running, &c.error) {
         (_, _, Some(e)) => Span::styled(format!(" failed: {e} "), t.warn()),
         (Some(s), true, _) => Span::styled(format!(" running: {} ", s.name()), t.warn()),
