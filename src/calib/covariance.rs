@@ -72,8 +72,10 @@ impl Information {
     /// estimate's own; the derivatives, robust weights and the reduced system stay those of
     /// the linearisation point, which differ from those at `est` in the step's order, far
     /// below their own uncertainty: a 1σ by 6e-9 relative with plain least squares on 32
-    /// wires × 1000 poses, 1e-6 on 8 × 60, and 6e-5 with the Huber loss, whose weights move
-    /// with the residuals (`calibration::the_reported_sigma_are_those_at_the_reported_estimate`).
+    /// wires × 1000 poses, 1e-6 on 8 × 60; with the Huber loss, whose weights move with the
+    /// residuals and whose last step may be a few tenths of a 1σ (the joint stage's settling
+    /// rule), 1.1e-5 on 32 × 1000 and 2.1e-4 on 8 × 60
+    /// (`calibration::the_reported_sigma_are_those_at_the_reported_estimate`).
     pub(crate) fn stands_for(&mut self, problem: &Problem, est: &Estimate, res: &[Vec<f64>]) {
         let n = problem.wires();
         for (rows, r) in self.lin.rows.chunks_mut(n.max(1)).zip(res) {

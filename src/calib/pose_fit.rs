@@ -47,15 +47,22 @@ pub(crate) fn readings_pose(
         Some((h, g, worst))
     };
     let mut pose = *start;
+    let (mut h, mut g, mut worst) = normal(&pose)?;
     for _ in 0..20 {
-        let (h, g, _) = normal(&pose)?;
         let step = newton_step(&h, &g)?;
         pose = pose.perturbed(&step);
-        if step.norm() < 1e-12 {
+        // Near the fit Gauss–Newton contracts each step to about its square over the cable
+        // length, or to the readings' σ over that length times it (small residuals), so
+        // after a step below 1 µm the next would be below 1e-10 m: the pose is final, and
+        // the normal matrix and the worst residual of the pose evaluated last, at most 1 µm
+        // away, stand for its own (1e-7 relative, a thousandth of a reading's σ). That is
+        // two evaluations for a tracker pose a few tenths of a millimetre off instead of
+        // four, and the distances judged move by about 1e-5 σ.
+        if step.norm() < 1e-6 {
             break;
         }
+        (h, g, worst) = normal(&pose)?;
     }
-    let (h, _, worst) = normal(&pose)?;
     Some((pose, h, worst))
 }
 

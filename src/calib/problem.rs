@@ -461,16 +461,11 @@ pub fn linearise_reusing(
     spare: Option<Linearisation>,
 ) -> Result<Linearisation, AtSample> {
     let n = problem.wires();
-    let empty = ReadingRow {
-        z: 0.0,
-        pose: Vector6::zeros(),
-        params: [0.0; LOCAL],
-        weight: 0.0,
-        residual: 0.0,
-    };
+    // Every row is written below, so a spare buffer of the right size is taken as it is.
     let mut rows = spare.map(|l| l.rows).unwrap_or_default();
-    rows.clear();
-    rows.resize(problem.samples.len() * n, empty);
+    if rows.len() != problem.samples.len() * n {
+        rows = zeroed_rows(problem.samples.len() * n);
+    }
     let gravity = &est.robot.platform.gravity;
     parallel::fill(&mut rows, n, n * 2 * READING_WORK, |j, out| {
         let (sample, pose) = (&problem.samples[j], &est.poses[j]);
@@ -525,6 +520,32 @@ pub fn linearise_reusing(
         pose_priors,
         param_priors,
     })
+}
+
+/// `len` rows of zeros, from the allocator's zeroed memory. A large block comes as fresh
+/// pages, zero already, that nothing touches here: the threads filling the rows fault them
+/// in side by side. (Copying an empty row into each, as `vec!` does, faulted 5 MB in on one
+/// core at 32 wires × 1000 poses: a quarter of the first linearisation.)
+fn zeroed_rows(len: usize) -> Vec<ReadingRow> {
+    // A field other than `f64`s would change the size: then this needs another look.
+    const _: () = assert!(std::mem::size_of::<ReadingRow>() == (1 + 6 + LOCAL + 2) * 8);
+    let Ok(layout) = std::alloc::Layout::array::<ReadingRow>(len) else {
+        panic!("{len} reading rows do not fit in the address space");
+    };
+    if layout.size() == 0 {
+        return Vec::new();
+    }
+    // SAFETY: a `ReadingRow` is `f64`s only (plain, in arrays and in nalgebra's array
+    // storage), for which all-zero bytes are the value 0.0, so the zeroed block holds `len`
+    // valid rows; it comes from the global allocator with exactly the layout of `len` rows,
+    // which is what `Vec::from_raw_parts` needs to own and free it.
+    unsafe {
+        let ptr = std::alloc::alloc_zeroed(layout).cast::<ReadingRow>();
+        if ptr.is_null() {
+            std::alloc::handle_alloc_error(layout);
+        }
+        Vec::from_raw_parts(ptr, len, len)
+    }
 }
 
 impl Linearisation {

@@ -70,6 +70,99 @@ const TRACKER: Noise = Noise {
     external: Some((1e-4, 2e-4)),
 };
 
+/// A large file is read in pieces on all cores (without quotes, every line break ends a
+/// row); what it gives must be what one pass from the top gives: the same samples in file
+/// order, lines counted across the pieces (comments and blank lines too), and the first
+/// error in the file reported, whichever piece holds it.
+#[test]
+fn a_large_csv_read_in_pieces_is_read_as_one_pass_would() {
+    let truth = shipped_profile("lab-8x4m");
+    let samples = lab_samples(&truth, 2400, TRACKER, 5);
+    let text = write_csv(&samples, 8);
+    assert!(
+        text.len() > 500_000,
+        "{} bytes: too small for pieces",
+        text.len()
+    );
+    let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    // Comments and blank lines spread over the file shift the line numbers of what follows.
+    for at in [5, 700, 1300, 1900] {
+        lines.insert(at, "# a comment".into());
+        lines.insert(at, String::new());
+    }
+    let joined = |lines: &[String]| lines.join("\n") + "\n";
+    let text = joined(&lines);
+    let set = read_csv(&text, "s.csv", 8).unwrap();
+    // A quote anywhere makes it one piece: the reference.
+    let quoted = text.replacen("\np1,", "\n\"p1\",", 1);
+    let one = read_csv(&quoted, "s.csv", 8).unwrap();
+    assert_eq!(set.samples.len(), 2400);
+    assert_eq!(set.samples, one.samples);
+    let line_of = |id: &str| {
+        1 + lines
+            .iter()
+            .position(|l| l.starts_with(&format!("{id},")))
+            .unwrap()
+    };
+
+    // A missing reading late in the file names its own line.
+    let mut late = lines.clone();
+    let at = line_of("p2100") - 1;
+    let mut fields: Vec<String> = late[at].split(',').map(str::to_owned).collect();
+    fields[7] = String::new();
+    late[at] = fields.join(",");
+    let set = read_csv(&joined(&late), "s.csv", 8).unwrap();
+    assert_eq!(set.samples.len(), 2399);
+    let expected = format!("line {}: reading s1 is missing", at + 1);
+    assert!(
+        set.excluded[0].reason.contains(&expected),
+        "{:?}",
+        set.excluded
+    );
+
+    // A bad number before a duplicate id: the number is reported; and the other way round.
+    let bad_number = |lines: &mut Vec<String>, id: &str| {
+        let at = line_of(id) - 1;
+        lines[at] = lines[at].replacen(&format!("{id},"), &format!("{id},abc"), 1);
+        at + 1
+    };
+    let duplicate = |lines: &mut Vec<String>, id: &str, of: &str| {
+        let at = line_of(id) - 1;
+        lines[at] = lines[at].replacen(&format!("{id},"), &format!("{of},"), 1);
+        at + 1
+    };
+    let mut a = lines.clone();
+    let number_line = bad_number(&mut a, "p1500");
+    duplicate(&mut a, "p2200", "p3");
+    let err = read_csv(&joined(&a), "s.csv", 8).unwrap_err().to_string();
+    assert!(
+        err.starts_with(&format!("s.csv:{number_line}: column `x`")),
+        "{err}"
+    );
+    let mut b = lines.clone();
+    let duplicate_line = duplicate(&mut b, "p1200", "p30");
+    bad_number(&mut b, "p2000");
+    let err = read_csv(&joined(&b), "s.csv", 8).unwrap_err().to_string();
+    assert_eq!(
+        err,
+        format!("s.csv:{duplicate_line}: duplicate pose id `p30`")
+    );
+    // An id taken early by a later row's: the duplicate is the later row, after the number.
+    let mut c = lines.clone();
+    duplicate(&mut c, "p1100", "p2300");
+    let number_line = bad_number(&mut c, "p2000");
+    let err = read_csv(&joined(&c), "s.csv", 8).unwrap_err().to_string();
+    assert!(
+        err.starts_with(&format!("s.csv:{number_line}: column `x`")),
+        "{err}"
+    );
+    let mut d = lines.clone();
+    duplicate(&mut d, "p1100", "p2300");
+    let later = line_of("p2300");
+    let err = read_csv(&joined(&d), "s.csv", 8).unwrap_err().to_string();
+    assert_eq!(err, format!("s.csv:{later}: duplicate pose id `p2300`"));
+}
+
 #[test]
 fn csv_round_trips_and_reports_bad_rows_with_their_line() {
     let truth = shipped_profile("lab-8x4m");
@@ -882,7 +975,9 @@ fn a_profile_with_a_non_finite_value_is_never_written() {
 /// estimate it reports. They must agree with a fresh one at that estimate to far below
 /// their own uncertainty (a σ from 480 readings is uncertain by about 3 %), yet not to the
 /// bit (which would mean the path was not taken). Measured: 1e-6 relative with plain least
-/// squares, 6e-5 with the Huber loss, whose robust weights move with the residuals.
+/// squares; 2.1e-4 with the Huber loss, whose robust weights move with the residuals and
+/// whose last step may be a few tenths of a 1σ (the reweighting's settling rule), 6e-5
+/// before that rule.
 #[test]
 fn the_reported_sigma_are_those_at_the_reported_estimate() {
     let truth = shipped_profile("lab-8x4m");
@@ -906,7 +1001,7 @@ fn the_reported_sigma_are_those_at_the_reported_estimate() {
             })
             .fold(0.0, f64::max);
         assert!(
-            worst < 1e-4,
+            worst < 1e-3,
             "{}: 1σ off by {worst:e} relative",
             loss.name()
         );

@@ -34,6 +34,7 @@ pub(super) fn run(
     let mut lambda = options.damping.initial;
     let mut nu = 2.0;
     let mut qp_steps = 0;
+    let mut last_decrease = f64::INFINITY;
     for iteration in 1..=options.max_iterations {
         let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
         let (lin, red) = (&info.lin, &info.red);
@@ -86,17 +87,27 @@ pub(super) fn run(
         };
         *est = next;
         let t = &options.tolerances;
-        let done = step_norm < t.step
-            || cost - new_cost <= t.joint_chi2.max(1e-12 * cost)
-            || run.exact(new_cost);
+        let tolerance = t.joint_chi2.max(1e-12 * cost);
+        let decrease = cost - new_cost;
+        // A robust loss's reweighting converges linearly: near the optimum each iteration
+        // lowers the cost by about the same share of the last one's decrease. When the
+        // decreases already shrink and that share says the next would lower it by less than
+        // the tolerance, the estimate is as settled as the rule below asks (the Huber loss
+        // takes one iteration fewer; Gauss–Newton's shrink faster than this, so there the
+        // rule below decides).
+        let settling = decrease <= SETTLING * tolerance
+            && decrease < last_decrease
+            && decrease * (decrease / last_decrease) <= tolerance;
+        let done = step_norm < t.step || decrease <= tolerance || settling || run.exact(new_cost);
+        last_decrease = decrease;
         cost = new_cost;
-        // A last step the data cannot tell from none (the model's decrease below the
-        // tolerance) leaves the information where it was taken standing for the estimate it
-        // reached: the 1σ and the noise estimate then do not linearise and reduce the whole
-        // problem once more (a quarter of the stage at 1000 poses) for a difference far below
-        // their own uncertainty (`Information::stands_for`).
+        // A last step the data can barely tell from none (the model's decrease below
+        // `SETTLING` tolerances) leaves the information where it was taken standing for the
+        // estimate it reached: the 1σ and the noise estimate then do not linearise and reduce
+        // the whole problem once more (a quarter of the stage at 1000 poses) for a
+        // difference far below their own uncertainty (`Information::stands_for`).
         if done
-            && predicted <= t.joint_chi2
+            && predicted <= SETTLING * t.joint_chi2
             && let Some(info) = cache.as_mut()
         {
             info.stands_for(problem, est, &res);
@@ -112,3 +123,8 @@ pub(super) fn run(
     }
     Ok(())
 }
+
+/// How many tolerances an iteration's decrease may be for the estimate to count as in its
+/// final approach: its step a few tenths of a 1σ at most (a decrease of `d` is a step of
+/// about `√d` σ along the parameters it moves).
+const SETTLING: f64 = 100.0;
