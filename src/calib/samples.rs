@@ -8,7 +8,6 @@
 //! `sigma_p,sigma_o` (1σ of the row's external pose, m and rad), in any order. Fields may be
 //! quoted (RFC 4180). Blank lines and lines starting with `#` are skipped.
 
-use super::parallel;
 use crate::model::Pose;
 use crate::model::sample::{Excluded, ExternalPose, Sample, SampleSet};
 
@@ -143,11 +142,6 @@ pub const MAX_ROWS: usize = 100_000;
 /// Read samples from CSV text for a robot with `wires` wires. Fields may be quoted (`"a,b"`);
 /// every error names the line it is on. A leading UTF-8 byte-order mark (as spreadsheets
 /// write) is skipped.
-///
-/// Without quotes every line break ends a row, so a large file's rows are read in pieces on
-/// all cores (most of a 1000-pose file's reading time is its numbers); the pieces are
-/// gathered in file order, and the first error in the file is the one reported, as one
-/// pass from the top would find it.
 pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet, SampleError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let err = |line: usize, message: String| SampleError {
@@ -155,39 +149,36 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
         line,
         message,
     };
-    let mut reader = csv_reader(text);
-    let mut record = csv::StringRecord::new();
-    let header_line = loop {
-        match reader.read_record(&mut record) {
-            Ok(false) => return Err(err(1, "no header row".into())),
-            Ok(true) if skipped(&record) => {}
-            Ok(true) => break record_line(text, record.position()),
-            Err(e) => return Err(err(record_line(text, e.position()), e.to_string())),
-        }
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .comment(Some(b'#'))
+        .from_reader(text.as_bytes());
+    let mut lines = reader
+        .records()
+        .map(|r| match r {
+            Ok(record) => Ok((record_line(text, record.position()), record)),
+            Err(e) => Err(err(record_line(text, e.position()), e.to_string())),
+        })
+        // Blank lines, and comments after white space, are skipped too.
+        .filter(|r| {
+            r.as_ref().map_or(true, |(_, record)| {
+                let first = record.get(0).unwrap_or("").trim_start();
+                let blank = record.len() == 1 && first.is_empty();
+                !(blank || first.starts_with('#'))
+            })
+        });
+    let Some(first) = lines.next() else {
+        return Err(err(1, "no header row".into()));
     };
-    let header: Vec<&str> = record.iter().map(str::trim).collect();
+    let (header_line, header) = first?;
+    let header: Vec<&str> = header.iter().map(str::trim).collect();
     let layout = layout(&header, wires).map_err(|m| err(header_line, m))?;
-    let body_start = usize::try_from(reader.position().byte())
-        .unwrap_or(text.len())
-        .min(text.len());
-    let before = text.as_bytes()[..body_start]
-        .iter()
-        .filter(|&&b| b == b'\n')
-        .count();
-    let pieces = pieces(text, body_start, before);
-    let read = parallel::map(pieces.len(), PIECE_WORK, |k| {
-        let (piece, lines_before) = pieces[k];
-        read_rows(piece, lines_before, &layout, &header, wires)
-    });
 
     let mut set = SampleSet::default();
     let mut ids = std::collections::HashSet::new();
-    for (count, row) in read.into_iter().flatten().enumerate() {
-        let (line, outcome) = match row {
-            Row::Unreadable(line, message) => return Err(err(line, message)),
-            Row::Refused(line, message) => (line, Err((None, message))),
-            Row::Read { line, id, outcome } => (line, outcome.map_err(|m| (Some(id), m))),
-        };
+    for (count, row) in lines.enumerate() {
+        let (line, row) = row?;
         if count == MAX_ROWS {
             return Err(err(
                 line,
@@ -196,236 +187,114 @@ pub fn read_csv(text: &str, source_name: &str, wires: usize) -> Result<SampleSet
                 ),
             ));
         }
-        let id = match &outcome {
-            Ok(Read::Sample(s)) => Some(&s.id),
-            Ok(Read::Excluded(e)) => Some(&e.id),
-            Err((id, _)) => id.as_ref(),
-        };
-        if let Some(id) = id
-            && !ids.insert(id.clone())
-        {
-            return Err(err(line, format!("duplicate pose id `{id}`")));
-        }
-        match outcome {
-            Ok(Read::Sample(s)) => set.samples.push(s),
-            Ok(Read::Excluded(e)) => set.excluded.push(e),
-            Err((_, message)) => return Err(err(line, message)),
-        }
-    }
-    Ok(set)
-}
-
-/// The reader every piece of a samples file is read with.
-fn csv_reader(text: &str) -> csv::Reader<&[u8]> {
-    csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .comment(Some(b'#'))
-        .from_reader(text.as_bytes())
-}
-
-/// A blank line, or a comment after white space: skipped like `#` lines.
-fn skipped(record: &csv::StringRecord) -> bool {
-    let first = record.get(0).unwrap_or("").trim_start();
-    (record.len() == 1 && first.is_empty()) || first.starts_with('#')
-}
-
-/// About the work of reading one piece, for [`parallel::map`]: worth the threads only for
-/// files of some hundred kilobytes.
-const PIECE_WORK: usize = 1_000_000;
-
-/// The rows after `body_start` in pieces that end at line breaks, each with the number of
-/// lines before it; one piece where a quoted field might hold a line break, or the file is
-/// small.
-fn pieces(text: &str, body_start: usize, before: usize) -> Vec<(&str, usize)> {
-    const PIECE: usize = 64 * 1024;
-    let body = &text[body_start..];
-    if body.len() < 2 * PIECE || body.contains('"') {
-        return vec![(body, before)];
-    }
-    let mut out = Vec::new();
-    let (mut rest, mut lines) = (body, before);
-    while !rest.is_empty() {
-        let cut = match rest.get(PIECE..).and_then(|tail| tail.find('\n')) {
-            Some(at) => PIECE + at + 1,
-            None => rest.len(),
-        };
-        let (piece, tail) = rest.split_at(cut);
-        out.push((piece, lines));
-        lines += piece.bytes().filter(|&b| b == b'\n').count();
-        rest = tail;
-    }
-    out
-}
-
-/// One row of a piece, as far as it could be read without the rows of the other pieces.
-enum Row {
-    /// A record the CSV reader could not read.
-    Unreadable(usize, String),
-    /// A row refused before its id was known (field count, empty id).
-    Refused(usize, String),
-    /// A row with its id, and what it holds or the error in it.
-    Read {
-        line: usize,
-        id: String,
-        outcome: Result<Read, String>,
-    },
-}
-
-/// What a readable row holds.
-enum Read {
-    Sample(Sample),
-    /// A pose with a reading missing: kept out, with the reason.
-    Excluded(Excluded),
-}
-
-/// The rows of one piece (`lines_before` lines into the file), up to and including the first
-/// one with an error.
-fn read_rows(
-    piece: &str,
-    lines_before: usize,
-    layout: &Layout,
-    header: &[&str],
-    wires: usize,
-) -> Vec<Row> {
-    let mut reader = csv_reader(piece);
-    let mut record = csv::StringRecord::new();
-    let mut out = Vec::new();
-    loop {
-        match reader.read_record(&mut record) {
-            Ok(false) => return out,
-            Ok(true) if skipped(&record) => {}
-            Ok(true) => {
-                let line = lines_before + record_line(piece, record.position());
-                let row = read_row(&record, line, layout, header, wires);
-                let failed = !matches!(row, Row::Read { outcome: Ok(_), .. });
-                out.push(row);
-                if failed {
-                    return out;
-                }
-            }
-            Err(e) => {
-                let line = lines_before + record_line(piece, e.position());
-                out.push(Row::Unreadable(line, e.to_string()));
-                return out;
-            }
-        }
-    }
-}
-
-/// One record's sample, checked field by field in column order.
-fn read_row(
-    record: &csv::StringRecord,
-    line: usize,
-    layout: &Layout,
-    header: &[&str],
-    wires: usize,
-) -> Row {
-    if record.len() != layout.width {
-        let message = format!(
-            "{} fields, but the header has {}",
-            record.len(),
-            layout.width
-        );
-        return Row::Refused(line, message);
-    }
-    let field = |col: usize| record.get(col).unwrap_or("");
-    let id = field(layout.pose).trim().to_owned();
-    if id.is_empty() {
-        return Row::Refused(line, "column `pose`: empty id".into());
-    }
-    let outcome = read_fields(&field, &id, line, layout, header, wires);
-    Row::Read { line, id, outcome }
-}
-
-/// The external pose, readings and tensions of a row whose id is `id`.
-fn read_fields<'a>(
-    field: &impl Fn(usize) -> &'a str,
-    id: &str,
-    line: usize,
-    layout: &Layout,
-    header: &[&str],
-    wires: usize,
-) -> Result<Read, String> {
-    let get = |col: usize| number(field(col), header[col]);
-    let mut external = [None; 6];
-    for (k, &col) in layout.external.iter().enumerate() {
-        external[k] = get(col)?;
-    }
-    let given = external.iter().filter(|v| v.is_some()).count();
-    let external = match given {
-        0 => None,
-        6 => {
-            let v = external.map(|x| x.unwrap_or(0.0));
-            if v.iter().any(|x| !x.is_finite()) {
-                return Err("external pose: not a finite number".into());
-            }
-            let sigma = |col: Option<usize>| -> Result<Option<f64>, String> {
-                match col {
-                    None => Ok(None),
-                    Some(c) => match get(c)? {
-                        Some(s) if s > 0.0 && s.is_finite() => Ok(Some(s)),
-                        Some(s) => {
-                            Err(format!("column `{}`: must be positive, got {s}", header[c]))
-                        }
-                        None => Ok(None),
-                    },
-                }
-            };
-            Some(ExternalPose {
-                pose: Pose::from_array(v),
-                sigma_position: sigma(layout.sigma_p)?,
-                sigma_orientation: sigma(layout.sigma_o)?,
-            })
-        }
-        _ => {
-            return Err(format!(
-                "external pose: {given} of x,y,z,rx,ry,rz given; give all six or leave all empty"
+        let fields: Vec<&str> = row.iter().collect();
+        if fields.len() != layout.width {
+            return Err(err(
+                line,
+                format!(
+                    "{} fields, but the header has {}",
+                    fields.len(),
+                    layout.width
+                ),
             ));
         }
-    };
-
-    let mut readings = Vec::with_capacity(wires);
-    let mut missing = None;
-    for (i, &col) in layout.readings.iter().enumerate() {
-        match get(col)? {
-            Some(v) if v.is_finite() => readings.push(v),
-            _ => {
-                missing.get_or_insert(i + 1);
-                readings.push(f64::NAN);
-            }
+        let id = fields[layout.pose].trim().to_owned();
+        if id.is_empty() {
+            return Err(err(line, "column `pose`: empty id".into()));
         }
-    }
-    if let Some(i) = missing {
-        return Ok(Read::Excluded(Excluded {
-            id: id.to_owned(),
-            reason: format!("line {line}: reading s{i} is missing or not a number"),
-        }));
-    }
-    let tensions = match &layout.tensions {
-        None => None,
-        Some(cols) => {
-            let mut t = Vec::with_capacity(wires);
-            for &col in cols {
-                match get(col)? {
-                    Some(v) if v.is_finite() => t.push(v),
-                    _ => {
-                        return Err(format!(
-                            "column `{}`: tension missing or not a number",
-                            header[col]
-                        ));
+        if !ids.insert(id.clone()) {
+            return Err(err(line, format!("duplicate pose id `{id}`")));
+        }
+        let get = |col: usize| number(fields[col], header[col]).map_err(|m| err(line, m));
+
+        let mut external = [None; 6];
+        for (k, &col) in layout.external.iter().enumerate() {
+            external[k] = get(col)?;
+        }
+        let given = external.iter().filter(|v| v.is_some()).count();
+        let external = match given {
+            0 => None,
+            6 => {
+                let v = external.map(|x| x.unwrap_or(0.0));
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Err(err(line, "external pose: not a finite number".into()));
+                }
+                let sigma = |col: Option<usize>| -> Result<Option<f64>, SampleError> {
+                    match col {
+                        None => Ok(None),
+                        Some(c) => match get(c)? {
+                            Some(s) if s > 0.0 && s.is_finite() => Ok(Some(s)),
+                            Some(s) => Err(err(
+                                line,
+                                format!("column `{}`: must be positive, got {s}", header[c]),
+                            )),
+                            None => Ok(None),
+                        },
                     }
+                };
+                Some(ExternalPose {
+                    pose: Pose::from_array(v),
+                    sigma_position: sigma(layout.sigma_p)?,
+                    sigma_orientation: sigma(layout.sigma_o)?,
+                })
+            }
+            _ => {
+                return Err(err(
+                    line,
+                    format!(
+                        "external pose: {given} of x,y,z,rx,ry,rz given; give all six or leave all empty"
+                    ),
+                ));
+            }
+        };
+
+        let mut readings = Vec::with_capacity(wires);
+        let mut missing = None;
+        for (i, &col) in layout.readings.iter().enumerate() {
+            match get(col)? {
+                Some(v) if v.is_finite() => readings.push(v),
+                _ => {
+                    missing.get_or_insert(i + 1);
+                    readings.push(f64::NAN);
                 }
             }
-            Some(t)
         }
-    };
-    Ok(Read::Sample(Sample {
-        id: id.to_owned(),
-        readings,
-        tensions,
-        external,
-    }))
+        if let Some(i) = missing {
+            set.excluded.push(Excluded {
+                id,
+                reason: format!("line {line}: reading s{i} is missing or not a number"),
+            });
+            continue;
+        }
+        let tensions = match &layout.tensions {
+            None => None,
+            Some(cols) => {
+                let mut t = Vec::with_capacity(wires);
+                for &col in cols {
+                    match get(col)? {
+                        Some(v) if v.is_finite() => t.push(v),
+                        _ => {
+                            return Err(err(
+                                line,
+                                format!(
+                                    "column `{}`: tension missing or not a number",
+                                    header[col]
+                                ),
+                            ));
+                        }
+                    }
+                }
+                Some(t)
+            }
+        };
+        set.samples.push(Sample {
+            id,
+            readings,
+            tensions,
+            external,
+        });
+    }
+    Ok(set)
 }
 
 /// Write samples as CSV (the format [`read_csv`] reads), with full round-trip precision; a

@@ -125,7 +125,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     }
     let bytes = crate::fsutil::read_regular(&args.samples, JOURNAL_LIMIT)
         .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
-    let text = String::from_utf8(bytes.clone())
+    let text = std::str::from_utf8(&bytes)
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
     let given = args.profile.as_deref().map(load).transpose()?;
     // A session journal (JSON Lines) or a CSV file.
@@ -163,7 +163,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         let builder = match &contents {
             Some(c) => builder.samples(c.samples()),
             None => builder.sample_set(
-                read_csv(&text, &args.samples.display().to_string(), wires)
+                read_csv(text, &args.samples.display().to_string(), wires)
                     .map_err(CliError::input)?,
             ),
         };
