@@ -34,7 +34,7 @@ pub(super) fn run(
     let mut lambda = options.damping.initial;
     let mut nu = 2.0;
     let mut qp_steps = 0;
-    let mut last_decrease = f64::INFINITY;
+    let mut last_decrease: Option<f64> = None;
     for iteration in 1..=options.max_iterations {
         let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
         let (lin, red) = (&info.lin, &info.red);
@@ -95,11 +95,14 @@ pub(super) fn run(
         // the tolerance, the estimate is as settled as the rule below asks (the Huber loss
         // takes one iteration fewer; Gauss–Newton's shrink faster than this, so there the
         // rule below decides).
-        let settling = decrease <= SETTLING * tolerance
-            && decrease < last_decrease
-            && decrease * (decrease / last_decrease) <= tolerance;
+        // (Not after the first: one decrease says nothing of the rate.)
+        let settling = last_decrease.is_some_and(|last| {
+            decrease <= SETTLING * tolerance
+                && decrease < last
+                && decrease * (decrease / last) <= tolerance
+        });
         let done = step_norm < t.step || decrease <= tolerance || settling || run.exact(new_cost);
-        last_decrease = decrease;
+        last_decrease = Some(decrease);
         cost = new_cost;
         // A last step the data can barely tell from none (the model's decrease below
         // `SETTLING` tolerances) leaves the information where it was taken standing for the
