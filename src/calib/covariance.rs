@@ -56,6 +56,9 @@ pub(crate) fn fit_statistic(
 /// parameters both come from that factor.
 pub struct Information {
     at: Estimate,
+    /// Standing for `at` after a step ([`Information::stands_for`]): good for the 1σ and
+    /// the noise estimate, but its gradient and derivatives are those before the step.
+    stood_for: bool,
     pub(crate) lin: problem::Linearisation,
     pub(crate) red: super::normal::Reduced,
     sigma: Option<Vec<Option<f64>>>,
@@ -66,7 +69,7 @@ pub struct Information {
 }
 
 impl Information {
-    /// Let this information stand for `est`, an estimate a negligible step away from where
+    /// Let this information stand for `est`, an estimate a step away from where
     /// it was taken (the joint stage's converged last step), whose reading residuals `res`
     /// (m) are known. The residuals become those at `est`, so the noise estimate sees the
     /// estimate's own; the derivatives, robust weights and the reduced system stay those of
@@ -96,6 +99,7 @@ impl Information {
             }
         }
         self.at = est.clone();
+        self.stood_for = true;
         self.identifiability = None;
     }
 
@@ -185,7 +189,19 @@ pub(crate) fn information<'a>(
     est: &Estimate,
     cache: &'a mut Option<Information>,
 ) -> Result<&'a mut Information, problem::AtSample> {
-    let fresh = cache.as_ref().is_some_and(|c| c.at == *est);
+    information_for(problem, est, cache, false)
+}
+
+/// [`information`], or [`linearised_at`] when `to_step`.
+fn information_for<'a>(
+    problem: &Problem,
+    est: &Estimate,
+    cache: &'a mut Option<Information>,
+    to_step: bool,
+) -> Result<&'a mut Information, problem::AtSample> {
+    let fresh = cache
+        .as_ref()
+        .is_some_and(|c| c.at == *est && !(to_step && c.stood_for));
     if !fresh {
         // The stale linearisation's rows are reused, not kept beside the new ones: two at
         // once would double the peak memory (about 10 kB a pose with 64 wires).
@@ -197,6 +213,7 @@ pub(crate) fn information<'a>(
         let red = reduce_reusing(problem, &lin, 0.0, true, red);
         *cache = Some(Information {
             at: est.clone(),
+            stood_for: false,
             lin,
             red,
             sigma: None,
@@ -207,6 +224,17 @@ pub(crate) fn information<'a>(
     }
     // Just filled if it was not fresh.
     Ok(cache.as_mut().expect("information cache filled above"))
+}
+
+/// [`information`] for a stage that steps from it: a linearisation that stands for `est`
+/// after a step (the joint stage's last) is taken again, its gradient being the one before
+/// that step (a stage after the joint stage, or a second joint stage, would repeat it).
+pub(crate) fn linearised_at<'a>(
+    problem: &Problem,
+    est: &Estimate,
+    cache: &'a mut Option<Information>,
+) -> Result<&'a mut Information, problem::AtSample> {
+    information_for(problem, est, cache, true)
 }
 
 /// 1σ of every free parameter from the inverse of the reduced information matrix; `None`
@@ -265,4 +293,48 @@ pub fn cramer_rao(
     let mut p = problem.clone();
     p.loss = super::problem::Loss::None;
     covariance_sigma(&p, truth)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// After the joint stage's last step the information may stand for the estimate it
+    /// reached (for the 1σ); a stage that steps from it must not take its gradient, which is
+    /// the one before that step.
+    #[test]
+    fn a_linearisation_standing_for_a_step_is_taken_again_to_step_from() {
+        let (problem, est) = super::super::normal::tests::lab_problem();
+        let mut cache = None;
+        information(&problem, &est, &mut cache).unwrap();
+        let mut moved = est.clone();
+        for w in &mut moved.robot.wires {
+            w.anchor.x += 1e-4;
+        }
+        let res = problem::residuals(&problem, &moved).unwrap();
+        cache
+            .as_mut()
+            .expect("filled")
+            .stands_for(&problem, &moved, &res);
+        let fresh = information(&problem, &moved, &mut None)
+            .unwrap()
+            .red
+            .b
+            .clone();
+        let standing = information(&problem, &moved, &mut cache)
+            .unwrap()
+            .red
+            .b
+            .clone();
+        assert_ne!(
+            standing, fresh,
+            "the 1σ keep the information that stands for the step"
+        );
+        let to_step = linearised_at(&problem, &moved, &mut cache).unwrap();
+        assert_eq!(
+            to_step.red.b, fresh,
+            "a stage steps from the estimate's own gradient"
+        );
+        assert!(!to_step.stood_for);
+    }
 }

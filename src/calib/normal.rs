@@ -752,6 +752,13 @@ pub(crate) mod tests {
     /// The lab robot, 300 noisy poses (half with an external pose), every parameter free,
     /// linearised a little off the truth and with a robust loss so that weights vary.
     pub(crate) fn lab_linearisation() -> (Problem, Linearisation) {
+        let (problem, est) = lab_problem();
+        let lin = problem::linearise(&problem, &est).unwrap();
+        (problem, lin)
+    }
+
+    /// [`lab_linearisation`]'s problem and the estimate it is linearised at.
+    pub(crate) fn lab_problem() -> (Problem, problem::Estimate) {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/lab-8x4m.yaml");
         let profile = Profile::load(&path).expect("shipped profile");
         let truth = profile.robot.clone();
@@ -793,8 +800,7 @@ pub(crate) mod tests {
             w.anchor += Vector3::new(0.01, -0.004, 0.002);
             w.offset += 0.002;
         }
-        let lin = problem::linearise(&problem, &est).unwrap();
-        (problem, lin)
+        (problem, est)
     }
 
     #[test]

@@ -46,19 +46,25 @@ pub(crate) fn readings_pose(
         }
         Some((h, g, worst))
     };
+    // Near the fit Gauss–Newton contracts each step to about its square over the cable
+    // length, or to the readings' σ over that length times it (small residuals), so after a
+    // step below a thousandth of the smallest reading σ the next would be some ten thousand
+    // times smaller still: the pose is final, and the normal matrix and the worst residual
+    // of the pose evaluated last stand for its own (to about 1e-7 relative, and a thousandth
+    // of a σ). That is two evaluations for a tracker pose a few tenths of a millimetre off
+    // instead of four; the distances judged move by about 1e-5 σ.
+    let settled = 1e-3
+        * problem
+            .length_sigma
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
     let mut pose = *start;
     let (mut h, mut g, mut worst) = normal(&pose)?;
     for _ in 0..20 {
         let step = newton_step(&h, &g)?;
         pose = pose.perturbed(&step);
-        // Near the fit Gauss–Newton contracts each step to about its square over the cable
-        // length, or to the readings' σ over that length times it (small residuals), so
-        // after a step below 1 µm the next would be below 1e-10 m: the pose is final, and
-        // the normal matrix and the worst residual of the pose evaluated last, at most 1 µm
-        // away, stand for its own (1e-7 relative, a thousandth of a reading's σ). That is
-        // two evaluations for a tracker pose a few tenths of a millimetre off instead of
-        // four, and the distances judged move by about 1e-5 σ.
-        if step.norm() < 1e-6 {
+        if step.norm() < settled {
             break;
         }
         (h, g, worst) = normal(&pose)?;

@@ -527,8 +527,19 @@ pub fn linearise_reusing(
 /// in side by side. (Copying an empty row into each, as `vec!` does, faulted 5 MB in on one
 /// core at 32 wires × 1000 poses: a quarter of the first linearisation.)
 fn zeroed_rows(len: usize) -> Vec<ReadingRow> {
-    // A field other than `f64`s would change the size: then this needs another look.
-    const _: () = assert!(std::mem::size_of::<ReadingRow>() == (1 + 6 + LOCAL + 2) * 8);
+    // Every field by name and type: a new one, or another type, stops this compiling until
+    // the safety argument below is looked at again.
+    #[allow(dead_code)]
+    fn fields_are_f64s(row: ReadingRow) -> (f64, Vector6<f64>, [f64; LOCAL], f64, f64) {
+        let ReadingRow {
+            z,
+            pose,
+            params,
+            weight,
+            residual,
+        } = row;
+        (z, pose, params, weight, residual)
+    }
     let Ok(layout) = std::alloc::Layout::array::<ReadingRow>(len) else {
         panic!("{len} reading rows do not fit in the address space");
     };

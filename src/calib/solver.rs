@@ -29,7 +29,8 @@ pub struct Tolerances {
     /// for a few hundred readings): exact data has been fitted exactly.
     pub rounding_cost: f64,
     /// The joint stage stops when an iteration lowers the whitened cost (a χ²) by less than
-    /// this: the estimate then moves by a few hundredths of its 1σ at most.
+    /// this (the estimate then moves by a few hundredths of its 1σ at most), or, its
+    /// decreases shrinking geometrically, when those still to come sum to less than this.
     pub joint_chi2: f64,
     /// Algorithm 2 alternates until one round improves the objective by less than this
     /// share: block-wise alternation converges only linearly, the later stages do the rest.

@@ -2,7 +2,7 @@
 //! measurements, iterated linear regression of the parameters.
 
 use super::{StageRun, linearised_params_cost};
-use crate::calib::covariance::{Information, information};
+use crate::calib::covariance::{Information, linearised_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
 use crate::calib::params;
@@ -55,7 +55,7 @@ pub(super) fn run(
     // start, each stage at its end): unless the poses moved to their measurements, its
     // linearisation is this estimate's.
     let mut lin = match cache {
-        Some(_) if !moved => information(problem, est, cache)
+        Some(_) if !moved => linearised_at(problem, est, cache)
             .map_err(|e| kin_error(problem, e))?
             .lin
             .clone(),

@@ -3,7 +3,7 @@
 
 use super::StageRun;
 use crate::calib::bounded::{StepBounds, bounded_step};
-use crate::calib::covariance::{Information, information};
+use crate::calib::covariance::{Information, linearised_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{back_substitute, solve_psd};
 use crate::calib::params;
@@ -27,20 +27,24 @@ pub(super) fn run(
     // anyway (the same arithmetic as `problem::cost`, so the same value to the bit): the
     // readings are not evaluated twice at the start.
     let mut cost = {
-        let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
+        let info = linearised_at(problem, est, cache).map_err(|e| kin_error(problem, e))?;
         let res = info.lin.residuals(problem.wires());
         problem::cost_of_residuals(problem, est, &res, true)
     };
     let mut lambda = options.damping.initial;
     let mut nu = 2.0;
     let mut qp_steps = 0;
+    // The last iteration's decrease, if its step was the plain Gauss–Newton one (accepted at
+    // the first try, inside the bounds): only such decreases say how fast the fit converges.
     let mut last_decrease: Option<f64> = None;
     for iteration in 1..=options.max_iterations {
-        let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
+        let info = linearised_at(problem, est, cache).map_err(|e| kin_error(problem, e))?;
         let (lin, red) = (&info.lin, &info.red);
         let dev = problem.deviation(&est.robot);
         let bounds = StepBounds::from_deviation(&problem.bounds, &dev);
         let mut accepted = None;
+        // Whether the step accepted is the first one tried, not held by the bounds.
+        let mut plain_step = true;
         for _ in 0..options.damping.tries {
             let mut damped = red.s.clone();
             for k in 0..damped.nrows() {
@@ -53,6 +57,7 @@ pub(super) fn run(
                     None => bounds.clip(&mut step),
                 }
                 qp_steps += 1;
+                plain_step = false;
             }
             let pose_steps = back_substitute(problem, lin, red, &step);
             let mut trial = est.clone();
@@ -78,6 +83,7 @@ pub(super) fn run(
                 _ => {
                     lambda *= nu;
                     nu *= 2.0;
+                    plain_step = false;
                 }
             }
         }
@@ -90,27 +96,32 @@ pub(super) fn run(
         let tolerance = t.joint_chi2.max(1e-12 * cost);
         let decrease = cost - new_cost;
         // A robust loss's reweighting converges linearly: near the optimum each iteration
-        // lowers the cost by about the same share of the last one's decrease. When the
-        // decreases already shrink and that share says the next would lower it by less than
-        // the tolerance, the estimate is as settled as the rule below asks (the Huber loss
-        // takes one iteration fewer; Gauss–Newton's shrink faster than this, so there the
-        // rule below decides).
-        // (Not after the first: one decrease says nothing of the rate.)
-        let settling = last_decrease.is_some_and(|last| {
-            decrease <= SETTLING * tolerance
-                && decrease < last
-                && decrease * (decrease / last) <= tolerance
-        });
+        // lowers the cost by about the same share `r` of the last one's decrease, and the
+        // decreases still to come sum to `d r / (1 − r)`. When that is below the tolerance,
+        // the estimate is as settled as the rule below asks; the decrease itself must be
+        // small already (a step of a few tenths of a 1σ at most), and both it and the last
+        // come from plain steps (a damped or bounded step shrinks for other reasons). One
+        // decrease says nothing of the rate. Gauss–Newton's decreases shrink faster than
+        // geometrically, so the rule holds for plain least squares too (on the problems
+        // measured it never decides there). The Huber loss takes an iteration fewer.
+        let settling = plain_step
+            && last_decrease.is_some_and(|last| {
+                let rate = decrease / last;
+                decrease <= SETTLING * tolerance
+                    && rate < 1.0
+                    && decrease * rate / (1.0 - rate) <= tolerance
+            });
         let done = step_norm < t.step || decrease <= tolerance || settling || run.exact(new_cost);
-        last_decrease = Some(decrease);
+        last_decrease = plain_step.then_some(decrease);
         cost = new_cost;
-        // A last step the data can barely tell from none (the model's decrease below
-        // `SETTLING` tolerances) leaves the information where it was taken standing for the
+        // A last step the data cannot tell from none (the model's decrease below the
+        // tolerance, or below `SETTLING` tolerances once the reweighting settles) leaves the
+        // information where it was taken standing for the
         // estimate it reached: the 1σ and the noise estimate then do not linearise and reduce
         // the whole problem once more (a quarter of the stage at 1000 poses) for a
         // difference far below their own uncertainty (`Information::stands_for`).
         if done
-            && predicted <= SETTLING * t.joint_chi2
+            && (predicted <= t.joint_chi2 || settling && predicted <= SETTLING * t.joint_chi2)
             && let Some(info) = cache.as_mut()
         {
             info.stands_for(problem, est, &res);
