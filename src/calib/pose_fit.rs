@@ -133,8 +133,7 @@ pub(crate) fn pose_step_with_residuals(
 ) -> Result<Option<Vector6<f64>>, KinematicsError> {
     let sample = &problem.samples[j];
     let readings = &sample.readings;
-    let mut h = Matrix6::<f64>::zeros();
-    let mut g = Vector6::zeros();
+    let mut normal = PoseNormal::default();
     for (i, w) in robot.wires.iter().enumerate() {
         let (length, pose_row) =
             problem::model_pose_reading(sample, i, w, pose, &robot.platform.gravity)?;
@@ -143,8 +142,39 @@ pub(crate) fn pose_step_with_residuals(
         let r = length + w.offset - readings[i];
         residual(i, r);
         let z = r * inv;
-        let row = pose_row * inv;
-        let weight = problem.loss.weight(z);
+        // The same products as `problem::linearise`'s rows.
+        normal.add(&(pose_row * inv), z, problem.loss.weight(z));
+    }
+    Ok(normal.step(problem, j, pose, with_prior))
+}
+
+/// [`pose_step`] (with the prior) from sample `j`'s rows of a linearisation taken at `pose`
+/// (`rows`, one per wire): the same step to the bit, without evaluating the readings again.
+pub(crate) fn pose_step_from_rows(
+    problem: &Problem,
+    j: usize,
+    pose: &Pose,
+    rows: &[problem::ReadingRow],
+) -> Option<Vector6<f64>> {
+    let mut normal = PoseNormal::default();
+    for row in rows {
+        normal.add(&row.pose, row.z, row.weight);
+    }
+    normal.step(problem, j, pose, true)
+}
+
+/// The normal equations of one pose's Gauss–Newton step, summed reading by reading.
+#[derive(Default)]
+struct PoseNormal {
+    h: Matrix6<f64>,
+    g: Vector6<f64>,
+}
+
+impl PoseNormal {
+    /// Add one reading: its whitened pose row, whitened residual and robust weight.
+    #[inline(always)]
+    fn add(&mut self, row: &Vector6<f64>, z: f64, weight: f64) {
+        let h = &mut self.h;
         // `h += row rowᵀ weight`, the lower triangle (all `newton_step` reads). A full
         // weight (every reading of the plain loss, most of a robust one) multiplies by 1,
         // which changes nothing: skip it.
@@ -161,15 +191,25 @@ pub(crate) fn pose_step_with_residuals(
                 }
             }
         }
-        g += row * (weight * z);
+        self.g += row * (weight * z);
     }
-    if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
-        for d in 0..6 {
-            h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
-            g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
+
+    /// The step, with sample `j`'s external pose as a prior at `pose` when `with_prior`.
+    fn step(
+        mut self,
+        problem: &Problem,
+        j: usize,
+        pose: &Pose,
+        with_prior: bool,
+    ) -> Option<Vector6<f64>> {
+        if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
+            for d in 0..6 {
+                self.h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
+                self.g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
+            }
         }
+        newton_step(&self.h, &self.g)
     }
-    Ok(newton_step(&h, &g))
 }
 
 /// The Gauss–Newton step `−H⁻¹ g` of a pose's 6 × 6 normal equations by Cholesky, `None`

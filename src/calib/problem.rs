@@ -461,52 +461,67 @@ pub fn linearise_reusing(
     spare: Option<Linearisation>,
 ) -> Result<Linearisation, AtSample> {
     let n = problem.wires();
-    let empty = ReadingRow {
-        z: 0.0,
-        pose: Vector6::zeros(),
-        params: [0.0; LOCAL],
-        weight: 0.0,
-        residual: 0.0,
-    };
     let mut rows = spare.map(|l| l.rows).unwrap_or_default();
     rows.clear();
-    rows.resize(problem.samples.len() * n, empty);
-    let gravity = &est.robot.platform.gravity;
+    rows.resize(problem.samples.len() * n, EMPTY_ROW);
     parallel::fill(&mut rows, n, n * 2 * READING_WORK, |j, out| {
-        let (sample, pose) = (&problem.samples[j], &est.poses[j]);
-        for ((i, wire), slot) in est.robot.wires.iter().enumerate().zip(out) {
-            let reading = model_reading(sample, i, wire, pose, gravity).map_err(|e| (j, e))?;
-            let sens = reading.sensitivity;
-            let inv = 1.0 / problem.length_sigma[i];
-            // The same expression as `residuals`, so the two agree to the bit.
-            let residual = reading.length + wire.offset - sample.readings[i];
-            let z = residual * inv;
-            let local = [
-                sens.anchor.x,
-                sens.anchor.y,
-                sens.anchor.z,
-                sens.attachment.x,
-                sens.attachment.y,
-                sens.attachment.z,
-                sens.tilt.x,
-                sens.tilt.y,
-                sens.radius,
-                sens.offset,
-            ];
-            let mut packed = [0.0; LOCAL];
-            for (slot, &l) in problem.layout.free[i].iter().enumerate() {
-                packed[slot] = local[l] * inv;
-            }
-            *slot = ReadingRow {
-                z,
-                pose: sens.pose * inv,
-                params: packed,
-                weight: problem.loss.weight(z),
-                residual,
-            };
-        }
-        Ok(())
+        linearise_sample(problem, est, j, out)
     })?;
+    Ok(linearisation_from_rows(problem, est, rows))
+}
+
+/// Sample `j`'s rows of [`linearise`] into `out` (one per wire): what the linearisation
+/// computes for it, so a stage that evaluates one sample at a time (pricing a trial pose
+/// by pose) gets the same rows to the bit.
+pub(crate) fn linearise_sample(
+    problem: &Problem,
+    est: &Estimate,
+    j: usize,
+    out: &mut [ReadingRow],
+) -> Result<(), AtSample> {
+    let (sample, pose) = (&problem.samples[j], &est.poses[j]);
+    let gravity = &est.robot.platform.gravity;
+    for ((i, wire), slot) in est.robot.wires.iter().enumerate().zip(out) {
+        let reading = model_reading(sample, i, wire, pose, gravity).map_err(|e| (j, e))?;
+        let sens = reading.sensitivity;
+        let inv = 1.0 / problem.length_sigma[i];
+        // The same expression as `residuals`, so the two agree to the bit.
+        let residual = reading.length + wire.offset - sample.readings[i];
+        let z = residual * inv;
+        let local = [
+            sens.anchor.x,
+            sens.anchor.y,
+            sens.anchor.z,
+            sens.attachment.x,
+            sens.attachment.y,
+            sens.attachment.z,
+            sens.tilt.x,
+            sens.tilt.y,
+            sens.radius,
+            sens.offset,
+        ];
+        let mut packed = [0.0; LOCAL];
+        for (slot, &l) in problem.layout.free[i].iter().enumerate() {
+            packed[slot] = local[l] * inv;
+        }
+        *slot = ReadingRow {
+            z,
+            pose: sens.pose * inv,
+            params: packed,
+            weight: problem.loss.weight(z),
+            residual,
+        };
+    }
+    Ok(())
+}
+
+/// The linearisation at `est` whose reading rows `rows` (sample-major) are already
+/// computed: the pose and parameter priors added.
+pub(crate) fn linearisation_from_rows(
+    problem: &Problem,
+    est: &Estimate,
+    rows: Vec<ReadingRow>,
+) -> Linearisation {
     let pose_priors = est
         .poses
         .iter()
@@ -520,12 +535,21 @@ pub fn linearise_reusing(
         .zip(&dev)
         .map(|(s, d)| s.map(|s| (d / s, 1.0 / s)))
         .collect();
-    Ok(Linearisation {
+    Linearisation {
         rows,
         pose_priors,
         param_priors,
-    })
+    }
 }
+
+/// A row of nothing, to size a buffer of rows before they are filled.
+pub(crate) const EMPTY_ROW: ReadingRow = ReadingRow {
+    z: 0.0,
+    pose: Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    params: [0.0; LOCAL],
+    weight: 0.0,
+    residual: 0.0,
+};
 
 impl Linearisation {
     /// The reading residuals (m) the linearisation was taken at: [`residuals`] at the same

@@ -7,7 +7,7 @@ use crate::calib::gauge::{align_to_external, gauge, gauge_basis, gauge_rotations
 use crate::calib::normal::{reduce_reusing, solve_psd};
 use crate::calib::params;
 use crate::calib::pose_fit::{fk_pose, place_pose};
-use crate::calib::problem::{self, Estimate, Problem, Residuals};
+use crate::calib::problem::{self, Estimate, Linearisation, Problem, Residuals};
 use crate::calib::report::Gauge;
 
 /// Self-calibration through the kinematic loop closures. The poses come from
@@ -25,24 +25,15 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
             Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
         }
     }
-    let linearise = |est: &Estimate, spare| {
-        problem::linearise_reusing(problem, est, spare).map_err(|e| kin_error(problem, e))
-    };
-    // The first iteration's linearisation prices the placed poses too.
-    let mut at_start = Some(linearise(est, None)?);
-    let start_res = at_start
-        .as_ref()
-        .expect("just computed")
-        .residuals(problem.wires());
-    let mut cost = problem::cost_of_residuals(problem, est, &start_res, false);
+    // The first iteration's linearisation prices the placed poses too; every later one is
+    // the accepted trial's, taken as it was priced.
+    let mut lin =
+        problem::linearise_reusing(problem, est, None).map_err(|e| kin_error(problem, e))?;
+    let mut cost = problem::cost_of_residuals(problem, est, &lin.residuals(problem.wires()), false);
     let free_gauge = matches!(gauge(problem), Ok(Gauge::ExternalPoses { .. }));
-    // Each iteration's linearisation and reduction reuse the last one's buffers.
+    // The trials' rows and each reduction reuse the buffers of the last ones.
     let (mut spare_lin, mut spare_red) = (None, None);
     for iteration in 1..=run.options.max_iterations {
-        let lin = match at_start.take() {
-            Some(lin) => lin,
-            None => linearise(est, spare_lin.take())?,
-        };
         let red = reduce_reusing(problem, &lin, 0.0, false, spare_red.take());
         // Along the gauge directions the loop closures carry no information at all: keep the
         // steps out of them, and let the external poses fix the frame at the end.
@@ -65,15 +56,17 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
                 &problem.layout,
                 (&step * scale).as_slice(),
             );
-            if let Some((c, res)) = placed_and_priced(problem, &mut trial, cost) {
-                accepted = Some((trial, c, res));
+            if let Some((c, res, lin)) =
+                placed_and_priced(problem, &mut trial, cost, &mut spare_lin)
+            {
+                accepted = Some((trial, c, res, lin));
                 break;
             }
             scale *= 0.5;
         }
         let step_norm = step.norm() * scale;
-        (spare_lin, spare_red) = (Some(lin), Some(red));
-        let Some((next, new_cost, res)) = accepted else {
+        spare_red = Some(red);
+        let Some((next, new_cost, res, next_lin)) = accepted else {
             run.no_improvement();
             run.report
                 .notes
@@ -81,6 +74,8 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
             break;
         };
         *est = next;
+        // This iteration's linearisation lends its rows to the next one's trials.
+        spare_lin = Some(std::mem::replace(&mut lin, next_lin));
         let done = run.converged(cost, new_cost, step_norm);
         cost = new_cost;
         if run.iterated(iteration, new_cost, step_norm, &res, done) {
@@ -127,31 +122,58 @@ fn placed(problem: &Problem, est: &Estimate, j: usize) -> Result<crate::model::P
 }
 
 /// Place every pose of `trial` (a pose that cannot be placed keeps its place) and price the
-/// trial: its cost and reading residuals if the cost is at most `cost`, else `None`. Every
-/// term of the cost is non-negative, so once the readings of the poses placed so far cost
-/// more than `cost` the trial is refused without placing the rest (the same decision as
-/// pricing it whole: a sum in the same order only grows).
+/// trial: its cost, reading residuals and linearisation if the cost is at most `cost`, else
+/// `None`. Every term of the cost is non-negative, so once the readings of the poses placed
+/// so far cost more than `cost` the trial is refused without placing the rest (the same
+/// decision as pricing it whole: a sum in the same order only grows). The readings are
+/// linearised as they are priced: an accepted trial is the next iteration's estimate, and
+/// its linearisation there would evaluate the same readings again (`spare` lends its rows).
 fn placed_and_priced(
     problem: &Problem,
     trial: &mut Estimate,
     cost: f64,
-) -> Option<(f64, Residuals)> {
+    spare: &mut Option<Linearisation>,
+) -> Option<(f64, Residuals, Linearisation)> {
+    let n = problem.wires();
+    let mut rows = spare.take().map(|l| l.rows).unwrap_or_default();
+    rows.clear();
+    rows.resize(problem.samples.len() * n, problem::EMPTY_ROW);
     let mut res = Vec::with_capacity(problem.samples.len());
     let mut so_far = 0.0;
-    for j in 0..problem.samples.len() {
+    let mut refused = false;
+    for (j, out) in rows.chunks_mut(n.max(1)).enumerate() {
         if let Ok(p) = placed(problem, trial, j) {
             trial.poses[j] = p;
         }
-        let r = problem::sample_residuals(problem, trial, j).ok()?;
+        if problem::linearise_sample(problem, trial, j, out).is_err() {
+            refused = true;
+            break;
+        }
         // The terms of `problem::cost_of_residuals`, in its order.
-        for (i, v) in r.iter().enumerate() {
-            so_far += problem.loss.cost(v / problem.length_sigma[i]);
+        for (i, row) in out.iter().enumerate() {
+            so_far += problem.loss.cost(row.residual / problem.length_sigma[i]);
         }
         if so_far > cost {
-            return None;
+            refused = true;
+            break;
         }
-        res.push(r);
+        res.push(out.iter().map(|row| row.residual).collect());
     }
-    let c = problem::cost_of_residuals(problem, trial, &res, false);
-    (c <= cost).then_some((c, res))
+    if !refused {
+        let c = problem::cost_of_residuals(problem, trial, &res, false);
+        if c <= cost {
+            return Some((
+                c,
+                res,
+                problem::linearisation_from_rows(problem, trial, rows),
+            ));
+        }
+    }
+    // The rows go back for the next trial.
+    *spare = Some(Linearisation {
+        rows,
+        pose_priors: Vec::new(),
+        param_priors: Vec::new(),
+    });
+    None
 }

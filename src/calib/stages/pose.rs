@@ -8,7 +8,7 @@ use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
 use crate::calib::parallel;
 use crate::calib::params;
-use crate::calib::pose_fit::{pose_step, pose_step_with_residuals};
+use crate::calib::pose_fit::{pose_step, pose_step_from_rows, pose_step_with_residuals};
 use crate::calib::problem::{self, Estimate, Problem, READING_WORK, Residuals};
 
 /// The external-pose part of the cost.
@@ -44,6 +44,22 @@ fn first_steps(problem: &Problem, est: &Estimate) -> Result<FirstSteps, CalibErr
         .collect::<Result<_, _>>()?;
     let (steps, res) = per_sample.into_iter().unzip();
     Ok(FirstSteps { steps, res })
+}
+
+/// [`first_steps`]' steps at `est` from its linearisation `lin` (no residuals: the
+/// linearisation has priced `est` already).
+fn steps_from(problem: &Problem, est: &Estimate, lin: &problem::Linearisation) -> FirstSteps {
+    let n = problem.wires().max(1);
+    let steps = lin
+        .rows
+        .chunks(n)
+        .enumerate()
+        .map(|(j, rows)| pose_step_from_rows(problem, j, &est.poses[j], rows))
+        .collect();
+    FirstSteps {
+        steps,
+        res: Vec::new(),
+    }
 }
 
 struct FirstSteps {
@@ -108,7 +124,6 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         // The poses have not moved since the linearisation: its residuals price them. The
         // re-fit is priced by the residuals its first pose steps come with.
         let current = linearised_params_cost(problem, est, &lin, &all);
-        spare = Some(lin);
         let mut at_trial = first_steps(problem, &trial)?;
         let refit = params_cost_of(problem, &trial, &all, std::mem::take(&mut at_trial.res));
         let (readings_cost, res) = if refit.0 <= current.0 {
@@ -116,8 +131,12 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
             first = Some(at_trial);
             refit
         } else {
+            // The next round of pose corrections starts where this linearisation was
+            // taken: its rows give the first steps.
+            first = Some(steps_from(problem, est, &lin));
             current
         };
+        spare = Some(lin);
         let new_cost = readings_cost + pose_prior_cost(problem, est);
         let step_norm = step.norm();
         let stalled = cost - new_cost <= run.options.tolerances.pose_stall * cost;
