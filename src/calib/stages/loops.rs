@@ -4,11 +4,14 @@
 use super::StageRun;
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::gauge::{align_to_external, gauge, gauge_basis, gauge_rotations, project_out};
-use crate::calib::normal::{reduce_reusing, solve_psd};
+use nalgebra::{DVector, Vector6};
+
+use crate::calib::normal::{back_substitute, reduce_reusing, solve_psd};
 use crate::calib::params;
 use crate::calib::pose_fit::{fk_pose, place_pose};
 use crate::calib::problem::{self, Estimate, Linearisation, Problem, Residuals};
 use crate::calib::report::Gauge;
+use crate::model::{Pose, Robot};
 
 /// Self-calibration through the kinematic loop closures. The poses come from
 /// forward kinematics with the current parameters, so the only information left in the
@@ -45,6 +48,12 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         };
         let (h, r) = project_out(&red.s, &(-&red.b), basis.as_ref());
         let (step, _) = solve_psd(&h, &r);
+        // Each pose's first-order response to the step (the reduction's back-substitution):
+        // a trial places its poses from there, which leaves each placement the step's
+        // second-order part to find (one Gauss–Newton step fewer, it converges to the same
+        // tolerance). Linear in the step's scale: `at_zero + scale · (full − at_zero)`.
+        let at_zero = back_substitute(problem, &lin, &red, &DVector::zeros(step.len()));
+        let full = back_substitute(problem, &lin, &red, &step);
         // Halve the step until the loop closures improve (the linearisation can overshoot
         // far from the truth).
         let mut scale = 1.0;
@@ -56,8 +65,9 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
                 &problem.layout,
                 (&step * scale).as_slice(),
             );
+            let predicted = |j: usize| at_zero[j] + (full[j] - at_zero[j]) * scale;
             if let Some((c, res, lin)) =
-                placed_and_priced(problem, &mut trial, cost, &mut spare_lin)
+                placed_and_priced(problem, &mut trial, &predicted, cost, &mut spare_lin)
             {
                 accepted = Some((trial, c, res, lin));
                 break;
@@ -115,9 +125,14 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
 }
 
 /// Sample `j`'s pose on `est`'s robot, placed from its current pose.
-fn placed(problem: &Problem, est: &Estimate, j: usize) -> Result<crate::model::Pose, String> {
-    place_pose(problem, &est.robot, j, &est.poses[j])
-        .or_else(|| fk_pose(problem, &est.robot, j, Some(&est.poses[j])).ok())
+fn placed(problem: &Problem, est: &Estimate, j: usize) -> Result<Pose, String> {
+    placed_from(problem, &est.robot, j, &est.poses[j])
+}
+
+/// Sample `j`'s pose on `robot`, placed from `start`.
+fn placed_from(problem: &Problem, robot: &Robot, j: usize, start: &Pose) -> Result<Pose, String> {
+    place_pose(problem, robot, j, start)
+        .or_else(|| fk_pose(problem, robot, j, Some(start)).ok())
         .ok_or_else(|| "forward kinematics cannot place this pose".to_owned())
 }
 
@@ -131,6 +146,7 @@ fn placed(problem: &Problem, est: &Estimate, j: usize) -> Result<crate::model::P
 fn placed_and_priced(
     problem: &Problem,
     trial: &mut Estimate,
+    predicted: &dyn Fn(usize) -> Vector6<f64>,
     cost: f64,
     spare: &mut Option<Linearisation>,
 ) -> Option<(f64, Residuals, Linearisation)> {
@@ -142,7 +158,8 @@ fn placed_and_priced(
     let mut so_far = 0.0;
     let mut refused = false;
     for (j, out) in rows.chunks_mut(n.max(1)).enumerate() {
-        if let Ok(p) = placed(problem, trial, j) {
+        let start = trial.poses[j].perturbed(&predicted(j));
+        if let Ok(p) = placed_from(problem, &trial.robot, j, &start) {
             trial.poses[j] = p;
         }
         if problem::linearise_sample(problem, trial, j, out).is_err() {
