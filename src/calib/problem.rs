@@ -8,7 +8,8 @@ use super::params::{self, LOCAL, Layout};
 use crate::model::pose::rotation_vector;
 use crate::model::{Excluded, Sample, SampleSet};
 use crate::model::{
-    KinematicsError, Pose, Robot, WireReading, reading_length, wire_kinematics, wire_reading,
+    KinematicsError, Needed, Pose, Robot, WireReading, reading_length, wire_kinematics,
+    wire_reading_of,
 };
 use crate::profile::Profile;
 
@@ -407,15 +408,17 @@ pub(crate) fn model_length(
     reading_length(wire, pose, tension(sample, i), gravity)
 }
 
-/// [`model_length`] with its derivatives.
+/// [`model_length`] with its derivatives: the pose row and the `needed` parameter
+/// sensitivities ([`Needed::ALL`] for all of them).
 pub(crate) fn model_reading(
     sample: &Sample,
     i: usize,
     wire: &crate::model::Wire,
     pose: &Pose,
     gravity: &Vector3<f64>,
+    needed: Needed,
 ) -> Result<WireReading, KinematicsError> {
-    wire_reading(wire, pose, tension(sample, i), gravity)
+    wire_reading_of(wire, pose, tension(sample, i), gravity, needed)
 }
 
 /// [`model_length`] with its pose derivative only (placing a pose, parameters held).
@@ -482,7 +485,9 @@ pub(crate) fn linearise_sample(
     let (sample, pose) = (&problem.samples[j], &est.poses[j]);
     let gravity = &est.robot.platform.gravity;
     for ((i, wire), slot) in est.robot.wires.iter().enumerate().zip(out) {
-        let reading = model_reading(sample, i, wire, pose, gravity).map_err(|e| (j, e))?;
+        // Only the free parameters' sensitivities are packed below.
+        let needed = Needed::of(&problem.layout.free[i]);
+        let reading = model_reading(sample, i, wire, pose, gravity, needed).map_err(|e| (j, e))?;
         let sens = reading.sensitivity;
         let inv = 1.0 / problem.length_sigma[i];
         // The same expression as `residuals`, so the two agree to the bit.

@@ -26,7 +26,8 @@ pub use pose::Pose;
 pub use pulley::{Singularity, WireState, wire_state};
 pub use robot::{GeometryProblems, Platform, Robot, TensionRange, Wire, axis_frame};
 pub use sample::{Excluded, ExternalPose, Sample, SampleSet};
+pub(crate) use sensitivity::wire_reading_of;
 pub use sensitivity::{
-    WireReading, WireSensitivity, pose_reading, reading_length, sagging, sensitivities,
+    Needed, WireReading, WireSensitivity, pose_reading, reading_length, sagging, sensitivities,
     wire_reading, wire_sensitivity,
 };

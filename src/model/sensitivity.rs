@@ -31,17 +31,64 @@ pub struct WireSensitivity {
 
 /// Sensitivities of one wire from its inverse kinematics at `pose`.
 pub fn wire_sensitivity(wire: &Wire, pose: &Pose, k: &WireKinematics) -> WireSensitivity {
+    wire_sensitivity_of(wire, pose, k, Needed::ALL)
+}
+
+/// Which of a wire's parameter sensitivities a caller reads, by local parameter index
+/// (0–2 anchor, 3–5 attachment, 6–7 tilt, 8 radius, 9 offset; see `calib::params`): a
+/// calibration of the anchors alone has no use for the tilt's axis frame, the attachment's
+/// rotation or the radius's quotient.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Needed(u16);
+
+impl Needed {
+    pub const ALL: Needed = Needed(u16::MAX);
+
+    /// The sensitivities of the local parameters `locals`.
+    pub fn of(locals: &[usize]) -> Needed {
+        Needed(locals.iter().fold(0, |m, &l| m | 1 << l))
+    }
+
+    fn any(self, locals: std::ops::Range<u16>) -> bool {
+        locals.into_iter().any(|l| self.0 & (1 << l) != 0)
+    }
+}
+
+/// [`wire_sensitivity`], computing only the `needed` parameter sensitivities (the others are
+/// 0, the pose row is always there). Those computed are [`wire_sensitivity`]'s to the bit.
+#[inline]
+pub(crate) fn wire_sensitivity_of(
+    wire: &Wire,
+    pose: &Pose,
+    k: &WireKinematics,
+    needed: Needed,
+) -> WireSensitivity {
     let s = &k.state;
     let w = s.direction;
-    let (k1, k2) = wire.axis_frame();
-    let moment = s.span.cross(&w);
     let r = wire.radius;
+    let attachment = if needed.any(3..6) {
+        pose.rotation.inverse() * w
+    } else {
+        Vector3::zeros()
+    };
+    let tilt = if needed.any(6..8) {
+        let (k1, k2) = wire.axis_frame();
+        let moment = s.span.cross(&w);
+        Vector2::new(-k1.dot(&moment), -k2.dot(&moment))
+    } else {
+        Vector2::zeros()
+    };
+    let radius = if needed.any(8..9) {
+        s.wrap - (r * s.h + s.d * s.free_length) / s.c2
+    } else {
+        0.0
+    };
     WireSensitivity {
         pose: k.jacobian_row(),
         anchor: -w,
-        attachment: pose.rotation.inverse() * w,
-        tilt: Vector2::new(-k1.dot(&moment), -k2.dot(&moment)),
-        radius: s.wrap - (r * s.h + s.d * s.free_length) / s.c2,
+        attachment,
+        tilt,
+        radius,
         offset: 1.0,
     }
 }
@@ -112,11 +159,23 @@ pub fn wire_reading(
     tension: Option<f64>,
     gravity: &Vector3<f64>,
 ) -> Result<WireReading, KinematicsError> {
+    wire_reading_of(wire, pose, tension, gravity, Needed::ALL)
+}
+
+/// [`wire_reading`] with only the `needed` parameter sensitivities of a straight cable (see
+/// [`wire_sensitivity_of`]; the sagging model computes them all).
+pub(crate) fn wire_reading_of(
+    wire: &Wire,
+    pose: &Pose,
+    tension: Option<f64>,
+    gravity: &Vector3<f64>,
+    needed: Needed,
+) -> Result<WireReading, KinematicsError> {
     if wire.mass_per_length <= 0.0 {
         let k = wire_kinematics(wire, pose)?;
         return Ok(WireReading {
             length: k.state.length,
-            sensitivity: wire_sensitivity(wire, pose, &k),
+            sensitivity: wire_sensitivity_of(wire, pose, &k, needed),
             tension: 0.0,
         });
     }
