@@ -470,7 +470,7 @@ pub fn linearise_reusing(
     parallel::fill(&mut rows, n, n * 2 * READING_WORK, |j, out| {
         linearise_sample(problem, est, j, out)
     })?;
-    Ok(linearisation_from_rows(problem, est, rows))
+    Ok(linearisation_from_rows(problem, est, rows, true))
 }
 
 /// Sample `j`'s rows of [`linearise`] into `out` (one per wire): what the linearisation
@@ -521,18 +521,23 @@ pub(crate) fn linearise_sample(
 }
 
 /// The linearisation at `est` whose reading rows `rows` (sample-major) are already
-/// computed: the pose and parameter priors added.
+/// computed: the parameter priors added, and the pose priors `with_pose_priors` (without,
+/// every sample's is `None`: for an objective that has none, the loop stage's).
 pub(crate) fn linearisation_from_rows(
     problem: &Problem,
     est: &Estimate,
     rows: Vec<ReadingRow>,
+    with_pose_priors: bool,
 ) -> Linearisation {
-    let pose_priors = est
-        .poses
-        .iter()
-        .enumerate()
-        .map(|(j, p)| pose_prior(problem, j, p))
-        .collect();
+    let pose_priors = if with_pose_priors {
+        est.poses
+            .iter()
+            .enumerate()
+            .map(|(j, p)| pose_prior(problem, j, p))
+            .collect()
+    } else {
+        vec![None; est.poses.len()]
+    };
     let dev = problem.deviation(&est.robot);
     let param_priors = problem
         .priors

@@ -179,11 +179,10 @@ fn placed_and_priced(
     if !refused {
         let c = problem::cost_of_residuals(problem, trial, &res, false);
         if c <= cost {
-            return Some((
-                c,
-                res,
-                problem::linearisation_from_rows(problem, trial, rows),
-            ));
+            // The loop closures' objective has no pose priors (the external poses only fix
+            // the frame afterwards): the iterations neither reduce nor price with them.
+            let lin = problem::linearisation_from_rows(problem, trial, rows, false);
+            return Some((c, res, lin));
         }
     }
     // The rows go back for the next trial.
