@@ -8,7 +8,8 @@ use super::params::{self, LOCAL, Layout};
 use crate::model::pose::rotation_vector;
 use crate::model::{Excluded, Sample, SampleSet};
 use crate::model::{
-    KinematicsError, Pose, Robot, WireReading, reading_length, wire_kinematics, wire_reading,
+    KinematicsError, Needed, Pose, Robot, WireReading, reading_length, wire_kinematics,
+    wire_reading_of,
 };
 use crate::profile::Profile;
 
@@ -407,15 +408,17 @@ pub(crate) fn model_length(
     reading_length(wire, pose, tension(sample, i), gravity)
 }
 
-/// [`model_length`] with its derivatives.
+/// [`model_length`] with its derivatives: the pose row and the `needed` parameter
+/// sensitivities ([`Needed::ALL`] for all of them).
 pub(crate) fn model_reading(
     sample: &Sample,
     i: usize,
     wire: &crate::model::Wire,
     pose: &Pose,
     gravity: &Vector3<f64>,
+    needed: Needed,
 ) -> Result<WireReading, KinematicsError> {
-    wire_reading(wire, pose, tension(sample, i), gravity)
+    wire_reading_of(wire, pose, tension(sample, i), gravity, needed)
 }
 
 /// [`model_length`] with its pose derivative only (placing a pose, parameters held).
@@ -466,48 +469,77 @@ pub fn linearise_reusing(
     if rows.len() != problem.samples.len() * n {
         rows = zeroed_rows(problem.samples.len() * n);
     }
-    let gravity = &est.robot.platform.gravity;
     parallel::fill(&mut rows, n, n * 2 * READING_WORK, |j, out| {
-        let (sample, pose) = (&problem.samples[j], &est.poses[j]);
-        for ((i, wire), slot) in est.robot.wires.iter().enumerate().zip(out) {
-            let reading = model_reading(sample, i, wire, pose, gravity).map_err(|e| (j, e))?;
-            let sens = reading.sensitivity;
-            let inv = 1.0 / problem.length_sigma[i];
-            // The same expression as `residuals`, so the two agree to the bit.
-            let residual = reading.length + wire.offset - sample.readings[i];
-            let z = residual * inv;
-            let local = [
-                sens.anchor.x,
-                sens.anchor.y,
-                sens.anchor.z,
-                sens.attachment.x,
-                sens.attachment.y,
-                sens.attachment.z,
-                sens.tilt.x,
-                sens.tilt.y,
-                sens.radius,
-                sens.offset,
-            ];
-            let mut packed = [0.0; LOCAL];
-            for (slot, &l) in problem.layout.free[i].iter().enumerate() {
-                packed[slot] = local[l] * inv;
-            }
-            *slot = ReadingRow {
-                z,
-                pose: sens.pose * inv,
-                params: packed,
-                weight: problem.loss.weight(z),
-                residual,
-            };
-        }
-        Ok(())
+        linearise_sample(problem, est, j, out)
     })?;
-    let pose_priors = est
-        .poses
-        .iter()
-        .enumerate()
-        .map(|(j, p)| pose_prior(problem, j, p))
-        .collect();
+    Ok(linearisation_from_rows(problem, est, rows, true))
+}
+
+/// Sample `j`'s rows of [`linearise`] into `out` (one per wire): what the linearisation
+/// computes for it, so a stage that evaluates one sample at a time (pricing a trial pose
+/// by pose) gets the same rows to the bit.
+pub(crate) fn linearise_sample(
+    problem: &Problem,
+    est: &Estimate,
+    j: usize,
+    out: &mut [ReadingRow],
+) -> Result<(), AtSample> {
+    let (sample, pose) = (&problem.samples[j], &est.poses[j]);
+    let gravity = &est.robot.platform.gravity;
+    for ((i, wire), slot) in est.robot.wires.iter().enumerate().zip(out) {
+        // Only the free parameters' sensitivities are packed below.
+        let needed = Needed::of(&problem.layout.free[i]);
+        let reading = model_reading(sample, i, wire, pose, gravity, needed).map_err(|e| (j, e))?;
+        let sens = reading.sensitivity;
+        let inv = 1.0 / problem.length_sigma[i];
+        // The same expression as `residuals`, so the two agree to the bit.
+        let residual = reading.length + wire.offset - sample.readings[i];
+        let z = residual * inv;
+        let local = [
+            sens.anchor.x,
+            sens.anchor.y,
+            sens.anchor.z,
+            sens.attachment.x,
+            sens.attachment.y,
+            sens.attachment.z,
+            sens.tilt.x,
+            sens.tilt.y,
+            sens.radius,
+            sens.offset,
+        ];
+        let mut packed = [0.0; LOCAL];
+        for (slot, &l) in problem.layout.free[i].iter().enumerate() {
+            packed[slot] = local[l] * inv;
+        }
+        *slot = ReadingRow {
+            z,
+            pose: sens.pose * inv,
+            params: packed,
+            weight: problem.loss.weight(z),
+            residual,
+        };
+    }
+    Ok(())
+}
+
+/// The linearisation at `est` whose reading rows `rows` (sample-major) are already
+/// computed: the parameter priors added, and the pose priors `with_pose_priors` (without,
+/// every sample's is `None`: for an objective that has none, the loop stage's).
+pub(crate) fn linearisation_from_rows(
+    problem: &Problem,
+    est: &Estimate,
+    rows: Vec<ReadingRow>,
+    with_pose_priors: bool,
+) -> Linearisation {
+    let pose_priors = if with_pose_priors {
+        est.poses
+            .iter()
+            .enumerate()
+            .map(|(j, p)| pose_prior(problem, j, p))
+            .collect()
+    } else {
+        vec![None; est.poses.len()]
+    };
     let dev = problem.deviation(&est.robot);
     let param_priors = problem
         .priors
@@ -515,11 +547,11 @@ pub fn linearise_reusing(
         .zip(&dev)
         .map(|(s, d)| s.map(|s| (d / s, 1.0 / s)))
         .collect();
-    Ok(Linearisation {
+    Linearisation {
         rows,
         pose_priors,
         param_priors,
-    })
+    }
 }
 
 /// `len` rows of zeros, from the allocator's zeroed memory. A large block comes as fresh
@@ -558,6 +590,15 @@ fn zeroed_rows(len: usize) -> Vec<ReadingRow> {
         Vec::from_raw_parts(ptr, len, len)
     }
 }
+
+/// A row of nothing, to size a buffer of rows before they are filled.
+pub(crate) const EMPTY_ROW: ReadingRow = ReadingRow {
+    z: 0.0,
+    pose: Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    params: [0.0; LOCAL],
+    weight: 0.0,
+    residual: 0.0,
+};
 
 impl Linearisation {
     /// The reading residuals (m) the linearisation was taken at: [`residuals`] at the same
