@@ -222,19 +222,25 @@ pub(crate) fn reduce_on(
                     inverse: &mut [Matrix6<f64>],
                     gradient: &mut [Vector6<f64>]|
      -> Lane {
-        // A spare lane's buffers, zeroed: fresh ones would be faulted in page by page.
+        // A spare lane's buffers (fresh ones would be faulted in page by page). Its
+        // accumulators are not zeroed: the first chunk writes them instead of adding to
+        // them (zeroing them took a twentieth of the paper scenario's time).
         let mut lane = part.spare_lanes.pop().unwrap_or_default();
-        lane.acc.clear();
-        lane.acc.resize(pairs.len(), [[0.0; LOCAL]; LOCAL]);
+        if lane.acc.len() != pairs.len() || poses.is_empty() {
+            lane.acc.clear();
+            lane.acc.resize(pairs.len(), [[0.0; LOCAL]; LOCAL]);
+        }
         lane.b.clear();
         lane.b.resize(p, 0.0);
         for first in poses.clone().step_by(chunk) {
             let these = first..(first + chunk).min(poses.end);
             part.fill(&of, these.clone());
             let len = these.len();
+            let fresh = first == poses.start;
             for (q, (a, &(i, k))) in lane.acc.iter_mut().zip(&pairs).enumerate() {
                 pair_block(
                     a,
+                    fresh,
                     (width(i), width(k)),
                     &part.by_wire[i * chunk..i * chunk + len],
                     &part.by_wire[k * chunk..k * chunk + len],
@@ -527,7 +533,8 @@ impl ChunkPart {
 }
 
 /// Adds `Σ_j c_j a_ij a_kjᵀ` for wires `i` and `k` (`pi` and `pk` free parameters) over a
-/// run of poses to `acc` (column-major). This is the innermost loop of the whole
+/// run of poses to `acc` (column-major), or, `fresh`, writes it there (the slots of the
+/// pair's width, as if added to zeros). This is the innermost loop of the whole
 /// calibration: two wires with the same number of free parameters (the usual case) run a
 /// loop of exactly that width, and on x86-64 it runs with fused multiply-adds where the
 /// processor has them (checked at run time). Every slot sums its poses in the same order
@@ -535,6 +542,7 @@ impl ChunkPart {
 /// `stride` apart.
 fn pair_block(
     acc: &mut [[f64; LOCAL]; LOCAL],
+    fresh: bool,
     (pi, pk): (usize, usize),
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
@@ -544,14 +552,14 @@ fn pair_block(
     {
         if pi == pk && pi <= 8 && std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the processor supports the features `pair_block_avx512` is compiled for.
-            return unsafe { pair_block_avx512(acc, pi, a_i, a_k, c) };
+            return unsafe { pair_block_avx512(acc, fresh, pi, a_i, a_k, c) };
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the processor supports the features `pair_block_fma` is compiled for.
-            return unsafe { pair_block_fma(acc, (pi, pk), a_i, a_k, c) };
+            return unsafe { pair_block_fma(acc, fresh, (pi, pk), a_i, a_k, c) };
         }
     }
-    by_width(acc, (pi, pk), a_i, a_k, c, |f, a, s| s + f * a)
+    by_width(acc, fresh, (pi, pk), a_i, a_k, c, |f, a, s| s + f * a)
 }
 
 /// [`pair_block`] for two wires of the same width `w ≤ 8` on AVX-512: each column of the
@@ -564,20 +572,21 @@ fn pair_block(
 #[target_feature(enable = "avx512f")]
 fn pair_block_avx512(
     acc: &mut [[f64; LOCAL]; LOCAL],
+    fresh: bool,
     w: usize,
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
     c: (&[f64], usize),
 ) {
     match w {
-        1 => columns_avx512::<1>(acc, a_i, a_k, c),
-        2 => columns_avx512::<2>(acc, a_i, a_k, c),
-        3 => columns_avx512::<3>(acc, a_i, a_k, c),
-        4 => columns_avx512::<4>(acc, a_i, a_k, c),
-        5 => columns_avx512::<5>(acc, a_i, a_k, c),
-        6 => columns_avx512::<6>(acc, a_i, a_k, c),
-        7 => columns_avx512::<7>(acc, a_i, a_k, c),
-        _ => columns_avx512::<8>(acc, a_i, a_k, c),
+        1 => columns_avx512::<1>(acc, fresh, a_i, a_k, c),
+        2 => columns_avx512::<2>(acc, fresh, a_i, a_k, c),
+        3 => columns_avx512::<3>(acc, fresh, a_i, a_k, c),
+        4 => columns_avx512::<4>(acc, fresh, a_i, a_k, c),
+        5 => columns_avx512::<5>(acc, fresh, a_i, a_k, c),
+        6 => columns_avx512::<6>(acc, fresh, a_i, a_k, c),
+        7 => columns_avx512::<7>(acc, fresh, a_i, a_k, c),
+        _ => columns_avx512::<8>(acc, fresh, a_i, a_k, c),
     }
 }
 
@@ -585,20 +594,26 @@ fn pair_block_avx512(
 #[target_feature(enable = "avx512f")]
 fn columns_avx512<const W: usize>(
     out: &mut [[f64; LOCAL]; LOCAL],
+    fresh: bool,
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
     (c, stride): (&[f64], usize),
 ) {
     use std::arch::x86_64::{
         __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_maskz_loadu_pd, _mm512_mul_pd,
-        _mm512_set1_pd, _mm512_storeu_pd,
+        _mm512_set1_pd, _mm512_setzero_pd, _mm512_storeu_pd,
     };
     const { assert!(W <= 8 && LOCAL >= 8) };
     let lanes: u8 = if W == 8 { 0xff } else { (1u8 << W) - 1 };
     // SAFETY (all loads and stores): every row is `LOCAL ≥ 8` doubles, so eight lanes from
     // its start stay inside it; the masked load reads only the first `W`.
-    let mut acc: [__m512d; W] =
-        std::array::from_fn(|v| unsafe { _mm512_loadu_pd(out[v].as_ptr()) });
+    let mut acc: [__m512d; W] = std::array::from_fn(|v| {
+        if fresh {
+            _mm512_setzero_pd()
+        } else {
+            unsafe { _mm512_loadu_pd(out[v].as_ptr()) }
+        }
+    });
     for (o, (ai, ak)) in a_i.iter().zip(a_k).enumerate() {
         let cj = c[(o / COUPLING_BLOCK) * stride + o % COUPLING_BLOCK];
         let x = _mm512_mul_pd(_mm512_set1_pd(cj), unsafe {
@@ -608,7 +623,7 @@ fn columns_avx512<const W: usize>(
             *col = _mm512_fmadd_pd(_mm512_set1_pd(akv), x, *col);
         }
     }
-    // Only the first `W` lanes hold sums; the others were loaded from `out` and kept.
+    // Only the first `W` lanes hold sums, and only they are stored.
     let mut column = [0.0; 8];
     for (v, col) in acc.iter().enumerate() {
         unsafe { _mm512_storeu_pd(column.as_mut_ptr(), *col) };
@@ -621,18 +636,20 @@ fn columns_avx512<const W: usize>(
 #[target_feature(enable = "avx2,fma")]
 fn pair_block_fma(
     acc: &mut [[f64; LOCAL]; LOCAL],
+    fresh: bool,
     widths: (usize, usize),
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
     c: (&[f64], usize),
 ) {
-    by_width(acc, widths, a_i, a_k, c, |f, a, s| f.mul_add(a, s))
+    by_width(acc, fresh, widths, a_i, a_k, c, |f, a, s| f.mul_add(a, s))
 }
 
 /// [`accumulate`] at the pair's width where both wires share it, else at the full width.
 #[inline(always)]
 fn by_width(
     acc: &mut [[f64; LOCAL]; LOCAL],
+    fresh: bool,
     (pi, pk): (usize, usize),
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
@@ -640,30 +657,33 @@ fn by_width(
     madd: impl Fn(f64, f64, f64) -> f64,
 ) {
     match (pi, pk) {
-        (3, 3) => accumulate::<3>(acc, a_i, a_k, c, madd),
-        (4, 4) => accumulate::<4>(acc, a_i, a_k, c, madd),
-        (6, 6) => accumulate::<6>(acc, a_i, a_k, c, madd),
-        (7, 7) => accumulate::<7>(acc, a_i, a_k, c, madd),
-        (8, 8) => accumulate::<8>(acc, a_i, a_k, c, madd),
-        _ => accumulate::<LOCAL>(acc, a_i, a_k, c, madd),
+        (3, 3) => accumulate::<3>(acc, fresh, a_i, a_k, c, madd),
+        (4, 4) => accumulate::<4>(acc, fresh, a_i, a_k, c, madd),
+        (6, 6) => accumulate::<6>(acc, fresh, a_i, a_k, c, madd),
+        (7, 7) => accumulate::<7>(acc, fresh, a_i, a_k, c, madd),
+        (8, 8) => accumulate::<8>(acc, fresh, a_i, a_k, c, madd),
+        _ => accumulate::<LOCAL>(acc, fresh, a_i, a_k, c, madd),
     }
 }
 
 /// `acc[v][u] = madd(a_k[v], c_j a_i[u], acc[v][u])` over the poses, for `u, v < W`;
 /// `madd` is a plain multiply-add or a fused one (without hardware FMA, `mul_add` would
 /// call a slow library routine). The accumulator is copied into a local so that it stays
-/// in registers.
+/// in registers (zeros instead where `fresh`).
 #[inline(always)]
 fn accumulate<const W: usize>(
     out: &mut [[f64; LOCAL]; LOCAL],
+    fresh: bool,
     a_i: &[[f64; LOCAL]],
     a_k: &[[f64; LOCAL]],
     (c, stride): (&[f64], usize),
     madd: impl Fn(f64, f64, f64) -> f64,
 ) {
     let mut acc = [[0.0; W]; W];
-    for (v, col) in acc.iter_mut().enumerate() {
-        col.copy_from_slice(&out[v][..W]);
+    if !fresh {
+        for (v, col) in acc.iter_mut().enumerate() {
+            col.copy_from_slice(&out[v][..W]);
+        }
     }
     for (o, (ai, ak)) in a_i.iter().zip(a_k).enumerate() {
         let cj = c[(o / COUPLING_BLOCK) * stride + o % COUPLING_BLOCK];
