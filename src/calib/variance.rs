@@ -351,53 +351,126 @@ fn leverages(
     priors: &mut [f64],
 ) {
     let n = problem.wires();
-    let layout = &problem.layout;
     let mut g = DMatrix::zeros(n, n);
     let mut y = nalgebra::OMatrix::<f64, nalgebra::Dyn, nalgebra::U6>::zeros(n);
     let mut q = y.clone();
-    let p = cov.nrows();
-    let mut x = vec![0.0; p];
-    for (o, j) in (first..first + readings.len() / n.max(1)).enumerate() {
-        let rows = &lin.rows[j * n..(j + 1) * n];
-        let m = red.pose_inverse[j];
-        for i in 0..n {
-            let (si, pi) = (layout.start[i], layout.free[i].len());
-            // `x = S⁻¹ B_i a_i` from wire i's block on (S⁻¹ is symmetric, so the rows below
-            // its block are enough for the pairs k ≥ i): whole columns of the column-major
-            // S⁻¹ scaled and added, which vectorises, then one short dot product per pair.
-            let x = &mut x[si..];
-            let mut columns: [&[f64]; LOCAL] = [&[]; LOCAL];
-            for (u, column) in columns.iter_mut().take(pi).enumerate() {
-                let c = (si + u) * p;
-                *column = &cov.as_slice()[c + si..c + p];
+    // `G` of each pose of a group of `GROUP`, pair by pair, and the group's parameter rows
+    // by wire and slot (a pose to a lane): see [`pair_forms`].
+    let mut forms = vec![[0.0; GROUP]; n * n];
+    let mut rows_by_slot = vec![[0.0; GROUP]; n * LOCAL];
+    let count = readings.len() / n.max(1);
+    for start in (0..count).step_by(GROUP) {
+        let len = GROUP.min(count - start);
+        for (l, lane) in (0..GROUP).map(|l| (l, first + start + l.min(len - 1))) {
+            for (i, row) in lin.rows[lane * n..(lane + 1) * n].iter().enumerate() {
+                for (u, &v) in row.params.iter().enumerate() {
+                    rows_by_slot[i * LOCAL + u][l] = v;
+                }
             }
-            super::dense::combine(x, &rows[i].params[..pi], &columns[..pi]);
-            for k in i..n {
-                let (sk, pk) = (layout.start[k], layout.free[k].len());
-                let v: f64 = x[sk - si..sk - si + pk]
-                    .iter()
-                    .zip(&rows[k].params[..pk])
-                    .map(|(x, b)| x * b)
-                    .sum();
-                g[(i, k)] = v;
-                g[(k, i)] = v;
-            }
-            let mg = m * rows[i].pose * rows[i].weight;
-            y.set_row(i, &mg.transpose());
         }
-        g.mul_to(&y, &mut q);
-        let t: nalgebra::Matrix6<f64> = y.tr_mul(&q);
-        for (i, row) in rows.iter().enumerate() {
-            let a = &row.pose;
-            let quad =
-                a.dot(&(m * a)) + g[(i, i)] - 2.0 * q.row(i).transpose().dot(a) + a.dot(&(t * a));
-            readings[o * n + i] = row.weight * quad;
-        }
-        if let Some(pp) = &lin.pose_priors[j] {
-            for d in 0..6 {
-                let s = pp.inv_sigma[d];
-                priors[o * 6 + d] = pp.weight[d] * s * s * (m[(d, d)] + t[(d, d)]);
+        pair_forms(&mut forms, &rows_by_slot, cov, problem);
+        // `l` is the lane of every pair's forms, not an index into one slice.
+        #[allow(clippy::needless_range_loop)]
+        for l in 0..len {
+            let (o, j) = (start + l, first + start + l);
+            let rows = &lin.rows[j * n..(j + 1) * n];
+            let m = red.pose_inverse[j];
+            for i in 0..n {
+                for k in i..n {
+                    let v = forms[i * n + k][l];
+                    g[(i, k)] = v;
+                    g[(k, i)] = v;
+                }
+                let mg = m * rows[i].pose * rows[i].weight;
+                y.set_row(i, &mg.transpose());
             }
+            g.mul_to(&y, &mut q);
+            let t: nalgebra::Matrix6<f64> = y.tr_mul(&q);
+            for (i, row) in rows.iter().enumerate() {
+                let a = &row.pose;
+                let quad = a.dot(&(m * a)) + g[(i, i)] - 2.0 * q.row(i).transpose().dot(a)
+                    + a.dot(&(t * a));
+                readings[o * n + i] = row.weight * quad;
+            }
+            if let Some(pp) = &lin.pose_priors[j] {
+                for d in 0..6 {
+                    let s = pp.inv_sigma[d];
+                    priors[o * 6 + d] = pp.weight[d] * s * s * (m[(d, d)] + t[(d, d)]);
+                }
+            }
+        }
+    }
+}
+
+/// Poses whose `G` entries [`pair_forms`] computes together, one to a lane.
+const GROUP: usize = 8;
+
+/// `G_ik = b_iᵀ S⁻¹ b_k` for every pair `i ≤ k` of wires and every pose of a group (lane `l`
+/// of `forms[i n + k]`), from the group's parameter rows `rows[i LOCAL + u][l]`. Each
+/// covariance entry is read once for the whole group (one pose at a time read the
+/// covariance's columns below each wire's block again for every pose: some 200 kB a pose at
+/// 32 wires), and each lane computes what one pose at a time did, in the same order: `x =
+/// S⁻¹ b_i` row by row as one fused multiply-add per parameter of wire `i`, then `Σ_v x_v
+/// b_k,v` as products summed in order, so the values are the same to the bit.
+fn pair_forms(
+    forms: &mut [[f64; GROUP]],
+    rows: &[[f64; GROUP]],
+    cov: &DMatrix<f64>,
+    problem: &Problem,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the processor supports the features `pair_forms_fma` is compiled for.
+            return unsafe { pair_forms_fma(forms, rows, cov, problem) };
+        }
+    }
+    pair_forms_with(forms, rows, cov, problem, |f, x, y| y + f * x)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn pair_forms_fma(
+    forms: &mut [[f64; GROUP]],
+    rows: &[[f64; GROUP]],
+    cov: &DMatrix<f64>,
+    problem: &Problem,
+) {
+    pair_forms_with(forms, rows, cov, problem, |f, x, y| f.mul_add(x, y))
+}
+
+#[inline(always)]
+fn pair_forms_with(
+    forms: &mut [[f64; GROUP]],
+    rows: &[[f64; GROUP]],
+    cov: &DMatrix<f64>,
+    problem: &Problem,
+    madd: impl Fn(f64, f64, f64) -> f64,
+) {
+    let (n, p, layout) = (problem.wires(), cov.nrows(), &problem.layout);
+    let cov = cov.as_slice();
+    for i in 0..n {
+        let (si, pi) = (layout.start[i], layout.free[i].len());
+        for k in i..n {
+            let (sk, pk) = (layout.start[k], layout.free[k].len());
+            let mut form = [0.0; GROUP];
+            for v in 0..pk {
+                // `x = (S⁻¹ b_i)` at row `sk + v`: column `si + u` of the column-major
+                // `S⁻¹` scaled by `b_i,u` and added, `u` in order.
+                let mut x = [0.0; GROUP];
+                for u in 0..pi {
+                    let c = cov[(si + u) * p + sk + v];
+                    let b = &rows[i * LOCAL + u];
+                    for (x, &b) in x.iter_mut().zip(b) {
+                        *x = madd(b, c, if u == 0 { 0.0 } else { *x });
+                    }
+                }
+                let b = &rows[k * LOCAL + v];
+                for ((f, &x), &b) in form.iter_mut().zip(&x).zip(b) {
+                    *f = if v == 0 { x * b } else { *f + x * b };
+                }
+            }
+            forms[i * n + k] = form;
         }
     }
 }
