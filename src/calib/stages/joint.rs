@@ -116,10 +116,10 @@ pub(super) fn run(
         cost = new_cost;
         // A last step the data cannot tell from none (the model's decrease below the
         // tolerance, or below `SETTLING` tolerances once the reweighting settles) leaves the
-        // information where it was taken standing for the
-        // estimate it reached: the 1σ and the noise estimate then do not linearise and reduce
-        // the whole problem once more (a quarter of the stage at 1000 poses) for a
-        // difference far below their own uncertainty (`Information::stands_for`).
+        // information where it was taken standing for the estimate it reached: the 1σ and
+        // the noise estimate then do not linearise and reduce the whole problem once more
+        // (a quarter of the stage at 1000 poses) for a difference far below their own
+        // uncertainty (`Information::stands_for`).
         if done
             && (predicted <= t.joint_chi2 || settling && predicted <= SETTLING * t.joint_chi2)
             && let Some(info) = cache.as_mut()
