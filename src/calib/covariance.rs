@@ -167,6 +167,11 @@ impl Information {
             .as_ref()
     }
 
+    /// The covariance once [`Information::covariance`] has computed it.
+    pub(crate) fn computed_covariance(&self) -> Option<&DMatrix<f64>> {
+        self.covariance.as_ref()
+    }
+
     /// The parameters' covariance `S⁻¹` (the pseudo-inverse where `S` is singular: a
     /// direction the data do not fix carries no leverage), computed once.
     pub(crate) fn covariance(&mut self) -> &DMatrix<f64> {

@@ -13,28 +13,106 @@ use nalgebra::{DMatrix, DVector};
 /// The lower Cholesky factor `L` of the symmetric matrix `s` (`S = L Lᵀ`; only the lower
 /// triangle of `s` is read), or `None` where `s` is not positive definite.
 pub fn cholesky(s: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let n = s.nrows();
     let mut l = s.clone();
+    factor_in_place(&mut l).then_some(l)
+}
+
+/// [`cholesky`] into `l`, which holds `s` on entry and its factor on a `true` return (on
+/// `false`, garbage): a caller that factors again and again keeps one buffer instead of
+/// faulting a fresh one in each time.
+///
+/// Left-looking, [`PANEL`] columns at a time: the finished columns are taken out of a
+/// panel sixteen rows at a time, the panel's entries held in registers while the finished
+/// columns stream past (the right-looking order read and wrote the whole trailing matrix
+/// for every column). Every entry still receives its updates one multiply-add at a time,
+/// from the columns in the order they were finished, so the factor is the same to the bit.
+pub fn factor_in_place(l: &mut DMatrix<f64>) -> bool {
+    // Fused multiply-adds where `axpy` uses them, so that every factor is the same.
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the processor supports the features `factor_avx512` is compiled for.
+                return unsafe { factor_avx512(l) };
+            }
+            // SAFETY: the processor supports the features `factor_fma` is compiled for.
+            return unsafe { factor_fma(l) };
+        }
+    }
+    factor_with(l, |f, x, y| y + f * x)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn factor_avx512(l: &mut DMatrix<f64>) -> bool {
+    factor_with(l, |f, x, y| f.mul_add(x, y))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn factor_fma(l: &mut DMatrix<f64>) -> bool {
+    factor_with(l, |f, x, y| f.mul_add(x, y))
+}
+
+/// Columns factored together by [`factor_in_place`].
+const PANEL: usize = 8;
+
+#[inline(always)]
+fn factor_with(l: &mut DMatrix<f64>, madd: impl Fn(f64, f64, f64) -> f64 + Copy) -> bool {
+    let n = l.nrows();
     let a = l.as_mut_slice();
-    // Right-looking: column j is finished, then taken out of the columns to its right.
-    for j in 0..n {
-        let d = a[j * n + j];
-        // Not positive, or not a number: no factor.
-        if !d.is_finite() || d <= 0.0 {
-            return None;
+    for start in (0..n).step_by(PANEL) {
+        let end = (start + PANEL).min(n);
+        let (done, panel) = a.split_at_mut(start * n);
+        // Below the panel's own rows, sixteen rows at a time: the panel's entries in
+        // registers, every finished column taken out in order.
+        let mut first = end;
+        while first < n {
+            let rows = n - first;
+            if rows >= 16 {
+                take_out_rows::<16>(panel, done, n, start, end, first, madd);
+                first += 16;
+            } else if rows >= 8 {
+                take_out_rows::<8>(panel, done, n, start, end, first, madd);
+                first += 8;
+            } else {
+                take_out_rows::<1>(panel, done, n, start, end, first, madd);
+                first += 1;
+            }
         }
-        let d = d.sqrt();
-        let inv = 1.0 / d;
-        a[j * n + j] = d;
-        for v in &mut a[j * n + j + 1..(j + 1) * n] {
-            *v *= inv;
+        // The panel's own rows (its lower triangle), finished column by finished column.
+        for col in done.chunks_exact(n) {
+            for t in start..end {
+                let f = -col[t];
+                let offset = (t - start) * n;
+                for (y, &x) in panel[offset + t..offset + end].iter_mut().zip(&col[t..end]) {
+                    *y = madd(f, x, *y);
+                }
+            }
         }
-        let (done, rest) = a.split_at_mut((j + 1) * n);
-        let col = &done[j * n..];
-        for k in j + 1..n {
-            // A[k.., k] −= L[k, j] · L[k.., j]
-            let f = col[k];
-            axpy(&mut rest[(k - j - 1) * n + k..(k - j) * n], -f, &col[k..n]);
+        // Within the panel: finish a column, then take it out of the panel's later ones.
+        for t in start..end {
+            let column = &mut panel[(t - start) * n..(t - start + 1) * n];
+            let d = column[t];
+            // Not positive, or not a number: no factor.
+            if !d.is_finite() || d <= 0.0 {
+                return false;
+            }
+            let d = d.sqrt();
+            let inv = 1.0 / d;
+            column[t] = d;
+            for v in &mut column[t + 1..] {
+                *v *= inv;
+            }
+            let (finished, later) = panel.split_at_mut((t - start + 1) * n);
+            let col = &finished[(t - start) * n..];
+            for u in t + 1..end {
+                let f = -col[u];
+                let offset = (u - t - 1) * n;
+                for (y, &x) in later[offset + u..offset + n].iter_mut().zip(&col[u..]) {
+                    *y = madd(f, x, *y);
+                }
+            }
         }
     }
     // The strict upper triangle still holds `s`: clear it so `l` is the factor.
@@ -43,7 +121,38 @@ pub fn cholesky(s: &DMatrix<f64>) -> Option<DMatrix<f64>> {
             *v = 0.0;
         }
     }
-    Some(l)
+    true
+}
+
+/// Rows `first..first + R` of the panel's columns `start..end` less every finished
+/// column's part, `A[r, t] −= L[t, j] L[r, j]` for `j` in order.
+#[inline(always)]
+fn take_out_rows<const R: usize>(
+    panel: &mut [f64],
+    done: &[f64],
+    n: usize,
+    start: usize,
+    end: usize,
+    first: usize,
+    madd: impl Fn(f64, f64, f64) -> f64,
+) {
+    let width = end - start;
+    let mut acc = [[0.0; R]; PANEL];
+    for (t, acc) in acc.iter_mut().enumerate().take(width) {
+        acc.copy_from_slice(&panel[t * n + first..t * n + first + R]);
+    }
+    for col in done.chunks_exact(n) {
+        let x: &[f64; R] = col[first..first + R].try_into().expect("R rows");
+        for (t, acc) in acc.iter_mut().enumerate().take(width) {
+            let f = -col[start + t];
+            for (y, &x) in acc.iter_mut().zip(x) {
+                *y = madd(f, x, *y);
+            }
+        }
+    }
+    for (t, acc) in acc.iter().enumerate().take(width) {
+        panel[t * n + first..t * n + first + R].copy_from_slice(acc);
+    }
 }
 
 /// `x` solving `L Lᵀ x = r` for the factor `l` of [`cholesky`].
@@ -169,6 +278,58 @@ mod tests {
         let scale = DVector::from_fn(n, |k, _| 10f64.powi((k % 5) as i32 - 2));
         let m = &a * a.transpose();
         DMatrix::from_fn(n, n, |r, c| m[(r, c)] * scale[r] * scale[c])
+    }
+
+    /// The right-looking factorisation the panels replaced: each column finished, then
+    /// taken out of every column to its right, one `axpy` each.
+    fn right_looking(s: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+        let n = s.nrows();
+        let mut l = s.clone();
+        let a = l.as_mut_slice();
+        for j in 0..n {
+            let d = a[j * n + j];
+            if !d.is_finite() || d <= 0.0 {
+                return None;
+            }
+            let d = d.sqrt();
+            let inv = 1.0 / d;
+            a[j * n + j] = d;
+            for v in &mut a[j * n + j + 1..(j + 1) * n] {
+                *v *= inv;
+            }
+            let (done, rest) = a.split_at_mut((j + 1) * n);
+            let col = &done[j * n..];
+            for k in j + 1..n {
+                let f = col[k];
+                axpy(&mut rest[(k - j - 1) * n + k..(k - j) * n], -f, &col[k..n]);
+            }
+        }
+        for c in 1..n {
+            for v in &mut a[c * n..c * n + c] {
+                *v = 0.0;
+            }
+        }
+        Some(l)
+    }
+
+    #[test]
+    fn the_panel_factor_is_the_right_looking_one_to_the_bit() {
+        // Every shape of panel and of the rows below it: whole and partial panels, blocks
+        // of sixteen, eight and single rows.
+        for n in (1..=41).chain([63, 64, 65, 224, 230]) {
+            let s = spd(n, 100 + n as u64);
+            let panel = cholesky(&s).expect("positive definite");
+            let reference = right_looking(&s).expect("positive definite");
+            let same = panel
+                .iter()
+                .zip(reference.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "n = {n}: the factors differ");
+        }
+        // Not positive definite: refused, as before.
+        let mut s = spd(20, 7);
+        s[(13, 13)] = -1.0;
+        assert!(cholesky(&s).is_none() && right_looking(&s).is_none());
     }
 
     #[test]

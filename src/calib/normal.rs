@@ -737,8 +737,23 @@ pub const RANK_TOLERANCE: f64 = 1e-12;
 /// Minimum-norm solution of `H x = r` for a symmetric positive semi-definite `H`, and
 /// whether `H` was singular (a direction the data does not determine is left unchanged).
 pub fn solve_psd(h: &DMatrix<f64>, r: &DVector<f64>) -> (DVector<f64>, bool) {
-    if let Some(l) = super::dense::cholesky(h) {
-        let x = super::dense::solve(&l, r);
+    solve_psd_in(h, r, &mut DMatrix::zeros(0, 0))
+}
+
+/// [`solve_psd`] with the factor made in `factor`, a buffer kept by a caller that solves
+/// again and again (the same values to the bit).
+pub fn solve_psd_in(
+    h: &DMatrix<f64>,
+    r: &DVector<f64>,
+    factor: &mut DMatrix<f64>,
+) -> (DVector<f64>, bool) {
+    if factor.shape() == h.shape() {
+        factor.copy_from(h);
+    } else {
+        *factor = h.clone();
+    }
+    if super::dense::factor_in_place(factor) {
+        let x = super::dense::solve(factor, r);
         if x.iter().all(|v| v.is_finite()) {
             return (x, false);
         }

@@ -15,10 +15,18 @@ pub(crate) fn threads_for(work: usize) -> usize {
     if work < 4_000_000 {
         return 1;
     }
-    std::thread::available_parallelism()
-        .map(|c| c.get())
-        .unwrap_or(1)
-        .min(8)
+    cores().min(8)
+}
+
+/// The cores this process may use, asked once: the standard library reads the cgroup
+/// files on every call, and a calibration asks a dozen times.
+pub(crate) fn cores() -> usize {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *CORES.get_or_init(|| {
+        std::thread::available_parallelism()
+            .map(|c| c.get())
+            .unwrap_or(1)
+    })
 }
 
 /// The contiguous share of `count` items of thread `t` out of `threads`.

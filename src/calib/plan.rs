@@ -368,9 +368,7 @@ impl CandidatePool {
         // One checker per thread (each owns a tension solver); the poses are drawn in order
         // from the one generator, checked a batch at a time on every core, and taken in
         // draw order: the same candidates whatever the number of cores.
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .clamp(1, MAX_DRAW_THREADS);
+        let threads = crate::calib::parallel::cores().clamp(1, MAX_DRAW_THREADS);
         let mut checkers = vec![checker];
         for _ in 1..threads {
             checkers.push(
@@ -627,9 +625,7 @@ impl<'a> Factors<'a> {
             q = q_rest;
             gain = g_rest;
         }
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .min(items.len());
+        let threads = crate::calib::parallel::cores().min(items.len());
         if threads <= 1 {
             for (b, qb, gb) in items {
                 work(b, qb, gb);

@@ -99,35 +99,18 @@ pub struct Args {
     pub store: Option<PathBuf>,
 }
 
-#[derive(Serialize)]
-struct Json<'a> {
-    report: &'a Summary,
-    profile: String,
+/// What a calibration starts from: the nominal profile, the problem with its samples, and
+/// for a recorded session its own options.
+struct SetUp {
+    nominal: Profile,
+    problem: Problem,
+    journal_options: Option<Options>,
+    from_journal: bool,
 }
 
-pub fn run(args: &Args) -> Result<Output, CliError> {
-    // Where the profile goes is checked before the work: never a device, a FIFO, a link or
-    // an input, and an existing file only with --force.
-    if let Some(out) = &args.out {
-        let samples = format!("--samples {}", args.samples.display());
-        let profile = args
-            .profile
-            .as_ref()
-            .map(|p| format!("--profile {}", p.display()));
-        let mut inputs = vec![(samples.as_str(), args.samples.as_path())];
-        if let (Some(name), Some(path)) = (&profile, &args.profile) {
-            inputs.push((name.as_str(), path.as_path()));
-        }
-        check_output("--out", out, &inputs, args.force)?;
-    }
-    if let Some(root) = &args.store {
-        check_output_dir("--store", root)?;
-    }
-    let bytes = crate::fsutil::read_regular(&args.samples, JOURNAL_LIMIT)
-        .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
-    let text = std::str::from_utf8(&bytes)
-        .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
-    let given = args.profile.as_deref().map(load).transpose()?;
+/// The problem from the samples `text` (a CSV file or a session journal) and the nominal
+/// profile given, if any.
+fn set_up(args: &Args, text: &str, given: Option<Profile>) -> Result<SetUp, CliError> {
     // A session journal (JSON Lines) or a CSV file.
     let from_journal = text.trim_start().starts_with('{');
     let contents = if from_journal {
@@ -139,12 +122,17 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     // reconfiguration, pose σ, stages), as the wizard and `wirecal replay` set it up; the
     // flags given replace parts of it.
     let session = contents.as_ref().filter(|c| recorded(c).sigma.is_some());
-    let (nominal, problem, journal_options) = if let Some(contents) = session {
+    let set_up = if let Some(contents) = session {
         let (nominal, mut problem, options) =
             journal_calibration(contents, given, args.free.as_deref(), args.pose_sigma)
                 .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
         problem.loss = args.loss;
-        (nominal, problem, Some(options))
+        SetUp {
+            nominal,
+            problem,
+            journal_options: Some(options),
+            from_journal,
+        }
     } else {
         // Samples from elsewhere: a CSV file, or a journal of captures only.
         let journal_nominal = contents
@@ -177,8 +165,62 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
             .loss(args.loss)
             .build()
             .map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
-        (nominal, problem, None)
+        SetUp {
+            nominal,
+            problem,
+            journal_options: None,
+            from_journal,
+        }
     };
+    Ok(set_up)
+}
+
+#[derive(Serialize)]
+struct Json<'a> {
+    report: &'a Summary,
+    profile: String,
+}
+
+pub fn run(args: &Args) -> Result<Output, CliError> {
+    // Where the profile goes is checked before the work: never a device, a FIFO, a link or
+    // an input, and an existing file only with --force.
+    if let Some(out) = &args.out {
+        let samples = format!("--samples {}", args.samples.display());
+        let profile = args
+            .profile
+            .as_ref()
+            .map(|p| format!("--profile {}", p.display()));
+        let mut inputs = vec![(samples.as_str(), args.samples.as_path())];
+        if let (Some(name), Some(path)) = (&profile, &args.profile) {
+            inputs.push((name.as_str(), path.as_path()));
+        }
+        check_output("--out", out, &inputs, args.force)?;
+    }
+    if let Some(root) = &args.store {
+        check_output_dir("--store", root)?;
+    }
+    // The samples are read while the nominal profile is parsed, and hashed for the
+    // provenance while they are parsed: the second core is idle until the solve.
+    let (bytes, given) = std::thread::scope(|scope| {
+        let read = scope.spawn(|| crate::fsutil::read_regular(&args.samples, JOURNAL_LIMIT));
+        let given = args.profile.as_deref().map(load).transpose();
+        (read.join().expect("reading the samples panicked"), given)
+    });
+    let bytes = bytes.map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
+    let given = given?;
+    let text = std::str::from_utf8(&bytes)
+        .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
+    let (samples_sha256, set_up) = std::thread::scope(|scope| {
+        let hash = scope.spawn(|| sha256_hex(&bytes));
+        let set_up = set_up(args, text, given);
+        (hash.join().expect("hashing the samples panicked"), set_up)
+    });
+    let SetUp {
+        nominal,
+        problem,
+        journal_options,
+        from_journal,
+    } = set_up?;
     let layout = problem.layout.clone();
     let mut options = journal_options
         .unwrap_or_default()
@@ -209,7 +251,7 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     })?;
     let provenance = Provenance {
         samples: args.samples.display().to_string(),
-        samples_sha256: sha256_hex(&bytes),
+        samples_sha256,
     };
     let label = args.label.as_deref().unwrap_or("calibrated");
     let profile = calibrated_profile(&nominal, &layout, &cal, &provenance, label);

@@ -151,6 +151,11 @@ fn anchor_problem(p: &Profile) -> Option<String> {
 /// The first YAML tag in the document (`!foo 0.05`), as `path: message`. Tags mean nothing in
 /// a profile, and serde would silently read the value under them.
 pub fn tag_problem(text: &str) -> Option<String> {
+    // Every tag (and `%TAG` handle) is written with a `!`: without one the document need not
+    // be parsed a second time (that took as long as reading the profile itself).
+    if !text.contains('!') {
+        return None;
+    }
     let doc: Value = serde_yaml::from_str(text).ok()?;
     find_tag(&doc, "")
 }

@@ -5,9 +5,10 @@ use super::StageRun;
 use crate::calib::bounded::{StepBounds, bounded_step};
 use crate::calib::covariance::{Information, linearised_at};
 use crate::calib::error::{CalibError, kin_error};
-use crate::calib::normal::{back_substitute, solve_psd};
+use crate::calib::normal::{back_substitute, solve_psd_in};
 use crate::calib::params;
 use crate::calib::problem::{self, Estimate};
+use nalgebra::DMatrix;
 
 /// The joint estimator: Levenberg–Marquardt over all free parameters and all poses at once,
 /// pose blocks eliminated by Schur complement, robust loss by reweighting, bounds by a QP.
@@ -37,6 +38,9 @@ pub(super) fn run(
     // The last iteration's decrease, if its step was the plain Gauss–Newton one (accepted at
     // the first try, inside the bounds): only such decreases say how fast the fit converges.
     let mut last_decrease: Option<f64> = None;
+    // The damped system and its factor, kept from try to try and iteration to iteration: a
+    // fresh pair at 32 wires is 800 kB faulted in page by page, a millisecond each time.
+    let (mut damped, mut factor) = (DMatrix::zeros(0, 0), DMatrix::zeros(0, 0));
     for iteration in 1..=options.max_iterations {
         let info = linearised_at(problem, est, cache).map_err(|e| kin_error(problem, e))?;
         let (lin, red) = (&info.lin, &info.red);
@@ -46,11 +50,15 @@ pub(super) fn run(
         // Whether the step accepted is the first one tried, not held by the bounds.
         let mut plain_step = true;
         for _ in 0..options.damping.tries {
-            let mut damped = red.s.clone();
+            if damped.shape() == red.s.shape() {
+                damped.copy_from(&red.s);
+            } else {
+                damped = red.s.clone();
+            }
             for k in 0..damped.nrows() {
                 damped[(k, k)] += lambda * red.s[(k, k)].max(1e-9);
             }
-            let (mut step, _) = solve_psd(&damped, &(-&red.b));
+            let (mut step, _) = solve_psd_in(&damped, &(-&red.b), &mut factor);
             if !bounds.is_empty() && !bounds.satisfied_by(&step) {
                 match bounded_step(&damped, &red.b, &bounds) {
                     Some(s) => step = s,

@@ -68,15 +68,18 @@ pub(crate) fn reweight_by_noise(
     let first_round = noise.rounds;
     loop {
         let info = information(problem, est, cache).map_err(|e| kin_error(problem, e))?;
-        let cov = info.covariance().clone();
+        info.covariance();
         let settled = if apply {
-            noise.update(problem, &info.lin, &info.red, &cov, apply)
+            let cov = info.computed_covariance().expect("computed above");
+            noise.update(problem, &info.lin, &info.red, cov, apply)
         } else {
             // The noise as given: this information is the final one, and the report's
             // identifiability analysis of it runs beside the noise estimate's leverages.
             let p = &*problem;
-            let tallies =
-                info.identifiability_beside(p, |info| Tallies::at(p, &info.lin, &info.red, &cov));
+            let tallies = info.identifiability_beside(p, |info| {
+                let cov = info.computed_covariance().expect("computed above");
+                Tallies::at(p, &info.lin, &info.red, cov)
+            });
             noise.update_from(problem, tallies, apply)
         };
         if !apply {
