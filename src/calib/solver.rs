@@ -218,6 +218,16 @@ impl Solver {
     ) -> Result<Solution, CalibError> {
         drive(problem.clone(), &self.options, observe)
     }
+
+    /// [`Solver::solve`] taking the problem over: a caller done with it is spared copying
+    /// it (every sample's readings and id: a millisecond at 1000 poses, with the freeing).
+    pub fn solve_owned(
+        &self,
+        problem: Problem,
+        observe: &mut dyn FnMut(Event),
+    ) -> Result<Solution, CalibError> {
+        drive(problem, &self.options, observe)
+    }
 }
 
 /// [`Solver::solve`] in one call.

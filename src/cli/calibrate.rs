@@ -12,8 +12,8 @@ use super::{
 use crate::calib::output::{Provenance, calibrated_profile, sha256_hex};
 use crate::calib::samples::read_csv;
 use crate::calib::{
-    CalibError, Event, Layout, Loss, Noise, Options, PoseSigma, Problem, Summary, Termination,
-    solve,
+    CalibError, Event, Layout, Loss, Noise, Options, PoseSigma, Problem, Solver, Summary,
+    Termination,
 };
 use crate::profile::Profile;
 use crate::session::journal::JOURNAL_LIMIT;
@@ -233,12 +233,14 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
     }
     let mut progress = Progress::new("calibrating");
     let limit = options.max_iterations;
-    let cal = solve(&problem, &options, &mut |event| match event {
-        Event::StageStarted(stage) => {
-            progress.relabel(format!("calibrating: {}, iteration", stage.name()))
-        }
-        Event::Iteration(_, it) => progress.update(it.iteration, limit),
-        Event::StageFinished(_) => {}
+    let cal = Solver::new(options).and_then(|solver| {
+        solver.solve_owned(problem, &mut |event| match event {
+            Event::StageStarted(stage) => {
+                progress.relabel(format!("calibrating: {}, iteration", stage.name()))
+            }
+            Event::Iteration(_, it) => progress.update(it.iteration, limit),
+            Event::StageFinished(_) => {}
+        })
     });
     drop(progress);
     let cal = cal.map_err(|e| match e {
