@@ -877,14 +877,14 @@ fn a_profile_with_a_non_finite_value_is_never_written() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The joint stage's last step is usually one the data cannot tell from none; its 1σ then
-/// come from the information where that step was taken, not from a linearisation at the
-/// estimate it reports. They must agree with a fresh one at that estimate to far below
-/// their own uncertainty (a σ from 480 readings is uncertain by about 3 %), yet not to the
-/// bit (which would mean the path was not taken). Measured: 1e-6 relative with plain least
-/// squares; 2.1e-4 with the Huber loss, whose robust weights move with the residuals and
-/// whose last step may be a few tenths of a 1σ (the reweighting's settling rule), 6e-5
-/// before that rule.
+/// The 1σ a joint stage reports are those of the information at the estimate it reports.
+/// Plain least squares stops without stepping once its model says no step would lower the
+/// cost by the tolerance, so they are the ones at the estimate to the bit. With the Huber
+/// loss the reweighting's last tiny step is taken (its settling rule), and the information
+/// before it stands for the estimate it reached: it must agree with a fresh one there to far
+/// below its own uncertainty (a σ from 480 readings is uncertain by about 3 %), yet not to
+/// the bit (which would mean the path was not taken). Measured: 2.1e-4 relative, the robust
+/// weights moving with the residuals.
 #[test]
 fn the_reported_sigma_are_those_at_the_reported_estimate() {
     let truth = shipped_profile("lab-8x4m");
@@ -912,10 +912,14 @@ fn the_reported_sigma_are_those_at_the_reported_estimate() {
             "{}: 1σ off by {worst:e} relative",
             loss.name()
         );
-        assert!(
-            worst > 0.0,
-            "{}: the last linearisation was not reused",
-            loss.name()
-        );
+        if loss == Loss::None {
+            // Gauss–Newton stops where its model says no step would lower the cost by the
+            // tolerance, without stepping: the information is the one at the estimate.
+            assert_eq!(worst, 0.0, "plain: the 1σ are not those at the estimate");
+        } else {
+            // The reweighting's last tiny step is taken, and the information before it
+            // stands for the estimate it reached.
+            assert!(worst > 0.0, "huber: the last linearisation was not reused");
+        }
     }
 }

@@ -49,6 +49,8 @@ pub(super) fn run(
         let mut accepted = None;
         // Whether the step accepted is the first one tried, not held by the bounds.
         let mut plain_step = true;
+        let mut unmoved = false;
+        let tolerance = options.tolerances.joint_chi2.max(1e-12 * cost);
         for _ in 0..options.damping.tries {
             if damped.shape() == red.s.shape() {
                 damped.copy_from(&red.s);
@@ -67,14 +69,27 @@ pub(super) fn run(
                 qp_steps += 1;
                 plain_step = false;
             }
+            // The Gauss–Newton model's decrease of the cost Σz² for this step.
+            let predicted = -2.0 * red.b.dot(&step) - (&red.s * &step).dot(&step);
+            // Converged where it is when even the model's best step, the undamped one, would
+            // lower the cost by less than the tolerance (a damped step lowers it less than
+            // that one, a bounded one no more): taking it would move the estimate by a tiny
+            // fraction of its 1σ, and cost an evaluation of every reading and a step of every
+            // pose. The information just taken is then the one at the estimate. Not at the
+            // first iteration, whose model is the start's.
+            if iteration > 1 && plain_step && predicted <= tolerance {
+                let (best, _) = solve_psd_in(&red.s, &(-&red.b), &mut factor);
+                if -2.0 * red.b.dot(&best) - (&red.s * &best).dot(&best) <= tolerance {
+                    unmoved = true;
+                    break;
+                }
+            }
             let pose_steps = back_substitute(problem, lin, red, &step);
             let mut trial = est.clone();
             params::apply(&mut trial.robot, &problem.layout, step.as_slice());
             for (p, d) in trial.poses.iter_mut().zip(&pose_steps) {
                 *p = p.perturbed(d);
             }
-            // The Gauss–Newton model's decrease of the cost Σz² for this step.
-            let predicted = -2.0 * red.b.dot(&step) - (&red.s * &step).dot(&step);
             match problem::evaluate(problem, &trial, true) {
                 Ok((c, res)) if c < cost || (c == cost && predicted <= 0.0) => {
                     let rho = if predicted > 0.0 {
@@ -95,13 +110,16 @@ pub(super) fn run(
                 }
             }
         }
+        if unmoved {
+            run.converged_unmoved();
+            break;
+        }
         let Some((next, new_cost, step_norm, res, predicted)) = accepted else {
             run.no_improvement();
             break;
         };
         *est = next;
         let t = &options.tolerances;
-        let tolerance = t.joint_chi2.max(1e-12 * cost);
         let decrease = cost - new_cost;
         // A robust loss's reweighting converges linearly: near the optimum each iteration
         // lowers the cost by about the same share `r` of the last one's decrease, and the

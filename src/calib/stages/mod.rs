@@ -189,6 +189,12 @@ impl StageRun<'_> {
         cost <= self.options.tolerances.rounding_cost
     }
 
+    /// The estimate is converged where it is: the model's best step would not lower the cost
+    /// by the tolerance.
+    pub fn converged_unmoved(&mut self) {
+        self.report.termination = Termination::Converged;
+    }
+
     /// No step lowers the cost any further.
     pub fn no_improvement(&mut self) {
         self.report.termination = Termination::NoImprovement;
