@@ -210,8 +210,37 @@ fn information_for<'a>(
             None => (None, None),
         };
         let lin = problem::linearise_reusing(problem, est, lin)?;
-        let red = reduce_reusing(problem, &lin, 0.0, true, red);
-        *cache = Some(Information {
+        *cache = Some(Information::from_linearisation(problem, est, lin, red));
+    }
+    // Just filled if it was not fresh.
+    Ok(cache.as_mut().expect("information cache filled above"))
+}
+
+/// Let `lin`, the linearisation a stage has just taken at its final estimate `est` (the
+/// whole problem's, with the pose priors, as [`problem::linearise`] gives it), be the
+/// information there: the stage-end 1σ would take the same linearisation again, to the
+/// bit. Only for a linearisation of `est` itself, not one that stands for it.
+pub(crate) fn taken_at(
+    problem: &Problem,
+    est: &Estimate,
+    lin: problem::Linearisation,
+    cache: &mut Option<Information>,
+) {
+    let red = cache.take().map(|c| c.red);
+    *cache = Some(Information::from_linearisation(problem, est, lin, red));
+}
+
+impl Information {
+    /// The information at `est` from its linearisation `lin`, reduced into the buffers of
+    /// `spare`.
+    fn from_linearisation(
+        problem: &Problem,
+        est: &Estimate,
+        lin: problem::Linearisation,
+        spare: Option<super::normal::Reduced>,
+    ) -> Information {
+        let red = reduce_reusing(problem, &lin, 0.0, true, spare);
+        Information {
             at: est.clone(),
             stood_for: false,
             lin,
@@ -220,10 +249,8 @@ fn information_for<'a>(
             inverse_factor: None,
             covariance: None,
             identifiability: None,
-        });
+        }
     }
-    // Just filled if it was not fresh.
-    Ok(cache.as_mut().expect("information cache filled above"))
 }
 
 /// [`information`] for a stage that steps from it: a linearisation that stands for `est`

@@ -723,8 +723,8 @@ pub fn back_substitute(
 
 #[inline(never)]
 fn invert6(h: &Matrix6<f64>) -> Matrix6<f64> {
-    match h.cholesky() {
-        Some(c) => c.inverse(),
+    match super::pose_fit::cholesky_inverse(h) {
+        Some(m) => m,
         None => pseudo_inverse(&DMatrix::from_column_slice(6, 6, h.as_slice()))
             .fixed_view::<6, 6>(0, 0)
             .into_owned(),

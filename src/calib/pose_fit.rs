@@ -231,6 +231,71 @@ impl PoseNormal {
 /// operations in the same order (so the steps agree to the bit), without its generic views.
 /// Only the lower triangle of `h` is read.
 pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<f64>> {
+    let l = cholesky6(h)?;
+    // L y = g, then Lᵀ x = y.
+    let mut x = *g;
+    for i in 0..6 {
+        let coeff = x[i] / l[(i, i)];
+        x[i] = coeff;
+        for k in i + 1..6 {
+            x[k] -= coeff * l[(k, i)];
+        }
+    }
+    for i in (0..6).rev() {
+        let mut dot = 0.0;
+        for k in i + 1..6 {
+            dot += l[(k, i)] * x[k];
+        }
+        x[i] = (x[i] - dot) / l[(i, i)];
+    }
+    Some(-x)
+}
+
+/// `H⁻¹` of a pose's 6 × 6 block by Cholesky, `None` where `H` is not positive definite:
+/// nalgebra's `h.cholesky()?.inverse()` (`L Y = I`, then `Lᵀ X = Y`, column by column)
+/// unrolled on the stack, the six columns side by side. Each column takes nalgebra's
+/// operations in nalgebra's order, so the inverse agrees to the bit; every elimination
+/// inverts each pose's block, and nalgebra's generic views took a twentieth of the paper
+/// scenario. Only the lower triangle of `h` is read.
+pub(crate) fn cholesky_inverse(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
+    let l = cholesky6(h)?;
+    // `x[i][c]`: row `i` of column `c`, so one row of all six columns is one loop.
+    let mut x = [[0.0f64; 6]; 6];
+    for (i, row) in x.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    for i in 0..6 {
+        let d = l[(i, i)];
+        let coeff = x[i].map(|v| v / d);
+        x[i] = coeff;
+        for (k, row) in x.iter_mut().enumerate().skip(i + 1) {
+            let f = l[(k, i)];
+            for (v, c) in row.iter_mut().zip(&coeff) {
+                *v -= c * f;
+            }
+        }
+    }
+    for i in (0..6).rev() {
+        let mut dot = [0.0f64; 6];
+        for (k, row) in x.iter().enumerate().skip(i + 1) {
+            let f = l[(k, i)];
+            for (acc, v) in dot.iter_mut().zip(row) {
+                *acc += f * v;
+            }
+        }
+        let d = l[(i, i)];
+        for (v, acc) in x[i].iter_mut().zip(&dot) {
+            *v = (*v - acc) / d;
+        }
+    }
+    Some(Matrix6::from_fn(|r, c| x[r][c]))
+}
+
+/// The lower Cholesky factor of `h` (its lower triangle read; the strict upper triangle of
+/// the result is left as it was), `None` where `h` is not positive definite: nalgebra's
+/// `Cholesky::new`, the same operations in the same order.
+#[inline(always)]
+fn cholesky6(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
     let mut l = *h;
     for j in 0..6 {
         for k in 0..j {
@@ -251,23 +316,7 @@ pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<
             l[(i, j)] /= denom;
         }
     }
-    // L y = g, then Lᵀ x = y.
-    let mut x = *g;
-    for i in 0..6 {
-        let coeff = x[i] / l[(i, i)];
-        x[i] = coeff;
-        for k in i + 1..6 {
-            x[k] -= coeff * l[(k, i)];
-        }
-    }
-    for i in (0..6).rev() {
-        let mut dot = 0.0;
-        for k in i + 1..6 {
-            dot += l[(k, i)] * x[k];
-        }
-        x[i] = (x[i] - dot) / l[(i, i)];
-    }
-    Some(-x)
+    Some(l)
 }
 
 /// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
@@ -331,6 +380,32 @@ mod tests {
         assert!(
             solved > 1000 && refused > 100,
             "{solved} solved, {refused} refused"
+        );
+    }
+
+    #[test]
+    fn cholesky_inverse_is_nalgebras_to_the_bit() {
+        let mut rng = Rng::new(17);
+        let (mut inverted, mut refused) = (0, 0);
+        for k in 0..2000 {
+            let mut h = normal_matrix(&mut rng, 4 + k % 8);
+            if k % 50 == 0 {
+                h[(5, 5)] = -h[(5, 5)];
+            }
+            let ours = cholesky_inverse(&h);
+            let theirs = h.cholesky().map(|c| c.inverse());
+            match (ours, theirs) {
+                (Some(a), Some(b)) => {
+                    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "matrix {k}");
+                    inverted += 1;
+                }
+                (None, None) => refused += 1,
+                (a, b) => panic!("matrix {k}: ours {a:?}, nalgebra's {b:?}"),
+            }
+        }
+        assert!(
+            inverted > 1000 && refused > 100,
+            "{inverted} inverted, {refused} refused"
         );
     }
 }

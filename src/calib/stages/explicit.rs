@@ -2,7 +2,7 @@
 //! measurements, iterated linear regression of the parameters.
 
 use super::{StageRun, linearised_params_cost};
-use crate::calib::covariance::{Information, linearised_at};
+use crate::calib::covariance::{Information, linearised_at, taken_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
 use crate::calib::params;
@@ -82,5 +82,8 @@ pub(super) fn run(
             break;
         }
     }
+    // The last linearisation is the final estimate's (its trial was kept): it is the
+    // information the stage ends with.
+    taken_at(problem, est, lin, cache);
     Ok(())
 }

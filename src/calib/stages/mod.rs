@@ -132,7 +132,7 @@ fn solve_stage(
     };
     match stage {
         Stage::Explicit => explicit::run(&mut run, est, cache)?,
-        Stage::Pose => pose::run(&mut run, est)?,
+        Stage::Pose => pose::run(&mut run, est, cache)?,
         Stage::Loop => loops::run(&mut run, est)?,
         Stage::Joint => joint::run(&mut run, est, cache)?,
     }

@@ -4,6 +4,7 @@
 use nalgebra::Vector6;
 
 use super::{StageRun, linearised_params_cost, params_cost_of};
+use crate::calib::covariance::{Information, taken_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
 use crate::calib::parallel;
@@ -96,7 +97,11 @@ fn refine_pose(
 
 /// Each pose is corrected through the wire Jacobian with its measurement as a prior (six
 /// unknowns per pose), alternating with parameter re-fits, to convergence.
-pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibError> {
+pub(super) fn run(
+    run: &mut StageRun,
+    est: &mut Estimate,
+    cache: &mut Option<Information>,
+) -> Result<(), CalibError> {
     let problem = run.problem;
     let all = vec![true; problem.samples.len()];
     let mut first = Some(first_steps(problem, est)?);
@@ -108,6 +113,8 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
     );
     // Each iteration's linearisation is taken into the rows of the last one.
     let mut spare = None;
+    // Whether `spare` is the linearisation of `est` as it stands (its re-fit was refused).
+    let mut spare_is_est = false;
     for iteration in 1..=run.options.max_iterations {
         let steps = first.take().map(|f| f.steps);
         for j in 0..problem.samples.len() {
@@ -126,7 +133,8 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         let current = linearised_params_cost(problem, est, &lin, &all);
         let mut at_trial = first_steps(problem, &trial)?;
         let refit = params_cost_of(problem, &trial, &all, std::mem::take(&mut at_trial.res));
-        let (readings_cost, res) = if refit.0 <= current.0 {
+        spare_is_est = refit.0 > current.0;
+        let (readings_cost, res) = if !spare_is_est {
             *est = trial;
             first = Some(at_trial);
             refit
@@ -145,6 +153,11 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
         if run.iterated(iteration, new_cost, step_norm, &res, done) {
             break;
         }
+    }
+    // A stage that ends on a refused re-fit ends where its last linearisation was taken:
+    // that is the information it ends with.
+    if spare_is_est && let Some(lin) = spare {
+        taken_at(problem, est, lin, cache);
     }
     Ok(())
 }
