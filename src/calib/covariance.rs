@@ -216,6 +216,19 @@ fn information_for<'a>(
     Ok(cache.as_mut().expect("information cache filled above"))
 }
 
+/// The linearisation at `est` for a stage to step from: the cache's if it holds `est`'s
+/// own (not one standing for it), else taken afresh (the cache is left as it is).
+pub(crate) fn linearisation_at(
+    problem: &Problem,
+    est: &Estimate,
+    cache: &Option<Information>,
+) -> Result<problem::Linearisation, problem::AtSample> {
+    match cache {
+        Some(c) if c.at == *est && !c.stood_for => Ok(c.lin.clone()),
+        _ => problem::linearise(problem, est),
+    }
+}
+
 /// Let `lin`, the linearisation a stage has just taken at its final estimate `est` (the
 /// whole problem's, with the pose priors, as [`problem::linearise`] gives it), be the
 /// information there: the stage-end 1σ would take the same linearisation again, to the

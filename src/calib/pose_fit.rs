@@ -161,19 +161,18 @@ pub(crate) fn pose_step_with_residuals(
     Ok(normal.step(problem, j, pose, with_prior))
 }
 
-/// [`pose_step`] (with the prior) from sample `j`'s rows of a linearisation taken at `pose`
-/// (`rows`, one per wire): the same step to the bit, without evaluating the readings again.
+/// [`pose_step`] (with the prior) from sample `j`'s rows of a linearisation taken at its
+/// pose (`rows`, one per wire, and `prior`, its pose prior there): the same step to the bit,
+/// without evaluating the readings or the prior again.
 pub(crate) fn pose_step_from_rows(
-    problem: &Problem,
-    j: usize,
-    pose: &Pose,
     rows: &[problem::ReadingRow],
+    prior: Option<&problem::PosePrior>,
 ) -> Option<Vector6<f64>> {
     let mut normal = PoseNormal::default();
     for row in rows {
         normal.add(&row.pose, row.z, row.weight);
     }
-    normal.step(problem, j, pose, true)
+    normal.step_with(prior)
 }
 
 /// The normal equations of one pose's Gauss–Newton step, summed reading by reading.
@@ -209,13 +208,23 @@ impl PoseNormal {
 
     /// The step, with sample `j`'s external pose as a prior at `pose` when `with_prior`.
     fn step(
-        mut self,
+        self,
         problem: &Problem,
         j: usize,
         pose: &Pose,
         with_prior: bool,
     ) -> Option<Vector6<f64>> {
-        if with_prior && let Some(pp) = problem::pose_prior(problem, j, pose) {
+        let prior = if with_prior {
+            problem::pose_prior(problem, j, pose)
+        } else {
+            None
+        };
+        self.step_with(prior.as_ref())
+    }
+
+    /// The step with the pose prior `prior`, if any.
+    fn step_with(mut self, prior: Option<&problem::PosePrior>) -> Option<Vector6<f64>> {
+        if let Some(pp) = prior {
             for d in 0..6 {
                 self.h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
                 self.g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];

@@ -3,21 +3,20 @@
 
 use nalgebra::Vector6;
 
-use super::{StageRun, linearised_params_cost, params_cost_of};
-use crate::calib::covariance::{Information, taken_at};
+use super::{StageRun, linearised_params_cost};
+use crate::calib::covariance::{Information, linearisation_at, taken_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
-use crate::calib::parallel;
 use crate::calib::params;
-use crate::calib::pose_fit::{pose_step, pose_step_from_rows, pose_step_with_residuals};
-use crate::calib::problem::{self, Estimate, Problem, READING_WORK, Residuals};
+use crate::calib::pose_fit::{pose_step, pose_step_from_rows};
+use crate::calib::problem::{self, Estimate, Problem};
 
-/// The external-pose part of the cost.
-fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
-    est.poses
+/// The external-pose part of the cost at the estimate `lin` was taken at (from its pose
+/// priors: the terms and order of `problem::cost_of_residuals`).
+fn pose_prior_cost(problem: &Problem, lin: &problem::Linearisation) -> f64 {
+    lin.pose_priors
         .iter()
-        .enumerate()
-        .filter_map(|(j, p)| problem::pose_prior(problem, j, p))
+        .flatten()
         .map(|pp| pp.cost(&problem.loss))
         .sum()
 }
@@ -25,52 +24,21 @@ fn pose_prior_cost(problem: &Problem, est: &Estimate) -> f64 {
 /// Gauss–Newton steps per pose and alternation of Algorithm 2.
 const POSE_STEPS: usize = 3;
 
-/// The first Gauss–Newton step of every pose at `est` (`None` where its normal matrix is
-/// singular) and the reading residuals (m) there. The residuals price `est`; the steps,
-/// if `est` is kept, start the next round of pose corrections, so the readings are
-/// evaluated once for both (the same arithmetic as [`pose_step`] and `problem::residuals`).
-fn first_steps(problem: &Problem, est: &Estimate) -> Result<FirstSteps, CalibError> {
-    let n = problem.wires();
-    let per_sample = |j: usize| {
-        let mut res = vec![0.0; n];
-        pose_step_with_residuals(problem, &est.robot, j, &est.poses[j], true, |i, r| {
-            res[i] = r
-        })
-        .map(|step| (step, res))
-        .map_err(|e| kin_error(problem, (j, e)))
-    };
-    // The first failing sample's error, as a sequential loop would give it.
-    let per_sample: Vec<_> = parallel::map(problem.samples.len(), n * READING_WORK, per_sample)
-        .into_iter()
-        .collect::<Result<_, _>>()?;
-    let (steps, res) = per_sample.into_iter().unzip();
-    Ok(FirstSteps { steps, res })
-}
-
-/// [`first_steps`]' steps at `est` from its linearisation `lin` (no residuals: the
-/// linearisation has priced `est` already).
-fn steps_from(problem: &Problem, est: &Estimate, lin: &problem::Linearisation) -> FirstSteps {
+/// The first Gauss–Newton step of every pose (`None` where its normal matrix is singular)
+/// at the estimate `lin` was taken at, from its rows and pose priors: [`pose_step`] with the
+/// prior, to the bit, without evaluating the readings again.
+fn steps_from(problem: &Problem, lin: &problem::Linearisation) -> Vec<Option<Vector6<f64>>> {
     let n = problem.wires().max(1);
-    let steps = lin
-        .rows
+    lin.rows
         .chunks(n)
-        .enumerate()
-        .map(|(j, rows)| pose_step_from_rows(problem, j, &est.poses[j], rows))
-        .collect();
-    FirstSteps {
-        steps,
-        res: Vec::new(),
-    }
-}
-
-struct FirstSteps {
-    steps: Vec<Option<Vector6<f64>>>,
-    res: Residuals,
+        .zip(&lin.pose_priors)
+        .map(|(rows, prior)| pose_step_from_rows(rows, prior.as_ref()))
+        .collect()
 }
 
 /// Refine one pose by Gauss–Newton on its readings and its external measurement (the prior),
 /// parameters held: the paper's per-pose correction through the wire Jacobian. `first` is
-/// the first step when it is already known (see [`first_steps`]).
+/// the first step when it is already known (see [`steps_from`]).
 fn refine_pose(
     problem: &Problem,
     est: &mut Estimate,
@@ -97,6 +65,12 @@ fn refine_pose(
 
 /// Each pose is corrected through the wire Jacobian with its measurement as a prior (six
 /// unknowns per pose), alternating with parameter re-fits, to convergence.
+///
+/// Every estimate is linearised once: its linearisation prices it, gives the first steps
+/// of the next round of pose corrections if it is kept (a re-fit is linearised as it is
+/// priced), and, for the final estimate, is the information the stage ends with. The
+/// estimate the stage starts from is the information cache's (the stage before ended
+/// there).
 pub(super) fn run(
     run: &mut StageRun,
     est: &mut Estimate,
@@ -104,24 +78,22 @@ pub(super) fn run(
 ) -> Result<(), CalibError> {
     let problem = run.problem;
     let all = vec![true; problem.samples.len()];
-    let mut first = Some(first_steps(problem, est)?);
-    let mut cost = problem::cost_of_residuals(
-        problem,
-        est,
-        &first.as_ref().expect("just computed").res,
-        true,
-    );
-    // Each iteration's linearisation is taken into the rows of the last one.
+    let linearise = |est: &Estimate, spare| {
+        problem::linearise_reusing(problem, est, spare).map_err(|e| kin_error(problem, e))
+    };
+    // `at_est`: the linearisation of `est` as it stands.
+    let mut at_est = linearisation_at(problem, est, cache).map_err(|e| kin_error(problem, e))?;
+    let mut cost =
+        problem::cost_of_residuals(problem, est, &at_est.residuals(problem.wires()), true);
+    let mut first = Some(steps_from(problem, &at_est));
+    // The rows of a linearisation no longer needed, for the next one.
     let mut spare = None;
-    // Whether `spare` is the linearisation of `est` as it stands (its re-fit was refused).
-    let mut spare_is_est = false;
     for iteration in 1..=run.options.max_iterations {
-        let steps = first.take().map(|f| f.steps);
+        let steps = first.take();
         for j in 0..problem.samples.len() {
             refine_pose(problem, est, j, steps.as_ref().map(|s| s[j]))?;
         }
-        let lin = problem::linearise_reusing(problem, est, spare.take())
-            .map_err(|e| kin_error(problem, e))?;
+        let lin = linearise(est, spare.take())?;
         let (h, b) = parameter_system(problem, &lin, |_| true);
         let (step, _) = solve_psd(&h, &(-b));
         let mut trial = est.clone();
@@ -129,23 +101,22 @@ pub(super) fn run(
         // Keep the re-fit only if it helps with the poses as they are (it always should for
         // a Gauss–Newton step on a convex sub-problem; this guards the nonlinearity).
         // The poses have not moved since the linearisation: its residuals price them. The
-        // re-fit is priced by the residuals its first pose steps come with.
+        // re-fit is priced by its own linearisation.
         let current = linearised_params_cost(problem, est, &lin, &all);
-        let mut at_trial = first_steps(problem, &trial)?;
-        let refit = params_cost_of(problem, &trial, &all, std::mem::take(&mut at_trial.res));
-        spare_is_est = refit.0 > current.0;
-        let (readings_cost, res) = if !spare_is_est {
+        let at_trial = linearise(&trial, Some(std::mem::replace(&mut at_est, lin)))?;
+        let refit = linearised_params_cost(problem, &trial, &at_trial, &all);
+        let (readings_cost, res) = if refit.0 <= current.0 {
             *est = trial;
-            first = Some(at_trial);
+            spare = Some(std::mem::replace(&mut at_est, at_trial));
             refit
         } else {
-            // The next round of pose corrections starts where this linearisation was
-            // taken: its rows give the first steps.
-            first = Some(steps_from(problem, est, &lin));
+            // The next round of pose corrections starts where this iteration's
+            // linearisation was taken (`at_est` now).
+            spare = Some(at_trial);
             current
         };
-        spare = Some(lin);
-        let new_cost = readings_cost + pose_prior_cost(problem, est);
+        first = Some(steps_from(problem, &at_est));
+        let new_cost = readings_cost + pose_prior_cost(problem, &at_est);
         let step_norm = step.norm();
         let stalled = cost - new_cost <= run.options.tolerances.pose_stall * cost;
         let done = run.converged(cost, new_cost, step_norm) || stalled;
@@ -154,10 +125,6 @@ pub(super) fn run(
             break;
         }
     }
-    // A stage that ends on a refused re-fit ends where its last linearisation was taken:
-    // that is the information it ends with.
-    if spare_is_est && let Some(lin) = spare {
-        taken_at(problem, est, lin, cache);
-    }
+    taken_at(problem, est, at_est, cache);
     Ok(())
 }
