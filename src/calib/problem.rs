@@ -647,6 +647,12 @@ pub(crate) fn cost_of_residuals(
             }
         }
     }
+    plus_param_priors(problem, est, total)
+}
+
+/// `total` with the parameter priors' terms at `est` added, one by one, in parameter
+/// order (the last terms of [`cost`]).
+pub(crate) fn plus_param_priors(problem: &Problem, est: &Estimate, mut total: f64) -> f64 {
     let dev = problem.deviation(&est.robot);
     for (s, d) in problem.priors.iter().zip(&dev) {
         if let Some(s) = s {

@@ -70,12 +70,11 @@ pub(super) fn run(
                 .notes
                 .push("regression matrix singular: minimum-norm steps".into());
         }
-        let mut trial = est.clone();
-        params::apply(&mut trial.robot, &problem.layout, step.as_slice());
-        lin = linearise(&trial, Some(lin))?;
-        let (new_cost, res) = linearised_params_cost(problem, &trial, &lin, &with_external);
+        // Every step is taken (the regression has no line search): the estimate moves.
+        params::apply(&mut est.robot, &problem.layout, step.as_slice());
+        lin = linearise(est, Some(lin))?;
+        let (new_cost, res) = linearised_params_cost(problem, est, &lin, &with_external);
         let step_norm = step.norm();
-        *est = trial;
         let done = run.converged(cost, new_cost, step_norm);
         cost = new_cost;
         if run.iterated(iteration, new_cost, step_norm, &res, done) {

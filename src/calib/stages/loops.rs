@@ -177,7 +177,9 @@ fn placed_and_priced(
         res.push(out.iter().map(|row| row.residual).collect());
     }
     if !refused {
-        let c = problem::cost_of_residuals(problem, trial, &res, false);
+        // `problem::cost_of_residuals` without pose priors: the readings' terms are
+        // `so_far`, summed in its order.
+        let c = problem::plus_param_priors(problem, trial, so_far);
         if c <= cost {
             // The loop closures' objective has no pose priors (the external poses only fix
             // the frame afterwards): the iterations neither reduce nor price with them.

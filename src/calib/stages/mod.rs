@@ -252,13 +252,25 @@ pub(super) fn params_cost_of(
             }
         }
     }
-    let dev = problem.deviation(&est.robot);
-    for (s, d) in problem.priors.iter().zip(&dev) {
-        if let Some(s) = s {
-            total += (d / s).powi(2);
+    (problem::plus_param_priors(problem, est, total), res)
+}
+
+/// [`linearised_params_cost`]'s cost alone, from the rows (no residuals are collected).
+pub(crate) fn linearised_cost(
+    problem: &Problem,
+    est: &Estimate,
+    lin: &problem::Linearisation,
+    include: &[bool],
+) -> f64 {
+    let mut total = 0.0;
+    for (j, rows) in lin.rows.chunks(problem.wires().max(1)).enumerate() {
+        if include[j] {
+            for (i, row) in rows.iter().enumerate() {
+                total += problem.loss.cost(row.residual / problem.length_sigma[i]);
+            }
         }
     }
-    (total, res)
+    problem::plus_param_priors(problem, est, total)
 }
 
 fn parameter_table(

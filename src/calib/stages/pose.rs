@@ -3,7 +3,7 @@
 
 use nalgebra::Vector6;
 
-use super::{StageRun, linearised_params_cost};
+use super::{StageRun, linearised_cost};
 use crate::calib::covariance::{Information, linearisation_at, taken_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
@@ -102,10 +102,10 @@ pub(super) fn run(
         // a Gauss–Newton step on a convex sub-problem; this guards the nonlinearity).
         // The poses have not moved since the linearisation: its residuals price them. The
         // re-fit is priced by its own linearisation.
-        let current = linearised_params_cost(problem, est, &lin, &all);
+        let current = linearised_cost(problem, est, &lin, &all);
         let at_trial = linearise(&trial, Some(std::mem::replace(&mut at_est, lin)))?;
-        let refit = linearised_params_cost(problem, &trial, &at_trial, &all);
-        let (readings_cost, res) = if refit.0 <= current.0 {
+        let refit = linearised_cost(problem, &trial, &at_trial, &all);
+        let readings_cost = if refit <= current {
             *est = trial;
             spare = Some(std::mem::replace(&mut at_est, at_trial));
             refit
@@ -115,6 +115,7 @@ pub(super) fn run(
             spare = Some(at_trial);
             current
         };
+        let res = at_est.residuals(problem.wires());
         first = Some(steps_from(problem, &at_est));
         let new_cost = readings_cost + pose_prior_cost(problem, &at_est);
         let step_norm = step.norm();
