@@ -306,3 +306,30 @@ fn nominal_value(w: &crate::model::Wire, local: usize) -> f64 {
         _ => w.offset,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The explicit and pose stages hand their last linearisation to the information cache
+    /// instead of taking it again: what they leave there must be the information a fresh
+    /// linearisation at their final estimate gives, to the bit.
+    #[test]
+    fn the_information_a_stage_ends_with_is_that_of_its_estimate() {
+        let (problem, start) = crate::calib::normal::tests::lab_problem();
+        let options = Options::default();
+        for stage in [Stage::Explicit, Stage::Pose] {
+            let mut est = start.clone();
+            let mut cache = None;
+            information(&problem, &est, &mut cache).unwrap();
+            run_stage(&problem, &mut est, stage, &options, &mut cache, &mut |_| {}).unwrap();
+            assert_ne!(est, start, "{stage:?} moved nothing");
+            let ended = cache.as_ref().expect("the stage ends with its information");
+            let mut none = None;
+            let fresh = information(&problem, &est, &mut none).unwrap();
+            // Compared whole (a failure would print 80 × 80 numbers).
+            assert!(ended.red.s == fresh.red.s, "{stage:?}: another S");
+            assert!(ended.red.b == fresh.red.b, "{stage:?}: another gradient");
+        }
+    }
+}
