@@ -11,8 +11,8 @@ use crate::calib::params;
 use crate::calib::pose_fit::{pose_step, pose_step_from_rows};
 use crate::calib::problem::{self, Estimate, Problem};
 
-/// The external-pose part of the cost at the estimate `lin` was taken at (from its pose
-/// priors: the terms and order of `problem::cost_of_residuals`).
+/// The external-pose part of the cost at the estimate `lin` was taken at, from its pose
+/// priors (the priors at the estimate's poses, in sample order: the same sum).
 fn pose_prior_cost(problem: &Problem, lin: &problem::Linearisation) -> f64 {
     lin.pose_priors
         .iter()
