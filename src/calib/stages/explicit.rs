@@ -2,7 +2,7 @@
 //! measurements, iterated linear regression of the parameters.
 
 use super::{StageRun, linearised_params_cost};
-use crate::calib::covariance::{Information, linearised_at};
+use crate::calib::covariance::{Information, linearised_at, taken_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
 use crate::calib::params;
@@ -70,17 +70,19 @@ pub(super) fn run(
                 .notes
                 .push("regression matrix singular: minimum-norm steps".into());
         }
-        let mut trial = est.clone();
-        params::apply(&mut trial.robot, &problem.layout, step.as_slice());
-        lin = linearise(&trial, Some(lin))?;
-        let (new_cost, res) = linearised_params_cost(problem, &trial, &lin, &with_external);
+        // Every step is taken (the regression has no line search): the estimate moves.
+        params::apply(&mut est.robot, &problem.layout, step.as_slice());
+        lin = linearise(est, Some(lin))?;
+        let (new_cost, res) = linearised_params_cost(problem, est, &lin, &with_external);
         let step_norm = step.norm();
-        *est = trial;
         let done = run.converged(cost, new_cost, step_norm);
         cost = new_cost;
         if run.iterated(iteration, new_cost, step_norm, &res, done) {
             break;
         }
     }
+    // The last linearisation is the final estimate's (its trial was kept): it is the
+    // information the stage ends with.
+    taken_at(problem, est, lin, cache);
     Ok(())
 }

@@ -135,7 +135,7 @@ fn solve_stage(
     };
     match stage {
         Stage::Explicit => explicit::run(&mut run, est, cache)?,
-        Stage::Pose => pose::run(&mut run, est)?,
+        Stage::Pose => pose::run(&mut run, est, cache)?,
         Stage::Loop => loops::run(&mut run, est)?,
         Stage::Joint => joint::run(&mut run, est, cache)?,
     }
@@ -261,13 +261,25 @@ pub(super) fn params_cost_of(
             }
         }
     }
-    let dev = problem.deviation(&est.robot);
-    for (s, d) in problem.priors.iter().zip(&dev) {
-        if let Some(s) = s {
-            total += (d / s).powi(2);
+    (problem::plus_param_priors(problem, est, total), res)
+}
+
+/// [`linearised_params_cost`]'s cost alone, from the rows (no residuals are collected).
+pub(crate) fn linearised_cost(
+    problem: &Problem,
+    est: &Estimate,
+    lin: &problem::Linearisation,
+    include: &[bool],
+) -> f64 {
+    let mut total = 0.0;
+    for (j, rows) in lin.rows.chunks(problem.wires().max(1)).enumerate() {
+        if include[j] {
+            for (i, row) in rows.iter().enumerate() {
+                total += problem.loss.cost(row.residual / problem.length_sigma[i]);
+            }
         }
     }
-    (total, res)
+    problem::plus_param_priors(problem, est, total)
 }
 
 fn parameter_table(
@@ -301,5 +313,32 @@ fn nominal_value(w: &crate::model::Wire, local: usize) -> f64 {
         6 | 7 => 0.0,
         8 => w.radius,
         _ => w.offset,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The explicit and pose stages hand their last linearisation to the information cache
+    /// instead of taking it again: what they leave there must be the information a fresh
+    /// linearisation at their final estimate gives, to the bit.
+    #[test]
+    fn the_information_a_stage_ends_with_is_that_of_its_estimate() {
+        let (problem, start) = crate::calib::normal::tests::lab_problem();
+        let options = Options::default();
+        for stage in [Stage::Explicit, Stage::Pose] {
+            let mut est = start.clone();
+            let mut cache = None;
+            information(&problem, &est, &mut cache).unwrap();
+            run_stage(&problem, &mut est, stage, &options, &mut cache, &mut |_| {}).unwrap();
+            assert_ne!(est, start, "{stage:?} moved nothing");
+            let ended = cache.as_ref().expect("the stage ends with its information");
+            let mut none = None;
+            let fresh = information(&problem, &est, &mut none).unwrap();
+            // Compared whole (a failure would print 80 × 80 numbers).
+            assert!(ended.red.s == fresh.red.s, "{stage:?}: another S");
+            assert!(ended.red.b == fresh.red.b, "{stage:?}: another gradient");
+        }
     }
 }
