@@ -54,6 +54,7 @@ median() {
 : >"$work/wirecal.times"
 : >"$work/is.times"
 : >"$work/ds.times"
+: >"$work/timer.times"
 load_before=$(cut -d' ' -f1 /proc/loadavg)
 i=0
 while [ "$i" -lt "$runs" ]; do
@@ -65,13 +66,18 @@ while [ "$i" -lt "$runs" ]; do
         >>"$work/is.times"
     timed "$work/ds.txt" "$work/joint" "$work/ceres.txt" DENSE_SCHUR "$threads" \
         >>"$work/ds.times"
+    # The timer's own cost (the two `date` processes, about 2 ms here), measured on the
+    # shell's `true` and taken off every figure: left in, it would count a larger share
+    # of the faster program's time.
+    timed /dev/null true >>"$work/timer.times"
     i=$((i + 1))
 done
 load_after=$(cut -d' ' -f1 /proc/loadavg)
 
-w=$(median <"$work/wirecal.times")
-is=$(median <"$work/is.times")
-ds=$(median <"$work/ds.times")
+timer=$(median <"$work/timer.times")
+w=$(median <"$work/wirecal.times" | awk "{ print \$1 - $timer }")
+is=$(median <"$work/is.times" | awk "{ print \$1 - $timer }")
+ds=$(median <"$work/ds.times" | awk "{ print \$1 - $timer }")
 
 # Both must reach the same anchors (and the truth, within the noise).
 python3 - "$work" <<'EOF'
@@ -91,7 +97,7 @@ err = max(abs(a - b) for u, v in zip(ours, truth) for a, b in zip(u, v))
 print(f"  anchors, wirecal vs the truth: largest error {err * 1e3:.3f} mm")
 EOF
 grep '^summary' "$work/is.txt" "$work/ds.txt" | sed 's/^/  /'
-printf '%s\n' "$wires wires x $poses poses, median of $runs runs, load $load_before -> $load_after ($threads cores):"
+printf '%s\n' "$wires wires x $poses poses, median of $runs runs, load $load_before -> $load_after ($threads cores), the timer's $(awk "BEGIN { printf \"%.1f\", $timer * 1e3 }") ms taken off:"
 printf '  wirecal calibrate --stages joint   %6.3f s\n' "$w"
 printf '  Ceres ITERATIVE_SCHUR              %6.3f s   (%.2fx wirecal)\n' "$is" "$(awk "BEGIN { print $is / $w }")"
 printf '  Ceres DENSE_SCHUR                  %6.3f s   (%.2fx wirecal)\n' "$ds" "$(awk "BEGIN { print $ds / $w }")"
