@@ -206,10 +206,11 @@ pub fn run(args: &Args) -> Result<Output, CliError> {
         let given = args.profile.as_deref().map(load).transpose();
         (read.join().expect("reading the samples panicked"), given)
     });
+    // The samples' errors first, as when they were read before the profile.
     let bytes = bytes.map_err(|e| CliError::input(format!("{}: {e}", args.samples.display())))?;
-    let given = given?;
     let text = std::str::from_utf8(&bytes)
         .map_err(|_| CliError::input(format!("{}: not UTF-8 text", args.samples.display())))?;
+    let given = given?;
     let (samples_sha256, set_up) = std::thread::scope(|scope| {
         let hash = scope.spawn(|| sha256_hex(&bytes));
         let set_up = set_up(args, text, given);

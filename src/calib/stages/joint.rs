@@ -75,8 +75,12 @@ pub(super) fn run(
             // lower the cost by less than the tolerance (a damped step lowers it less than
             // that one, a bounded one no more): taking it would move the estimate by a tiny
             // fraction of its 1σ, and cost an evaluation of every reading and a step of every
-            // pose. The information just taken is then the one at the estimate. Not at the
-            // first iteration, whose model is the start's.
+            // pose. The information just taken is then the one at the estimate. With a
+            // robust loss the model is the reweighted one, which lies above the robust cost
+            // (the weights majorise it): the step would lower the cost by at least this
+            // much, and near the optimum by about as much, as the old test of the decrease
+            // taken (`decrease <= tolerance`) allowed. Never at the first iteration: every
+            // stage, and every round of the noise's reweighting, takes one step.
             if iteration > 1 && plain_step && predicted <= tolerance {
                 let (best, _) = solve_psd_in(&red.s, &(-&red.b), &mut factor);
                 if -2.0 * red.b.dot(&best) - (&red.s * &best).dot(&best) <= tolerance {
