@@ -142,8 +142,21 @@ pub(crate) fn pose_step_with_residuals(
     j: usize,
     pose: &Pose,
     with_prior: bool,
-    mut residual: impl FnMut(usize, f64),
+    residual: impl FnMut(usize, f64),
 ) -> Result<Option<Vector6<f64>>, KinematicsError> {
+    let normal = pose_normal(problem, robot, j, pose, residual)?;
+    Ok(normal.step(problem, j, pose, with_prior))
+}
+
+/// The normal equations of sample `j`'s readings at `pose` (without the prior), each
+/// reading's residual handed to `residual` as it is evaluated.
+fn pose_normal(
+    problem: &Problem,
+    robot: &Robot,
+    j: usize,
+    pose: &Pose,
+    mut residual: impl FnMut(usize, f64),
+) -> Result<PoseNormal, KinematicsError> {
     let sample = &problem.samples[j];
     let readings = &sample.readings;
     let mut normal = PoseNormal::default();
@@ -158,7 +171,50 @@ pub(crate) fn pose_step_with_residuals(
         // The same products as `problem::linearise`'s rows.
         normal.add(&(pose_row * inv), z, problem.loss.weight(z));
     }
-    Ok(normal.step(problem, j, pose, with_prior))
+    Ok(normal)
+}
+
+/// Poses solved side by side: the Gauss–Newton steps of this many poses are interleaved.
+/// One pose's step is a chain of dependent square roots and divisions that leaves the
+/// core mostly waiting; independent poses fill the wait.
+pub(crate) const SIDE_BY_SIDE: usize = 4;
+
+/// The next Gauss–Newton steps of up to [`SIDE_BY_SIDE`] poses at once: `pose_step` of
+/// each `(j, pose)`, to the bit (`Err` where the readings cannot be evaluated), with the
+/// samples' external poses as priors when `with_prior`.
+pub(crate) fn pose_steps(
+    problem: &Problem,
+    robot: &Robot,
+    poses: &[(usize, Pose)],
+    with_prior: bool,
+    steps: &mut Vec<Result<Option<Vector6<f64>>, KinematicsError>>,
+) {
+    assert!(
+        poses.len() <= SIDE_BY_SIDE,
+        "at most {SIDE_BY_SIDE} poses at once"
+    );
+    steps.clear();
+    let mut h = [Matrix6::identity(); SIDE_BY_SIDE];
+    let mut g = [Vector6::zeros(); SIDE_BY_SIDE];
+    for (lane, (j, pose)) in poses.iter().enumerate() {
+        match pose_normal(problem, robot, *j, pose, |_, _| {}) {
+            Ok(normal) => {
+                let prior = if with_prior {
+                    problem::pose_prior(problem, *j, pose)
+                } else {
+                    None
+                };
+                (h[lane], g[lane]) = normal.with_prior(prior.as_ref());
+                steps.push(Ok(None));
+            }
+            Err(e) => steps.push(Err(e)),
+        }
+    }
+    for (out, step) in steps.iter_mut().zip(newton_steps(&h, &g)) {
+        if let Ok(s) = out {
+            *s = step;
+        }
+    }
 }
 
 /// [`pose_step`] (with the prior) from sample `j`'s rows of a linearisation taken at its
@@ -223,28 +279,36 @@ impl PoseNormal {
     }
 
     /// The step with the pose prior `prior`, if any.
-    fn step_with(mut self, prior: Option<&problem::PosePrior>) -> Option<Vector6<f64>> {
+    fn step_with(self, prior: Option<&problem::PosePrior>) -> Option<Vector6<f64>> {
+        let (h, g) = self.with_prior(prior);
+        newton_step(&h, &g)
+    }
+
+    /// The normal matrix and gradient with the pose prior `prior`, if any.
+    fn with_prior(mut self, prior: Option<&problem::PosePrior>) -> (Matrix6<f64>, Vector6<f64>) {
         if let Some(pp) = prior {
             for d in 0..6 {
                 self.h[(d, d)] += pp.weight[d] * pp.inv_sigma[d] * pp.inv_sigma[d];
                 self.g[d] += pp.weight[d] * pp.inv_sigma[d] * pp.z[d];
             }
         }
-        newton_step(&self.h, &self.g)
+        (self.h, self.g)
     }
 }
 
 /// The Gauss–Newton step `−H⁻¹ g` of a pose's 6 × 6 normal equations by Cholesky, `None`
 /// where `H` is not positive definite. Placing poses solves thousands of these per
-/// calibration: this is nalgebra's `h.cholesky()?.solve(g)` unrolled on the stack, the same
-/// operations in the same order (so the steps agree to the bit), without its generic views.
-/// Only the lower triangle of `h` is read.
+/// calibration: nalgebra's `h.cholesky()?.solve(g)` unrolled on the stack (its operations in
+/// its order), except that each division by a pivot is a product with its reciprocal. The
+/// divider is the bottleneck of pose placement: this takes 6 divisions instead of 27, and
+/// agrees with nalgebra to a few units in the last place. Only the lower triangle of `h` is
+/// read.
 pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<f64>> {
-    let l = cholesky6(h)?;
+    let (l, inv) = cholesky6(h)?;
     // L y = g, then Lᵀ x = y.
     let mut x = *g;
     for i in 0..6 {
-        let coeff = x[i] / l[(i, i)];
+        let coeff = x[i] * inv[i];
         x[i] = coeff;
         for k in i + 1..6 {
             x[k] -= coeff * l[(k, i)];
@@ -255,27 +319,27 @@ pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<
         for k in i + 1..6 {
             dot += l[(k, i)] * x[k];
         }
-        x[i] = (x[i] - dot) / l[(i, i)];
+        x[i] = (x[i] - dot) * inv[i];
     }
     Some(-x)
 }
 
 /// `H⁻¹` of a pose's 6 × 6 block by Cholesky, `None` where `H` is not positive definite:
 /// nalgebra's `h.cholesky()?.inverse()` (`L Y = I`, then `Lᵀ X = Y`, column by column)
-/// unrolled on the stack, the six columns side by side. Each column takes nalgebra's
-/// operations in nalgebra's order, so the inverse agrees to the bit; every elimination
+/// unrolled on the stack, the six columns side by side, each division by a pivot a product
+/// with its reciprocal (6 divisions instead of 87; see [`newton_step`]). Every elimination
 /// inverts each pose's block, and nalgebra's generic views took a twentieth of the paper
 /// scenario. Only the lower triangle of `h` is read.
 pub(crate) fn cholesky_inverse(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
-    let l = cholesky6(h)?;
+    let (l, inv) = cholesky6(h)?;
     // `x[i][c]`: row `i` of column `c`, so one row of all six columns is one loop.
     let mut x = [[0.0f64; 6]; 6];
     for (i, row) in x.iter_mut().enumerate() {
         row[i] = 1.0;
     }
     for i in 0..6 {
-        let d = l[(i, i)];
-        let coeff = x[i].map(|v| v / d);
+        let d = inv[i];
+        let coeff = x[i].map(|v| v * d);
         x[i] = coeff;
         for (k, row) in x.iter_mut().enumerate().skip(i + 1) {
             let f = l[(k, i)];
@@ -292,20 +356,22 @@ pub(crate) fn cholesky_inverse(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
                 *acc += f * v;
             }
         }
-        let d = l[(i, i)];
+        let d = inv[i];
         for (v, acc) in x[i].iter_mut().zip(&dot) {
-            *v = (*v - acc) / d;
+            *v = (*v - acc) * d;
         }
     }
     Some(Matrix6::from_fn(|r, c| x[r][c]))
 }
 
 /// The lower Cholesky factor of `h` (its lower triangle read; the strict upper triangle of
-/// the result is left as it was), `None` where `h` is not positive definite: nalgebra's
-/// `Cholesky::new`, the same operations in the same order.
+/// the result is left as it was) and the reciprocals of its diagonal, `None` where `h` is
+/// not positive definite: nalgebra's `Cholesky::new`, the same operations in the same order
+/// but for the column's division by its pivot, a product with the reciprocal.
 #[inline(always)]
-fn cholesky6(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
+fn cholesky6(h: &Matrix6<f64>) -> Option<(Matrix6<f64>, [f64; 6])> {
     let mut l = *h;
+    let mut inv = [0.0; 6];
     for j in 0..6 {
         for k in 0..j {
             let factor = l[(j, k)];
@@ -321,11 +387,131 @@ fn cholesky6(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
         }
         let denom = diag.sqrt();
         l[(j, j)] = denom;
+        inv[j] = 1.0 / denom;
         for i in j + 1..6 {
-            l[(i, j)] /= denom;
+            l[(i, j)] *= inv[j];
         }
     }
-    Some(l)
+    Some((l, inv))
+}
+
+/// [`newton_step`] of [`SIDE_BY_SIDE`] systems at once, lane by lane the same operations
+/// in the same order (so each step agrees with [`newton_step`] to the bit), interleaved:
+/// the innermost loops run over the systems, whose chains of square roots and divisions
+/// are independent.
+fn newton_steps(
+    h: &[Matrix6<f64>; SIDE_BY_SIDE],
+    g: &[Vector6<f64>; SIDE_BY_SIDE],
+) -> [Option<Vector6<f64>>; SIDE_BY_SIDE] {
+    const N: usize = SIDE_BY_SIDE;
+    // `l[r][c][lane]`, the lower triangle.
+    let mut l = [[[0.0f64; N]; 6]; 6];
+    for (lane, h) in h.iter().enumerate() {
+        for c in 0..6 {
+            for r in c..6 {
+                l[r][c][lane] = h[(r, c)];
+            }
+        }
+    }
+    let mut inv = [[0.0f64; N]; 6];
+    let mut definite = [true; N];
+    for j in 0..6 {
+        for k in 0..j {
+            let factor = l[j][k];
+            for row in &mut l[j..] {
+                let column = row[k];
+                for lane in 0..N {
+                    row[j][lane] -= factor[lane] * column[lane];
+                }
+            }
+        }
+        for lane in 0..N {
+            let diag = l[j][j][lane];
+            // As in `cholesky6`; a lane that fails goes on with NaN and is dropped below.
+            definite[lane] &= diag.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater);
+            let denom = diag.sqrt();
+            l[j][j][lane] = denom;
+            inv[j][lane] = 1.0 / denom;
+        }
+        let pivot = inv[j];
+        for row in &mut l[j + 1..] {
+            for lane in 0..N {
+                row[j][lane] *= pivot[lane];
+            }
+        }
+    }
+    let mut x = [[0.0f64; N]; 6];
+    for (lane, g) in g.iter().enumerate() {
+        for i in 0..6 {
+            x[i][lane] = g[i];
+        }
+    }
+    for i in 0..6 {
+        for lane in 0..N {
+            x[i][lane] *= inv[i][lane];
+        }
+        for k in i + 1..6 {
+            for lane in 0..N {
+                x[k][lane] -= x[i][lane] * l[k][i][lane];
+            }
+        }
+    }
+    for i in (0..6).rev() {
+        let mut dot = [0.0f64; N];
+        for k in i + 1..6 {
+            for lane in 0..N {
+                dot[lane] += l[k][i][lane] * x[k][lane];
+            }
+        }
+        for lane in 0..N {
+            x[i][lane] = (x[i][lane] - dot[lane]) * inv[i][lane];
+        }
+    }
+    std::array::from_fn(|lane| definite[lane].then(|| -Vector6::from_fn(|i, _| x[i][lane])))
+}
+
+/// [`place_pose`] for several samples, [`SIDE_BY_SIDE`] at a time with their steps
+/// interleaved (see [`pose_steps`]): `(j, start)` in, each placement to the bit as
+/// [`place_pose`] gives it.
+pub(crate) fn place_poses(
+    problem: &Problem,
+    robot: &Robot,
+    starts: &[(usize, Pose)],
+) -> Vec<Option<Pose>> {
+    let mut placed = vec![None; starts.len()];
+    // The poses still stepping, as (index in `starts`, sample, pose).
+    let (mut active, mut still) = (Vec::new(), Vec::new());
+    let (mut at, mut steps) = (Vec::new(), Vec::new());
+    for (g, group) in starts.chunks(SIDE_BY_SIDE).enumerate() {
+        active.clear();
+        active.extend(
+            group
+                .iter()
+                .enumerate()
+                .map(|(k, &(j, pose))| (g * SIDE_BY_SIDE + k, j, pose)),
+        );
+        for _ in 0..8 {
+            if active.is_empty() {
+                break;
+            }
+            at.clear();
+            at.extend(active.iter().map(|&(_, j, p)| (j, p)));
+            pose_steps(problem, robot, &at, false, &mut steps);
+            still.clear();
+            for (&(k, j, pose), step) in active.iter().zip(&steps) {
+                // A reading that cannot be evaluated or a singular system: not placed.
+                let Ok(Some(step)) = step else { continue };
+                let pose = pose.perturbed(step);
+                if step.norm() < 1e-9 * (1.0 + pose.position.norm()) {
+                    placed[k] = Some(pose);
+                } else {
+                    still.push((k, j, pose));
+                }
+            }
+            std::mem::swap(&mut active, &mut still);
+        }
+    }
+    placed
 }
 
 /// Forward kinematics from a nearby pose by plain Gauss–Newton on the readings: after a small
@@ -362,12 +548,19 @@ mod tests {
         h
     }
 
+    /// `h` in full from its lower triangle (all the factorisations read).
+    fn symmetric(h: &Matrix6<f64>) -> Matrix6<f64> {
+        Matrix6::from_fn(|r, c| if r >= c { h[(r, c)] } else { h[(c, r)] })
+    }
+
     #[test]
-    fn newton_step_is_nalgebras_cholesky_solve_to_the_bit() {
+    fn newton_step_solves_as_well_as_nalgebras_cholesky_and_refuses_alike() {
         let mut rng = Rng::new(16);
         let (mut solved, mut refused) = (0, 0);
+        let mut worst = [0.0f64; 2];
         for k in 0..2000 {
-            let mut h = normal_matrix(&mut rng, 4 + k % 8);
+            let rows = 4 + k % 8;
+            let mut h = normal_matrix(&mut rng, rows);
             if k % 50 == 0 {
                 // Indefinite: a negative pivot somewhere down the factorisation.
                 h[(5, 5)] = -h[(5, 5)];
@@ -377,14 +570,26 @@ mod tests {
             let theirs = h.cholesky().map(|c| -c.solve(&g));
             match (ours, theirs) {
                 (Some(a), Some(b)) => {
-                    let bits = |v: Vector6<f64>| v.map(f64::to_bits);
-                    assert_eq!(bits(a), bits(b), "matrix {k}");
+                    // The backward error ‖H x + g‖ / (‖H‖ ‖x‖ + ‖g‖): ours beside theirs.
+                    let full = symmetric(&h);
+                    let backward = |x: &Vector6<f64>| {
+                        (full * x + g).norm() / (full.norm() * x.norm() + g.norm())
+                    };
+                    worst[0] = worst[0].max(backward(&a));
+                    worst[1] = worst[1].max(backward(&b));
                     solved += 1;
                 }
                 (None, None) => refused += 1,
+                // Fewer than six rows: singular, its last pivots are rounding, and their
+                // sign is any rounding's (a pose seen by fewer than six wires).
+                _ if rows < 6 => {}
                 (a, b) => panic!("matrix {k}: ours {a:?}, nalgebra's {b:?}"),
             }
         }
+        assert!(
+            worst[0] <= 1e-15 && worst[0] <= 4.0 * worst[1],
+            "backward errors {worst:?}"
+        );
         // Both outcomes were exercised: positive definite and not.
         assert!(
             solved > 1000 && refused > 100,
@@ -393,25 +598,96 @@ mod tests {
     }
 
     #[test]
-    fn cholesky_inverse_is_nalgebras_to_the_bit() {
+    fn the_interleaved_steps_are_each_one_alone_to_the_bit() {
+        let mut rng = Rng::new(18);
+        for k in 0..500 {
+            let mut h: [Matrix6<f64>; SIDE_BY_SIDE] =
+                std::array::from_fn(|lane| normal_matrix(&mut rng, 4 + (k + lane) % 8));
+            if k % 7 == 0 {
+                h[k % SIDE_BY_SIDE][(4, 4)] = -1.0;
+            }
+            let g: [Vector6<f64>; SIDE_BY_SIDE] =
+                std::array::from_fn(|_| Vector6::from_fn(|_, _| rng.normal()));
+            let together = newton_steps(&h, &g);
+            for lane in 0..SIDE_BY_SIDE {
+                let alone = newton_step(&h[lane], &g[lane]);
+                assert_eq!(
+                    together[lane].map(|v| v.map(f64::to_bits)),
+                    alone.map(|v| v.map(f64::to_bits)),
+                    "set {k}, lane {lane}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn poses_placed_and_stepped_side_by_side_are_each_alone_to_the_bit() {
+        // The readings' own robot (noise 1 mm): Gauss–Newton settles in a few steps.
+        let (problem, est) = crate::calib::normal::tests::lab_problem();
+        let mut rng = Rng::new(19);
+        // Starts a few millimetres and milliradians off, some far off (a metre: more steps
+        // than the others in their group, or none that settle).
+        let starts: Vec<(usize, Pose)> = est
+            .poses
+            .iter()
+            .enumerate()
+            .map(|(j, p)| {
+                let size = if j % 37 == 0 { 1.0 } else { 3e-3 };
+                (
+                    j,
+                    p.perturbed(&Vector6::from_fn(|_, _| rng.normal() * size)),
+                )
+            })
+            .collect();
+        let together = place_poses(&problem, &problem.nominal, &starts);
+        let mut placed = 0;
+        for (&(j, start), together) in starts.iter().zip(&together) {
+            let alone = place_pose(&problem, &problem.nominal, j, &start);
+            assert_eq!(together, &alone, "sample {j}");
+            placed += usize::from(alone.is_some());
+        }
+        assert!(placed > 250, "{placed} placed");
+        for with_prior in [false, true] {
+            for group in starts.chunks(3) {
+                let mut steps = Vec::new();
+                pose_steps(&problem, &problem.nominal, group, with_prior, &mut steps);
+                for ((j, pose), step) in group.iter().zip(&steps) {
+                    let alone = pose_step(&problem, &problem.nominal, *j, pose, with_prior);
+                    assert_eq!(step.as_ref().ok(), alone.as_ref().ok(), "sample {j}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn cholesky_inverse_inverts_as_well_as_nalgebras_and_refuses_alike() {
         let mut rng = Rng::new(17);
         let (mut inverted, mut refused) = (0, 0);
+        // ‖H X − I‖ summed over the matrices, ours and nalgebra's (it grows with the
+        // condition number, up to 1e12 here, for any inverse).
+        let mut residual = [0.0f64; 2];
         for k in 0..2000 {
-            let mut h = normal_matrix(&mut rng, 4 + k % 8);
+            let rows = 4 + k % 8;
+            let mut h = normal_matrix(&mut rng, rows);
             if k % 50 == 0 {
                 h[(5, 5)] = -h[(5, 5)];
             }
             let ours = cholesky_inverse(&h);
             let theirs = h.cholesky().map(|c| c.inverse());
             match (ours, theirs) {
-                (Some(a), Some(b)) => {
-                    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "matrix {k}");
+                (Some(a), Some(b)) if rows >= 6 => {
+                    let full = symmetric(&h);
+                    residual[0] += (full * a - Matrix6::identity()).norm();
+                    residual[1] += (full * b - Matrix6::identity()).norm();
                     inverted += 1;
                 }
                 (None, None) => refused += 1,
+                // Singular (see the test above): either outcome.
+                _ if rows < 6 => {}
                 (a, b) => panic!("matrix {k}: ours {a:?}, nalgebra's {b:?}"),
             }
         }
+        assert!(residual[0] <= 2.0 * residual[1], "residuals {residual:?}");
         assert!(
             inverted > 1000 && refused > 100,
             "{inverted} inverted, {refused} refused"

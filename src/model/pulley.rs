@@ -100,10 +100,13 @@ fn wrap(wire: &Wire, b_world: &Vector3<f64>) -> Result<Wrap, Singularity> {
         return Err(Singularity::OnSwivelAxis);
     }
     // With a point anchor the swivel is irrelevant; pick k1 so the state stays finite.
+    // Quotients by one value are products with its reciprocal, here and below: the divider
+    // is what a pose placement waits for (five divisions fewer a wire, at a unit in the
+    // last place).
     let u_hat = if on_axis {
         wire.axis_frame().0
     } else {
-        u / rho
+        u * (1.0 / rho)
     };
     let d = rho - r;
     let c2 = d * d + h * h;
@@ -114,8 +117,9 @@ fn wrap(wire: &Wire, b_world: &Vector3<f64>) -> Result<Wrap, Singularity> {
     }
     let l = l2.sqrt();
     // φ = atan2(h, d) + acos(r / c); its cosine and sine follow without trigonometry.
-    let cos_phi = (d * r - h * l) / c2;
-    let sin_phi = (h * r + d * l) / c2;
+    let inv_c2 = 1.0 / c2;
+    let cos_phi = (d * r - h * l) * inv_c2;
+    let sin_phi = (h * r + d * l) * inv_c2;
     Ok(Wrap {
         span,
         u_hat,
@@ -153,7 +157,7 @@ pub fn wire_state(wire: &Wire, b_world: &Vector3<f64>) -> Result<WireState, Sing
         free_length: w.free_length,
         wrap,
         tangent,
-        direction: (b_world - tangent) / w.free_length,
+        direction: (b_world - tangent) * (1.0 / w.free_length),
         span: w.span,
         plane_normal: e.cross(&w.u_hat),
         h: w.h,
@@ -178,7 +182,7 @@ pub(crate) fn wire_length_direction(
     b_world: &Vector3<f64>,
 ) -> Result<(f64, Vector3<f64>), Singularity> {
     let w = wrap(wire, b_world)?;
-    let direction = (b_world - w.tangent(wire)) / w.free_length;
+    let direction = (b_world - w.tangent(wire)) * (1.0 / w.free_length);
     Ok((w.length(wire.radius), direction))
 }
 

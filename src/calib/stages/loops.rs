@@ -8,7 +8,7 @@ use nalgebra::{DVector, Vector6};
 
 use crate::calib::normal::{back_substitute, reduce_reusing, solve_psd};
 use crate::calib::params;
-use crate::calib::pose_fit::{fk_pose, place_pose};
+use crate::calib::pose_fit::{SIDE_BY_SIDE, fk_pose, place_poses};
 use crate::calib::problem::{self, Estimate, Linearisation, Problem, Residuals};
 use crate::calib::report::Gauge;
 use crate::model::{Pose, Robot};
@@ -22,8 +22,10 @@ use crate::model::{Pose, Robot};
 pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibError> {
     let problem = run.problem;
     let mut failed: Vec<String> = Vec::new();
-    for j in 0..problem.samples.len() {
-        match placed(problem, est, j) {
+    let starts: Vec<(usize, Pose)> = est.poses.iter().copied().enumerate().collect();
+    let placements = place_poses(problem, &est.robot, &starts);
+    for (j, placement) in placements.into_iter().enumerate() {
+        match placed_or_not(problem, &est.robot, j, &est.poses[j], placement) {
             Ok(p) => est.poses[j] = p,
             Err(reason) => failed.push(format!("{}: {reason}", problem.samples[j].id)),
         }
@@ -124,14 +126,16 @@ pub(super) fn run(run: &mut StageRun, est: &mut Estimate) -> Result<(), CalibErr
     Ok(())
 }
 
-/// Sample `j`'s pose on `est`'s robot, placed from its current pose.
-fn placed(problem: &Problem, est: &Estimate, j: usize) -> Result<Pose, String> {
-    placed_from(problem, &est.robot, j, &est.poses[j])
-}
-
-/// Sample `j`'s pose on `robot`, placed from `start`.
-fn placed_from(problem: &Problem, robot: &Robot, j: usize, start: &Pose) -> Result<Pose, String> {
-    place_pose(problem, robot, j, start)
+/// Sample `j`'s pose on `robot` from `start`: its Gauss–Newton `placement` ([`place_poses`])
+/// or, where that did not settle, forward kinematics.
+fn placed_or_not(
+    problem: &Problem,
+    robot: &Robot,
+    j: usize,
+    start: &Pose,
+    placement: Option<Pose>,
+) -> Result<Pose, String> {
+    placement
         .or_else(|| fk_pose(problem, robot, j, Some(start)).ok())
         .ok_or_else(|| "forward kinematics cannot place this pose".to_owned())
 }
@@ -157,24 +161,37 @@ fn placed_and_priced(
     let mut res = Vec::with_capacity(problem.samples.len());
     let mut so_far = 0.0;
     let mut refused = false;
-    for (j, out) in rows.chunks_mut(n.max(1)).enumerate() {
-        let start = trial.poses[j].perturbed(&predicted(j));
-        if let Ok(p) = placed_from(problem, &trial.robot, j, &start) {
-            trial.poses[j] = p;
+    // The poses are placed a few side by side (their Gauss–Newton steps interleave), then
+    // priced one by one in order.
+    let mut group = Vec::with_capacity(SIDE_BY_SIDE);
+    'groups: for (g, outs) in rows.chunks_mut(n.max(1) * SIDE_BY_SIDE).enumerate() {
+        let first = g * SIDE_BY_SIDE;
+        group.clear();
+        group.extend(
+            (first..first + outs.len() / n.max(1))
+                .map(|j| (j, trial.poses[j].perturbed(&predicted(j)))),
+        );
+        let placements = place_poses(problem, &trial.robot, &group);
+        for ((&(j, start), placement), out) in
+            group.iter().zip(placements).zip(outs.chunks_mut(n.max(1)))
+        {
+            if let Ok(p) = placed_or_not(problem, &trial.robot, j, &start, placement) {
+                trial.poses[j] = p;
+            }
+            if problem::linearise_sample(problem, trial, j, out).is_err() {
+                refused = true;
+                break 'groups;
+            }
+            // The terms of `problem::cost_of_residuals`, in its order.
+            for (i, row) in out.iter().enumerate() {
+                so_far += problem.loss.cost(row.residual / problem.length_sigma[i]);
+            }
+            if so_far > cost {
+                refused = true;
+                break 'groups;
+            }
+            res.push(out.iter().map(|row| row.residual).collect());
         }
-        if problem::linearise_sample(problem, trial, j, out).is_err() {
-            refused = true;
-            break;
-        }
-        // The terms of `problem::cost_of_residuals`, in its order.
-        for (i, row) in out.iter().enumerate() {
-            so_far += problem.loss.cost(row.residual / problem.length_sigma[i]);
-        }
-        if so_far > cost {
-            refused = true;
-            break;
-        }
-        res.push(out.iter().map(|row| row.residual).collect());
     }
     if !refused {
         // `problem::cost_of_residuals` without pose priors: the readings' terms are

@@ -8,7 +8,7 @@ use crate::calib::covariance::{Information, linearisation_at, taken_at};
 use crate::calib::error::{CalibError, kin_error};
 use crate::calib::normal::{parameter_system, solve_psd};
 use crate::calib::params;
-use crate::calib::pose_fit::{pose_step, pose_step_from_rows};
+use crate::calib::pose_fit::{SIDE_BY_SIDE, pose_step_from_rows, pose_steps};
 use crate::calib::problem::{self, Estimate, Problem};
 
 /// The external-pose part of the cost at the estimate `lin` was taken at, from its pose
@@ -36,28 +36,61 @@ fn steps_from(problem: &Problem, lin: &problem::Linearisation) -> Vec<Option<Vec
         .collect()
 }
 
-/// Refine one pose by Gauss–Newton on its readings and its external measurement (the prior),
-/// parameters held: the paper's per-pose correction through the wire Jacobian. `first` is
-/// the first step when it is already known (see [`steps_from`]).
-fn refine_pose(
+/// Refine every pose by Gauss–Newton on its readings and its external measurement (the
+/// prior), parameters held: the paper's per-pose correction through the wire Jacobian, up to
+/// [`POSE_STEPS`] steps a pose. `first` holds each pose's first step when it is already known
+/// (see [`steps_from`]). The poses go [`SIDE_BY_SIDE`] at a time with their steps
+/// interleaved; each pose takes the steps it would take alone, to the bit, and a pose whose
+/// readings cannot be evaluated fails the stage (the first such pose in sample order).
+fn refine_poses(
     problem: &Problem,
     est: &mut Estimate,
-    j: usize,
-    first: Option<Option<Vector6<f64>>>,
+    first: Option<Vec<Option<Vector6<f64>>>>,
 ) -> Result<(), CalibError> {
-    let mut first = first;
-    for _ in 0..POSE_STEPS {
-        let step = match first.take() {
-            Some(step) => step,
-            None => pose_step(problem, &est.robot, j, &est.poses[j], true)
-                .map_err(|e| kin_error(problem, (j, e)))?,
-        };
-        let Some(step) = step else {
-            return Ok(());
-        };
-        est.poses[j] = est.poses[j].perturbed(&step);
-        if step.norm() < 1e-12 {
-            break;
+    let samples = problem.samples.len();
+    for group in (0..samples).step_by(SIDE_BY_SIDE) {
+        let lanes: Vec<usize> = (group..(group + SIDE_BY_SIDE).min(samples)).collect();
+        // The poses still stepping, and the first failure of each lane.
+        let mut active: Vec<usize> = lanes.clone();
+        let mut failed: Vec<Option<crate::model::KinematicsError>> = vec![None; lanes.len()];
+        let (mut at, mut computed) = (Vec::new(), Vec::new());
+        for s in 0..POSE_STEPS {
+            if active.is_empty() {
+                break;
+            }
+            let known = s == 0 && first.is_some();
+            if !known {
+                at.clear();
+                at.extend(active.iter().map(|&j| (j, est.poses[j])));
+                pose_steps(problem, &est.robot, &at, true, &mut computed);
+            }
+            let mut still = Vec::with_capacity(active.len());
+            for (k, &j) in active.iter().enumerate() {
+                let step = if known {
+                    first.as_ref().and_then(|f| f[j])
+                } else {
+                    match &computed[k] {
+                        Ok(step) => *step,
+                        Err(e) => {
+                            failed[j - group] = Some(e.clone());
+                            continue;
+                        }
+                    }
+                };
+                let Some(step) = step else { continue };
+                est.poses[j] = est.poses[j].perturbed(&step);
+                if step.norm() >= 1e-12 {
+                    still.push(j);
+                }
+            }
+            active = still;
+        }
+        if let Some((k, e)) = failed
+            .into_iter()
+            .enumerate()
+            .find_map(|(k, e)| e.map(|e| (k, e)))
+        {
+            return Err(kin_error(problem, (group + k, e)));
         }
     }
     Ok(())
@@ -89,10 +122,7 @@ pub(super) fn run(
     // The rows of a linearisation no longer needed, for the next one.
     let mut spare = None;
     for iteration in 1..=run.options.max_iterations {
-        let steps = first.take();
-        for j in 0..problem.samples.len() {
-            refine_pose(problem, est, j, steps.as_ref().map(|s| s[j]))?;
-        }
+        refine_poses(problem, est, first.take())?;
         let lin = linearise(est, spare.take())?;
         let (h, b) = parameter_system(problem, &lin, |_| true);
         let (step, _) = solve_psd(&h, &(-b));
