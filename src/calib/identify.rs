@@ -180,19 +180,7 @@ fn spectrum(scaled: &DMatrix<f64>, scaled_inverse: Option<&DMatrix<f64>>) -> (Ve
             super::dense::solve_columns(l, q);
         }
     };
-    // Largest: power iteration (the scaled matrix has unit diagonal, so λ_max ∈ [1, P]).
-    let mut x = nalgebra::DVector::<f64>::from_element(p, 1.0 / (p as f64).sqrt());
-    let mut largest = 0.0;
-    for _ in 0..100 {
-        let y = scaled * &x;
-        let next = y.norm();
-        x = y / next.max(f64::MIN_POSITIVE);
-        if (next - largest).abs() <= 1e-10 * next {
-            largest = next;
-            break;
-        }
-        largest = next;
-    }
+    let largest = largest_eigenvalue(scaled);
     // Smallest: block inverse iteration, then Rayleigh–Ritz.
     let block = (2 * SMALLEST).min(p);
     let mut diag: Vec<usize> = (0..p).collect();
@@ -214,6 +202,121 @@ fn spectrum(scaled: &DMatrix<f64>, scaled_inverse: Option<&DMatrix<f64>>) -> (Ve
     let mut values = vec![largest.sqrt()];
     values.extend(small.into_iter().skip(block - SMALLEST.min(block)));
     (values, false)
+}
+
+/// The largest eigenvalue of the symmetric positive semi-definite `m`, by Lanczos with full
+/// reorthogonalisation: the largest Ritz value of the Krylov space of a fixed start vector,
+/// until its residual is below 1e-10 of it (its error is then about the square of that).
+/// Power iteration, which this replaces, had not settled after its 100 products on the
+/// information of 32 wires × 1000 poses (the top of the spectrum is clustered: it was 0.8 %
+/// low there); Lanczos settles in about 56.
+fn largest_eigenvalue(m: &DMatrix<f64>) -> f64 {
+    let p = m.nrows();
+    if p == 0 {
+        return 0.0;
+    }
+    let steps = p.min(160);
+    // Not a multiple of any vector a symmetric geometry singles out.
+    let mut v = nalgebra::DVector::from_fn(p, |r, _| 1.0 + 1e-3 * ((r * 7) % 17) as f64);
+    v /= v.norm();
+    let mut basis: Vec<nalgebra::DVector<f64>> = Vec::with_capacity(steps);
+    let (mut alpha, mut beta): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let mut w = nalgebra::DVector::zeros(p);
+    let mut theta = 0.0;
+    for k in 0..steps {
+        m.mul_to(&v, &mut w);
+        alpha.push(v.dot(&w));
+        basis.push(v);
+        // Gram–Schmidt against the whole basis, twice ("twice is enough"): the Ritz values
+        // then do not repeat as they would with the three-term recurrence alone.
+        for _ in 0..2 {
+            for b in &basis {
+                let c = b.dot(&w);
+                w.axpy(-c, b, 1.0);
+            }
+        }
+        let norm = w.norm();
+        let scale = alpha.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+        let exhausted = norm <= f64::EPSILON * scale;
+        if k % 2 == 1 || exhausted || k + 1 == steps {
+            let (top, last) = tridiagonal_top(&alpha, &beta);
+            theta = top;
+            // ‖m y − θ y‖ for the Ritz vector y: the next off-diagonal times the vector's
+            // last component.
+            if exhausted || norm * last <= 1e-10 * theta.abs() {
+                return theta.max(0.0);
+            }
+        }
+        beta.push(norm);
+        v = &w / norm;
+    }
+    theta.max(0.0)
+}
+
+/// The largest eigenvalue of the symmetric tridiagonal matrix with diagonal `alpha` and
+/// off-diagonal `beta`, and the magnitude of the last component of its unit eigenvector:
+/// bisection on Sturm counts, then inverse iteration just above it (where `θ I − T` is
+/// positive definite, so the tridiagonal elimination needs no pivoting). O(n) each.
+fn tridiagonal_top(alpha: &[f64], beta: &[f64]) -> (f64, f64) {
+    let n = alpha.len();
+    let off = |i: usize| if i < beta.len() { beta[i].abs() } else { 0.0 };
+    // Gershgorin bounds.
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (i, &a) in alpha.iter().enumerate() {
+        let r = off(i) + if i > 0 { off(i - 1) } else { 0.0 };
+        lo = lo.min(a - r);
+        hi = hi.max(a + r);
+    }
+    // Eigenvalues below `x` (the negative pivots of T − x I).
+    let below = |x: f64| {
+        let mut count = 0;
+        let mut d = 1.0;
+        for i in 0..n {
+            let b2 = if i > 0 { beta[i - 1] * beta[i - 1] } else { 0.0 };
+            d = alpha[i] - x - if i > 0 { b2 / d } else { 0.0 };
+            if d == 0.0 {
+                d = -f64::MIN_POSITIVE;
+            }
+            count += usize::from(d < 0.0);
+        }
+        count
+    };
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if mid <= lo || mid >= hi {
+            break;
+        }
+        if below(mid) == n {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    let theta = hi;
+    // (σ I − T) x = b twice, σ a little above θ, from b = 1: the eigenvector's direction.
+    let sigma = theta + 1e-10 * theta.abs().max(f64::MIN_POSITIVE);
+    let mut x = vec![1.0; n];
+    let (mut diag, mut rhs) = (vec![0.0; n], vec![0.0; n]);
+    for _ in 0..2 {
+        for i in 0..n {
+            let a = sigma - alpha[i];
+            if i == 0 {
+                diag[0] = a;
+                rhs[0] = x[0];
+            } else {
+                let l = -beta[i - 1] / diag[i - 1];
+                diag[i] = a + l * beta[i - 1];
+                rhs[i] = x[i] - l * rhs[i - 1];
+            }
+        }
+        x[n - 1] = rhs[n - 1] / diag[n - 1];
+        for i in (0..n - 1).rev() {
+            x[i] = (rhs[i] + beta[i] * x[i + 1]) / diag[i];
+        }
+        let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+        x.iter_mut().for_each(|v| *v /= norm);
+    }
+    (theta, x[n - 1].abs())
 }
 
 /// The eigenpairs of the scaled information below `threshold` (relative to the largest
@@ -360,6 +463,71 @@ fn join_groups(groups: &[String]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `Q diag(λ) Qᵀ` with a random orthogonal `Q`.
+    fn with_spectrum(lambda: &[f64], rng: &mut crate::rng::Rng) -> DMatrix<f64> {
+        let p = lambda.len();
+        let q = DMatrix::from_fn(p, p, |_, _| rng.normal()).qr().q();
+        &q * DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(lambda)) * q.transpose()
+    }
+
+    #[test]
+    fn the_tridiagonal_top_is_the_dense_decompositions() {
+        let mut rng = crate::rng::Rng::new(29);
+        for n in [1, 2, 3, 10, 57] {
+            let alpha: Vec<f64> = (0..n).map(|_| rng.uniform(0.0, 5.0)).collect();
+            let beta: Vec<f64> = (1..n).map(|_| rng.uniform(0.01, 1.0)).collect();
+            let t = DMatrix::from_fn(n, n, |r, c| match r.abs_diff(c) {
+                0 => alpha[r],
+                1 => beta[r.min(c)],
+                _ => 0.0,
+            });
+            let eig = t.symmetric_eigen();
+            let top = eig.eigenvalues.imax();
+            let (theta, last) = tridiagonal_top(&alpha, &beta);
+            assert!((theta - eig.eigenvalues[top]).abs() <= 1e-13 * theta.abs(), "n {n}");
+            let exact = eig.eigenvectors[(n - 1, top)].abs();
+            assert!((last - exact).abs() <= 1e-8, "n {n}: {last} against {exact}");
+        }
+    }
+
+    #[test]
+    fn lanczos_finds_the_largest_eigenvalue_of_clustered_repeated_and_singular_spectra() {
+        let mut rng = crate::rng::Rng::new(23);
+        let spectra: Vec<Vec<f64>> = vec![
+            // Clustered at the top, as the information of many wires is.
+            (0..224)
+                .map(|k| 6.6 - 0.01 * k as f64 - 3.0 * (k >= 20) as u8 as f64)
+                .map(|v: f64| v.max(1e-6))
+                .collect(),
+            // The top one three times over.
+            (0..150)
+                .map(|k| if k < 3 { 5.0 } else { 4.0 * (k as f64 / 150.0) })
+                .collect(),
+            // Singular, and spread over decades.
+            (0..97)
+                .map(|k| {
+                    if k % 5 == 0 {
+                        0.0
+                    } else {
+                        10f64.powf(-(k as f64) / 10.0)
+                    }
+                })
+                .collect(),
+            vec![2.5],
+            vec![1.0, 1.0],
+        ];
+        for (n, lambda) in spectra.iter().enumerate() {
+            let m = with_spectrum(lambda, &mut rng);
+            let exact = m.clone().symmetric_eigenvalues().max();
+            let ours = largest_eigenvalue(&m);
+            assert!(
+                (ours - exact).abs() <= 1e-12 * exact,
+                "spectrum {n}: {ours} against {exact}"
+            );
+        }
+        assert_eq!(largest_eigenvalue(&DMatrix::zeros(0, 0)), 0.0);
+    }
     use crate::rng::Rng;
 
     /// A large scaled information matrix (unit diagonal) with a spread of eigenvalues: every
