@@ -145,7 +145,7 @@ const FULL_SPECTRUM: usize = 96;
 const SMALLEST: usize = 8;
 
 /// Singular values of the scaled whitened Jacobian, largest first, and whether they are all
-/// of them. Beyond [`FULL_SPECTRUM`] parameters only the largest (power iteration) and the
+/// of them. Beyond [`FULL_SPECTRUM`] parameters only the largest (Lanczos) and the
 /// [`SMALLEST`] smallest (block inverse iteration on the Cholesky factor) are computed: that
 /// is what the condition number and the weak directions need, at a fraction of the cost of
 /// a full eigendecomposition.
@@ -272,7 +272,11 @@ fn tridiagonal_top(alpha: &[f64], beta: &[f64]) -> (f64, f64) {
         let mut count = 0;
         let mut d = 1.0;
         for i in 0..n {
-            let b2 = if i > 0 { beta[i - 1] * beta[i - 1] } else { 0.0 };
+            let b2 = if i > 0 {
+                beta[i - 1] * beta[i - 1]
+            } else {
+                0.0
+            };
             d = alpha[i] - x - if i > 0 { b2 / d } else { 0.0 };
             if d == 0.0 {
                 d = -f64::MIN_POSITIVE;
@@ -485,9 +489,15 @@ mod tests {
             let eig = t.symmetric_eigen();
             let top = eig.eigenvalues.imax();
             let (theta, last) = tridiagonal_top(&alpha, &beta);
-            assert!((theta - eig.eigenvalues[top]).abs() <= 1e-13 * theta.abs(), "n {n}");
+            assert!(
+                (theta - eig.eigenvalues[top]).abs() <= 1e-13 * theta.abs(),
+                "n {n}"
+            );
             let exact = eig.eigenvectors[(n - 1, top)].abs();
-            assert!((last - exact).abs() <= 1e-8, "n {n}: {last} against {exact}");
+            assert!(
+                (last - exact).abs() <= 1e-8,
+                "n {n}: {last} against {exact}"
+            );
         }
     }
 
@@ -561,11 +571,11 @@ mod tests {
             .collect();
         exact.sort_by(|a, b| b.total_cmp(a));
         assert_eq!(from_factor.len(), from_inverse.len());
-        // The largest comes from the same power iteration both ways (which stops at 100
-        // steps, within 1e-5 here); the smallest few, both ways, against the full
-        // decomposition, to well below the digits the report prints.
+        // The largest comes from the same Lanczos iteration both ways (to about 1e-12
+        // here); the smallest few, both ways, against the full decomposition, to well below
+        // the digits the report prints.
         assert_eq!(from_factor[0], from_inverse[0]);
-        assert!((from_factor[0] - exact[0]).abs() <= 1e-5 * exact[0]);
+        assert!((from_factor[0] - exact[0]).abs() <= 1e-11 * exact[0]);
         let smallest = &exact[p - SMALLEST..];
         assert!(smallest[SMALLEST - 1] < 1e-3 * exact[0], "{smallest:?}");
         for ((a, b), e) in from_factor[1..]

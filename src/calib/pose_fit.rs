@@ -640,21 +640,42 @@ mod tests {
             })
             .collect();
         let together = place_poses(&problem, &problem.nominal, &starts);
+        let bits = |p: &Option<Pose>| {
+            p.map(|p| {
+                let r = p.rotation.matrix().map(f64::to_bits);
+                (p.position.map(f64::to_bits), r)
+            })
+        };
         let mut placed = 0;
         for (&(j, start), together) in starts.iter().zip(&together) {
             let alone = place_pose(&problem, &problem.nominal, j, &start);
-            assert_eq!(together, &alone, "sample {j}");
+            assert_eq!(bits(together), bits(&alone), "sample {j}");
             placed += usize::from(alone.is_some());
         }
         assert!(placed > 250, "{placed} placed");
+        // Every group size, and a pose whose readings cannot be evaluated (the platform on a
+        // wire's anchor) among others.
+        let mut odd = starts.clone();
+        let wire = &problem.nominal.wires[0];
+        odd[5].1.position = wire.anchor - odd[5].1.rotation * wire.attachment;
+        let step_bits = |s: &Result<Option<Vector6<f64>>, KinematicsError>| {
+            s.as_ref()
+                .map(|s| s.map(|v| v.map(f64::to_bits)))
+                .map_err(|e| e.to_string())
+        };
         for with_prior in [false, true] {
-            for group in starts.chunks(3) {
+            for size in 1..=SIDE_BY_SIDE {
                 let mut steps = Vec::new();
-                pose_steps(&problem, &problem.nominal, group, with_prior, &mut steps);
-                for ((j, pose), step) in group.iter().zip(&steps) {
-                    let alone = pose_step(&problem, &problem.nominal, *j, pose, with_prior);
-                    assert_eq!(step.as_ref().ok(), alone.as_ref().ok(), "sample {j}");
+                let mut failed = 0;
+                for group in odd.chunks(size) {
+                    pose_steps(&problem, &problem.nominal, group, with_prior, &mut steps);
+                    for ((j, pose), step) in group.iter().zip(&steps) {
+                        let alone = pose_step(&problem, &problem.nominal, *j, pose, with_prior);
+                        assert_eq!(step_bits(step), step_bits(&alone), "sample {j}");
+                        failed += usize::from(alone.is_err());
+                    }
                 }
+                assert_eq!(failed, 1, "the pose on the anchor fails");
             }
         }
     }

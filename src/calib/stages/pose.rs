@@ -41,7 +41,9 @@ fn steps_from(problem: &Problem, lin: &problem::Linearisation) -> Vec<Option<Vec
 /// [`POSE_STEPS`] steps a pose. `first` holds each pose's first step when it is already known
 /// (see [`steps_from`]). The poses go [`SIDE_BY_SIDE`] at a time with their steps
 /// interleaved; each pose takes the steps it would take alone, to the bit, and a pose whose
-/// readings cannot be evaluated fails the stage (the first such pose in sample order).
+/// readings cannot be evaluated fails the stage (the first such pose in sample order; the
+/// other poses of its group have been refined by then, which nobody sees: the stage's
+/// estimate is dropped with its error).
 fn refine_poses(
     problem: &Problem,
     est: &mut Estimate,
@@ -79,9 +81,11 @@ fn refine_poses(
                 };
                 let Some(step) = step else { continue };
                 est.poses[j] = est.poses[j].perturbed(&step);
-                if step.norm() >= 1e-12 {
-                    still.push(j);
+                // Settled; a NaN step goes on, as it did alone.
+                if step.norm() < 1e-12 {
+                    continue;
                 }
+                still.push(j);
             }
             active = still;
         }
