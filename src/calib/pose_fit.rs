@@ -302,26 +302,19 @@ impl PoseNormal {
 /// its order), except that each division by a pivot is a product with its reciprocal. The
 /// divider is the bottleneck of pose placement: this takes 6 divisions instead of 27, and
 /// agrees with nalgebra to a few units in the last place. Only the lower triangle of `h` is
-/// read.
+/// read. It is [`newton_steps`] with one lane, so the two agree to the bit by construction.
 pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<f64>> {
-    let (l, inv) = cholesky6(h)?;
-    // L y = g, then Lᵀ x = y.
-    let mut x = *g;
-    for i in 0..6 {
-        let coeff = x[i] * inv[i];
-        x[i] = coeff;
-        for k in i + 1..6 {
-            x[k] -= coeff * l[(k, i)];
-        }
-    }
-    for i in (0..6).rev() {
-        let mut dot = 0.0;
-        for k in i + 1..6 {
-            dot += l[(k, i)] * x[k];
-        }
-        x[i] = (x[i] - dot) * inv[i];
-    }
-    Some(-x)
+    let [step] = solve_lanes(&[*h], &[*g]);
+    step
+}
+
+/// [`newton_step`] of [`SIDE_BY_SIDE`] systems at once, interleaved: the innermost loops run
+/// over the systems, whose chains of square roots and divisions are independent.
+fn newton_steps(
+    h: &[Matrix6<f64>; SIDE_BY_SIDE],
+    g: &[Vector6<f64>; SIDE_BY_SIDE],
+) -> [Option<Vector6<f64>>; SIDE_BY_SIDE] {
+    solve_lanes(h, g)
 }
 
 /// `H⁻¹` of a pose's 6 × 6 block by Cholesky, `None` where `H` is not positive definite:
@@ -331,18 +324,21 @@ pub(crate) fn newton_step(h: &Matrix6<f64>, g: &Vector6<f64>) -> Option<Vector6<
 /// inverts each pose's block, and nalgebra's generic views took a twentieth of the paper
 /// scenario. Only the lower triangle of `h` is read.
 pub(crate) fn cholesky_inverse(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
-    let (l, inv) = cholesky6(h)?;
+    let (l, inv, [definite]) = factor_lanes(&[*h]);
+    if !definite {
+        return None;
+    }
     // `x[i][c]`: row `i` of column `c`, so one row of all six columns is one loop.
     let mut x = [[0.0f64; 6]; 6];
     for (i, row) in x.iter_mut().enumerate() {
         row[i] = 1.0;
     }
     for i in 0..6 {
-        let d = inv[i];
+        let d = inv[i][0];
         let coeff = x[i].map(|v| v * d);
         x[i] = coeff;
         for (k, row) in x.iter_mut().enumerate().skip(i + 1) {
-            let f = l[(k, i)];
+            let f = l[k][i][0];
             for (v, c) in row.iter_mut().zip(&coeff) {
                 *v -= c * f;
             }
@@ -351,12 +347,12 @@ pub(crate) fn cholesky_inverse(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
     for i in (0..6).rev() {
         let mut dot = [0.0f64; 6];
         for (k, row) in x.iter().enumerate().skip(i + 1) {
-            let f = l[(k, i)];
+            let f = l[k][i][0];
             for (acc, v) in dot.iter_mut().zip(row) {
                 *acc += f * v;
             }
         }
-        let d = inv[i];
+        let d = inv[i][0];
         for (v, acc) in x[i].iter_mut().zip(&dot) {
             *v = (*v - acc) * d;
         }
@@ -364,47 +360,16 @@ pub(crate) fn cholesky_inverse(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
     Some(Matrix6::from_fn(|r, c| x[r][c]))
 }
 
-/// The lower Cholesky factor of `h` (its lower triangle read; the strict upper triangle of
-/// the result is left as it was) and the reciprocals of its diagonal, `None` where `h` is
-/// not positive definite: nalgebra's `Cholesky::new`, the same operations in the same order
-/// but for the column's division by its pivot, a product with the reciprocal.
-#[inline(always)]
-fn cholesky6(h: &Matrix6<f64>) -> Option<(Matrix6<f64>, [f64; 6])> {
-    let mut l = *h;
-    let mut inv = [0.0; 6];
-    for j in 0..6 {
-        for k in 0..j {
-            let factor = l[(j, k)];
-            for i in j..6 {
-                l[(i, j)] -= factor * l[(i, k)];
-            }
-        }
-        let diag = l[(j, j)];
-        // Zero, negative or NaN: not positive definite (nalgebra's test: zero, or no
-        // square root).
-        if diag.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
-            return None;
-        }
-        let denom = diag.sqrt();
-        l[(j, j)] = denom;
-        inv[j] = 1.0 / denom;
-        for i in j + 1..6 {
-            l[(i, j)] *= inv[j];
-        }
-    }
-    Some((l, inv))
-}
+/// Six entries of `N` systems side by side, `[entry][lane]`.
+type Column<const N: usize> = [[f64; N]; 6];
 
-/// [`newton_step`] of [`SIDE_BY_SIDE`] systems at once, lane by lane the same operations
-/// in the same order (so each step agrees with [`newton_step`] to the bit), interleaved:
-/// the innermost loops run over the systems, whose chains of square roots and divisions
-/// are independent.
-fn newton_steps(
-    h: &[Matrix6<f64>; SIDE_BY_SIDE],
-    g: &[Vector6<f64>; SIDE_BY_SIDE],
-) -> [Option<Vector6<f64>>; SIDE_BY_SIDE] {
-    const N: usize = SIDE_BY_SIDE;
-    // `l[r][c][lane]`, the lower triangle.
+/// The lower Cholesky factors of `N` matrices side by side, `l[r][c][lane]` (their lower
+/// triangles read), the reciprocals of their diagonals, and whether each is positive
+/// definite: nalgebra's `Cholesky::new`, lane by lane the same operations in the same order
+/// but for each column's division by its pivot, a product with the reciprocal. A lane that
+/// is not positive definite goes on with NaN; its caller drops it.
+#[inline(always)]
+fn factor_lanes<const N: usize>(h: &[Matrix6<f64>; N]) -> ([Column<N>; 6], Column<N>, [bool; N]) {
     let mut l = [[[0.0f64; N]; 6]; 6];
     for (lane, h) in h.iter().enumerate() {
         for c in 0..6 {
@@ -427,7 +392,8 @@ fn newton_steps(
         }
         for lane in 0..N {
             let diag = l[j][j][lane];
-            // As in `cholesky6`; a lane that fails goes on with NaN and is dropped below.
+            // Zero, negative or NaN: not positive definite (nalgebra's test: zero, or no
+            // square root).
             definite[lane] &= diag.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater);
             let denom = diag.sqrt();
             l[j][j][lane] = denom;
@@ -440,6 +406,17 @@ fn newton_steps(
             }
         }
     }
+    (l, inv, definite)
+}
+
+/// `−H⁻¹ g` of `N` systems side by side (see [`factor_lanes`]): `L y = g`, then `Lᵀ x = y`,
+/// lane by lane.
+#[inline(always)]
+fn solve_lanes<const N: usize>(
+    h: &[Matrix6<f64>; N],
+    g: &[Vector6<f64>; N],
+) -> [Option<Vector6<f64>>; N] {
+    let (l, inv, definite) = factor_lanes(h);
     let mut x = [[0.0f64; N]; 6];
     for (lane, g) in g.iter().enumerate() {
         for i in 0..6 {

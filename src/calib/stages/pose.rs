@@ -51,10 +51,9 @@ fn refine_poses(
 ) -> Result<(), CalibError> {
     let samples = problem.samples.len();
     for group in (0..samples).step_by(SIDE_BY_SIDE) {
-        let lanes: Vec<usize> = (group..(group + SIDE_BY_SIDE).min(samples)).collect();
-        // The poses still stepping, and the first failure of each lane.
-        let mut active: Vec<usize> = lanes.clone();
-        let mut failed: Vec<Option<crate::model::KinematicsError>> = vec![None; lanes.len()];
+        // The poses still stepping, and the first failure of each.
+        let mut active: Vec<usize> = (group..(group + SIDE_BY_SIDE).min(samples)).collect();
+        let mut failed: Vec<Option<crate::model::KinematicsError>> = vec![None; active.len()];
         let (mut at, mut computed) = (Vec::new(), Vec::new());
         for s in 0..POSE_STEPS {
             if active.is_empty() {
